@@ -1,0 +1,24 @@
+#!/usr/bin/env bash
+# Install everything into .venv and run the main job on its built-in default.
+# Usage: bash scripts/demo.sh [OUT_DIR] [extra args passed to the demo...]
+set -euo pipefail
+
+ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
+cd "$ROOT"
+
+bash scripts/setup.sh
+
+OUT="demo-out"
+if [[ $# -gt 0 && "$1" != -* ]]; then
+    OUT="$1"
+    shift
+fi
+
+export MPLBACKEND="${MPLBACKEND:-Agg}"
+export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$ROOT/.numba-cache}"
+
+if [[ -f calibration/cli.py ]]; then
+    exec .venv/bin/vmcal demo --out "$OUT" "$@"
+else
+    exec .venv/bin/python -m vmenv demo --out "$OUT" "$@"
+fi

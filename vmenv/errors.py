@@ -1,0 +1,37 @@
+"""Exceptions raised by vmenv.
+
+Bad input is a plain ``ValueError`` whose message names the offending cell, vertex or
+parameter.  Numerical failure during a run is a :class:`SimulationError`, which carries the
+last valid state so that nothing already computed is lost.
+"""
+
+from __future__ import annotations
+
+
+class VmenvError(Exception):
+    """Base class of vmenv's own exceptions."""
+
+
+class SimulationError(VmenvError, RuntimeError):
+    """A run could not continue: a step gave non-finite positions or an invalid mesh.
+
+    Attributes
+    ----------
+    step, time : int, float
+        The step index and the time at the start of the step that failed.
+    cells : list of int
+        Cells found inverted, self-intersecting or non-finite (may be empty when the failure
+        is not attributable to cells, e.g. a NaN parameter).
+    last_valid : Tissue or None
+        The last tissue that passed validation.
+    trajectory : Trajectory or None
+        Everything saved up to the failure.
+    """
+
+    def __init__(self, message, *, step=None, time=None, cells=(), last_valid=None, trajectory=None):
+        super().__init__(message)
+        self.step = step
+        self.time = time
+        self.cells = list(cells)
+        self.last_valid = last_valid
+        self.trajectory = trajectory

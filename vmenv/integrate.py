@@ -1,0 +1,487 @@
+"""Layer 3: drivers. Overdamped dynamics ``dr/dt = F/gamma`` and FIRE energy minimisation.
+
+Methods (see ``benchmarks/`` for the work-precision measurements behind the defaults):
+
+=========  ========  ================================================================
+method     order     notes
+=========  ========  ================================================================
+euler      1         fixed step ``dt``
+rk4        4         fixed step ``dt``
+dopri5     5(4)      adaptive Dormand-Prince, FSAL, PI step control; the default
+=========  ========  ================================================================
+
+Error control of ``dopri5``: the local error of every vertex coordinate is kept below
+``atol + rtol * ell``, where ``ell = sqrt(<A_c>)`` is the tissue's cell length.  Positions
+are not scaled by their own magnitude (as ``solve_ivp`` does) because a vertex's distance
+from the origin carries no meaning: the tolerance must not change when the tissue is
+translated.
+
+Every accepted step is checked: finite positions and forces, every cell counter-clockwise
+and simple.  An adaptive method rejects a failing step and shrinks it; a fixed-step method
+raises :class:`vmenv.SimulationError` naming the step, the time and the cells, with the
+last valid tissue and the trajectory so far attached.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .errors import SimulationError
+from .kernels import geometry as kg
+from .model import Dynamics, zpg_target_areas
+from .tissue import Tissue, Topology
+from .topology import T1Event, apply_t1, short_edges
+
+METHODS = ("euler", "rk4", "dopri5")
+FIXED_STEP = ("euler", "rk4")
+
+
+@dataclass
+class Trajectory:
+    """What a run produced.
+
+    times : (n_saved,) ; vertices : (n_saved, Nv, 2) saved positions (periodic positions are
+    not wrapped, so displacements are continuous) ; tissue : the final Tissue ;
+    t1_events : list of T1Event ; n_steps, n_rejected, n_force_evals : counters ;
+    A0 : (n_saved, Nc) target areas at each save when gauge="zpg", else None ;
+    mean_pressure : (n_saved,) <P_c> at each save in the gauge of the run.
+    """
+
+    times: np.ndarray
+    vertices: np.ndarray
+    tissue: Tissue
+    t1_events: list
+    n_steps: int
+    n_rejected: int
+    n_force_evals: int
+    method: str
+    gauge: str | None
+    mean_pressure: np.ndarray
+    A0: np.ndarray | None = None
+    topologies: list = field(default_factory=list)  # (first frame index, Topology)
+
+    @property
+    def n_t1(self) -> int:
+        return len(self.t1_events)
+
+    def tissue_at(self, k: int) -> Tissue:
+        """The tissue of saved frame k (with the topology in force at that frame)."""
+        k = int(range(len(self.times))[k])
+        topo = self.topologies[0][1]
+        for start, t in self.topologies:
+            if start <= k:
+                topo = t
+        tissue = self.tissue.with_topology(topo, self.vertices[k])
+        if self.A0 is not None:
+            tissue = tissue.replace(A0=self.A0[k])
+        return tissue
+
+
+class _Recorder:
+    def __init__(self, save_times, tissue, zpg):
+        n = save_times.size
+        self.times = save_times
+        self.vertices = np.empty((n, tissue.n_vertices, 2))
+        self.mean_pressure = np.empty(n)
+        self.A0 = np.empty((n, tissue.n_cells)) if zpg else None
+        self.count = 0
+        self.topologies = [(0, tissue.topology)]
+
+    def save(self, verts, dyn):
+        k = self.count
+        self.vertices[k] = verts
+        areas, _ = kg.areas_perimeters(verts, dyn.ptr, dyn.idx, dyn.box, dyn.periodic)
+        a0 = dyn.target_areas(verts)
+        self.mean_pressure[k] = float(np.mean(-dyn.ka * (areas - a0)))
+        if self.A0 is not None:
+            self.A0[k] = a0
+        self.count += 1
+
+    def new_topology(self, topo):
+        self.topologies.append((self.count, topo))
+
+    def trajectory(self, tissue, events, counts, method, gauge):
+        n = self.count
+        return Trajectory(
+            times=self.times[:n].copy(), vertices=self.vertices[:n].copy(), tissue=tissue,
+            t1_events=list(events), n_steps=counts[0], n_rejected=counts[1], n_force_evals=counts[2],
+            method=method, gauge=gauge, mean_pressure=self.mean_pressure[:n].copy(),
+            A0=None if self.A0 is None else self.A0[:n].copy(), topologies=list(self.topologies),
+        )
+
+
+def _save_times(t_start, t_end, save_every, save_at):
+    if save_at is not None:
+        s = np.asarray(save_at, dtype=np.float64).ravel()
+        if s.size == 0 or np.any(np.diff(s) <= 0) or s[0] < t_start or s[-1] > t_end + 1e-12 * max(1.0, abs(t_end)):
+            raise ValueError("save_at must be increasing times inside [t_start, t_end]")
+        return s
+    if save_every is None:
+        return np.array([t_start, t_end]) if t_end > t_start else np.array([t_start])
+    if not save_every > 0:
+        raise ValueError(f"save_every must be > 0, got {save_every}")
+    n = int(math.floor((t_end - t_start) / save_every + 1e-9))
+    s = t_start + save_every * np.arange(n + 1)
+    if t_end - s[-1] > 1e-9 * save_every:
+        s = np.append(s, t_end)
+    return s
+
+
+class _Run:
+    """State shared by the steppers: current tissue, dynamics, T1 handling, validation."""
+
+    def __init__(self, tissue, *, t1, t1_threshold, t1_length, gauge, check_simple):
+        if gauge not in (None, "zpg"):
+            raise ValueError(f"gauge must be None or 'zpg', got {gauge!r}")
+        self.tissue = tissue
+        self.zpg = gauge == "zpg"
+        self.dyn = Dynamics(tissue, zpg=self.zpg)
+        self.t1 = bool(t1)
+        ell = math.sqrt(abs(float(np.mean(tissue.areas()))))
+        self.ell = ell
+        self.t1_threshold = 0.02 * ell if t1_threshold is None else float(t1_threshold)
+        self.t1_length = 2.0 * self.t1_threshold if t1_length is None else float(t1_length)
+        if self.t1 and not (self.t1_length > self.t1_threshold > 0):
+            raise ValueError("T1 needs 0 < t1_threshold < t1_length")
+        self.check_simple = check_simple
+        self.events: list[T1Event] = []
+        self.n_evals_before = 0
+
+    @property
+    def n_evals(self):
+        return self.n_evals_before + self.dyn.n_evals
+
+    def invalid(self, verts):
+        if not np.all(np.isfinite(verts)):
+            bad = np.flatnonzero(~np.all(np.isfinite(verts), axis=1))
+            cells = np.unique(self.dyn.tissue.topology.he_cell[np.isin(self.dyn.idx, bad)])
+            return cells if cells.size else np.array([-1])
+        return kg.invalid_cells(verts, self.dyn.ptr, self.dyn.idx, self.dyn.box, self.dyn.periodic,
+                                self.check_simple)
+
+    def tissue_now(self, verts):
+        t = self.dyn.tissue.replace(vertices=verts) if False else self.dyn.tissue.with_topology(
+            self.dyn.tissue.topology, verts)
+        if self.zpg:
+            t = t.replace(A0=self.dyn.target_areas(verts))
+        return t
+
+    def maybe_t1(self, verts, time, recorder):
+        """Apply due T1s; returns (verts, changed)."""
+        if not self.t1:
+            return verts, False
+        topo = self.dyn.tissue.topology
+        cand = short_edges(verts, topo, self.dyn.box, self.dyn.periodic, self.t1_threshold)
+        if cand.size == 0:
+            return verts, False
+        new_verts, new_topo, events = apply_t1(verts, topo, self.dyn.box, self.dyn.periodic, cand,
+                                               self.t1_length, time)
+        if new_topo is None:
+            return verts, False
+        self._set_topology(new_topo, new_verts)
+        self.events.extend(events)
+        if recorder is not None:
+            recorder.new_topology(new_topo)
+        return new_verts, True
+
+    def _set_topology(self, topo: Topology, verts):
+        self.n_evals_before += self.dyn.n_evals
+        base = self.dyn.tissue.with_topology(topo, verts)
+        self.dyn = Dynamics(base, zpg=self.zpg)
+        self.dyn.a0 = self.tissue.A0  # ZPG keeps following the initial targets
+
+    def fail(self, message, step, time, cells, verts_valid, recorder, counts, method, gauge):
+        last = self.tissue_now(verts_valid)
+        traj = recorder.trajectory(last, self.events, counts, method, gauge) if recorder else None
+        cells = [int(c) for c in np.asarray(cells).ravel()[:20] if c >= 0]
+        where = f" (cells {cells})" if cells else ""
+        raise SimulationError(f"{message} at step {step}, time {time:.6g}{where}", step=step, time=time,
+                              cells=cells, last_valid=last, trajectory=traj)
+
+
+def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | None = None,
+              rtol: float = 1e-6, atol: float = 0.0, t1: bool = True, t1_threshold: float | None = None,
+              t1_length: float | None = None, save_every: float | None = None, save_at=None,
+              t_start: float = 0.0, gauge: str | None = None, check_simple: bool = True,
+              max_steps: int = 10_000_000, progress: bool = False) -> Trajectory:
+    """Integrate ``dr/dt = F/gamma`` from ``t_start`` to ``t_end``.
+
+    Parameters
+    ----------
+    method : "dopri5" (adaptive, default), "rk4" or "euler" (fixed step ``dt``).
+    dt : fixed step size; for dopri5 the first trial step (estimated if None).
+    rtol, atol : dopri5 local error bound per coordinate, ``atol + rtol * sqrt(<A>)``.
+    t1 : apply T1 transitions after each accepted step (see :mod:`vmenv.topology`).
+    t1_threshold, t1_length : T1 edge-length threshold (default ``0.02 sqrt(<A>)``) and
+        the new edge length (default twice the threshold).
+    save_every, save_at : save frames every ``save_every`` or at the times ``save_at``; steps
+        are shortened to land on them, so frames are at exact times.  Default: start and end.
+    gauge : None, or "zpg" to let the target areas follow the zero-average-pressure gauge
+        (paper eq. timeDependentTargetArea): ``<P_c> = 0`` at all times, vertex trajectory
+        unchanged for periodic, fixed and driven borders.
+    check_simple : also reject steps that make a cell self-intersecting (default True).
+    progress : show a tqdm progress bar.
+
+    Returns
+    -------
+    Trajectory
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if not (math.isfinite(t_end) and t_end >= t_start):
+        raise ValueError(f"t_end must be finite and >= t_start, got t_end={t_end}, t_start={t_start}")
+    if method in FIXED_STEP and (dt is None or not dt > 0):
+        raise ValueError(f"method {method!r} needs a step dt > 0")
+    if not (rtol >= 0 and atol >= 0 and rtol + atol > 0):
+        raise ValueError("rtol and atol must be >= 0 and not both 0")
+    run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=gauge,
+               check_simple=check_simple)
+    save_times = _save_times(t_start, t_end, save_every, save_at)
+    rec = _Recorder(save_times, t, run.zpg)
+    bar = _progress(progress, t_end - t_start)
+    try:
+        if method in FIXED_STEP:
+            counts, verts = _fixed_steps(run, rec, t.vertices, t_start, save_times, dt, method, max_steps, bar, gauge)
+        else:
+            counts, verts = _adaptive(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
+    finally:
+        if bar is not None:
+            bar.close()
+    return rec.trajectory(run.tissue_now(verts), run.events, counts, method, gauge)
+
+
+def _progress(enabled, total):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=float(total), unit="t", desc="integrate", bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} [{elapsed}<{remaining}]")
+
+
+def _fixed_steps(run, rec, verts, time, save_times, dt, method, max_steps, bar, gauge):
+    step = 0
+    verts = np.array(verts, dtype=np.float64)
+    k = 0
+    if save_times[0] <= time + 1e-12:
+        rec.save(verts, run.dyn)
+        k = 1
+    for target in save_times[k:]:
+        n = max(1, int(math.ceil((target - time) / dt - 1e-9)))
+        h = (target - time) / n
+        for _ in range(n):
+            if step >= max_steps:
+                run.fail("max_steps exceeded", step, time, [], verts, rec, (step, 0, run.n_evals), method, gauge)
+            new = _rk4(run.dyn, verts, time, h) if method == "rk4" else _euler(run.dyn, verts, time, h)
+            bad = run.invalid(new)
+            if bad.size:
+                run.fail(f"{method} step of size {h:.3g} gave an invalid mesh (non-finite, inverted or "
+                         "self-intersecting cells); reduce dt or use method='dopri5'",
+                         step, time, bad, verts, rec, (step, 0, run.n_evals), method, gauge)
+            verts = new
+            time += h
+            step += 1
+            verts, _ = run.maybe_t1(verts, time, rec)
+            if bar is not None:
+                bar.update(h)
+        time = target
+        rec.save(verts, run.dyn)
+    return (step, 0, run.n_evals), verts
+
+
+def _euler(dyn, y, t, h):
+    return y + h * dyn.velocity(y, t)
+
+
+def _rk4(dyn, y, t, h):
+    k1 = dyn.velocity(y, t)
+    k2 = dyn.velocity(y + 0.5 * h * k1, t + 0.5 * h)
+    k3 = dyn.velocity(y + 0.5 * h * k2, t + 0.5 * h)
+    k4 = dyn.velocity(y + h * k3, t + h)
+    return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+# Dormand-Prince 5(4) tableau
+_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
+_A = [
+    [],
+    [1 / 5],
+    [3 / 40, 9 / 40],
+    [44 / 45, -56 / 15, 32 / 9],
+    [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729],
+    [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
+    [35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84],
+]
+_B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0])
+_E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40])  # b5 - b4
+
+
+def _dopri_step(dyn, y, t, h, k1):
+    ks = [k1]
+    for s in range(1, 7):
+        ys = y.copy()
+        for j, a in enumerate(_A[s]):
+            if a != 0.0:
+                ys += (h * a) * ks[j]
+        ks.append(dyn.velocity(ys, t + _C[s] * h))
+    y_new = ys  # stage 7 is evaluated at the 5th-order solution (FSAL)
+    err = h * sum(e * k for e, k in zip(_E, ks) if e != 0.0)
+    return y_new, ks[6], err
+
+
+def _initial_step(dyn, y, t, scale, k1):
+    """Hairer's starting-step heuristic, with the length-based error scale."""
+    d0 = np.sqrt(np.mean((y / np.maximum(scale, 1e-300)) ** 2)) if False else 1.0
+    d1 = np.sqrt(np.mean((k1 / scale) ** 2))
+    h0 = 1e-6 if d1 < 1e-10 else 0.01 * d0 / d1
+    y1 = y + h0 * k1
+    k2 = dyn.velocity(y1, t + h0)
+    d2 = np.sqrt(np.mean(((k2 - k1) / scale) ** 2)) / h0
+    h1 = max(1e-6, h0 * 1e-3) if max(d1, d2) <= 1e-15 else (0.01 / max(d1, d2)) ** (1 / 5)
+    return min(100 * h0, h1)
+
+
+def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
+    y = np.array(verts, dtype=np.float64)
+    scale = atol + rtol * run.ell
+    k1 = run.dyn.velocity(y, time)
+    if not np.all(np.isfinite(k1)):
+        run.fail("non-finite forces in the initial state", 0, time, run.invalid(y), y, rec, (0, 0, run.n_evals), "dopri5", gauge)
+    h = dt if dt is not None else _initial_step(run.dyn, y, time, scale, k1)
+    steps = rejected = 0
+    err_prev = 1e-4
+    k = 0
+    if save_times[0] <= time + 1e-12:
+        rec.save(y, run.dyn)
+        k = 1
+    h_min_rel = 1e-13
+    for target in save_times[k:]:
+        while time < target:
+            if steps + rejected >= max_steps:
+                run.fail("max_steps exceeded", steps, time, [], y, rec, (steps, rejected, run.n_evals), "dopri5", gauge)
+            last = target - time <= h * (1 + 1e-9)
+            h_try = target - time if last else h
+            y_new, k_new, err = _dopri_step(run.dyn, y, time, h_try, k1)
+            en = math.sqrt(float(np.mean((err / scale) ** 2))) if err.size else 0.0
+            ok = math.isfinite(en) and en <= 1.0
+            bad = run.invalid(y_new) if ok else None
+            if ok and bad.size == 0 and np.all(np.isfinite(k_new)):
+                time = target if last else time + h_try
+                y = y_new
+                k1 = k_new
+                steps += 1
+                # PI controller (Hairer & Wanner II, IV.2)
+                fac = 0.9 * max(en, 1e-10) ** (-0.7 / 5) * err_prev ** (0.4 / 5)
+                h_next = h_try * min(5.0, max(0.2, fac))
+                h = h_next if not last else max(h, h_next)
+                err_prev = max(en, 1e-4)
+                y, changed = run.maybe_t1(y, time, rec)
+                if changed:
+                    k1 = run.dyn.velocity(y, time)
+                if bar is not None:
+                    bar.update(h_try)
+            else:
+                rejected += 1
+                shrink = 0.25 if not (math.isfinite(en) and en > 1.0) else max(0.1, 0.9 * en ** (-1 / 5))
+                h = h_try * shrink
+                if h < h_min_rel * max(1.0, abs(time)) or rejected > 100 + 10 * steps:
+                    run.fail("dopri5 step size underflow: the state cannot be advanced with a valid mesh",
+                             steps, time, bad if bad is not None else [], y, rec, (steps, rejected, run.n_evals),
+                             "dopri5", gauge)
+        rec.save(y, run.dyn)
+    return (steps, rejected, run.n_evals), y
+
+
+@dataclass
+class RelaxResult:
+    tissue: Tissue
+    converged: bool
+    n_iter: int
+    max_force: float
+    energies: np.ndarray
+    t1_events: list
+
+
+def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100_000, dt: float | None = None,
+          t1_threshold: float | None = None, t1_length: float | None = None, full_output: bool = False,
+          progress: bool = False):
+    """Minimise the energy with FIRE (Bitzek et al. 2006) until max |F| < ftol.
+
+    The energy never rises: a FIRE step or T1 that would raise it is undone (velocities are
+    zeroed and the step halved).  Fixed and driven border vertices are held in place.
+    Returns the relaxed Tissue, or a :class:`RelaxResult` with ``full_output=True``.
+    """
+    if not ftol > 0:
+        raise ValueError(f"ftol must be > 0, got {ftol}")
+    run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=None, check_simple=True)
+    x = np.array(t.vertices, dtype=np.float64)
+    held = run.dyn.constrained if run.dyn.constrained is not None else np.zeros(0, dtype=np.int64)
+
+    def force(xv):
+        f = run.dyn.raw_forces(xv)
+        f[held] = 0.0
+        return f
+
+    f = force(x)
+    e = run.dyn.energy(x)
+    energies = [e]
+    h = (0.05 * run.ell / max(1.0, float(np.max(np.abs(f))))) if dt is None else float(dt)
+    h = min(h, 0.1)
+    h_max = 10 * h
+    v = np.zeros_like(x)
+    alpha, n_pos = 0.1, 0
+    it = 0
+    fmax = float(np.max(np.hypot(f[:, 0], f[:, 1])))
+    bar = _progress(progress, 1.0) if progress else None
+    while fmax >= ftol and it < max_iter:
+        it += 1
+        power = float(np.sum(f * v))
+        if power > 0:
+            n_pos += 1
+            vn = math.sqrt(float(np.sum(v * v)))
+            fn = math.sqrt(float(np.sum(f * f)))
+            v = (1 - alpha) * v + alpha * vn * f / fn
+            if n_pos > 5:
+                h = min(1.1 * h, h_max)
+                alpha *= 0.99
+        else:
+            n_pos = 0
+            v[:] = 0.0
+            h *= 0.5
+            alpha = 0.1
+        v_try = v + h * f
+        x_try = x + h * v_try
+        e_try = run.dyn.energy(x_try) if run.invalid(x_try).size == 0 else math.inf
+        if not e_try <= e:
+            v[:] = 0.0
+            h *= 0.5
+            n_pos = 0
+            alpha = 0.1
+            if h < 1e-14:
+                break
+            continue
+        x, v, e = x_try, v_try, e_try
+        if run.t1:
+            saved = run.dyn
+            x_t1, changed = run.maybe_t1(x, 0.0, None)
+            if changed:
+                e_t1 = run.dyn.energy(x_t1)
+                if e_t1 <= e and run.invalid(x_t1).size == 0:
+                    x, e = x_t1, e_t1
+                    v[:] = 0.0
+                else:  # undo: a T1 that raises the energy is not a minimisation step
+                    run.dyn = saved
+                    del run.events[len(run.events) - 1:]
+        f = force(x)
+        energies.append(e)
+        fmax = float(np.max(np.hypot(f[:, 0], f[:, 1])))
+        if bar is not None and it % 100 == 0:
+            bar.set_postfix(fmax=f"{fmax:.2e}")
+    if bar is not None:
+        bar.close()
+    relaxed = run.tissue_now(x)
+    if not full_output:
+        return relaxed
+    return RelaxResult(relaxed, fmax < ftol, it, fmax, np.array(energies), list(run.events))

@@ -1,0 +1,1 @@
+"""Layer 1: numba kernels (arrays in, arrays out)."""
