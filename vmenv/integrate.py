@@ -30,7 +30,6 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import SimulationError
-from .kernels import geometry as kg
 from .model import Dynamics, zpg_target_areas
 from .tissue import Tissue, Topology
 from .topology import T1Event, apply_t1, short_edges
@@ -91,13 +90,12 @@ class _Recorder:
         self.topologies = [(0, tissue.topology)]
 
     def save(self, verts, dyn):
+        """Save a frame; dyn must have been evaluated at verts."""
         k = self.count
         self.vertices[k] = verts
-        areas, _ = kg.areas_perimeters(verts, dyn.ptr, dyn.idx, dyn.box, dyn.periodic)
-        a0 = dyn.target_areas(verts)
-        self.mean_pressure[k] = float(np.mean(-dyn.ka * (areas - a0)))
+        self.mean_pressure[k] = dyn.mean_pressure()
         if self.A0 is not None:
-            self.A0[k] = a0
+            self.A0[k] = dyn.target_areas()
         self.count += 1
 
     def new_topology(self, topo):
@@ -154,27 +152,27 @@ class _Run:
     def n_evals(self):
         return self.n_evals_before + self.dyn.n_evals
 
-    def invalid(self, verts):
-        if not np.all(np.isfinite(verts)):
-            bad = np.flatnonzero(~np.all(np.isfinite(verts), axis=1))
-            cells = np.unique(self.dyn.tissue.topology.he_cell[np.isin(self.dyn.idx, bad)])
-            return cells if cells.size else np.array([-1])
-        return kg.invalid_cells(verts, self.dyn.ptr, self.dyn.idx, self.dyn.box, self.dyn.periodic,
-                                self.check_simple)
+    def evaluate(self, verts, time):
+        """Velocity at verts and the cells that make verts invalid (empty when valid)."""
+        k = self.dyn.velocity(verts, time)
+        bad = self.dyn.bad_cells()
+        if bad.size == 0 and not np.all(np.isfinite(k)):
+            bad = np.array([-1])
+        return k, bad
 
     def tissue_now(self, verts):
-        t = self.dyn.tissue.replace(vertices=verts) if False else self.dyn.tissue.with_topology(
-            self.dyn.tissue.topology, verts)
+        self.dyn.update_geometry(verts)
+        t = self.dyn.tissue.with_topology(self.dyn.topo, verts)
         if self.zpg:
-            t = t.replace(A0=self.dyn.target_areas(verts))
+            t = t.replace(A0=self.dyn.target_areas())
         return t
 
     def maybe_t1(self, verts, time, recorder):
         """Apply due T1s; returns (verts, changed)."""
         if not self.t1:
             return verts, False
-        topo = self.dyn.tissue.topology
-        cand = short_edges(verts, topo, self.dyn.box, self.dyn.periodic, self.t1_threshold)
+        topo = self.dyn.topo
+        cand = short_edges(self.dyn.ev[:, 2], self.t1_threshold)
         if cand.size == 0:
             return verts, False
         new_verts, new_topo, events = apply_t1(verts, topo, self.dyn.box, self.dyn.periodic, cand,
@@ -191,7 +189,6 @@ class _Run:
         self.n_evals_before += self.dyn.n_evals
         base = self.dyn.tissue.with_topology(topo, verts)
         self.dyn = Dynamics(base, zpg=self.zpg)
-        self.dyn.a0 = self.tissue.A0  # ZPG keeps following the initial targets
 
     def fail(self, message, step, time, cells, verts_valid, recorder, counts, method, gauge):
         last = self.tissue_now(verts_valid)
@@ -263,40 +260,46 @@ def _progress(enabled, total):
 
 def _fixed_steps(run, rec, verts, time, save_times, dt, method, max_steps, bar, gauge):
     step = 0
-    verts = np.array(verts, dtype=np.float64)
+    y = np.array(verts, dtype=np.float64)
+    k1, bad = run.evaluate(y, time)
+    if bad.size:
+        run.fail("the initial state is invalid", 0, time, bad, y, rec, (0, 0, run.n_evals), method, gauge)
     k = 0
     if save_times[0] <= time + 1e-12:
-        rec.save(verts, run.dyn)
+        rec.save(y, run.dyn)
         k = 1
+    stepper = _rk4 if method == "rk4" else _euler
     for target in save_times[k:]:
         n = max(1, int(math.ceil((target - time) / dt - 1e-9)))
         h = (target - time) / n
         for _ in range(n):
             if step >= max_steps:
-                run.fail("max_steps exceeded", step, time, [], verts, rec, (step, 0, run.n_evals), method, gauge)
-            new = _rk4(run.dyn, verts, time, h) if method == "rk4" else _euler(run.dyn, verts, time, h)
-            bad = run.invalid(new)
+                run.fail("max_steps exceeded", step, time, [], y, rec, (step, 0, run.n_evals), method, gauge)
+            y_new = stepper(run.dyn, y, time, h, k1)
+            k_new, bad = run.evaluate(y_new, time + h)
             if bad.size:
+                run.dyn.update_geometry(y)
                 run.fail(f"{method} step of size {h:.3g} gave an invalid mesh (non-finite, inverted or "
                          "self-intersecting cells); reduce dt or use method='dopri5'",
-                         step, time, bad, verts, rec, (step, 0, run.n_evals), method, gauge)
-            verts = new
+                         step, time, bad, y, rec, (step, 0, run.n_evals), method, gauge)
+            y, k1 = y_new, k_new
             time += h
             step += 1
-            verts, _ = run.maybe_t1(verts, time, rec)
+            y, changed = run.maybe_t1(y, time, rec)
+            if changed:
+                k1, _ = run.evaluate(y, time)
             if bar is not None:
                 bar.update(h)
         time = target
-        rec.save(verts, run.dyn)
-    return (step, 0, run.n_evals), verts
+        rec.save(y, run.dyn)
+    return (step, 0, run.n_evals), y
 
 
-def _euler(dyn, y, t, h):
-    return y + h * dyn.velocity(y, t)
+def _euler(dyn, y, t, h, k1):
+    return y + h * k1
 
 
-def _rk4(dyn, y, t, h):
-    k1 = dyn.velocity(y, t)
+def _rk4(dyn, y, t, h, k1):
     k2 = dyn.velocity(y + 0.5 * h * k1, t + 0.5 * h)
     k3 = dyn.velocity(y + 0.5 * h * k2, t + 0.5 * h)
     k4 = dyn.velocity(y + h * k3, t + h)
@@ -333,7 +336,7 @@ def _dopri_step(dyn, y, t, h, k1):
 
 def _initial_step(dyn, y, t, scale, k1):
     """Hairer's starting-step heuristic, with the length-based error scale."""
-    d0 = np.sqrt(np.mean((y / np.maximum(scale, 1e-300)) ** 2)) if False else 1.0
+    d0 = 1.0  # positions are measured in units of the error scale, not their magnitude
     d1 = np.sqrt(np.mean((k1 / scale) ** 2))
     h0 = 1e-6 if d1 < 1e-10 else 0.01 * d0 / d1
     y1 = y + h0 * k1
@@ -346,9 +349,9 @@ def _initial_step(dyn, y, t, scale, k1):
 def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
     y = np.array(verts, dtype=np.float64)
     scale = atol + rtol * run.ell
-    k1 = run.dyn.velocity(y, time)
-    if not np.all(np.isfinite(k1)):
-        run.fail("non-finite forces in the initial state", 0, time, run.invalid(y), y, rec, (0, 0, run.n_evals), "dopri5", gauge)
+    k1, bad = run.evaluate(y, time)
+    if bad.size:
+        run.fail("the initial state is invalid", 0, time, bad, y, rec, (0, 0, run.n_evals), "dopri5", gauge)
     h = dt if dt is not None else _initial_step(run.dyn, y, time, scale, k1)
     steps = rejected = 0
     err_prev = 1e-4
@@ -366,7 +369,7 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
             y_new, k_new, err = _dopri_step(run.dyn, y, time, h_try, k1)
             en = math.sqrt(float(np.mean((err / scale) ** 2))) if err.size else 0.0
             ok = math.isfinite(en) and en <= 1.0
-            bad = run.invalid(y_new) if ok else None
+            bad = run.dyn.bad_cells()  # stage 7 was evaluated at y_new
             if ok and bad.size == 0 and np.all(np.isfinite(k_new)):
                 time = target if last else time + h_try
                 y = y_new
@@ -379,7 +382,7 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
                 err_prev = max(en, 1e-4)
                 y, changed = run.maybe_t1(y, time, rec)
                 if changed:
-                    k1 = run.dyn.velocity(y, time)
+                    k1, _ = run.evaluate(y, time)
                 if bar is not None:
                     bar.update(h_try)
             else:
@@ -388,7 +391,7 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
                 h = h_try * shrink
                 if h < h_min_rel * max(1.0, abs(time)) or rejected > 100 + 10 * steps:
                     run.fail("dopri5 step size underflow: the state cannot be advanced with a valid mesh",
-                             steps, time, bad if bad is not None else [], y, rec, (steps, rejected, run.n_evals),
+                             steps, time, bad, y, rec, (steps, rejected, run.n_evals),
                              "dopri5", gauge)
         rec.save(y, run.dyn)
     return (steps, rejected, run.n_evals), y
@@ -409,8 +412,12 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
           progress: bool = False):
     """Minimise the energy with FIRE (Bitzek et al. 2006) until max |F| < ftol.
 
-    The energy never rises: a FIRE step or T1 that would raise it is undone (velocities are
-    zeroed and the step halved).  Fixed and driven border vertices are held in place.
+    The energy never rises under a FIRE step: a step that would raise it, or invert or
+    self-intersect a cell, is undone (velocities zeroed, step halved).  T1 transitions (when
+    ``t1``) are applied between steps as in :func:`integrate`; each may change the energy by
+    about ``T_k * t1_threshold``, and ``RelaxResult.t1_events`` lists them.  Fixed and driven
+    border vertices are held in place.  When no valid downhill step is left (step size down
+    by 1e10, e.g. an edge collapsing with ``t1=False``) it stops with ``converged=False``.
     Returns the relaxed Tissue, or a :class:`RelaxResult` with ``full_output=True``.
     """
     if not ftol > 0:
@@ -433,6 +440,8 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
     v = np.zeros_like(x)
     alpha, n_pos = 0.1, 0
     it = 0
+    h_floor = 1e-10 * h
+    last_progress = 0
     fmax = float(np.max(np.hypot(f[:, 0], f[:, 1])))
     bar = _progress(progress, 1.0) if progress else None
     while fmax >= ftol and it < max_iter:
@@ -453,27 +462,27 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
             alpha = 0.1
         v_try = v + h * f
         x_try = x + h * v_try
-        e_try = run.dyn.energy(x_try) if run.invalid(x_try).size == 0 else math.inf
+        e_try = run.dyn.energy(x_try)
+        if run.dyn.bad_cells().size:
+            e_try = math.inf
         if not e_try <= e:
             v[:] = 0.0
             h *= 0.5
             n_pos = 0
             alpha = 0.1
-            if h < 1e-14:
+            if h < h_floor:  # no valid downhill step left (e.g. an edge collapsing with t1=False)
                 break
             continue
+        if e - e_try > 1e-14 * abs(e):
+            last_progress = it
+        elif it - last_progress > 2000:  # stalled at round-off: no valid downhill step left
+            break
         x, v, e = x_try, v_try, e_try
         if run.t1:
-            saved = run.dyn
-            x_t1, changed = run.maybe_t1(x, 0.0, None)
-            if changed:
-                e_t1 = run.dyn.energy(x_t1)
-                if e_t1 <= e and run.invalid(x_t1).size == 0:
-                    x, e = x_t1, e_t1
-                    v[:] = 0.0
-                else:  # undo: a T1 that raises the energy is not a minimisation step
-                    run.dyn = saved
-                    del run.events[len(run.events) - 1:]
+            x, changed = run.maybe_t1(x, 0.0, None)
+            if changed:  # a T1 is a topological move: it may change E by ~ T * threshold
+                e = run.dyn.energy(x)
+                v[:] = 0.0
         f = force(x)
         energies.append(e)
         fmax = float(np.max(np.hypot(f[:, 0], f[:, 1])))

@@ -10,22 +10,30 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kernels import geometry as kg
+from .kernels import mesh as km
 from .tissue import Tissue
 
 
 class Dynamics:
-    """The right-hand side of one tissue's ODE, with its arrays unpacked once.
+    """The right-hand side of one tissue's ODE, with its arrays unpacked and scratch space
+    allocated once.
 
-    Only the pieces the tissue needs are evaluated: no line-tension pass unless a border edge
-    carries tension, no border handling in a periodic tissue.
+    Only the pieces the tissue needs are evaluated: no line-tension term unless a border edge
+    carries tension, no border handling in a periodic tissue.  After every evaluation
+    ``n_flagged`` counts cells that are invalid or need the full self-intersection test
+    (:meth:`bad_cells`), so validating a state costs nothing extra on top of its forces.
     """
 
     def __init__(self, tissue: Tissue, *, zpg=False):
         topo = tissue.topology
         self.tissue = tissue
+        self.topo = topo
+        self.edges = topo.edges
+        self.edge_cells = topo.edge_cells
         self.ptr = topo.ptr
-        self.idx = topo.idx
+        self.he_edge = topo.he_edge
+        self.he_sign = topo.he_sign
+        self.shifts = tissue.edge_shifts
         self.box = tissue._box
         self.periodic = tissue.periodic
         self.ka = tissue.K_A
@@ -33,32 +41,51 @@ class Dynamics:
         self.kl = tissue.K_L
         self.l0 = tissue.L0
         self.gamma = tissue.gamma
-        self.segments = topo.border_segments
-        self.line_tension = tissue.line_tension
-        self.use_line_tension = tissue.has_line_tension
+        self.use_ext = tissue.has_line_tension
+        self.ext = np.zeros(topo.edges.shape[0])
+        if self.use_ext:
+            np.add.at(self.ext, topo.border_edge_ids, tissue.line_tension)
         self.border = tissue.border
         self.constrained = topo.border_vertices if tissue.border in ("fixed", "driven") else None
         self.velocity_field = tissue.border_velocity
         self.zpg = zpg
         self.n_evals = 0
+        ne, nc = topo.edges.shape[0], topo.n_cells
+        self.ev = np.empty((ne, 4))
+        self.area = np.empty(nc)
+        self.perim = np.empty(nc)
+        self.flags = np.empty(nc, dtype=np.int8)
+        self.hp = np.empty(nc)
+        self.tc = np.empty(nc)
+        self.n_flagged = 0
 
-    def target_areas(self, verts):
-        """Target areas in use: fixed, or following the zero-average-pressure gauge."""
+    def target_areas(self, verts=None):
+        """Target areas in use: fixed, or following the zero-average-pressure gauge at the
+        state last evaluated (or at verts)."""
         if not self.zpg:
             return self.a0
-        areas, _ = kg.areas_perimeters(verts, self.ptr, self.idx, self.box, self.periodic)
-        return zpg_target_areas(self.ka, self.a0, areas)
+        if verts is not None:
+            self.update_geometry(verts)
+        return zpg_target_areas(self.ka, self.a0, self.area)
+
+    def update_geometry(self, verts):
+        self.n_flagged = km.geometry(verts, self.edges, self.shifts, self.ptr, self.he_edge, self.he_sign,
+                                     self.ev, self.area, self.perim, self.flags)
+        return self.n_flagged
+
+    def bad_cells(self):
+        """Invalid or self-intersecting cells at the state last evaluated."""
+        if self.n_flagged == 0:
+            return np.zeros(0, dtype=np.int64)
+        return km.bad_cells(self.ptr, self.he_edge, self.he_sign, self.ev, self.flags)
 
     def raw_forces(self, verts, out=None):
         """-dE/dr at verts."""
         if out is None:
-            out = np.zeros_like(verts)
-        else:
-            out.fill(0.0)
-        kg.add_cell_forces(verts, self.ptr, self.idx, self.box, self.periodic, self.ka,
-                           self.target_areas(verts), self.kl, self.l0, out)
-        if self.use_line_tension:
-            kg.add_line_tension_forces(verts, self.segments, self.line_tension, self.box, self.periodic, out)
+            out = np.empty_like(verts)
+        self.n_flagged = km.evaluate(verts, self.edges, self.shifts, self.edge_cells, self.ptr, self.he_edge,
+                                     self.he_sign, self.ka, self.a0, self.kl, self.l0, self.ext, self.use_ext,
+                                     self.zpg, self.ev, self.area, self.perim, self.flags, self.hp, self.tc, out)
         self.n_evals += 1
         return out
 
@@ -87,11 +114,13 @@ class Dynamics:
         return out
 
     def energy(self, verts):
-        e = kg.energy(verts, self.ptr, self.idx, self.box, self.periodic, self.ka,
-                      self.target_areas(verts), self.kl, self.l0)
-        if self.use_line_tension:
-            e += kg.line_tension_energy(verts, self.segments, self.line_tension, self.box, self.periodic)
-        return e
+        self.update_geometry(verts)
+        return km.energy_from(self.area, self.perim, self.ka, self.target_areas(), self.kl, self.l0, self.ev,
+                              self.ext, self.use_ext)
+
+    def mean_pressure(self):
+        """<P_c> at the state last evaluated, in the gauge of the run."""
+        return float(np.mean(-self.ka * (self.area - self.target_areas())))
 
 
 def zpg_target_areas(ka, a0_ini, areas):

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kernels import geometry as kg
+from .kernels import mesh as km
 from .tissue import Tissue
 
 GAUGE_INVARIANT: dict[str, bool] = {}
@@ -53,8 +53,7 @@ def relative_pressure(t: Tissue) -> np.ndarray:
 @_declare(True)
 def edge_lengths(t: Tissue) -> np.ndarray:
     """Length of each edge (order of ``t.edges``)."""
-    topo = t.topology
-    return kg.segment_lengths(t.vertices, topo.edges, t._box, t.periodic)
+    return t.geometry()[0][:, 2].copy()
 
 
 @_declare(True)
@@ -77,9 +76,15 @@ def stress_tensor(t: Tissue) -> np.ndarray:
 
     Gauge dependent through P_c; see :func:`vmenv.gauge.stress_tensor` for a chosen gauge.
     """
+    return stress_in_gauge(t, pressure(t))
+
+
+def stress_in_gauge(t: Tissue, pressures) -> np.ndarray:
+    """Cell stress tensors with the given cell pressures in the isotropic part."""
     topo = t.topology
-    return kg.cell_stress(t.vertices, topo.ptr, topo.idx, t._box, t.periodic, t.K_A, t.A0, t.K_L, t.L0,
-                          topo.he_edge, tension(t))
+    ev, area, _, _ = t.geometry()
+    return km.cell_stress_tensors(topo.ptr, topo.he_edge, topo.he_sign, ev, area,
+                                  np.asarray(pressures, dtype=np.float64), tension(t))
 
 
 @_declare(False)
@@ -92,7 +97,7 @@ def tissue_stress(t: Tissue) -> np.ndarray:
 @_declare(True)
 def cell_shape_index(t: Tissue) -> np.ndarray:
     """q_c = L_c / sqrt(A_c) per cell."""
-    a, p = kg.areas_perimeters(t.vertices, t.topology.ptr, t.topology.idx, t._box, t.periodic)
+    _, a, p, _ = t.geometry()
     return p / np.sqrt(a)
 
 
@@ -122,11 +127,9 @@ def elongation(t: Tissue) -> np.ndarray:
     """Cell elongation from the shape tensor: (l1 - l2)/(l1 + l2) of the eigenvalues of
     sum_k l_k (x) l_k / l_k (a dimensionless measure in [0, 1)), shape (Nc,)."""
     topo = t.topology
-    v = t.vertices
-    d = v[topo.idx[topo.he_next]] - v[topo.idx]
-    if t.periodic:
-        d -= t._box * np.floor(d / t._box + 0.5)
-    ln = np.hypot(d[:, 0], d[:, 1])
+    ev = t.geometry()[0]
+    d = ev[topo.he_edge, :2]
+    ln = ev[topo.he_edge, 2]
     g = np.zeros((t.n_cells, 3))
     np.add.at(g, topo.he_cell, np.stack([d[:, 0] ** 2 / ln, d[:, 0] * d[:, 1] / ln, d[:, 1] ** 2 / ln], 1))
     tr = g[:, 0] + g[:, 2]

@@ -12,7 +12,8 @@ from typing import Callable
 
 import numpy as np
 
-from .kernels import geometry as kg
+from .kernels import mesh as km
+from .kernels import reference as kref
 
 BORDERS = ("periodic", "free", "fixed", "driven")
 PARAMETERS = ("K_A", "A0", "K_L", "L0")
@@ -27,6 +28,7 @@ class Topology:
 
     ptr, idx : CSR cell table; half-edge h = entry idx[h] -> next entry of the same cell.
     he_cell : cell of each half-edge.
+    he_sign : +1 if the half-edge runs along its edge's (i, j) orientation, else -1.
     twin : half-edge in the opposite direction (other cell), -1 on a border.
     he_edge : edge index of each half-edge.
     edges : (Ne, 2) vertex pairs (i, j), oriented as the half-edge of edge_cells[:, 0].
@@ -42,6 +44,7 @@ class Topology:
     twin: np.ndarray
     he_next: np.ndarray
     he_edge: np.ndarray
+    he_sign: np.ndarray
     edges: np.ndarray
     edge_cells: np.ndarray
     border_segments: np.ndarray
@@ -127,6 +130,7 @@ def build_topology(ptr, idx, n_vertices):
     he_edge[edge_he] = np.arange(edge_he.size)
     paired = twin >= 0
     he_edge[pos[paired & ~rep]] = he_edge[twin[paired & ~rep]]
+    he_sign = np.where(rep, 1.0, -1.0)
     edges = np.stack([src[edge_he], dst[edge_he]], axis=1)
     right = np.where(twin[edge_he] >= 0, he_cell[np.maximum(twin[edge_he], 0)], -1)
     edge_cells = np.stack([he_cell[edge_he], right], axis=1)
@@ -136,7 +140,7 @@ def build_topology(ptr, idx, n_vertices):
     degree = np.bincount(idx, minlength=n_vertices).astype(np.int64)
     return Topology(
         ptr=_readonly(ptr), idx=_readonly(idx), he_cell=_readonly(he_cell), twin=_readonly(twin),
-        he_next=_readonly(he_next), he_edge=_readonly(he_edge), edges=_readonly(edges),
+        he_next=_readonly(he_next), he_edge=_readonly(he_edge), he_sign=_readonly(he_sign), edges=_readonly(edges),
         edge_cells=_readonly(edge_cells), border_segments=_readonly(border_segments),
         border_edge_ids=_readonly(he_edge[border_he]), border_vertices=_readonly(border_vertices),
         vertex_degree=_readonly(degree),
@@ -233,6 +237,7 @@ class Tissue:
         self._gamma = float(gamma)
         if not (math.isfinite(self._gamma) and self._gamma > 0):
             raise ValueError(f"gamma must be finite and > 0, got {gamma}")
+        self._shifts = _readonly(edge_shifts(self._v, topo.edges, self._box, self._periodic))
         self._line_tension = self._as_line_tension(line_tension)
         self._border_velocity = self._as_border_velocity(border_velocity)
         self._types = None if cell_types is None else _as_types(cell_types, nc)
@@ -293,11 +298,12 @@ class Tissue:
                     "has no neighbour cell; the cells do not tile the box"
                 )
             self._check_minimum_image()
-        bad = kg.invalid_cells(self._v, topo.ptr, topo.idx, self._box, self._periodic, False)
+        ev, area, _, flags = self.geometry()
+        bad = np.flatnonzero(flags == km.INVALID)
         if bad.size:
             c = int(bad[0])
-            raise ValueError(f"cell {c} is clockwise or degenerate (signed area {self.areas()[c]:.6g}); cells must be counter-clockwise")
-        bad = kg.invalid_cells(self._v, topo.ptr, topo.idx, self._box, self._periodic, True)
+            raise ValueError(f"cell {c} is clockwise or degenerate (signed area {area[c]:.6g}); cells must be counter-clockwise")
+        bad = km.bad_cells(topo.ptr, topo.he_edge, topo.he_sign, ev, flags)
         if bad.size:
             raise ValueError(f"cell {int(bad[0])} is self-intersecting")
         if self._periodic:
@@ -409,13 +415,27 @@ class Tissue:
     def has_line_tension(self) -> bool:
         return bool(np.any(self._line_tension != 0.0))
 
+    @property
+    def edge_shifts(self):
+        """(Ne, 2) periodic image shift of each edge: its vector is r_j - r_i + shift."""
+        return self._shifts
+
+    def geometry(self):
+        """(edge vectors (Ne, 4) = dx, dy, length, 1/length; areas; perimeters; flags)."""
+        topo = self._topo
+        ne, nc = topo.edges.shape[0], topo.n_cells
+        ev = np.empty((ne, 4))
+        area = np.empty(nc)
+        perim = np.empty(nc)
+        flags = np.empty(nc, dtype=np.int8)
+        km.geometry(self._v, topo.edges, self._shifts, topo.ptr, topo.he_edge, topo.he_sign, ev, area, perim, flags)
+        return ev, area, perim, flags
+
     def areas(self):
-        a, _ = kg.areas_perimeters(self._v, self._topo.ptr, self._topo.idx, self._box, self._periodic)
-        return a
+        return self.geometry()[1]
 
     def perimeters(self):
-        _, p = kg.areas_perimeters(self._v, self._topo.ptr, self._topo.idx, self._box, self._periodic)
-        return p
+        return self.geometry()[2]
 
     def parameters(self):
         """Dict of the per-cell parameter arrays (copies)."""
@@ -457,6 +477,14 @@ class Tissue:
     def __repr__(self):
         box = "" if not self._periodic else f", box=({self._box[0]:.4g}, {self._box[1]:.4g})"
         return f"Tissue(n_cells={self.n_cells}, n_vertices={self.n_vertices}, border={self._border!r}{box})"
+
+
+def edge_shifts(verts, edges, box, periodic):
+    """Image shift of each edge so that r_j - r_i + shift is the minimum-image vector."""
+    if not periodic:
+        return np.zeros((edges.shape[0], 2))
+    d = verts[edges[:, 1]] - verts[edges[:, 0]]
+    return -box * np.floor(d / box + 0.5)
 
 
 def _as_box(box):

@@ -19,7 +19,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .kernels import geometry as kg
 from .tissue import Topology, build_topology
 
 
@@ -31,10 +30,9 @@ class T1Event:
     gained: tuple  # cells that became neighbours (c3, c4)
 
 
-def short_edges(verts, topo: Topology, box, periodic, threshold):
-    """Edge ids shorter than threshold (cheap: one pass of edge lengths)."""
-    lengths = kg.segment_lengths(verts, topo.edges, box, periodic)
-    return np.flatnonzero(lengths < threshold)
+def short_edges(edge_lengths, threshold):
+    """Edge ids shorter than threshold; the lengths come from the last force evaluation."""
+    return np.flatnonzero(edge_lengths < threshold)
 
 
 def _cell_list(topo, c):

@@ -1,14 +1,9 @@
-"""Layer 1: numba kernels over the cell tables (arrays in, arrays out).
+"""Plain reference path (cellGPU style): one cell at a time, straight from the paper's
+appendix formulas, with minimum-image edge vectors recomputed on the fly.
 
-The mesh is a CSR table of cells: cell ``c`` is ``idx[ptr[c]:ptr[c+1]]``, its vertex indices
-counter-clockwise.  Each entry is a half-edge from that vertex to the next one of the cell.
-Periodic tissues use the minimum-image convention on each edge vector, so a cell polygon is
-rebuilt by chaining minimum-image edge vectors; this needs no per-half-edge image table and
-keeps T1 transitions purely topological.  Free tissues pass ``periodic=False`` and the box
-is ignored.
-
-Every kernel has a plain reference implementation in :mod:`vmenv.kernels.reference`
-that the tests compare against.
+The optimised kernels in :mod:`vmenv.kernels.mesh` use a different formulation (per-edge
+forces from pressure differences and tensions, periodic image shifts stored per edge); the
+tests compare the two.  Nothing in the hot paths calls this module.
 """
 
 from __future__ import annotations

@@ -1,0 +1,263 @@
+"""Layer 1: the optimised numba kernels (arrays in, arrays out).
+
+Mesh tables (built in :mod:`vmenv.tissue`):
+
+- ``edges (Ne, 2)``: vertex pairs (i, j); ``shifts (Ne, 2)``: periodic image shift, so that
+  the edge vector is ``r_j - r_i + shift`` (zero in a finite tissue).  Vertices are never
+  wrapped during a run, so shifts only change when the topology does (VertAX's per-edge
+  image offsets; no floor() in the hot path).
+- ``edge_cells (Ne, 2)``: the cell left of i->j and the one right of it (-1 on a border).
+- CSR cells ``ptr, he_edge, he_sign``: half-edge h of a cell runs along edge ``he_edge[h]``
+  forwards (+1) or backwards (-1), counter-clockwise around the cell.
+
+One force evaluation is three passes: edge vectors and lengths (one sqrt per edge, not per
+half-edge), cell areas and perimeters (with validity flags for free), and per-edge forces
+``F_ij = (P_l - P_r)/2 * l_ij x z + T_ij l_ij/|l_ij|`` (the paper's eq. Fij, which equals
+the appendix's cell-wise gradient).  :mod:`vmenv.kernels.reference` is the plain cell-wise
+path that the tests compare against.
+
+fastmath drops only flags that keep NaN and inf meaningful: a non-finite vertex must reach
+the validity flags, never be optimised away.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
+
+OK, NONCONVEX, INVALID = 0, 1, 2
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def edge_vectors(verts, edges, shifts, ev):
+    """ev[e] = (dx, dy, length, 1/length) of edge e."""
+    for e in range(edges.shape[0]):
+        i = edges[e, 0]
+        j = edges[e, 1]
+        dx = verts[j, 0] - verts[i, 0] + shifts[e, 0]
+        dy = verts[j, 1] - verts[i, 1] + shifts[e, 1]
+        ln = math.sqrt(dx * dx + dy * dy)
+        ev[e, 0] = dx
+        ev[e, 1] = dy
+        ev[e, 2] = ln
+        ev[e, 3] = 1.0 / ln
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags):
+    """Areas, perimeters and validity flags of every cell; returns the number flagged.
+
+    A cell is INVALID when its area is not > 0 (clockwise, degenerate or NaN) or an edge has
+    zero or non-finite length, NONCONVEX when it turns right somewhere or its edge direction
+    winds more than once (then only the full self-intersection test can clear it), else OK.
+    """
+    nflag = 0
+    for c in range(ptr.shape[0] - 1):
+        a2 = 0.0
+        p = 0.0
+        px = 0.0
+        py = 0.0
+        h0 = ptr[c]
+        h1 = ptr[c + 1]
+        e = he_edge[h1 - 1]
+        s = he_sign[h1 - 1]
+        qx = s * ev[e, 0]
+        qy = s * ev[e, 1]
+        convex = True
+        wraps = 0
+        short = False
+        for h in range(h0, h1):
+            e = he_edge[h]
+            s = he_sign[h]
+            dx = s * ev[e, 0]
+            dy = s * ev[e, 1]
+            a2 += px * dy - py * dx
+            px += dx
+            py += dy
+            ln = ev[e, 2]
+            p += ln
+            if not ln > 0.0:
+                short = True
+            if qx * dy - qy * dx <= 0.0:
+                convex = False
+            if qy < 0.0 and dy >= 0.0:
+                wraps += 1
+            qx = dx
+            qy = dy
+        a = 0.5 * a2
+        area[c] = a
+        perim[c] = p
+        if not (a > 0.0) or short or not math.isfinite(p):
+            flags[c] = INVALID
+            nflag += 1
+        elif not convex or wraps != 1:
+            flags[c] = NONCONVEX
+            nflag += 1
+        else:
+            flags[c] = OK
+    return nflag
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def cell_stresses(ka, a0, kl, l0, area, perim, zpg, hp, tc):
+    """Half pressures hp = P_c/2 and perimeter tensions tc = K_L (L - L0) of every cell.
+
+    zpg: use the zero-average-pressure targets (paper eq. timeDependentTargetArea), which
+    amounts to subtracting the mean pressure.
+    """
+    n = area.shape[0]
+    shift = 0.0
+    if zpg:
+        for c in range(n):
+            shift += ka[c] * (area[c] - a0[c])
+        shift /= n
+    for c in range(n):
+        hp[c] = -0.5 * (ka[c] * (area[c] - a0[c]) - shift)
+        tc[c] = kl[c] * (perim[c] - l0[c])
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def edge_forces(edges, edge_cells, ev, hp, tc, ext, use_ext, out):
+    """out = sum over edges of F_ij: pressure difference across the edge times its normal,
+    plus its tension (both cells' K_L (L - L0), plus any external line tension)."""
+    out[:] = 0.0
+    for e in range(edges.shape[0]):
+        cl = edge_cells[e, 0]
+        cr = edge_cells[e, 1]
+        if cr >= 0:
+            dp = hp[cl] - hp[cr]
+            t = tc[cl] + tc[cr]
+        else:
+            dp = hp[cl]
+            t = tc[cl]
+        if use_ext:
+            t += ext[e]
+        dx = ev[e, 0]
+        dy = ev[e, 1]
+        tu = t * ev[e, 3]
+        fx = dp * dy
+        fy = -dp * dx
+        i = edges[e, 0]
+        j = edges[e, 1]
+        out[i, 0] += fx + tu * dx
+        out[i, 1] += fy + tu * dy
+        out[j, 0] += fx - tu * dx
+        out[j, 1] += fy - tu * dy
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def evaluate(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
+             ev, area, perim, flags, hp, tc, out):
+    """One full force evaluation: out = -dE/dr; returns the number of flagged cells."""
+    edge_vectors(verts, edges, shifts, ev)
+    nflag = cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags)
+    cell_stresses(ka, a0, kl, l0, area, perim, zpg, hp, tc)
+    edge_forces(edges, edge_cells, ev, hp, tc, ext, use_ext, out)
+    return nflag
+
+
+@njit(cache=True, fastmath=FASTMATH)
+def geometry(verts, edges, shifts, ptr, he_edge, he_sign, ev, area, perim, flags):
+    """Edge vectors, areas, perimeters and flags without forces; returns the number flagged."""
+    edge_vectors(verts, edges, shifts, ev)
+    return cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags)
+
+
+@njit(cache=True)
+def energy_from(area, perim, ka, a0, kl, l0, ev, ext, use_ext):
+    e = 0.0
+    for c in range(area.shape[0]):
+        da = area[c] - a0[c]
+        dl = perim[c] - l0[c]
+        e += 0.5 * ka[c] * da * da + 0.5 * kl[c] * dl * dl
+    if use_ext:
+        for k in range(ext.shape[0]):
+            e += ext[k] * ev[k, 2]
+    return e
+
+
+@njit(cache=True)
+def _segments_cross(ax, ay, bx, by, cx, cy, dx, dy):
+    d1 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
+    d2 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
+    d3 = (bx - ax) * (cy - ay) - (by - ay) * (cx - ax)
+    d4 = (bx - ax) * (dy - ay) - (by - ay) * (dx - ax)
+    return ((d1 > 0.0 and d2 < 0.0) or (d1 < 0.0 and d2 > 0.0)) and (
+        (d3 > 0.0 and d4 < 0.0) or (d3 < 0.0 and d4 > 0.0))
+
+
+@njit(cache=True)
+def bad_cells(ptr, he_edge, he_sign, ev, flags):
+    """Cells that are INVALID, or NONCONVEX and self-intersecting (all pairs of non-adjacent
+    edges tested on the chained polygon).  Call after cell_pass; convex cells cost nothing."""
+    nc = ptr.shape[0] - 1
+    out = np.empty(nc, dtype=np.int64)
+    nbad = 0
+    m = 0
+    for c in range(nc):
+        m = max(m, ptr[c + 1] - ptr[c])
+    pts = np.empty((m + 1, 2))
+    for c in range(nc):
+        if flags[c] == OK:
+            continue
+        if flags[c] == INVALID:
+            out[nbad] = c
+            nbad += 1
+            continue
+        h0 = ptr[c]
+        n = ptr[c + 1] - h0
+        px = 0.0
+        py = 0.0
+        for k in range(n):
+            pts[k, 0] = px
+            pts[k, 1] = py
+            e = he_edge[h0 + k]
+            s = he_sign[h0 + k]
+            px += s * ev[e, 0]
+            py += s * ev[e, 1]
+        pts[n, 0] = pts[0, 0]
+        pts[n, 1] = pts[0, 1]
+        simple = True
+        for a in range(n):
+            for b in range(a + 2, n):
+                if a == 0 and b == n - 1:
+                    continue
+                if _segments_cross(pts[a, 0], pts[a, 1], pts[a + 1, 0], pts[a + 1, 1],
+                                   pts[b, 0], pts[b, 1], pts[b + 1, 0], pts[b + 1, 1]):
+                    simple = False
+                    break
+            if not simple:
+                break
+        if not simple:
+            out[nbad] = c
+            nbad += 1
+    return out[:nbad]
+
+
+@njit(cache=True)
+def cell_stress_tensors(ptr, he_edge, he_sign, ev, area, pressure, edge_tension):
+    """sigma_c = -P_c I + 1/(2 A_c) sum_k T_k l_k (x) l_k / l_k, shape (Nc, 2, 2)."""
+    nc = ptr.shape[0] - 1
+    out = np.zeros((nc, 2, 2))
+    for c in range(nc):
+        sxx = 0.0
+        sxy = 0.0
+        syy = 0.0
+        for h in range(ptr[c], ptr[c + 1]):
+            e = he_edge[h]
+            w = edge_tension[e] * ev[e, 3]
+            dx = ev[e, 0]
+            dy = ev[e, 1]
+            sxx += w * dx * dx
+            sxy += w * dx * dy
+            syy += w * dy * dy
+        f = 0.5 / area[c]
+        out[c, 0, 0] = -pressure[c] + f * sxx
+        out[c, 0, 1] = f * sxy
+        out[c, 1, 0] = f * sxy
+        out[c, 1, 1] = -pressure[c] + f * syy
+    return out
