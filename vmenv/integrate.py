@@ -30,9 +30,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import SimulationError
-from .model import Dynamics, zpg_target_areas
-from .tissue import Tissue, Topology
-from .topology import T1Event, apply_t1, short_edges
+from .tissue import Tissue
+from .topology import T1Event, short_edges
 
 METHODS = ("euler", "rk4", "dopri5")
 FIXED_STEP = ("euler", "rk4")
@@ -136,7 +135,7 @@ class _Run:
             raise ValueError(f"gauge must be None or 'zpg', got {gauge!r}")
         self.tissue = tissue
         self.zpg = gauge == "zpg"
-        self.dyn = Dynamics(tissue, zpg=self.zpg)
+        self.dyn = tissue.dynamics(zpg=self.zpg)
         self.t1 = bool(t1)
         ell = math.sqrt(abs(float(np.mean(tissue.areas()))))
         self.ell = ell
@@ -161,34 +160,24 @@ class _Run:
         return k, bad
 
     def tissue_now(self, verts):
-        self.dyn.update_geometry(verts)
-        t = self.dyn.tissue.with_topology(self.dyn.topo, verts)
-        if self.zpg:
-            t = t.replace(A0=self.dyn.target_areas())
-        return t
+        return self.dyn.tissue_at(verts)
 
     def maybe_t1(self, verts, time, recorder):
         """Apply due T1s; returns (verts, changed)."""
         if not self.t1:
             return verts, False
-        topo = self.dyn.topo
         cand = short_edges(self.dyn.ev[:, 2], self.t1_threshold)
         if cand.size == 0:
             return verts, False
-        new_verts, new_topo, events = apply_t1(verts, topo, self.dyn.box, self.dyn.periodic, cand,
-                                               self.t1_length, time)
-        if new_topo is None:
+        new_verts, new_dyn, events = self.dyn.apply_t1(verts, cand, self.t1_length, time)
+        if new_dyn is None:
             return verts, False
-        self._set_topology(new_topo, new_verts)
+        self.n_evals_before += self.dyn.n_evals
+        self.dyn = new_dyn
         self.events.extend(events)
         if recorder is not None:
-            recorder.new_topology(new_topo)
+            recorder.new_topology(new_dyn.topo)
         return new_verts, True
-
-    def _set_topology(self, topo: Topology, verts):
-        self.n_evals_before += self.dyn.n_evals
-        base = self.dyn.tissue.with_topology(topo, verts)
-        self.dyn = Dynamics(base, zpg=self.zpg)
 
     def fail(self, message, step, time, cells, verts_valid, recorder, counts, method, gauge):
         last = self.tissue_now(verts_valid)

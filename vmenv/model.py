@@ -12,6 +12,7 @@ import numpy as np
 
 from .kernels import mesh as km
 from .tissue import Tissue
+from .topology import apply_t1
 
 
 class Dynamics:
@@ -118,6 +119,21 @@ class Dynamics:
         return km.energy_from(self.area, self.perim, self.ka, self.target_areas(), self.kl, self.l0, self.ev,
                               self.ext, self.use_ext)
 
+    def apply_t1(self, verts, edge_ids, new_length, time):
+        """T1s on the candidate edges; returns (verts, new Dynamics or None, events)."""
+        new_verts, topo, events = apply_t1(verts, self.topo, self.box, self.periodic, edge_ids, new_length, time)
+        if topo is None:
+            return verts, None, []
+        return new_verts, Dynamics(self.tissue.with_topology(topo, new_verts), zpg=self.zpg), events
+
+    def tissue_at(self, verts):
+        """The tissue at verts (this topology), target areas as used by the dynamics."""
+        t = self.tissue.with_topology(self.topo, verts)
+        if self.zpg:
+            self.update_geometry(verts)
+            t = t.replace(A0=self.target_areas())
+        return t
+
     def mean_pressure(self):
         """<P_c> at the state last evaluated, in the gauge of the run."""
         return float(np.mean(-self.ka * (self.area - self.target_areas())))
@@ -128,16 +144,20 @@ def zpg_target_areas(ka, a0_ini, areas):
     return a0_ini + (np.mean(ka * areas) - np.mean(ka * a0_ini)) / ka
 
 
-def energy(t: Tissue) -> float:
+def energy(t) -> float:
     """Total energy: sum_c K_A/2 (A-A0)^2 + K_L/2 (L-L0)^2, plus border line tension."""
-    return float(Dynamics(t).energy(t.vertices))
+    return float(t.dynamics().energy(t.vertices))
 
 
-def forces(t: Tissue, *, time: float = 0.0, constrained: bool = True) -> np.ndarray:
-    """Forces on the vertices, shape (Nv, 2).
+def forces(t, *, time: float = 0.0, constrained: bool = True, **options) -> np.ndarray:
+    """Forces on the vertices, shape (Nv, 2) (or (Nv, 3) for a tissue on a sphere).
 
     constrained=True (default): the force field of the dynamics, -dE/dr on free vertices and
     gamma * v_B(r, time) on fixed or driven border vertices.  constrained=False: -dE/dr.
+    Other keyword options are passed to the tissue's own force model (e.g. ``tangent=`` for
+    a SphereTissue).
     """
-    d = Dynamics(t)
+    if options:
+        return t.forces(time=time, constrained=constrained, **options)
+    d = t.dynamics()
     return d.forces(t.vertices, time) if constrained else d.raw_forces(t.vertices)

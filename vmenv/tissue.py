@@ -469,6 +469,12 @@ class Tissue:
                       A0=self.A0, K_L=self.K_L, L0=self.L0, border=self._border, line_tension=lt,
                       border_velocity=self._border_velocity, gamma=self._gamma, cell_types=self._types)
 
+    def dynamics(self, *, zpg=False):
+        """The right-hand side of this tissue's ODE (:class:`vmenv.model.Dynamics`)."""
+        from .model import Dynamics
+
+        return Dynamics(self, zpg=zpg)
+
     def validate(self):
         """Re-run the mesh checks (CCW, simple, tiling); raises ValueError naming the cell."""
         self._validate_mesh()

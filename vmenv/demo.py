@@ -1,0 +1,87 @@
+"""``vmenv demo``: the engine's demonstration on a built-in default.
+
+Builds a heterogeneous periodic Voronoi tissue (two cell types differing in K_A and A0),
+relaxes it with FIRE, runs the overdamped dynamics with the adaptive integrator, and writes
+``tissue.png`` (cells coloured by relative pressure, the gauge-invariant pressure) and
+``summary.json`` / a printed summary to the output folder.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+
+def add_arguments(p):
+    p.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
+    p.add_argument("--cells", type=int, default=200, help="number of cells (default: 200)")
+    p.add_argument("--t-end", type=float, default=50.0, help="integration time (default: 50)")
+    p.add_argument("--seed", type=int, default=1, help="random seed (default: 1)")
+
+
+def build_default_tissue(n_cells=200, seed=1):
+    """Two cell types: stiff small cells (K_A=4, A0=0.8) among soft ones (K_A=1, A0=1.1)."""
+    from . import generate
+
+    t = generate.periodic_voronoi(n_cells, seed=seed, lloyd=3)
+    types = generate.assign_types(n_cells, 2, seed=seed, fractions=(0.7, 0.3))
+    k_a = np.where(types == 1, 4.0, 1.0)
+    a0 = np.where(types == 1, 0.8, 1.1)
+    # target shape index 3.6 < 3.81 in both types: a solid tissue, whose minimum is a point
+    return t.replace(K_A=k_a, A0=a0, K_L=1.0, L0=3.6 * np.sqrt(a0), cell_types=types)
+
+
+def run(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import gauge, integrate, observables as obs, relax, render
+
+    if args.cells < 12:
+        raise ValueError(f"--cells must be at least 12, got {args.cells}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    tissue = build_default_tissue(args.cells, args.seed)
+    relaxed = relax(tissue, ftol=1e-6, full_output=True)
+    t_relax = time.perf_counter() - t0
+    t1 = time.perf_counter()
+    traj = integrate(relaxed.tissue, args.t_end, rtol=1e-6, save_every=args.t_end / 10, progress=True)
+    t_run = time.perf_counter() - t1
+    final = traj.tissue
+    dp = obs.relative_pressure(final)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
+    render.draw(final, dp, ax=axes[0], label="relative pressure $\\Delta P_c$",
+                title=f"relative pressure, t = {args.t_end:g}")
+    render.draw(final, final.cell_types.astype(float), ax=axes[1], cmap="Set2", centered=False,
+                colorbar=False, title="cell types (stiff: K_A=4, A0=0.8)")
+    fig.tight_layout()
+    fig.savefig(out / "tissue.png", dpi=120)
+    plt.close(fig)
+    summary = {
+        "n_cells": final.n_cells,
+        "n_vertices": final.n_vertices,
+        "relax": {"converged": bool(relaxed.converged), "iterations": relaxed.n_iter,
+                  "energy_initial": float(relaxed.energies[0]), "energy_final": float(relaxed.energies[-1]),
+                  "t1": len(relaxed.t1_events), "seconds": t_relax},
+        "run": {"t_end": args.t_end, "steps": traj.n_steps, "rejected": traj.n_rejected,
+                "force_evaluations": traj.n_force_evals, "t1": traj.n_t1, "seconds": t_run},
+        "shape_index_q": obs.shape_index(final),
+        "gauge_pressure": gauge.gauge_pressure(final),
+        "mean_pressure": float(np.mean(obs.pressure(final))),
+        "relative_pressure_by_type": {
+            str(k): float(np.mean(dp[final.cell_types == k])) for k in np.unique(final.cell_types)},
+        "energy_final": float(__import__("vmenv").energy(final)),
+    }
+    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    print(f"vmenv demo: {final.n_cells} cells; relaxed in {relaxed.n_iter} FIRE iterations "
+          f"({summary['relax']['t1']} T1s), ran t={args.t_end:g} in {traj.n_steps} steps "
+          f"({traj.n_rejected} rejected, {traj.n_t1} T1s), q = {summary['shape_index_q']:.4f}")
+    print(f"  mean relative pressure by type: {summary['relative_pressure_by_type']}")
+    print(f"  wrote {out / 'tissue.png'} and {out / 'summary.json'}")
+    return 0
