@@ -1,9 +1,10 @@
 """``vmenv demo``: the engine's demonstration on a built-in default.
 
-Builds a heterogeneous periodic Voronoi tissue (two cell types differing in K_A and A0),
-relaxes it with FIRE, runs the overdamped dynamics with the adaptive integrator, and writes
-``tissue.png`` (cells coloured by relative pressure, the gauge-invariant pressure) and
-``summary.json`` / a printed summary to the output folder.
+Builds a periodic Voronoi tissue, relaxes it with FIRE as a homogeneous tissue, then makes
+it heterogeneous (two cell types differing in K_A and A0) and runs the overdamped dynamics
+with the adaptive integrator as the tissue rearranges to the new parameters.  Writes
+``tissue.png`` (cells coloured by relative pressure, the gauge-invariant pressure, before
+and after) and ``summary.json`` / a printed summary to the output folder.
 """
 
 from __future__ import annotations
@@ -48,18 +49,22 @@ def run(args) -> int:
     out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     tissue = build_default_tissue(args.cells, args.seed)
-    relaxed = relax(tissue, ftol=1e-6, full_output=True)
+    homogeneous = tissue.replace(K_A=1.0, A0=float(np.mean(tissue.areas())), L0=3.6)
+    relaxed = relax(homogeneous, ftol=1e-6, full_output=True)
+    start = relaxed.tissue.replace(K_A=tissue.K_A, A0=tissue.A0, L0=tissue.L0)
     t_relax = time.perf_counter() - t0
     t1 = time.perf_counter()
-    traj = integrate(relaxed.tissue, args.t_end, rtol=1e-6, save_every=args.t_end / 10, progress=True)
+    traj = integrate(start, args.t_end, rtol=1e-6, save_every=args.t_end / 10, progress=True)
     t_run = time.perf_counter() - t1
     final = traj.tissue
     dp = obs.relative_pressure(final)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 5))
-    render.draw(final, dp, ax=axes[0], label="relative pressure $\\Delta P_c$",
-                title=f"relative pressure, t = {args.t_end:g}")
-    render.draw(final, final.cell_types.astype(float), ax=axes[1], cmap="Set2", centered=False,
-                colorbar=False, title="cell types (stiff: K_A=4, A0=0.8)")
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5))
+    render.draw(start, obs.relative_pressure(start), ax=axes[0], label="relative pressure $\\Delta P_c$",
+                title="relative pressure at t = 0")
+    render.draw(final, dp, ax=axes[1], label="relative pressure $\\Delta P_c$",
+                title=f"relative pressure at t = {args.t_end:g}")
+    render.draw(final, final.cell_types.astype(float), ax=axes[2], cmap="Set2", centered=False,
+                colorbar=False, title="cell types (type 1: K_A=4, A0=0.8)")
     fig.tight_layout()
     fig.savefig(out / "tissue.png", dpi=120)
     plt.close(fig)

@@ -33,7 +33,11 @@ from .errors import SimulationError
 from .tissue import Tissue
 from .topology import T1Event, short_edges
 
-METHODS = ("euler", "rk4", "dopri5")
+METHODS = ("euler", "rk4", "dopri5", "rosenbrock")  # rosenbrock: vmenv.stiff
+RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
+SIMPLE_CHECK_EVERY = 50  # FIRE keeps the last fully valid (simple) state this often
+STALL_WINDOW = 200  # FIRE iterations over which the energy must fall by 1e-9 relative
+RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
 FIXED_STEP = ("euler", "rk4")
 
 
@@ -82,10 +86,11 @@ class _Recorder:
     def __init__(self, save_times, tissue, zpg):
         n = save_times.size
         self.times = save_times
-        self.vertices = np.empty((n, tissue.n_vertices, 2))
+        self.vertices = np.empty((n,) + tissue.vertices.shape)  # (Nv, 2), or (Nv, 3) on a sphere
         self.mean_pressure = np.empty(n)
         self.A0 = np.empty((n, tissue.n_cells)) if zpg else None
         self.count = 0
+        self.on_save = None  # optional callback(k, time, tissue) after each saved frame
         self.topologies = [(0, tissue.topology)]
 
     def save(self, verts, dyn):
@@ -96,6 +101,8 @@ class _Recorder:
         if self.A0 is not None:
             self.A0[k] = dyn.target_areas()
         self.count += 1
+        if self.on_save is not None:
+            self.on_save(k, float(self.times[k]), dyn.tissue_at(verts))
 
     def new_topology(self, topo):
         self.topologies.append((self.count, topo))
@@ -145,6 +152,7 @@ class _Run:
             raise ValueError("T1 needs 0 < t1_threshold < t1_length")
         self.check_simple = check_simple
         self.events: list[T1Event] = []
+        self.n_rescues = 0
         self.n_evals_before = 0
 
     @property
@@ -159,6 +167,11 @@ class _Run:
             bad = np.array([-1])
         return k, bad
 
+    def project(self, y):
+        """y put back on the dynamics' constraint manifold (e.g. a sphere), if it has one."""
+        p = getattr(self.dyn, "project", None)
+        return y if p is None else p(y)
+
     def tissue_now(self, verts):
         return self.dyn.tissue_at(verts)
 
@@ -169,9 +182,57 @@ class _Run:
         cand = short_edges(self.dyn.ev[:, 2], self.t1_threshold)
         if cand.size == 0:
             return verts, False
+        return self._apply(verts, cand, time, recorder)
+
+    def rescue_t1(self, verts, bad, time, recorder, forces=None):
+        """T1 on the shortest eligible edge near where the run is blocked.
+
+        A cell gets pinched when an edge next to a recent T1 rotates instead of shrinking
+        (negative-tension buckling): no step keeps the mesh valid, yet no edge is below the
+        threshold.  Exchanging neighbours across the shortest edge (if shorter than
+        ``RESCUE_FACTOR * t1_length``) of the blocking cells ``bad`` and of the cells at the
+        vertex with the largest force is the topological change the dynamics is asking for.
+        """
+        if not self.t1:
+            return verts, False
+        dyn = self.dyn
+        topo = dyn.topo
+        cells = [int(c) for c in np.asarray(bad if bad is not None else [], dtype=np.int64) if c >= 0]
+        if forces is not None:
+            worst = int(np.argmax(np.hypot(forces[:, 0], forces[:, 1])))
+            cells += [int(c) for c in topo.he_cell[topo.idx == worst]]
+        if not cells:
+            return verts, False
+        dyn.update_geometry(verts)
+        he = np.concatenate([np.arange(topo.ptr[c], topo.ptr[c + 1]) for c in set(cells)])
+        edges = np.unique(topo.he_edge[he])
+        lengths = dyn.ev[edges, 2]
+        keep = lengths < RESCUE_FACTOR * self.t1_length
+        cand = edges[keep][np.argsort(lengths[keep])]
+        for e in cand:
+            new_verts, changed = self._apply(verts, np.array([e]), time, recorder)
+            if changed:
+                self.dyn.update_geometry(new_verts)
+                if self.dyn.bad_cells().size == 0:
+                    self.n_rescues += 1
+                    return new_verts, True
+                self._undo()
+        self.dyn.update_geometry(verts)
+        return verts, False
+
+    def _undo(self):
+        self.dyn, n_events, n_topo, rec, self.n_evals_before = self._before
+        del self.events[n_events:]
+        if rec is not None:
+            del rec.topologies[n_topo:]
+
+    def _apply(self, verts, cand, time, recorder):
+        before = (self.dyn, len(self.events), len(recorder.topologies) if recorder is not None else 0, recorder,
+                  self.n_evals_before)
         new_verts, new_dyn, events = self.dyn.apply_t1(verts, cand, self.t1_length, time)
         if new_dyn is None:
             return verts, False
+        self._before = before
         self.n_evals_before += self.dyn.n_evals
         self.dyn = new_dyn
         self.events.extend(events)
@@ -192,7 +253,7 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
               rtol: float = 1e-6, atol: float = 0.0, t1: bool = True, t1_threshold: float | None = None,
               t1_length: float | None = None, save_every: float | None = None, save_at=None,
               t_start: float = 0.0, gauge: str | None = None, check_simple: bool = True,
-              max_steps: int = 10_000_000, progress: bool = False) -> Trajectory:
+              max_steps: int = 10_000_000, progress: bool = False, on_save=None) -> Trajectory:
     """Integrate ``dr/dt = F/gamma`` from ``t_start`` to ``t_end``.
 
     Parameters
@@ -210,6 +271,8 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
         unchanged for periodic, fixed and driven borders.
     check_simple : also reject steps that make a cell self-intersecting (default True).
     progress : show a tqdm progress bar.
+    on_save : optional callable ``on_save(k, time, tissue)`` called as soon as frame ``k`` is
+        saved (e.g. :class:`vmenv.io.TrajectoryWriter`, so an interrupted run keeps its frames).
 
     Returns
     -------
@@ -227,10 +290,16 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
                check_simple=check_simple)
     save_times = _save_times(t_start, t_end, save_every, save_at)
     rec = _Recorder(save_times, t, run.zpg)
+    rec.on_save = on_save
     bar = _progress(progress, t_end - t_start)
     try:
         if method in FIXED_STEP:
             counts, verts = _fixed_steps(run, rec, t.vertices, t_start, save_times, dt, method, max_steps, bar, gauge)
+        elif method == "rosenbrock":
+            from .stiff import rosenbrock_steps
+
+            counts, verts = rosenbrock_steps(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps,
+                                             bar, gauge)
         else:
             counts, verts = _adaptive(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
     finally:
@@ -264,7 +333,7 @@ def _fixed_steps(run, rec, verts, time, save_times, dt, method, max_steps, bar, 
         for _ in range(n):
             if step >= max_steps:
                 run.fail("max_steps exceeded", step, time, [], y, rec, (step, 0, run.n_evals), method, gauge)
-            y_new = stepper(run.dyn, y, time, h, k1)
+            y_new = run.project(stepper(run.dyn, y, time, h, k1))
             k_new, bad = run.evaluate(y_new, time + h)
             if bad.size:
                 run.dyn.update_geometry(y)
@@ -349,6 +418,7 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
         rec.save(y, run.dyn)
         k = 1
     h_min_rel = 1e-13
+    h_good = h
     for target in save_times[k:]:
         while time < target:
             if steps + rejected >= max_steps:
@@ -361,9 +431,10 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
             bad = run.dyn.bad_cells()  # stage 7 was evaluated at y_new
             if ok and bad.size == 0 and np.all(np.isfinite(k_new)):
                 time = target if last else time + h_try
-                y = y_new
+                y = run.project(y_new)
                 k1 = k_new
                 steps += 1
+                h_good = max(0.98 * h_good, h_try)
                 # PI controller (Hairer & Wanner II, IV.2)
                 fac = 0.9 * max(en, 1e-10) ** (-0.7 / 5) * err_prev ** (0.4 / 5)
                 h_next = h_try * min(5.0, max(0.2, fac))
@@ -376,6 +447,13 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
                     bar.update(h_try)
             else:
                 rejected += 1
+                if bad.size and h_try < RESCUE_STEP_RATIO * h_good:
+                    # crawling into a mesh barrier (a pinched cell): try the T1 it needs
+                    y, changed = run.rescue_t1(y, bad, time, rec)
+                    if changed:
+                        k1, _ = run.evaluate(y, time)
+                        h = h_good
+                        continue
                 shrink = 0.25 if not (math.isfinite(en) and en > 1.0) else max(0.1, 0.9 * en ** (-1 / 5))
                 h = h_try * shrink
                 if h < h_min_rel * max(1.0, abs(time)) or rejected > 100 + 10 * steps:
@@ -430,8 +508,11 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
     alpha, n_pos = 0.1, 0
     it = 0
     h_floor = 1e-10 * h
-    last_progress = 0
-    fmax = float(np.max(np.hypot(f[:, 0], f[:, 1])))
+    e_window = e
+    last_bad = None
+    n_acc = 0
+    last_simple = (x.copy(), run.dyn, 0)
+    fmax = float(np.max(np.linalg.norm(f, axis=1)))  # 2D or 3D vertices
     bar = _progress(progress, 1.0) if progress else None
     while fmax >= ftol and it < max_iter:
         it += 1
@@ -450,10 +531,14 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
             h *= 0.5
             alpha = 0.1
         v_try = v + h * f
-        x_try = x + h * v_try
+        x_try = run.project(x + h * v_try)
         e_try = run.dyn.energy(x_try)
-        if run.dyn.bad_cells().size:
+        # only inverted/degenerate cells block a step: a transient self-intersection on the way
+        # down resolves itself (rejecting it stalls FIRE at p0 > 3.81); the result is checked
+        bad = run.dyn.bad_cells(check_simple=False)
+        if bad.size:
             e_try = math.inf
+            last_bad = bad
         if not e_try <= e:
             v[:] = 0.0
             h *= 0.5
@@ -462,23 +547,44 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
             if h < h_floor:  # no valid downhill step left (e.g. an edge collapsing with t1=False)
                 break
             continue
-        if e - e_try > 1e-14 * abs(e):
-            last_progress = it
-        elif it - last_progress > 2000:  # stalled at round-off: no valid downhill step left
-            break
         x, v, e = x_try, v_try, e_try
+        n_acc += 1
         if run.t1:
             x, changed = run.maybe_t1(x, 0.0, None)
             if changed:  # a T1 is a topological move: it may change E by ~ T * threshold
                 e = run.dyn.energy(x)
                 v[:] = 0.0
+        if n_acc % STALL_WINDOW == 0:
+            if e_window - e <= 1e-9 * max(abs(e), 1e-300):
+                # stalled: pressed against a mesh barrier (a cell about to pinch)? take the T1 it needs
+                x_r, changed = run.rescue_t1(x, last_bad, 0.0, None, forces=f)
+                if not changed:
+                    break
+                x, e = x_r, run.dyn.energy(x_r)
+                v[:] = 0.0
+                h = h_max / 10
+                last_bad = None
+            e_window = e
         f = force(x)
         energies.append(e)
-        fmax = float(np.max(np.hypot(f[:, 0], f[:, 1])))
+        fmax = float(np.max(np.linalg.norm(f, axis=1)))  # 2D or 3D vertices
+        if n_acc % SIMPLE_CHECK_EVERY == 0 or fmax < ftol:
+            if run.dyn.bad_cells().size == 0:
+                last_simple = (x.copy(), run.dyn, len(run.events))
+            elif fmax < ftol:
+                fmax = math.inf  # converged to a self-intersecting mesh: keep minimising
         if bar is not None and it % 100 == 0:
             bar.set_postfix(fmax=f"{fmax:.2e}")
     if bar is not None:
         bar.close()
+    run.dyn.update_geometry(x)
+    bad = run.dyn.bad_cells()
+    if bad.size:
+        x_ok, dyn_ok, n_ev = last_simple
+        run.dyn = dyn_ok
+        del run.events[n_ev:]
+        run.fail("relax ended on a self-intersecting mesh; the last valid state is attached", it, 0.0,
+                 bad, x_ok, None, (it, 0, run.n_evals), "fire", None)
     relaxed = run.tissue_now(x)
     if not full_output:
         return relaxed

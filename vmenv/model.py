@@ -74,10 +74,13 @@ class Dynamics:
                                      self.ev, self.area, self.perim, self.flags)
         return self.n_flagged
 
-    def bad_cells(self):
-        """Invalid or self-intersecting cells at the state last evaluated."""
+    def bad_cells(self, check_simple=True):
+        """Invalid (non-finite, clockwise or degenerate) cells at the state last evaluated,
+        and, with check_simple, self-intersecting ones."""
         if self.n_flagged == 0:
             return np.zeros(0, dtype=np.int64)
+        if not check_simple:
+            return np.flatnonzero(self.flags == km.INVALID)
         return km.bad_cells(self.ptr, self.he_edge, self.he_sign, self.ev, self.flags)
 
     def raw_forces(self, verts, out=None):
