@@ -6,10 +6,12 @@ Layers, lowest first: ``vmenv.kernels`` (numba), the tissue model (:class:`Tissu
 """
 
 from . import gauge, generate, observables
+from . import envs  # registers the vmenv/ Gymnasium environments
 from .errors import SimulationError, VmenvError
 from .integrate import RelaxResult, Trajectory, integrate, relax
 from .model import energy, forces
 from .tissue import Tissue
+from .sphere import SphereTissue  # noqa: E402,F401  tissues on a sphere (vmenv/sphere.py)
 from .topology import T1Event
 
 __version__ = "0.1.0"

@@ -15,6 +15,10 @@ import sys
 # name -> (module, one-line help)
 SUBCOMMANDS = {
     "demo": ("vmenv.demo", "relax and run a heterogeneous periodic tissue; write a picture and a summary"),
+    "degeneracy": ("vmenv.report", "the parameter degeneracy (gauge pressure) results: JSON and figures"),
+    "run": ("vmenv.cli_run", "run a scene file (TOML) and write the trajectory (netCDF)"),
+    "render": ("vmenv.cli_render", "render a saved trajectory to PNG frames (and a GIF)"),
+    "observables": ("vmenv.cli_observables", "print a tissue's observables in the raw and ZPG gauges"),
 }
 
 

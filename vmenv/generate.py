@@ -688,3 +688,7 @@ def _make_tissue(vertices, cells, box, A0, p0, K_A, K_L):
     if box is None:
         kwargs["border"] = "free"
     return Tissue(vertices, cells, **kwargs)
+
+
+# Tissues on a sphere live in vmenv/sphere.py (which does not import this module: no cycle).
+from .sphere import spherical_voronoi  # noqa: E402,F401

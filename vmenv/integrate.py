@@ -2,13 +2,15 @@
 
 Methods (see ``benchmarks/`` for the work-precision measurements behind the defaults):
 
-=========  ========  ================================================================
-method     order     notes
-=========  ========  ================================================================
-euler      1         fixed step ``dt``
-rk4        4         fixed step ``dt``
-dopri5     5(4)      adaptive Dormand-Prince, FSAL, PI step control; the default
-=========  ========  ================================================================
+==========  ========  ================================================================
+method      order     notes
+==========  ========  ================================================================
+euler       1         fixed step ``dt``
+rk4         4         fixed step ``dt``
+dopri5      5(4)      adaptive Dormand-Prince, FSAL, PI step control; the default
+rosenbrock  2(3)      linearly implicit W-method on the sparse Hessian (vmenv.stiff), for stiff
+                      tissues (K_A over decades, long horizons, moderate accuracy)
+==========  ========  ================================================================
 
 Error control of ``dopri5``: the local error of every vertex coordinate is kept below
 ``atol + rtol * ell``, where ``ell = sqrt(<A_c>)`` is the tissue's cell length.  Positions
@@ -35,8 +37,9 @@ from .topology import T1Event, short_edges
 
 METHODS = ("euler", "rk4", "dopri5", "rosenbrock")  # rosenbrock: vmenv.stiff
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
+ENERGY_NOISE = 1e-14  # relative round-off of E: near the minimum E cannot resolve |F|^2 dt
 SIMPLE_CHECK_EVERY = 50  # FIRE keeps the last fully valid (simple) state this often
-STALL_WINDOW = 200  # FIRE iterations over which the energy must fall by 1e-9 relative
+STALL_WINDOW = 200  # FIRE iterations over which the energy must fall by 1e-9 relative or max |F| halve
 RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
 FIXED_STEP = ("euler", "rk4")
 
@@ -479,8 +482,8 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
           progress: bool = False):
     """Minimise the energy with FIRE (Bitzek et al. 2006) until max |F| < ftol.
 
-    The energy never rises under a FIRE step: a step that would raise it, or invert or
-    self-intersect a cell, is undone (velocities zeroed, step halved).  T1 transitions (when
+    The energy never rises under a FIRE step (beyond its round-off, 1e-14 relative): a step
+    that would raise it, or invert a cell, is undone (velocities zeroed, step halved).  T1 transitions (when
     ``t1``) are applied between steps as in :func:`integrate`; each may change the energy by
     about ``T_k * t1_threshold``, and ``RelaxResult.t1_events`` lists them.  Fixed and driven
     border vertices are held in place.  When no valid downhill step is left (step size down
@@ -511,6 +514,7 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
     e_window = e
     last_bad = None
     n_acc = 0
+    f_window = math.inf
     last_simple = (x.copy(), run.dyn, 0)
     fmax = float(np.max(np.linalg.norm(f, axis=1)))  # 2D or 3D vertices
     bar = _progress(progress, 1.0) if progress else None
@@ -539,7 +543,7 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
         if bad.size:
             e_try = math.inf
             last_bad = bad
-        if not e_try <= e:
+        if not e_try <= e + ENERGY_NOISE * abs(e):
             v[:] = 0.0
             h *= 0.5
             n_pos = 0
@@ -555,7 +559,7 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
                 e = run.dyn.energy(x)
                 v[:] = 0.0
         if n_acc % STALL_WINDOW == 0:
-            if e_window - e <= 1e-9 * max(abs(e), 1e-300):
+            if e_window - e <= 1e-9 * max(abs(e), 1e-300) and fmax > 0.5 * f_window:
                 # stalled: pressed against a mesh barrier (a cell about to pinch)? take the T1 it needs
                 x_r, changed = run.rescue_t1(x, last_bad, 0.0, None, forces=f)
                 if not changed:
@@ -564,7 +568,7 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
                 v[:] = 0.0
                 h = h_max / 10
                 last_bad = None
-            e_window = e
+            e_window, f_window = e, fmax
         f = force(x)
         energies.append(e)
         fmax = float(np.max(np.linalg.norm(f, axis=1)))  # 2D or 3D vertices

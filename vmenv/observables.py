@@ -135,3 +135,75 @@ def elongation(t: Tissue) -> np.ndarray:
     tr = g[:, 0] + g[:, 2]
     dev = np.sqrt((g[:, 0] - g[:, 2]) ** 2 + 4 * g[:, 1] ** 2)
     return dev / tr
+
+
+# -- target shape indices (paper, section "Fixing the gauge pressure" and conclusions) -------
+
+def _sqrt_target_areas(t: Tissue) -> np.ndarray:
+    a0 = t.A0
+    bad = np.flatnonzero(a0 <= 0)
+    if bad.size:
+        c = int(bad[0])
+        raise ValueError(f"target shape index needs A0 > 0, but cell {c} has A0 = {a0[c]:.6g} "
+                         "(in this gauge); move to another gauge with vmenv.gauge.regauge")
+    return np.sqrt(a0)
+
+
+@_declare(False)
+def p0(t: Tissue) -> np.ndarray:
+    """Target shape index p0_c = L0c / sqrt(A0c) per cell (eq. shapeindex), shape (Nc,).
+
+    Gauge dependent: with A0 = A_total/(4 Nc) instead of A_total/Nc the rigidity transition
+    moves from p0* = 3.81 to 7.62 although the dynamics is the same.
+    """
+    return t.L0 / _sqrt_target_areas(t)
+
+
+@_declare(False)
+def p0_I(t: Tissue) -> float:
+    """p0_I = <L0c / sqrt(A0c)> (Arzash et al.'s first candidate; gauge dependent)."""
+    return float(np.mean(p0(t)))
+
+
+@_declare(True)
+def p0_II(t: Tissue) -> float:
+    """p0_II = <L0c> / sqrt(<A_c>): a mixed quantity (parameters and geometry), gauge
+    invariant because it does not involve the target areas."""
+    return float(np.mean(t.L0) / np.sqrt(np.mean(t.areas())))
+
+
+@_declare(False)
+def p0_III(t: Tissue) -> float:
+    """p0_III = <L0c> / sqrt(<A0c>) (equals p0_II only when <A0c> = <A_c>; gauge dependent)."""
+    m = float(np.mean(t.A0))
+    if not m > 0:
+        raise ValueError(f"p0_III needs <A0c> > 0, got {m:.6g} in this gauge")
+    return float(np.mean(t.L0) / np.sqrt(m))
+
+
+@_declare(True)
+def zpg_pressure_stress(t: Tissue) -> np.ndarray:
+    """Cell stress tensors in the zero-average-pressure gauge (P_c replaced by dP_c), shape
+    (Nc, 2, 2); gauge invariant.  Same as ``vmenv.gauge.stress_tensor(t, "zpg")``."""
+    return stress_in_gauge(t, relative_pressure(t))
+
+
+@_declare(True)
+def zpg_tissue_stress(t: Tissue) -> np.ndarray:
+    """Area-weighted mean cell stress in the zero-average-pressure gauge, shape (2, 2)."""
+    a = t.areas()
+    return np.einsum("c,cij->ij", a, zpg_pressure_stress(t)) / a.sum()
+
+
+@_declare(True)
+def zpg_energy(t: Tissue) -> float:
+    """Energy with the target areas of the zero-average-pressure gauge at this configuration.
+
+    :func:`energy` changes under the gauge transformation; this one does not, because the
+    ZPG targets are the same whatever gauge the tissue starts in.  For a homogeneous
+    periodic tissue it is the usual residual energy with A0 = A_total/Nc.
+    """
+    from .model import energy as _energy
+    from .model import zpg_target_areas
+
+    return _energy(t.replace(A0=zpg_target_areas(t.K_A, t.A0, t.areas())))

@@ -16,8 +16,9 @@ half-edge), cell areas and perimeters (with validity flags for free), and per-ed
 the appendix's cell-wise gradient).  :mod:`vmenv.kernels.reference` is the plain cell-wise
 path that the tests compare against.
 
-fastmath drops only flags that keep NaN and inf meaningful: a non-finite vertex must reach
-the validity flags, never be optimised away.
+fastmath drops only flags that keep NaN and inf meaningful, and ``error_model="numpy"`` makes
+1/0 an inf instead of a Python exception: a zero-length edge or a non-finite vertex must
+reach the validity flags, never crash a run or be optimised away.
 """
 
 from __future__ import annotations
@@ -32,7 +33,7 @@ FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 OK, NONCONVEX, INVALID = 0, 1, 2
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def edge_vectors(verts, edges, shifts, ev):
     """ev[e] = (dx, dy, length, 1/length) of edge e."""
     for e in range(edges.shape[0]):
@@ -47,7 +48,7 @@ def edge_vectors(verts, edges, shifts, ev):
         ev[e, 3] = 1.0 / ln
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags):
     """Areas, perimeters and validity flags of every cell; returns the number flagged.
 
@@ -102,7 +103,7 @@ def cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags):
     return nflag
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def cell_stresses(ka, a0, kl, l0, area, perim, zpg, hp, tc):
     """Half pressures hp = P_c/2 and perimeter tensions tc = K_L (L - L0) of every cell.
 
@@ -120,7 +121,7 @@ def cell_stresses(ka, a0, kl, l0, area, perim, zpg, hp, tc):
         tc[c] = kl[c] * (perim[c] - l0[c])
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def edge_forces(edges, edge_cells, ev, hp, tc, ext, use_ext, out):
     """out = sum over edges of F_ij: pressure difference across the edge times its normal,
     plus its tension (both cells' K_L (L - L0), plus any external line tension)."""
@@ -149,7 +150,7 @@ def edge_forces(edges, edge_cells, ev, hp, tc, ext, use_ext, out):
         out[j, 1] += fy - tu * dy
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def evaluate(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
              ev, area, perim, flags, hp, tc, out):
     """One full force evaluation: out = -dE/dr; returns the number of flagged cells."""
@@ -160,14 +161,14 @@ def evaluate(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl
     return nflag
 
 
-@njit(cache=True, fastmath=FASTMATH)
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def geometry(verts, edges, shifts, ptr, he_edge, he_sign, ev, area, perim, flags):
     """Edge vectors, areas, perimeters and flags without forces; returns the number flagged."""
     edge_vectors(verts, edges, shifts, ev)
     return cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def energy_from(area, perim, ka, a0, kl, l0, ev, ext, use_ext):
     e = 0.0
     for c in range(area.shape[0]):
@@ -180,7 +181,7 @@ def energy_from(area, perim, ka, a0, kl, l0, ev, ext, use_ext):
     return e
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _segments_cross(ax, ay, bx, by, cx, cy, dx, dy):
     d1 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
     d2 = (dx - cx) * (by - cy) - (dy - cy) * (bx - cx)
@@ -190,7 +191,7 @@ def _segments_cross(ax, ay, bx, by, cx, cy, dx, dy):
         (d3 > 0.0 and d4 < 0.0) or (d3 < 0.0 and d4 > 0.0))
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bad_cells(ptr, he_edge, he_sign, ev, flags):
     """Cells that are INVALID, or NONCONVEX and self-intersecting (all pairs of non-adjacent
     edges tested on the chained polygon).  Call after cell_pass; convex cells cost nothing."""
@@ -238,7 +239,7 @@ def bad_cells(ptr, he_edge, he_sign, ev, flags):
     return out[:nbad]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def cell_stress_tensors(ptr, he_edge, he_sign, ev, area, pressure, edge_tension):
     """sigma_c = -P_c I + 1/(2 A_c) sum_k T_k l_k (x) l_k / l_k, shape (Nc, 2, 2)."""
     nc = ptr.shape[0] - 1

@@ -14,14 +14,14 @@ import numpy as np
 from numba import njit
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def min_image(dx, length, inv_length, periodic):
     if periodic:
         return dx - length * math.floor(dx * inv_length + 0.5)
     return dx
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def max_cell_size(ptr):
     m = 0
     for c in range(ptr.shape[0] - 1):
@@ -31,7 +31,7 @@ def max_cell_size(ptr):
     return m
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cell_edges(verts, idx, start, n, lx, ly, ilx, ily, periodic, buf):
     """Fill buf[k] = (dx, dy, |d|) for edge k -> k+1 of one cell; return (area, perimeter)."""
     area2 = 0.0
@@ -55,7 +55,7 @@ def _cell_edges(verts, idx, start, n, lx, ly, ilx, ily, periodic, buf):
     return 0.5 * area2, perim
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def areas_perimeters(verts, ptr, idx, box, periodic):
     nc = ptr.shape[0] - 1
     areas = np.empty(nc)
@@ -71,7 +71,7 @@ def areas_perimeters(verts, ptr, idx, box, periodic):
     return areas, perims
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def energy(verts, ptr, idx, box, periodic, ka, a0, kl, l0):
     areas, perims = areas_perimeters(verts, ptr, idx, box, periodic)
     e = 0.0
@@ -82,7 +82,7 @@ def energy(verts, ptr, idx, box, periodic, ka, a0, kl, l0):
     return e
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def add_cell_forces(verts, ptr, idx, box, periodic, ka, a0, kl, l0, out):
     """out += -dE/dr of the area and perimeter terms (appendix eqs. A1-A3 of the paper).
 
@@ -123,7 +123,7 @@ def add_cell_forces(verts, ptr, idx, box, periodic, ka, a0, kl, l0, out):
             ql = dl
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def segment_lengths(verts, seg, box, periodic):
     """Lengths of the segments seg[k] = (i, j) under the minimum image."""
     n = seg.shape[0]
@@ -140,7 +140,7 @@ def segment_lengths(verts, seg, box, periodic):
     return out
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def add_line_tension_forces(verts, seg, tension, box, periodic, out):
     """out += -d/dr sum_k T_k l_k over the border segments (paper eq. for E_B)."""
     lx, ly = box[0], box[1]
@@ -159,7 +159,7 @@ def add_line_tension_forces(verts, seg, tension, box, periodic, out):
         out[j, 1] -= t * dy
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def line_tension_energy(verts, seg, tension, box, periodic):
     lengths = segment_lengths(verts, seg, box, periodic)
     e = 0.0
@@ -168,7 +168,7 @@ def line_tension_energy(verts, seg, tension, box, periodic):
     return e
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _segments_cross(ax, ay, bx, by, cx, cy, dx, dy):
     """Proper or touching intersection of segments ab and cd (shared endpoints excluded by caller)."""
     d1 = (dx - cx) * (ay - cy) - (dy - cy) * (ax - cx)
@@ -182,7 +182,7 @@ def _segments_cross(ax, ay, bx, by, cx, cy, dx, dy):
     return False
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cell_is_simple(buf, n, pts):
     """Simple-polygon test on the chained coordinates of one cell (edge vectors in buf).
 
@@ -222,7 +222,7 @@ def _cell_is_simple(buf, n, pts):
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def invalid_cells(verts, ptr, idx, box, periodic, check_simple):
     """Indices of cells that are non-finite, not counter-clockwise (area <= 0), have a zero
     length edge, or (if check_simple) self-intersect.  Empty when the mesh is valid."""
@@ -253,7 +253,7 @@ def invalid_cells(verts, ptr, idx, box, periodic, check_simple):
     return bad[:nbad]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def cell_stress(verts, ptr, idx, box, periodic, ka, a0, kl, l0, edge_of_he, edge_tension):
     """Cell stress tensors sigma_c = -P_c I + 1/(2 A_c) sum_k T_k l_k (x) l_k / l_k.
 

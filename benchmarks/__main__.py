@@ -1,0 +1,84 @@
+"""``python -m benchmarks [--quick] [--out DIR] [--peers] [--only NAME ...] [--soak N]``.
+
+Writes one PNG per figure and ``results.json`` with every number into DIR
+(default ``benchmarks/results``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+PIECES = ("engine", "work_precision", "scaling", "peers", "skips", "soak")
+
+
+def _jsonable(x):
+    import math
+
+    import numpy as np
+
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, (np.floating, float)):
+        return float(x) if math.isfinite(x) else None
+    if isinstance(x, np.integer):
+        return int(x)
+    return x
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
+    p.add_argument("--quick", action="store_true", help="small sizes and sweeps (a few minutes)")
+    p.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    p.add_argument("--peers", action="store_true", help="create benchmarks/.venv-tyssue if missing and measure tyssue")
+    p.add_argument("--only", nargs="+", choices=PIECES, help="run only these pieces")
+    p.add_argument("--soak", type=int, default=None, help="scenes in the soak piece (default 1000, --quick 100; "
+                   "the full 10,000 run: python -m benchmarks.soak)")
+    a = p.parse_args(argv)
+    a.out.mkdir(parents=True, exist_ok=True)
+    import numba
+
+    import vmenv
+
+    res = {"quick": a.quick, "machine": {"python": platform.python_version(), "numba": numba.__version__,
+                                         "cpus": __import__("os").cpu_count(), "platform": platform.platform()},
+           "vmenv": vmenv.__version__}
+    t0 = time.perf_counter()
+    for name in a.only or PIECES:
+        print(f"[{name}]", flush=True)
+        t = time.perf_counter()
+        if name == "engine":
+            from . import engine as m
+            res[name] = m.run(a.quick, a.out)
+        elif name == "work_precision":
+            from . import work_precision as m
+            res[name] = m.run(a.quick, a.out)
+        elif name == "scaling":
+            from . import scaling as m
+            res[name] = m.run(a.quick, a.out)
+        elif name == "peers":
+            from . import peers as m
+            res[name] = m.run(a.quick, install=a.peers)
+        elif name == "skips":
+            from . import skips as m
+            res[name] = m.run(a.quick, a.out)
+        elif name == "soak":
+            from . import soak as m
+            n = a.soak if a.soak is not None else (100 if a.quick else 1000)
+            res[name] = m.run(n, progress=False)
+            print(f"  soak: {res[name]['counts']}")
+        res.setdefault("wall_s", {})[name] = time.perf_counter() - t
+    res["total_wall_s"] = time.perf_counter() - t0
+    path = a.out / "results.json"
+    path.write_text(json.dumps(_jsonable(res), indent=1))
+    print(f"wrote {path}")
+    return res
+
+
+if __name__ == "__main__":
+    main()

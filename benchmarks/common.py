@@ -1,0 +1,57 @@
+"""Shared helpers: timing by medians of repeats, JSON-safe numbers, figure saving."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+
+
+def median_time(fn, *, repeats=7, min_time=0.02, max_inner=100_000):
+    """Median wall time of one call of fn, from `repeats` batches each lasting >= min_time.
+
+    The machine is shared, so a median over batches (not a mean) is reported.
+    """
+    fn()  # warm-up: compilation and caches
+    n = 1
+    while True:
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        el = time.perf_counter() - t0
+        if el >= min_time or n >= max_inner:
+            break
+        n = min(max_inner, max(2 * n, int(n * 1.5 * min_time / max(el, 1e-9))))
+    ts = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        for _ in range(n):
+            fn()
+        ts.append((time.perf_counter() - t0) / n)
+    return float(np.median(ts))
+
+
+def finite_or_none(x):
+    """A JSON-safe float (None for NaN/inf)."""
+    try:
+        x = float(x)
+    except (TypeError, ValueError):
+        return None
+    return x if math.isfinite(x) else None
+
+
+def figure():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def save(fig, out_dir, name):
+    path = out_dir / name
+    fig.savefig(path, dpi=110, bbox_inches="tight")
+    figure().close(fig)
+    return str(path)

@@ -1,0 +1,122 @@
+"""Issue 2's speed figures: ns per vertex of forces() and of one full step at N = 100, 400,
+1600, 6400 periodic Voronoi cells, single-threaded; first-call compile time; the plain
+reference path (:func:`vmenv.kernels.reference.add_cell_forces`) in the same run, as a ratio.
+
+A full step is what an explicit step costs the engine: forces (velocity), the move, the
+validity check (flags from the force pass, full test of flagged cells) and the T1 search.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+import tempfile
+
+import numpy as np
+
+from .common import figure, median_time, save
+
+SIZES = (100, 400, 1600, 6400)
+QUICK_SIZES = (100, 400, 1600)
+
+
+def _tissue(n):
+    import vmenv
+
+    return vmenv.generate.periodic_voronoi(n, seed=n, lloyd=1)
+
+
+def measure(n):
+    from vmenv.kernels import reference as kref
+    from vmenv.topology import short_edges
+
+    t = _tissue(n)
+    d = t.dynamics()
+    x = np.array(t.vertices)
+    out = np.empty_like(x)
+    nv = t.n_vertices
+    forces = median_time(lambda: d.raw_forces(x, out))
+    topo = t.topology
+    box = np.array(t.box)
+    ref_out = np.zeros_like(x)
+
+    def reference():
+        ref_out[:] = 0.0
+        kref.add_cell_forces(x, topo.ptr, topo.idx, box, True, t.K_A, t.A0, t.K_L, t.L0, ref_out)
+
+    ref = median_time(reference)
+    thr = 0.02 * np.sqrt(np.mean(t.areas()))
+    y = x.copy()
+    k = np.empty_like(x)
+    h = 1e-9  # the state hardly moves, so every repeat times the same step
+
+    def step():
+        d.velocity(y, 0.0, k)
+        y_new = y + h * k
+        d.update_geometry(y_new)
+        d.bad_cells()
+        short_edges(d.ev[:, 2], thr)
+
+    full = median_time(step)
+    return {"n_cells": n, "n_vertices": nv, "forces_ns_per_vertex": 1e9 * forces / nv,
+            "full_step_ns_per_vertex": 1e9 * full / nv, "reference_ns_per_vertex": 1e9 * ref / nv,
+            "reference_over_forces": ref / forces}
+
+
+_COMPILE = r"""
+import time
+t0 = time.perf_counter()
+import vmenv
+t = vmenv.generate.hexagonal(4, 4)
+t1 = time.perf_counter()
+d = t.dynamics()
+d.raw_forces(t.vertices)
+t2 = time.perf_counter()
+print(t1 - t0, t2 - t1)
+"""
+
+
+def compile_times():
+    """First-call time of the forces in a fresh process: from an empty numba cache (compile)
+    and from the on-disk cache (cache=True load)."""
+    res = {}
+    with tempfile.TemporaryDirectory() as cache:
+        for label, env_cache in (("cold_compile_s", cache), ("cached_load_s", cache)):
+            env = dict(os.environ, NUMBA_CACHE_DIR=env_cache)
+            r = subprocess.run([sys.executable, "-c", _COMPILE], capture_output=True, text=True, env=env, timeout=900)
+            if r.returncode != 0:
+                res[label] = None
+                continue
+            res[label] = float(r.stdout.split()[1])
+    return res
+
+
+def run(quick=False, out_dir=None):
+    sizes = QUICK_SIZES if quick else SIZES
+    rows = []
+    for n in sizes:
+        r = measure(n)
+        rows.append(r)
+        print(f"  engine N={n:5d}: forces {r['forces_ns_per_vertex']:6.1f} ns/v, full step "
+              f"{r['full_step_ns_per_vertex']:6.1f} ns/v, reference {r['reference_ns_per_vertex']:6.1f} ns/v "
+              f"({r['reference_over_forces']:.2f}x forces)", flush=True)
+    comp = compile_times()
+    print(f"  engine first call: cold compile {comp.get('cold_compile_s')} s, cached {comp.get('cached_load_s')} s")
+    res = {"sizes": rows, "compile": comp, "threads": 1}
+    if out_dir is not None:
+        plt = figure()
+        fig, ax = plt.subplots(figsize=(5, 3.5))
+        nc = [r["n_cells"] for r in rows]
+        for key, label in (("forces_ns_per_vertex", "forces"), ("full_step_ns_per_vertex", "full step"),
+                           ("reference_ns_per_vertex", "reference path")):
+            ax.plot(nc, [r[key] for r in rows], "o-", label=label)
+        ax.axhline(20, color="gray", ls=":", lw=0.8)
+        ax.axhline(40, color="gray", ls="--", lw=0.8)
+        ax.set_xscale("log")
+        ax.set_xlabel("cells (periodic Voronoi)")
+        ax.set_ylabel("ns per vertex")
+        ax.set_title("engine speed, 1 thread (goals: 20 / 40 ns)")
+        ax.legend()
+        res["figure"] = save(fig, out_dir, "engine.png")
+    return res

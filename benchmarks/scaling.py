@@ -1,0 +1,110 @@
+"""Scaling: time per full step and peak memory against N (100 to 1e5 cells; --quick to 1e4),
+and the speed-up of the threaded force kernel (:mod:`vmenv.kernels.parallel`) on 2 threads.
+
+Peak memory is tracemalloc's peak (numpy reports its buffers to it) while building the
+dynamics and taking steps: the engine's run state, not the tissue generator's.
+"""
+
+from __future__ import annotations
+
+import tracemalloc
+
+import numpy as np
+
+from .common import figure, median_time, save
+
+SIZES = (100, 1000, 10_000, 100_000)
+QUICK_SIZES = (100, 1000, 10_000)
+
+
+def _tissue(n):
+    import vmenv
+
+    return vmenv.generate.periodic_voronoi(n, seed=11, lloyd=0)
+
+
+def step_and_memory(t):
+    from vmenv.topology import short_edges
+
+    tracemalloc.start()
+    d = t.dynamics()
+    y = np.array(t.vertices)
+    k = np.empty_like(y)
+    thr = 0.02
+
+    def step():
+        d.velocity(y, 0.0, k)
+        y_new = y + 1e-9 * k
+        d.update_geometry(y_new)
+        d.bad_cells()
+        short_edges(d.ev[:, 2], thr)
+
+    step()
+    _, peak = tracemalloc.get_traced_memory()
+    tracemalloc.stop()
+    return median_time(step, repeats=5), peak
+
+
+def thread_speedup(t):
+    import numba
+
+    from vmenv.kernels.parallel import ParallelForces
+
+    d = t.dynamics()
+    x = np.array(t.vertices)
+    out = np.empty_like(x)
+    serial = median_time(lambda: d.raw_forces(x, out))
+    res = {"serial_s": serial}
+    pf = ParallelForces(d)
+    for nt in (1, 2):
+        if nt > numba.config.NUMBA_NUM_THREADS:
+            continue
+        pf.n_threads = nt
+        res[f"threads_{nt}_s"] = median_time(lambda: pf(x, out))
+    numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    if "threads_2_s" in res:
+        res["speedup_2_over_1"] = res["threads_1_s"] / res["threads_2_s"]
+        res["speedup_2_over_serial"] = serial / res["threads_2_s"]
+    nv = t.n_vertices
+    res.update({k.replace("_s", "_ns_per_vertex"): 1e9 * v / nv for k, v in list(res.items()) if k.endswith("_s")})
+    return res
+
+
+def run(quick=False, out_dir=None):
+    rows = []
+    for n in (QUICK_SIZES if quick else SIZES):
+        t = _tissue(n)
+        step, peak = step_and_memory(t)
+        nv = t.n_vertices
+        r = {"n_cells": t.n_cells, "n_vertices": nv, "step_s": step, "step_ns_per_vertex": 1e9 * step / nv,
+             "peak_bytes": int(peak), "peak_bytes_per_vertex": peak / nv}
+        if n >= 1000:
+            r["threads"] = thread_speedup(t)
+        rows.append(r)
+        th = r.get("threads", {})
+        print(f"  scaling N={n:6d}: step {r['step_ns_per_vertex']:6.1f} ns/v, peak {peak / 2**20:7.2f} MiB "
+              f"({r['peak_bytes_per_vertex']:.0f} B/v)"
+              + (f", forces 1 thr {th.get('threads_1_ns_per_vertex', float('nan')):.1f} / 2 thr "
+                 f"{th.get('threads_2_ns_per_vertex', float('nan')):.1f} ns/v" if th else ""), flush=True)
+    res = {"sizes": rows}
+    if out_dir is not None:
+        plt = figure()
+        fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5))
+        nc = [r["n_cells"] for r in rows]
+        a1.plot(nc, [r["step_ns_per_vertex"] for r in rows], "o-", label="full step, 1 thread")
+        th = [(r["n_cells"], r["threads"]) for r in rows if "threads" in r]
+        for key, label in (("serial_ns_per_vertex", "forces, serial kernel"),
+                           ("threads_1_ns_per_vertex", "forces, threaded kernel x1"),
+                           ("threads_2_ns_per_vertex", "forces, threaded kernel x2")):
+            pts = [(n, d[key]) for n, d in th if key in d]
+            if pts:
+                a1.plot(*zip(*pts), "s--", label=label)
+        a1.set_xscale("log")
+        a1.set_xlabel("cells")
+        a1.set_ylabel("ns per vertex")
+        a1.legend(fontsize=7)
+        a2.loglog(nc, [r["peak_bytes"] / 2**20 for r in rows], "o-")
+        a2.set_xlabel("cells")
+        a2.set_ylabel("peak memory of the run state [MiB]")
+        res["figure"] = save(fig, out_dir, "scaling.png")
+    return res

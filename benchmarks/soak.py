@@ -1,0 +1,66 @@
+"""The long numerical stress test: run seeded hard scenes (:mod:`vmenv.stress`) and count
+outcomes.  ``python -m benchmarks.soak --n 10000 [--seed0 0] [--out DIR]``.
+
+NaN escapes, invalid meshes and unexpected exceptions must be 0; every such scene is listed
+with its seed (``vmenv.stress.make_scene(seed)`` rebuilds it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from collections import Counter
+from pathlib import Path
+
+from vmenv.stress import FAILURES, count, make_scene, run_scene
+
+
+def run(n=10_000, seed0=0, progress=True, checkpoint=None):
+    """Run scenes seed0 .. seed0+n-1; with checkpoint (a path) the partial result is written
+    every 200 scenes, so a long soak can be read while it runs."""
+    t0 = time.perf_counter()
+    outcomes = []
+    for k in range(n):
+        outcomes.append(run_scene(make_scene(seed0 + k)))
+        if progress and (k + 1) % 200 == 0:
+            print(f"  soak {k + 1}/{n}: {count(outcomes)}", flush=True)
+        if checkpoint is not None and (k + 1) % 200 == 0:
+            Path(checkpoint).write_text(json.dumps(_summary(outcomes, n, seed0, t0), indent=1))
+    return _summary(outcomes, n, seed0, t0)
+
+
+def _summary(outcomes, n, seed0, t0):
+    by_kind = Counter((o.kind, o.status) for o in outcomes)
+    errors = [o.error for o in outcomes if o.error is not None]
+    res = {
+        "n_scenes": len(outcomes),
+        "n_planned": n,
+        "seed0": seed0,
+        "counts": count(outcomes),
+        "by_kind": {f"{k}/{s}": v for (k, s), v in sorted(by_kind.items())},
+        "failures": [{"seed": o.seed, "kind": o.kind, "status": o.status, "message": o.message}
+                     for o in outcomes if o.status in FAILURES][:50],
+        "outgrew_box_seeds": [o.seed for o in outcomes if o.status == "outgrew_box"][:50],
+        "checked_error_max_in_ell": max(errors) if errors else None,
+        "n_error_checked": len(errors),
+        "wall_s": time.perf_counter() - t0,
+    }
+    return res
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser(description=__doc__)
+    p.add_argument("--n", type=int, default=10_000)
+    p.add_argument("--seed0", type=int, default=0)
+    p.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    a = p.parse_args(argv)
+    a.out.mkdir(parents=True, exist_ok=True)
+    path = a.out / f"soak_{a.seed0}.json"
+    res = run(a.n, a.seed0, checkpoint=path)
+    path.write_text(json.dumps(res, indent=1))
+    print(json.dumps({k: res[k] for k in ("n_scenes", "counts", "wall_s")}, indent=1))
+
+
+if __name__ == "__main__":
+    main()

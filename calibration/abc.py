@@ -1,0 +1,234 @@
+"""Approximate Bayesian computation on gauge-invariant summaries: rejection and ABC-SMC.
+
+ABC-SMC (Beaumont et al. 2009, adaptive thresholds as in Del Moral et al. 2012): generation
+0 draws ``n_particles`` from the prior; each next threshold is the ``alpha`` quantile of the
+previous generation's distances; particles are resampled by weight, moved with a Gaussian
+kernel of twice the weighted covariance, simulated and accepted below the threshold until
+``n_particles`` are accepted; weights are ``prior / sum_j w_j K(theta | theta_j)``; the
+effective sample size ``1 / sum w^2`` is recorded per generation.
+
+Determinism: every random number is drawn in the calling process (including one seed per
+simulation, passed with the task), proposals are made in batches of fixed size and accepted
+in order, so the result depends on ``seed`` only, not on the pool or its number of workers.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.special import logsumexp
+
+import vmenv
+
+from .forward import add_noise, invariant_summaries
+from .parallel import as_map
+
+__all__ = ["SummarySimulator", "ABCResult", "abc_rejection", "abc_smc"]
+
+
+class SummarySimulator:
+    """``(theta, seed) -> summaries`` of a noisy simulated trajectory (None on failure).
+
+    Picklable, so it can be shipped to process pools and dask workers.
+    """
+
+    def __init__(self, param, model, sigma, groups):
+        self.param = param
+        self.model = model
+        self.sigma = float(sigma)
+        self.groups = np.asarray(groups)
+
+    def __call__(self, task):
+        theta, seed = task
+        K, A0 = self.param.cell_parameters(np.asarray(theta, dtype=float))
+        try:
+            x = self.model.run(K, A0)
+        except vmenv.SimulationError:
+            return None
+        x = add_noise(x, self.sigma, np.random.default_rng(seed))
+        return invariant_summaries(self.model.tissue0, x, self.groups)
+
+
+@dataclass
+class ABCResult:
+    particles: np.ndarray
+    weights: np.ndarray
+    distances: np.ndarray
+    epsilons: list = field(default_factory=list)
+    ess: list = field(default_factory=list)
+    acceptance: list = field(default_factory=list)
+    n_sims: int = 0
+    n_failed: int = 0
+    runtime_s: float = 0.0
+    scale: np.ndarray | None = None
+    history: list = field(default_factory=list)  # (particles, weights) per generation
+
+    def resample(self, n, seed=0):
+        rng = np.random.default_rng(seed)
+        return self.particles[rng.choice(len(self.weights), n, p=self.weights)]
+
+
+def _check_observed(observed):
+    s = np.asarray(observed, dtype=float).ravel()
+    if s.size == 0 or not np.all(np.isfinite(s)):
+        raise ValueError("observed summaries must be a non-empty finite vector")
+    return s
+
+
+def _distances(summaries, observed, scale):
+    d = np.full(len(summaries), np.inf)
+    for i, s in enumerate(summaries):
+        if s is not None and s.shape == observed.shape and np.all(np.isfinite(s)):
+            d[i] = float(np.sqrt(np.sum(((s - observed) / scale) ** 2)))
+    return d
+
+
+def _robust_scale(summaries):
+    good = np.array([s for s in summaries if s is not None])
+    mad = np.median(np.abs(good - np.median(good, axis=0)), axis=0) * 1.4826
+    return np.where(mad > 0, mad, np.maximum(np.std(good, axis=0), 1e-12))
+
+
+def abc_rejection(simulator, prior, observed, *, n_sims, quantile=0.05, scale=None, seed, pool=None,
+                  progress=True):
+    """Rejection ABC: keep the ``quantile`` fraction of ``n_sims`` prior draws closest to
+    ``observed`` (weights equal)."""
+    observed = _check_observed(observed)
+    if not (0 < quantile <= 1):
+        raise ValueError(f"quantile must be in (0, 1], got {quantile}")
+    if int(n_sims) < 1:
+        raise ValueError(f"n_sims must be >= 1, got {n_sims}")
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    theta = prior.sample(rng, int(n_sims))
+    seeds = rng.integers(0, 2**63 - 1, int(n_sims))
+    summaries = _map_progress(as_map(pool), simulator, list(zip(theta, seeds)), progress, "ABC rejection")
+    scale = _robust_scale(summaries) if scale is None else np.asarray(scale, dtype=float)
+    d = _distances(summaries, observed, scale)
+    keep = np.argsort(d, kind="stable")[: max(1, int(round(quantile * n_sims)))]
+    n = keep.size
+    return ABCResult(theta[keep], np.full(n, 1.0 / n), d[keep], epsilons=[float(d[keep].max())], ess=[float(n)],
+                     acceptance=[n / n_sims], n_sims=int(n_sims), n_failed=int(np.sum(~np.isfinite(d))),
+                     runtime_s=time.perf_counter() - t0, scale=scale)
+
+
+def _map_progress(mapper, fn, tasks, progress, desc):
+    if not progress:
+        return mapper(fn, tasks)
+    from tqdm.auto import tqdm
+
+    out = []
+    chunk = max(1, len(tasks) // 20)
+    with tqdm(total=len(tasks), desc=desc) as bar:
+        for i in range(0, len(tasks), chunk):
+            out.extend(mapper(fn, tasks[i:i + chunk]))
+            bar.update(min(chunk, len(tasks) - i))
+    return out
+
+
+def _kernel_logpdf(x, centres, log_w, cov):
+    """log sum_j w_j N(x; centre_j, cov) for each row of x."""
+    L = np.linalg.cholesky(cov)
+    d = x[:, None, :] - centres[None, :, :]
+    z = np.linalg.solve(L, d.reshape(-1, d.shape[-1]).T).T.reshape(d.shape)
+    k = x.shape[1]
+    logn = -0.5 * np.sum(z * z, axis=-1) - np.sum(np.log(np.diag(L))) - 0.5 * k * np.log(2 * np.pi)
+    return logsumexp(logn + log_w[None, :], axis=1)
+
+
+def abc_smc(simulator, prior, observed, *, n_particles=200, n_generations=5, alpha=0.5, seed, pool=None,
+            batch=None, scale=None, min_acceptance=0.01, progress=True):
+    """ABC-SMC with an adaptive quantile threshold.
+
+    Parameters
+    ----------
+    simulator : callable ``(theta, seed) -> summaries or None`` (e.g. :class:`SummarySimulator`)
+    prior : :class:`calibration.params.Prior` (sampled in its parameterisation's coordinates)
+    observed : observed summaries
+    n_particles, n_generations : population size, number of generations after the prior one
+    alpha : quantile of the previous distances used as the next threshold
+    seed : int; pool : None, Pool/Executor or dask Client
+    batch : proposals simulated per map call (default ``n_particles``); part of the seed
+        contract: results are reproducible for a fixed (seed, batch)
+    scale : per-summary scale of the distance (default: MAD of the prior generation)
+    min_acceptance : stop when a generation's acceptance rate falls below this
+
+    Returns
+    -------
+    ABCResult
+    """
+    observed = _check_observed(observed)
+    if int(n_particles) < 2:
+        raise ValueError(f"n_particles must be >= 2, got {n_particles}")
+    if not (0 < alpha < 1):
+        raise ValueError(f"alpha must be in (0, 1), got {alpha}")
+    if int(n_generations) < 0:
+        raise ValueError(f"n_generations must be >= 0, got {n_generations}")
+    N = int(n_particles)
+    batch = N if batch is None else int(batch)
+    if batch < 1:
+        raise ValueError(f"batch must be >= 1, got {batch}")
+    mapper = as_map(pool)
+    rng = np.random.default_rng(seed)
+    t0 = time.perf_counter()
+    # generation 0: the prior
+    theta = prior.sample(rng, N)
+    seeds = rng.integers(0, 2**63 - 1, N)
+    summaries = _map_progress(mapper, simulator, list(zip(theta, seeds)), progress, "ABC-SMC gen 0")
+    scale = _robust_scale(summaries) if scale is None else np.asarray(scale, dtype=float)
+    dist = _distances(summaries, observed, scale)
+    n_sims = N
+    n_failed = int(np.sum(~np.isfinite(dist)))
+    w = np.where(np.isfinite(dist), 1.0, 0.0)
+    w /= w.sum()
+    res = ABCResult(theta, w, dist, epsilons=[float("inf")], ess=[1.0 / float(np.sum(w * w))], acceptance=[1.0],
+                    scale=scale, history=[(theta.copy(), w.copy())])
+    for gen in range(1, int(n_generations) + 1):
+        eps = float(np.quantile(dist[np.isfinite(dist)], alpha))
+        cov = 2.0 * np.atleast_2d(np.cov(theta, rowvar=False, aweights=w))
+        cov += 1e-12 * np.eye(cov.shape[0]) * max(np.trace(cov), 1e-300)
+        new_t, new_d, tried = [], [], 0
+        bar = None
+        if progress:
+            from tqdm.auto import tqdm
+
+            bar = tqdm(total=N, desc=f"ABC-SMC gen {gen} eps={eps:.3g}")
+        while len(new_t) < N:
+            idx = rng.choice(N, batch, p=w)
+            prop = theta[idx] + rng.multivariate_normal(np.zeros(theta.shape[1]), cov, batch)
+            sim_seeds = rng.integers(0, 2**63 - 1, batch)
+            inside = np.array([np.isfinite(prior.logpdf(p)) for p in prop])
+            tasks = [(p, s) for p, s, ok in zip(prop, sim_seeds, inside) if ok]
+            out = mapper(simulator, tasks) if tasks else []
+            d = np.full(batch, np.inf)
+            d[inside] = _distances(out, observed, scale)
+            n_sims += len(tasks)
+            n_failed += int(np.sum(inside)) - int(np.sum(np.isfinite(d)))
+            for i in range(batch):
+                tried += 1
+                if d[i] <= eps and len(new_t) < N:
+                    new_t.append(prop[i])
+                    new_d.append(d[i])
+                    if bar is not None:
+                        bar.update(1)
+            if len(new_t) / tried < min_acceptance and tried >= 5 * N:
+                break
+        if bar is not None:
+            bar.close()
+        if len(new_t) < N:  # acceptance collapsed: keep the last complete generation
+            break
+        new_t = np.array(new_t)
+        log_prior = np.array([prior.logpdf(p) for p in new_t])
+        log_w = log_prior - _kernel_logpdf(new_t, theta, np.log(np.maximum(w, 1e-300)), cov)
+        w = np.exp(log_w - logsumexp(log_w))
+        theta, dist = new_t, np.array(new_d)
+        res.epsilons.append(eps)
+        res.ess.append(1.0 / float(np.sum(w * w)))
+        res.acceptance.append(N / tried)
+        res.history.append((theta.copy(), w.copy()))
+    res.particles, res.weights, res.distances = theta, w, dist
+    res.n_sims, res.n_failed = n_sims, n_failed
+    res.runtime_s = time.perf_counter() - t0
+    return res

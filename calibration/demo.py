@@ -1,0 +1,377 @@
+"""``vmcal demo``: the gauge ridge, its collapse, and the fast gauge-fixed way.
+
+On a synthetic data set from known parameters (a periodic tissue of two cell types relaxing
+after the types switch on their own K_A and A0):
+
+(a) emcee in ``(log K_A, B)`` without gauge fixing: a flat ridge along the gauge orbit,
+    bounded only by the prior;
+(b) the same samples re-gauged to the zero-average-pressure gauge: the ridge collapses;
+(c) emcee directly in gauge-fixed coordinates, and in raw ``(K_A, A0)``: ESS per second of
+    the identifiable quantities in each coordinate system;
+(d) ABC-SMC on gauge-invariant summaries in ``(log K_A, B)``: the same ridge and collapse.
+
+Writes figures, arviz summary tables, netCDF posteriors, the HDF5 chains and
+``report.json`` into ``--out``.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+
+import emcee
+import numpy as np
+
+from . import abc as abcmod
+from . import data, diagnostics as diag, likelihood, mcmc, params, regauge
+from .forward import RelaxationModel, invariant_summaries
+
+FULL_BUDGET = dict(rtol=1e-5, gf=(4, 12, 400, 100), logkb=(4, 12, 300, 50), raw=(4, 12, 200, 50),
+                   abc=(300, 5), sl_trials=10)
+QUICK_BUDGET = dict(rtol=1e-4, gf=(4, 8, 200, 30), logkb=(4, 10, 60, 10), raw=(4, 10, 40, 10),
+                    abc=(60, 3), sl_trials=5)
+
+LOGK_RANGE = (np.log(0.2), np.log(10.0))
+B_RANGE = (-4.0, 8.0)
+# ABC samples the prior directly; stiffnesses near the edges of LOGK_RANGE with extreme B make
+# many meshes fail, so its prior on log K_A is narrower (stated in the report).
+ABC_LOGK_RANGE = (np.log(0.5), np.log(5.0))
+
+
+def build_problem(ds, rtol):
+    """Parameterisations, priors and posteriors of the demo for a data set.
+
+    One physical prior: ``log K_A_g ~ U(log 0.2, log 10)``, ``B_g ~ U(-4, 8)`` (bounded along
+    the orbit, as a run without gauge fixing needs); for raw (K_A, A0) it is the same prior
+    stated in log-K/B coordinates (Jacobian 1); the gauge-fixed run uses ZPG at the initial
+    frame and ``dB_g ~ U(-12, 12)``, the range ``B_RANGE`` allows.
+    """
+    like = likelihood.GaussianLikelihood.from_dataset(ds, rtol=rtol)
+    g = ds.groups
+    G = ds.n_groups
+    ref = ds.tissue0.areas()
+    lk = params.LogKB(g)
+    raw = params.RawParams(g)
+    gf = params.GaugeFixed(g, gauge="zpg", ref_areas=ref)
+    ulog = params.Uniform(*LOGK_RANGE)
+    ub = params.Uniform(*B_RANGE)
+    width = B_RANGE[1] - B_RANGE[0]
+    priors = {
+        "logkb": params.Prior(lk, [ulog] * G + [ub] * G),
+        "raw": params.Prior(raw, [ulog] * G + [ub] * G, coords="logkb"),
+        "gauge_fixed": params.Prior(gf, [ulog] * G + [params.Uniform(-width, width)] * (G - 1)),
+    }
+    pars = {"logkb": lk, "raw": raw, "gauge_fixed": gf}
+    posts = {k: likelihood.Posterior(pars[k], priors[k], like) for k in pars}
+    return like, pars, priors, posts
+
+
+def find_map(post, x0, *, maxiter=400):
+    """Nelder-Mead maximum of the log posterior from x0."""
+    from scipy.optimize import minimize
+
+    res = minimize(lambda x: -post.log_prob(x), np.asarray(x0, float), method="Nelder-Mead",
+                   options={"maxiter": maxiter, "xatol": 1e-6, "fatol": 1e-3})
+    return res.x
+
+
+def laplace_cov(post, x, *, h=1e-3):
+    """Covariance of the Laplace approximation (finite-difference Hessian at x)."""
+    d = x.size
+    f0 = post.log_prob(x)
+    H = np.empty((d, d))
+    for i in range(d):
+        for j in range(i, d):
+            ei = np.eye(d)[i] * h
+            ej = np.eye(d)[j] * h
+            H[i, j] = H[j, i] = (post.log_prob(x + ei + ej) - post.log_prob(x + ei - ej)
+                                 - post.log_prob(x - ei + ej) + post.log_prob(x - ei - ej)) / (4 * h * h)
+    del f0
+    cov = np.linalg.inv(-H)
+    w, V = np.linalg.eigh(cov)
+    return (V * np.maximum(w, 1e-12)) @ V.T
+
+
+def gf_initial(x_map, cov, n_ens, n_walk, seed, inflate=1.5):
+    rng = np.random.default_rng(seed)
+    L = np.linalg.cholesky(cov) * inflate
+    return x_map + rng.standard_normal((n_ens, n_walk, x_map.size)) @ L.T
+
+
+def ridge_initial(par, gf, gf_init, seed):
+    """Walkers of a run without gauge fixing: the identifiable part from the gauge-fixed
+    start, the gauge pressure uniform over the range the prior allows (over-dispersed along
+    the orbit, where the posterior equals the prior)."""
+    rng = np.random.default_rng(seed)
+    out = np.empty(gf_init.shape[:2] + (par.ndim,))
+    for idx in np.ndindex(gf_init.shape[:2]):
+        u, B = gf.to_logkb(gf_init[idx])
+        lo = B_RANGE[0] - B.min() + 0.02
+        hi = B_RANGE[1] - B.max() - 0.02
+        out[idx] = par.from_logkb(u, B + rng.uniform(lo, hi))
+    return out
+
+
+def _ess_per_s(dt, names, runtime):
+    eps, ess = diag.ess_per_second(dt, names, runtime)
+    return float(eps), {k: float(v) for k, v in ess.items()}
+
+
+def _identifiable_vars(par):
+    # derived variables carry an inv_ prefix when they clash with the sampled ones
+    return [n if n not in par.names else f"inv_{n}" for n in par.identifiable_names] if par.kind != "gauge_fixed" \
+        else list(par.names)
+
+
+def run_demo(out, *, quick=False, seed=0, workers=1, progress=True):
+    """Run the demonstration; returns the report dict (also written to out/report.json)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t_start = time.perf_counter()
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    budget = QUICK_BUDGET if quick else FULL_BUDGET
+    cfg = dict(data.QUICK if quick else data.DEFAULT)
+    ds = data.synthetic_dataset(**cfg)
+    data.save_dataset(ds, out / "data.npz")
+    like, pars, priors, posts = build_problem(ds, budget["rtol"])
+    gf = pars["gauge_fixed"]
+    truth_id = ds.truth_identifiable()
+    pool = None
+    if workers > 1:
+        import multiprocessing as mp
+
+        pool = mp.get_context("fork").Pool(workers)
+    report = {"config": {"quick": quick, "seed": seed, "workers": workers, "data": cfg, "budget": budget,
+                         "n_vertices": ds.tissue0.n_vertices}}
+    try:
+        # starting points: MAP + Laplace in gauge-fixed coordinates (from the prior centre)
+        t0 = time.perf_counter()
+        x0 = np.array([np.mean(LOGK_RANGE)] * ds.n_groups + [0.0] * (ds.n_groups - 1))
+        x_map = find_map(posts["gauge_fixed"], x0)
+        cov = laplace_cov(posts["gauge_fixed"], x_map)
+        report["map"] = {"theta": x_map.tolist(), "sd_laplace": np.sqrt(np.diag(cov)).tolist(),
+                         "seconds": time.perf_counter() - t0}
+        runs, dts = {}, {}
+        for k, key in enumerate(("gauge_fixed", "logkb", "raw")):
+            n_ens, n_walk, n_steps, burn = budget["gf" if key == "gauge_fixed" else key]
+            init = gf_initial(x_map, cov, n_ens, n_walk, seed + 10 + k)
+            if key != "gauge_fixed":
+                init = ridge_initial(pars[key], gf, init, seed + 20 + k)
+            h5 = out / f"chains_{key}.h5"
+            if h5.exists():
+                h5.unlink()
+            moves = [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
+            if key == "gauge_fixed":
+                # only here is the posterior compact: its Laplace approximation is a proposal
+                moves = [(mcmc.GaussianIndependenceMove(x_map, 1.5 ** 2 * cov), 0.8),
+                         (emcee.moves.DEMove(), 0.2)]
+            report.setdefault("moves", {})[key] = [f"{type(m).__name__}:{w}" for m, w in moves]
+            runs[key] = mcmc.run_ensembles(posts[key], init, n_steps, seed=seed + k, backend=h5, pool=pool,
+                                           progress=progress, moves=moves, names=pars[key].names)
+            dts[key] = diag.to_datatree(runs[key], pars[key], burn=burn)
+            diag.save_netcdf(dts[key], out / f"posterior_{key}.nc")
+        report.update(_mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt))
+        report.update(_abc_report(ds, pars, budget, seed, pool, progress, out, plt, like))
+        report["synthetic_likelihood"] = _sl_report(ds, budget, seed)
+        report["likelihood_slices"] = _slices(posts["logkb"], runs["logkb"], budget, out, plt)
+    finally:
+        if pool is not None:
+            pool.close()
+            pool.join()
+    report["runtime_s"] = time.perf_counter() - t_start
+    (out / "report.json").write_text(json.dumps(_jsonable(report), indent=2))
+    _print_report(report, out)
+    return report
+
+
+def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt):
+    gf = pars["gauge_fixed"]
+    lk = pars["logkb"]
+    rep = {}
+    burn = {k: budget["gf" if k == "gauge_fixed" else k][3] for k in runs}
+    # (c) convergence and speed in each coordinate system
+    ess_ps = {}
+    for key, run in runs.items():
+        _, ess_az = _ess_per_s(dts[key], _identifiable_vars(pars[key]), run.runtime_s)
+        ess, tau = diag.ess_tau(run, pars[key], burn=burn[key])
+        eps = float(ess.min() / run.runtime_s)
+        rh, _ = diag.convergence(dts[key])
+        ess_ps[key] = {"ess_per_s_min": eps, "ess_tau": dict(zip(pars[key].identifiable_names, ess.tolist())),
+                       "tau_steps": tau.tolist(), "ess_bulk_arviz": ess_az, "runtime_s": run.runtime_s,
+                       "rhat": rh, "acceptance": run.acceptance.tolist(),
+                       "n_evals": int(run.chains.shape[0] * run.chains.shape[1] * run.chains.shape[2])}
+        table = diag.summary_table(dts[key])
+        (out / f"summary_{key}.txt").write_text(table.to_string())
+        table.to_csv(out / f"summary_{key}.csv")
+    rep["ess_per_second"] = {k: v["ess_per_s_min"] for k, v in ess_ps.items()}
+    rep["coordinate_systems"] = ess_ps
+    gf_rh = {k: v for k, v in ess_ps["gauge_fixed"]["rhat"].items() if k in gf.names}
+    rep["rhat_max"] = max(gf_rh.values())
+    rep["ess_min"] = min(ess_ps["gauge_fixed"]["ess_tau"].values())
+    gf_samples = runs["gauge_fixed"].flat(burn["gauge_fixed"])
+    inside, lo, hi = diag.interval_contains(gf_samples, truth_id)
+    rep["truth_in_95ci"] = bool(np.all(inside))
+    rep["truth_intervals"] = {n: {"truth": float(t), "lo": float(a), "hi": float(b), "inside": bool(i)}
+                              for n, t, a, b, i in zip(gf.names, truth_id, lo, hi, inside)}
+    # (a) the ridge, (b) its collapse
+    lk_samples = runs["logkb"].flat(burn["logkb"])
+    along, across = diag.orbit_spread(lk, lk_samples)
+    regauged = regauge.regauge_samples(lk, lk_samples, gauge="zpg", ref_areas=ds.tissue0.areas())
+    after = diag.total_spread(lk, regauged)
+    direct = diag.total_spread(gf, gf_samples)
+    rep["ridge_spread_ratio"] = along / across
+    rep["collapse_ratio"] = along / after
+    rep["collapse_ratio_vs_gauge_fixed_run"] = along / direct
+    steps, growth = diag.spread_growth(runs["logkb"], lk, burn=0)
+    raw_samples = runs["raw"].flat(burn["raw"])
+    rep["gauge_diagnostics"] = {
+        "spread_along_orbit": along, "spread_across_orbit": across, "spread_after_regauge": after,
+        "spread_gauge_fixed_run": direct,
+        "spread_growth": {"steps": steps.tolist(), "along": growth.tolist()},
+        "fraction_at_prior_bound": {"logkb": priors["logkb"].at_bound_fraction(lk_samples),
+                                    "gauge_fixed": priors["gauge_fixed"].at_bound_fraction(gf_samples)},
+        "posterior_to_prior_width_along_orbit": diag.prior_width_ratio(lk, lk_samples, priors["logkb"]),
+        "raw_ridge_spread_ratio": float(np.divide(*diag.orbit_spread(pars["raw"], raw_samples))),
+        "rhat_gauge_pressure_logkb": ess_ps["logkb"]["rhat"].get("P_g"),
+        "autocorr_time_logkb": runs["logkb"].autocorr_time(burn["logkb"]).mean(axis=0).tolist(),
+    }
+    _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, steps, growth, out, plt)
+    return rep
+
+
+def _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, steps, growth, out, plt):
+    lk, gf = pars["logkb"], pars["gauge_fixed"]
+    K = np.asarray(ds.truth["K_A"])
+    A0 = np.asarray(ds.truth["A0"])
+    truth_lk = np.concatenate([np.log(K), K * A0])
+    fig = diag.pair_plot(lk_samples, lk.names, truth=truth_lk, title="(a) no gauge fixing: log K_A, B")
+    fig.savefig(out / "pair_before_regauge.png", dpi=100)
+    plt.close(fig)
+    _, reg_gf = regauge.to_gauge_fixed(lk, regauged, gauge="zpg", ref_areas=ds.tissue0.areas())
+    fig = diag.pair_plot(reg_gf, gf.names, truth=truth_id, title="(b) the same samples re-gauged (ZPG)", color="C3")
+    fig.savefig(out / "pair_after_regauge.png", dpi=100)
+    plt.close(fig)
+    fig = diag.pair_plot(gf_samples, gf.names, truth=truth_id, title="(c) sampled in gauge-fixed coordinates",
+                         color="C2")
+    fig.savefig(out / "pair_gauge_fixed.png", dpi=100)
+    plt.close(fig)
+    for key in ("logkb", "gauge_fixed"):
+        fig = diag.trace_plot(runs[key], pars[key].names, burn=burn[key], title=f"traces: {key}")
+        fig.savefig(out / f"trace_{key}.png", dpi=100)
+        plt.close(fig)
+    raw = pars["raw"]
+    before = lk.many(lambda th: raw.from_logkb(*lk.to_logkb(th)), lk_samples)
+    after = lk.many(lambda th: raw.from_logkb(*lk.to_logkb(th)), regauged)
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    diag.ridge_plot(before, after, K, A0, ax=axes[0])
+    axes[0].set_title("the ridge on the (A0_0, A0_1) plane")
+    axes[1].plot(steps, growth, "o-")
+    axes[1].set_xlabel("chain length (steps)")
+    axes[1].set_ylabel("spread along the orbit")
+    axes[1].set_title("along-orbit spread vs chain length")
+    fig.tight_layout()
+    fig.savefig(out / "ridge_A0_plane.png", dpi=100)
+    plt.close(fig)
+
+
+def _abc_report(ds, pars, budget, seed, pool, progress, out, plt, like):
+    lk = pars["logkb"]
+    G = ds.n_groups
+    prior = params.Prior(lk, [params.Uniform(*ABC_LOGK_RANGE)] * G + [params.Uniform(*B_RANGE)] * G)
+    model = like.model
+    sim = abcmod.SummarySimulator(lk, model, ds.sigma, ds.groups)
+    obs = invariant_summaries(ds.tissue0, ds.frames, ds.groups)
+    n_part, n_gen = budget["abc"]
+    res = abcmod.abc_smc(sim, prior, obs, n_particles=n_part, n_generations=n_gen, seed=seed + 100, pool=pool,
+                         progress=progress)
+    draws = res.resample(4000, seed=seed)
+    along, across = diag.orbit_spread(lk, draws)
+    reg = regauge.regauge_samples(lk, draws, gauge="zpg", ref_areas=ds.tissue0.areas())
+    after = diag.total_spread(lk, reg)
+    fig, ax = plt.subplots(figsize=(5, 4.5))
+    B = np.array([lk.to_logkb(t)[1] for t in draws])
+    Br = np.array([lk.to_logkb(t)[1] for t in reg])
+    ax.plot(B[:, 0], B[:, 1], ".", ms=2, alpha=0.4, label="ABC-SMC, no gauge fixing")
+    ax.plot(Br[:, 0], Br[:, 1], ".", ms=2, alpha=0.4, color="C3", label="re-gauged (ZPG)")
+    ax.set_xlabel("B_0 = K_A A0 (type 0)")
+    ax.set_ylabel("B_1 = K_A A0 (type 1)")
+    ax.legend(fontsize=8)
+    ax.set_title("(d) ABC-SMC on invariant summaries")
+    fig.tight_layout()
+    fig.savefig(out / "abc_ridge.png", dpi=100)
+    plt.close(fig)
+    return {"abc": {"ridge_spread_ratio": along / across, "collapse_ratio": along / after,
+                    "epsilons": res.epsilons, "ess": res.ess, "acceptance": res.acceptance, "n_sims": res.n_sims,
+                    "n_failed": res.n_failed, "runtime_s": res.runtime_s}}
+
+
+def _sl_report(ds, budget, seed):
+    model = RelaxationModel(ds.tissue0, ds.times, rtol=budget["rtol"])
+    sl = likelihood.SyntheticLikelihood(model, ds.frames, ds.sigma, ds.groups, seed=seed)
+    K = np.asarray(ds.truth["K_A"])[ds.groups]
+    A0 = np.asarray(ds.truth["A0"])[ds.groups]
+    n, sd, table = likelihood.choose_n_rep(sl, K, A0, n_trials=budget["sl_trials"], seed=seed)
+    return {"n_rep": n, "loglike_sd": sd, "tried": table}
+
+
+def _slices(post, run, budget, out, plt):
+    ref = np.median(run.flat(budget["logkb"][3]), axis=0)
+    sl = diag.likelihood_slices(post, ref, along=(-1.5, 1.5), across=(-0.1, 0.1), n=7)
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    axes[0].plot(sl["s_along"], sl["ll_along"] - sl["ll_along"].max(), "o-")
+    axes[0].set_title("log-likelihood along <B> (the orbit)")
+    axes[1].plot(sl["s_across"], sl["ll_across"] - sl["ll_across"].max(), "o-", color="C3")
+    axes[1].set_title("log-likelihood across it")
+    for ax in axes:
+        ax.set_xlabel("shift")
+    fig.tight_layout()
+    fig.savefig(out / "likelihood_slices.png", dpi=100)
+    plt.close(fig)
+    return {"range_along": float(np.ptp(sl["ll_along"])), "range_across": float(np.ptp(sl["ll_across"])),
+            **{k: v.tolist() for k, v in sl.items()}}
+
+
+def _jsonable(x):
+    if isinstance(x, dict):
+        return {str(k): _jsonable(v) for k, v in x.items()}
+    if isinstance(x, (list, tuple)):
+        return [_jsonable(v) for v in x]
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, (np.floating, np.integer, np.bool_)):
+        return x.item()
+    return x
+
+
+def _print_report(r, out):
+    eps = r["ess_per_second"]
+    print(f"vmcal demo ({'quick' if r['config']['quick'] else 'full'}): {r['runtime_s']:.1f} s")
+    print(f"  ridge: spread along/across the orbit = {r['ridge_spread_ratio']:.1f}; collapse after re-gauging = "
+          f"{r['collapse_ratio']:.1f}")
+    print(f"  gauge-fixed: R-hat max = {r['rhat_max']:.4f}, ESS min = {r['ess_min']:.0f}, truth in 95% CI: "
+          f"{r['truth_in_95ci']}")
+    print("  ESS/s (identifiable quantities): " + ", ".join(f"{k} {v:.2f}" for k, v in eps.items()))
+    print(f"  ABC-SMC: ridge {r['abc']['ridge_spread_ratio']:.1f}, collapse {r['abc']['collapse_ratio']:.1f}")
+    print(f"  wrote {out / 'report.json'} and figures")
+
+
+def add_arguments(p):
+    p.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
+    p.add_argument("--quick", action="store_true", help="small budget (for tests)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--workers", type=int, default=None,
+                   help="processes for the likelihood (default: 2, or 1 with --quick)")
+    p.add_argument("--no-progress", action="store_true")
+
+
+def run(args):
+    workers = args.workers if args.workers is not None else (1 if args.quick else 2)
+    if workers < 1:
+        raise ValueError(f"--workers must be >= 1, got {workers}")
+    run_demo(args.out, quick=args.quick, seed=args.seed, workers=workers, progress=not args.no_progress)
+    return 0

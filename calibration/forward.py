@@ -1,0 +1,110 @@
+"""Forward models: parameters -> simulated data, with the vmenv engine.
+
+:class:`RelaxationModel` integrates the overdamped dynamics of a tissue from a fixed initial
+geometry and returns the vertex positions at the observation times (periodic positions are
+not wrapped, so they are continuous in time).  T1 transitions are off by default: they make
+the trajectory, hence the likelihood, a discontinuous function of the parameters.
+
+:func:`invariant_summaries` reduces frames to gauge-invariant summary statistics for ABC and
+the synthetic likelihood: per group and per frame, the mean cell area and mean perimeter.
+Both depend on positions only, so they are unchanged along the gauge orbit.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+import vmenv
+
+from .params import check_groups
+
+__all__ = ["RelaxationModel", "invariant_summaries", "summary_names", "add_noise"]
+
+
+class RelaxationModel:
+    """Vertex positions at ``times`` of a tissue relaxing from ``tissue0``.
+
+    Parameters
+    ----------
+    tissue0 : vmenv.Tissue
+        Initial geometry and the known parameters (``K_L``, ``L0``, ``gamma``, border).
+    times : (n_obs,) increasing positive times
+    rtol : float
+        Tolerance of the adaptive integrator (dopri5); keep it well below the noise level
+        relative to the cell size.
+    t1 : bool
+        Allow T1 transitions (default False: a smooth likelihood).
+    gauge : None or "zpg"
+        Passed to :func:`vmenv.integrate` (changes nothing in the positions).
+    """
+
+    def __init__(self, tissue0, times, *, rtol=1e-5, t1=False, gauge=None):
+        times = np.asarray(times, dtype=float).ravel()
+        if times.size == 0 or not np.all(np.isfinite(times)) or times[0] <= 0 or np.any(np.diff(times) <= 0):
+            raise ValueError(f"times must be finite, positive and increasing, got {times.tolist()}")
+        if not rtol > 0:
+            raise ValueError(f"rtol must be > 0, got {rtol}")
+        self.tissue0 = tissue0
+        self.times = times
+        self.rtol = float(rtol)
+        self.t1 = bool(t1)
+        self.gauge = gauge
+        self.n_evals = 0
+
+    @property
+    def shape(self):
+        """Shape of one simulated data set, ``(n_obs, Nv, 2)``."""
+        return (self.times.size, self.tissue0.n_vertices, 2)
+
+    def run(self, K_A, A0):
+        """Positions ``(n_obs, Nv, 2)`` for per-cell ``K_A`` and ``A0``.
+
+        Raises
+        ------
+        vmenv.SimulationError
+            If the integration fails (invalid mesh, step underflow) or gives non-finite
+            positions; callers turn it into a -inf log-likelihood.
+        """
+        t = self.tissue0.replace(K_A=K_A, A0=A0)
+        traj = vmenv.integrate(t, float(self.times[-1]), method="dopri5", rtol=self.rtol, t1=self.t1,
+                               save_at=self.times, gauge=self.gauge)
+        self.n_evals += 1
+        x = traj.vertices
+        if x.shape != self.shape or not np.all(np.isfinite(x)):
+            raise vmenv.SimulationError(f"forward run returned {x.shape} / non-finite positions")
+        return x
+
+
+def add_noise(frames, sigma, rng):
+    """Frames plus i.i.d. Gaussian position noise of standard deviation ``sigma``."""
+    return frames + sigma * rng.standard_normal(np.shape(frames))
+
+
+def invariant_summaries(tissue0, frames, groups):
+    """Gauge-invariant summaries of frames ``(..., n_obs, Nv, 2)``.
+
+    Returns ``(..., n_obs * 2 * G)``: for each frame, the mean cell area of each group, then
+    the mean perimeter of each group.  Computed with the topology of ``tissue0``.
+    """
+    groups = check_groups(groups, tissue0.n_cells)
+    G = int(groups.max()) + 1
+    counts = np.bincount(groups, minlength=G)
+    f = np.asarray(frames, dtype=float)
+    lead = f.shape[:-2]
+    flat = f.reshape(-1, f.shape[-2], 2)
+    out = np.empty((flat.shape[0], 2 * G))
+    topo = tissue0.topology
+    for k, verts in enumerate(flat):
+        _, area, perim, _ = tissue0.with_topology(topo, verts).geometry()
+        out[k, :G] = np.bincount(groups, weights=area, minlength=G) / counts
+        out[k, G:] = np.bincount(groups, weights=perim, minlength=G) / counts
+    return out.reshape(lead[:-1] + (lead[-1] * 2 * G,)) if lead else out.ravel()
+
+
+def summary_names(n_obs, n_groups):
+    """Labels matching :func:`invariant_summaries`."""
+    names = []
+    for k in range(n_obs):
+        names += [f"area_g{g}_t{k}" for g in range(n_groups)]
+        names += [f"perim_g{g}_t{k}" for g in range(n_groups)]
+    return names

@@ -1,0 +1,256 @@
+"""emcee driver: several independent ensembles, HDF5 persistence, exact resume, pools.
+
+Each ensemble is an :class:`emcee.EnsembleSampler` with its own seed; R-hat is computed
+between ensembles (walkers of one ensemble are not independent chains).  With ``backend=``
+a path, ensemble ``i`` lives in the HDF5 group ``ensemble_i``; emcee stores the random
+state after every step, so a run stopped at any point (Ctrl-C, a killed job) and started
+again with the same call continues exactly where the file ends and gives the same chain as
+an uninterrupted run.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import emcee
+import h5py
+import numpy as np
+
+from .parallel import as_pool
+
+__all__ = ["EmceeRun", "run_ensembles", "initial_ball", "initial_from_prior", "load_run", "GaussianIndependenceMove"]
+
+
+class GaussianIndependenceMove(emcee.moves.MHMove):
+    """Metropolis-Hastings independence proposal ``x' ~ N(mean, cov)`` (exact for any target:
+    the acceptance carries ``q(x) / q(x')``).
+
+    Useful in gauge-fixed coordinates, where the posterior is compact and near Gaussian and
+    its Laplace approximation is a good proposal; without gauge fixing the Hessian is
+    singular along the orbit and no such proposal exists.  Draws come from emcee's own
+    random state, so runs stay reproducible and resumable.
+    """
+
+    def __init__(self, mean, cov):
+        self.mean = np.asarray(mean, dtype=float)
+        self.chol = np.linalg.cholesky(np.asarray(cov, dtype=float))
+        super().__init__(self._propose, ndim=self.mean.size)
+
+    def _logq(self, x):
+        z = np.linalg.solve(self.chol, (x - self.mean).T)
+        return -0.5 * np.sum(z * z, axis=0)
+
+    def _propose(self, x0, random):
+        x1 = self.mean + random.randn(*x0.shape) @ self.chol.T
+        return x1, self._logq(x0) - self._logq(x1)
+
+
+@dataclass
+class EmceeRun:
+    """Chains of ``n_ens`` ensembles.
+
+    chains : (n_ens, n_steps, n_walkers, ndim) ; log_prob : (n_ens, n_steps, n_walkers) ;
+    failed : (n_ens, n_steps, n_walkers) forward-model failures (blob) ; acceptance :
+    (n_ens,) mean acceptance fraction ; runtime_s : wall time spent sampling in this call ;
+    names : parameter names.
+    """
+
+    chains: np.ndarray
+    log_prob: np.ndarray
+    failed: np.ndarray
+    acceptance: np.ndarray
+    runtime_s: float
+    names: list
+    seed: int | None = None
+
+    @property
+    def n_ensembles(self):
+        return self.chains.shape[0]
+
+    @property
+    def n_steps(self):
+        return self.chains.shape[1]
+
+    def samples(self, burn=0, thin=1):
+        """Draws per ensemble ``(n_ens, n_draws, ndim)``, step-major (all walkers of a
+        step, then the next step), after discarding ``burn`` steps."""
+        c = self.chains[:, burn::thin]
+        return c.reshape(c.shape[0], -1, c.shape[-1])
+
+    def flat(self, burn=0, thin=1):
+        s = self.samples(burn, thin)
+        return s.reshape(-1, s.shape[-1])
+
+    def autocorr_time(self, burn=0):
+        """emcee's integrated autocorrelation time per ensemble and parameter (quiet)."""
+        return np.array([emcee.autocorr.integrated_time(c[burn:], quiet=True) for c in self.chains])
+
+
+def initial_ball(center, scale, n_ensembles, n_walkers, seed):
+    """Walkers ``center + scale * N(0, 1)``, one independent draw per ensemble."""
+    center = np.asarray(center, dtype=float)
+    scale = np.broadcast_to(np.asarray(scale, dtype=float), center.shape)
+    rng = np.random.default_rng(seed)
+    return center + scale * rng.standard_normal((n_ensembles, n_walkers, center.size))
+
+
+def initial_from_prior(prior, n_ensembles, n_walkers, seed):
+    """Walkers drawn from the prior."""
+    rng = np.random.default_rng(seed)
+    return prior.sample(rng, n_ensembles * n_walkers).reshape(n_ensembles, n_walkers, -1)
+
+
+def _check(initial, n_steps, names):
+    x = np.asarray(initial, dtype=float)
+    if x.ndim != 3:
+        raise ValueError(f"initial must have shape (n_ensembles, n_walkers, ndim), got {x.shape}")
+    n_ens, n_walk, ndim = x.shape
+    if names is not None and len(names) != ndim:
+        raise ValueError(f"initial has ndim={ndim} but {len(names)} parameter names were given")
+    if n_walk < 2 * ndim:
+        raise ValueError(f"n_walkers={n_walk} is fewer than 2 x ndim = {2 * ndim}; the ensemble would "
+                         "not span the parameter space")
+    if not np.all(np.isfinite(x)):
+        raise ValueError("initial positions contain NaN or inf")
+    if int(n_steps) != n_steps or n_steps < 1:
+        raise ValueError(f"n_steps must be a positive integer, got {n_steps}")
+    return x
+
+
+def _initial_state(log_prob_fn, x, rstate, k):
+    lp = np.empty(x.shape[0])
+    blobs = np.empty(x.shape[0])
+    for w, th in enumerate(x):
+        lp[w], blobs[w] = log_prob_fn(th)
+    bad = np.flatnonzero(~np.isfinite(lp))
+    if bad.size:
+        raise ValueError(f"ensemble {k}: initial walker {int(bad[0])} at {np.round(x[bad[0]], 5).tolist()} has "
+                         f"log-probability {lp[bad[0]]} ({bad.size} of {x.shape[0]} walkers outside the support)")
+    return emcee.State(x, log_prob=lp, blobs=blobs, random_state=rstate)
+
+
+def _ensemble_seeds(seed, n):
+    ss = np.random.SeedSequence(seed)
+    return [int(s.generate_state(1)[0]) for s in ss.spawn(n)]
+
+
+def run_ensembles(log_prob_fn, initial, n_steps, *, seed, backend=None, pool=None, progress=True, moves=None,
+                  names=None):
+    """Run ``n_ens`` independent emcee ensembles for ``n_steps`` steps each.
+
+    Parameters
+    ----------
+    log_prob_fn : callable ``theta -> (log_prob, failed)``
+        E.g. a :class:`calibration.likelihood.Posterior`.
+    initial : (n_ens, n_walkers, ndim) starting positions (ignored for an ensemble whose
+        backend already holds steps).
+    n_steps : total number of steps per ensemble (including those already in the backend).
+    seed : int
+        Seeds every ensemble's random state (independent streams).
+    backend : path or None
+        HDF5 file for persistence and resume.
+    pool : None, a multiprocessing Pool / Executor, or a dask.distributed Client.
+    progress : show a tqdm progress bar per ensemble.
+    moves : emcee moves (default: the stretch move).
+
+    Returns
+    -------
+    EmceeRun
+
+    Raises
+    ------
+    ValueError
+        Before any sampling: bad shapes, fewer walkers than 2 x ndim, non-finite starts,
+        starts outside the prior support, or a backend made with other settings.
+    """
+    x = _check(initial, n_steps, names)
+    n_ens, n_walk, ndim = x.shape
+    n_steps = int(n_steps)
+    seeds = _ensemble_seeds(seed, n_ens)
+    path = None if backend is None else Path(backend)
+    backends = [_backend(path, k, n_walk, ndim, seeds[k]) for k in range(n_ens)]
+    # every check and every initial log-probability happens before the first step
+    starts = []
+    for k in range(n_ens):
+        if _iteration(backends[k]) == 0:
+            rstate = np.random.RandomState(seeds[k]).get_state()
+            starts.append(_initial_state(log_prob_fn, x[k], rstate, k))
+        else:
+            starts.append(None)
+    mapper = as_pool(pool)
+    t0 = time.perf_counter()
+    for k in range(n_ens):
+        be = backends[k]
+        remaining = n_steps - _iteration(be)
+        if remaining <= 0:
+            continue
+        sampler = emcee.EnsembleSampler(n_walk, ndim, log_prob_fn, pool=mapper, moves=moves, backend=be)
+        if starts[k] is None:
+            sampler.run_mcmc(None, remaining, progress=progress, progress_kwargs={"desc": f"ensemble {k}"})
+        else:
+            be.reset(n_walk, ndim)
+            _tag(path, k, seeds[k])
+            sampler.run_mcmc(starts[k], remaining, progress=progress, progress_kwargs={"desc": f"ensemble {k}"})
+    runtime = time.perf_counter() - t0
+    run = _collect(backends, n_steps, names or [f"x{i}" for i in range(ndim)], runtime, seed)
+    n_failed = int(np.sum(run.failed))
+    if n_failed:
+        warnings.warn(f"{n_failed} forward-model failures (log-likelihood -inf) in "
+                      f"{run.failed.size} samples", RuntimeWarning, stacklevel=2)
+    return run
+
+
+def _backend(path, k, n_walk, ndim, seed):
+    if path is None:
+        be = emcee.backends.Backend()
+        be.reset(n_walk, ndim)
+        return be
+    be = emcee.backends.HDFBackend(str(path), name=f"ensemble_{k}")
+    if _iteration(be) > 0:
+        if be.shape != (n_walk, ndim):
+            raise ValueError(f"{path}: ensemble_{k} holds {be.shape} (walkers, ndim); this run has "
+                             f"({n_walk}, {ndim}). Use another file to start afresh.")
+        with h5py.File(path, "r") as f:
+            stored = f[f"ensemble_{k}"].attrs.get("vmcal_seed")
+        if stored is not None and int(stored) != seed:
+            raise ValueError(f"{path}: ensemble_{k} was started with another seed; use the same seed to "
+                             "resume or another file to start afresh")
+    return be
+
+
+def _iteration(be):
+    return be.iteration if be.initialized else 0
+
+
+def _tag(path, k, seed):
+    if path is None:
+        return
+    with h5py.File(path, "a") as f:
+        f[f"ensemble_{k}"].attrs["vmcal_seed"] = seed
+
+
+def _collect(backends, n_steps, names, runtime, seed):
+    chains, lps, failed, acc = [], [], [], []
+    for be in backends:
+        it = be.iteration
+        if it < n_steps:
+            raise RuntimeError(f"backend holds {it} steps, expected {n_steps}")
+        chains.append(be.get_chain()[:n_steps])
+        lps.append(be.get_log_prob()[:n_steps])
+        b = be.get_blobs()
+        failed.append(np.zeros(lps[-1].shape) if b is None else np.asarray(b, dtype=float)[:n_steps])
+        acc.append(float(np.mean(be.accepted / max(it, 1))))
+    return EmceeRun(np.array(chains), np.array(lps), np.array(failed), np.array(acc), runtime, list(names), seed)
+
+
+def load_run(path, names=None):
+    """Read every ``ensemble_*`` group of an HDF5 file written by :func:`run_ensembles`."""
+    with h5py.File(path, "r") as f:
+        groups = sorted((g for g in f if g.startswith("ensemble_")), key=lambda s: int(s.split("_")[1]))
+    bes = [emcee.backends.HDFBackend(str(path), name=g, read_only=True) for g in groups]
+    n = min(be.iteration for be in bes)
+    ndim = bes[0].shape[1]
+    return _collect(bes, n, names or [f"x{i}" for i in range(ndim)], 0.0, None)

@@ -1,0 +1,472 @@
+"""Parameterisations of the area terms (K_A, A0) and explicit, proper priors.
+
+The gauge symmetry ``A0c -> A0c + P0/K_Ac`` (paper eq. vm_simetryHeterogeneous) leaves the
+dynamics unchanged.  Written in ``B_c = K_Ac A0c`` it is a common shift ``B -> B + P0``, so
+in the coordinates ``(log K_A, B)`` the orbit is a straight line.  Three parameterisations:
+
+=============  ==========================================  ===================================
+class          coordinates (per group g)                    gauge orbit
+=============  ==========================================  ===================================
+RawParams      ``K_A_g, A0_g``                              curve ``A0_g + P0 / K_A_g``
+LogKB          ``logK_g, B_g``                              straight line ``B_g + P0``
+GaugeFixed     ``logK_g, dB_g`` (g >= 1, ``dB_g = B_g-B_0``)  none: ``P_g`` fixed (or ZPG)
+=============  ==========================================  ===================================
+
+A *group* is a set of cells sharing parameters: a cell type (``groups = cell_types``) or a
+single cell (``groups = arange(Nc)``).  ``P_g = <K_Ac A0c>`` over cells is
+``sum_g f_g B_g`` with ``f_g`` the fraction of cells in group ``g``.
+
+Priors are products of proper 1-D distributions stated in one coordinate system
+(``"native"`` = the parameterisation's own, ``"raw"`` or ``"logkb"``); the density in the
+sampling coordinates carries the Jacobian (:meth:`Parameterisation.log_jacobian`).  Between
+raw and log-K/B coordinates the Jacobian determinant is exactly 1 (``dK/du = K``,
+``dA0/dB = 1/K``, triangular), and the gauge-fixed slice is a linear embedding of
+log-K/B (constant Jacobian), so stating a prior in any of them is cheap.
+
+A run without gauge fixing samples along the orbit, where the likelihood is exactly flat:
+its posterior is proper only if the prior is bounded along the orbit.  :class:`Prior`
+refuses improper components (:class:`Flat`) with an error that says so.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = [
+    "Uniform", "Normal", "Flat", "Prior", "RawParams", "LogKB", "GaugeFixed",
+    "group_fractions", "check_groups",
+]
+
+
+# --------------------------------------------------------------------------------------
+# 1-D distributions
+# --------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Uniform:
+    """Uniform on ``[lo, hi]`` (proper, bounded)."""
+
+    lo: float
+    hi: float
+    proper = True
+
+    def __post_init__(self):
+        if not (math.isfinite(self.lo) and math.isfinite(self.hi) and self.hi > self.lo):
+            raise ValueError(f"Uniform needs finite lo < hi, got lo={self.lo}, hi={self.hi}")
+
+    def logpdf(self, x):
+        x = np.asarray(x, dtype=float)
+        inside = (x >= self.lo) & (x <= self.hi)
+        return np.where(inside, -math.log(self.hi - self.lo), -np.inf)
+
+    def sample(self, rng, size=None):
+        return rng.uniform(self.lo, self.hi, size)
+
+    def cdf(self, x):
+        return np.clip((np.asarray(x, dtype=float) - self.lo) / (self.hi - self.lo), 0.0, 1.0)
+
+    @property
+    def bounds(self):
+        return (self.lo, self.hi)
+
+    @property
+    def sd(self):
+        return (self.hi - self.lo) / math.sqrt(12.0)
+
+
+@dataclass(frozen=True)
+class Normal:
+    """Normal ``N(mu, sigma^2)`` (proper, unbounded)."""
+
+    mu: float
+    sigma: float
+    proper = True
+
+    def __post_init__(self):
+        if not (math.isfinite(self.mu) and math.isfinite(self.sigma) and self.sigma > 0):
+            raise ValueError(f"Normal needs finite mu and sigma > 0, got mu={self.mu}, sigma={self.sigma}")
+
+    def logpdf(self, x):
+        z = (np.asarray(x, dtype=float) - self.mu) / self.sigma
+        return -0.5 * z * z - math.log(self.sigma * math.sqrt(2.0 * math.pi))
+
+    def sample(self, rng, size=None):
+        return rng.normal(self.mu, self.sigma, size)
+
+    @property
+    def bounds(self):
+        return (-math.inf, math.inf)
+
+    @property
+    def sd(self):
+        return self.sigma
+
+
+@dataclass(frozen=True)
+class Flat:
+    """The improper flat density on the real line.  Only here so that asking for it gives
+    a clear error: every prior of this package must be proper."""
+
+    proper = False
+
+    def logpdf(self, x):
+        return np.zeros_like(np.asarray(x, dtype=float))
+
+    @property
+    def bounds(self):
+        return (-math.inf, math.inf)
+
+
+# --------------------------------------------------------------------------------------
+# groups
+# --------------------------------------------------------------------------------------
+
+
+def check_groups(groups, n_cells=None):
+    """Validate a cell -> group map: integers 0..G-1, every group used at least once."""
+    g = np.asarray(groups)
+    if g.ndim != 1 or g.size == 0 or not np.issubdtype(g.dtype, np.integer):
+        raise ValueError(f"groups must be a 1-D integer array (one group per cell), got shape {g.shape} dtype {g.dtype}")
+    if n_cells is not None and g.size != n_cells:
+        raise ValueError(f"groups has {g.size} entries but the tissue has {n_cells} cells")
+    n = int(g.max()) + 1
+    if g.min() < 0 or np.any(np.bincount(g, minlength=n) == 0):
+        raise ValueError(f"groups must use every label 0..{n - 1} at least once, got labels {np.unique(g).tolist()}")
+    return g.astype(np.int64)
+
+
+def group_fractions(groups):
+    """Fraction of cells in each group, ``f_g`` (so ``P_g = sum_g f_g B_g``)."""
+    g = check_groups(groups)
+    return np.bincount(g) / g.size
+
+
+# --------------------------------------------------------------------------------------
+# parameterisations
+# --------------------------------------------------------------------------------------
+
+
+class Parameterisation:
+    """Base class: a map ``theta -> (K_A_g, A0_g)`` per group.
+
+    Subclasses define ``names``, :meth:`to_logkb` and :meth:`from_logkb`.  All methods take
+    a single parameter vector (shape ``(ndim,)``); the ``*_many`` helpers map arrays of
+    samples ``(..., ndim)``.
+    """
+
+    kind = "base"
+    gauge_fixed = False
+
+    def __init__(self, groups):
+        self.groups = check_groups(groups)
+        self.n_groups = int(self.groups.max()) + 1
+        self.fractions = np.bincount(self.groups) / self.groups.size
+
+    # -- to implement -------------------------------------------------------------------
+    names: list
+
+    def to_logkb(self, theta):
+        raise NotImplementedError
+
+    def from_logkb(self, u, B):
+        raise NotImplementedError
+
+    # -- shared -------------------------------------------------------------------------
+    @property
+    def ndim(self):
+        return len(self.names)
+
+    def check_theta(self, theta):
+        th = np.asarray(theta, dtype=float)
+        if th.shape != (self.ndim,):
+            raise ValueError(f"theta must have shape ({self.ndim},) for parameters {self.names}, got {th.shape}")
+        return th
+
+    def to_raw(self, theta):
+        """``(K_A_g, A0_g)`` per group."""
+        u, B = self.to_logkb(theta)
+        K = np.exp(u)
+        return K, B / K
+
+    def cell_parameters(self, theta):
+        """``(K_A, A0)`` per cell, the arrays the engine takes."""
+        K, A0 = self.to_raw(theta)
+        return K[self.groups], A0[self.groups]
+
+    def from_raw(self, K, A0):
+        K = np.asarray(K, dtype=float)
+        return self.from_logkb(np.log(K), K * np.asarray(A0, dtype=float))
+
+    def gauge_pressure(self, theta):
+        """``P_g = <K_Ac A0c> = sum_g f_g B_g``."""
+        _, B = self.to_logkb(theta)
+        return float(self.fractions @ B)
+
+    def identifiable(self, theta):
+        """The gauge-invariant content of theta: ``(logK_g, dB_g = B_g - B_0 for g >= 1)``."""
+        u, B = self.to_logkb(theta)
+        return np.concatenate([u, B[1:] - B[0]])
+
+    @property
+    def identifiable_names(self):
+        return [f"logK_{g}" for g in range(self.n_groups)] + [f"dB_{g}" for g in range(1, self.n_groups)]
+
+    def many(self, fn, samples):
+        """Apply a per-theta method over samples ``(..., ndim)``; returns ``(..., k)``."""
+        s = np.asarray(samples, dtype=float)
+        flat = s.reshape(-1, s.shape[-1])
+        out = np.array([np.atleast_1d(fn(th)) for th in flat])
+        return out.reshape(s.shape[:-1] + out.shape[1:])
+
+    def log_jacobian(self, theta, coords):
+        """``log |d x / d theta|`` for a density stated in ``coords`` ("native", "raw",
+        "logkb").  Exactly 0 (up to a constant on the gauge-fixed slice): see the module
+        docstring; tests check it against finite differences."""
+        if coords not in ("native", "raw", "logkb"):
+            raise ValueError(f"coords must be 'native', 'raw' or 'logkb', got {coords!r}")
+        return 0.0
+
+    def coords_of(self, theta, coords):
+        """theta expressed in ``coords`` (for evaluating a prior stated there)."""
+        if coords == "native":
+            return np.asarray(theta, dtype=float)
+        u, B = self.to_logkb(theta)
+        if coords == "logkb":
+            return np.concatenate([u, B])
+        if coords == "raw":
+            K = np.exp(u)
+            return np.concatenate([K, B / K])
+        raise ValueError(f"coords must be 'native', 'raw' or 'logkb', got {coords!r}")
+
+    def orbit_tangent(self, theta):
+        """Unit tangent of the gauge orbit at theta in these coordinates (None if fixed)."""
+        return None
+
+    def describe(self):
+        return {"kind": self.kind, "names": list(self.names), "n_groups": self.n_groups,
+                "fractions": self.fractions.tolist(), "gauge_fixed": self.gauge_fixed}
+
+
+class RawParams(Parameterisation):
+    """``theta = (K_A_0..K_A_{G-1}, A0_0..A0_{G-1})``."""
+
+    kind = "raw"
+
+    def __init__(self, groups):
+        super().__init__(groups)
+        self.names = [f"K_A_{g}" for g in range(self.n_groups)] + [f"A0_{g}" for g in range(self.n_groups)]
+
+    def to_logkb(self, theta):
+        th = self.check_theta(theta)
+        G = self.n_groups
+        K, A0 = th[:G], th[G:]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            u = np.log(K)
+        return u, K * A0
+
+    def from_logkb(self, u, B):
+        K = np.exp(np.asarray(u, dtype=float))
+        return np.concatenate([K, np.asarray(B, dtype=float) / K])
+
+    def orbit_tangent(self, theta):
+        th = self.check_theta(theta)
+        G = self.n_groups
+        d = np.concatenate([np.zeros(G), 1.0 / th[:G]])
+        return d / np.linalg.norm(d)
+
+
+class LogKB(Parameterisation):
+    """``theta = (logK_0..logK_{G-1}, B_0..B_{G-1})`` with ``B_g = K_A_g A0_g``; the gauge
+    orbit is the straight line ``B -> B + P0 (1, ..., 1)``."""
+
+    kind = "logkb"
+
+    def __init__(self, groups):
+        super().__init__(groups)
+        self.names = [f"logK_{g}" for g in range(self.n_groups)] + [f"B_{g}" for g in range(self.n_groups)]
+
+    def to_logkb(self, theta):
+        th = self.check_theta(theta)
+        G = self.n_groups
+        return th[:G].copy(), th[G:].copy()
+
+    def from_logkb(self, u, B):
+        return np.concatenate([np.asarray(u, dtype=float), np.asarray(B, dtype=float)])
+
+    def orbit_tangent(self, theta):
+        G = self.n_groups
+        d = np.concatenate([np.zeros(G), np.ones(G)])
+        return d / np.linalg.norm(d)
+
+
+class GaugeFixed(Parameterisation):
+    """``theta = (logK_0..logK_{G-1}, dB_1..dB_{G-1})``, ``dB_g = B_g - B_0``, with the gauge
+    fixed so the orbit is gone.
+
+    Parameters
+    ----------
+    groups : (Nc,) int
+    gauge : "fixed" or "zpg"
+        "fixed": ``P_g = <K_A A0> = P_fix`` (paper eq. targetAreaFGP).  "zpg": the
+        zero-average-pressure gauge at the reference geometry, ``P_g = <K_Ac A_c>`` with
+        ``A_c = ref_areas`` (paper eq. timeDependentTargetArea at ``t = 0``).
+    P_fix : float
+        Gauge pressure for ``gauge="fixed"``.
+    ref_areas : (Nc,) array
+        Cell areas of the reference frame for ``gauge="zpg"``.
+    """
+
+    kind = "gauge_fixed"
+    gauge_fixed = True
+
+    def __init__(self, groups, *, gauge="fixed", P_fix=0.0, ref_areas=None):
+        super().__init__(groups)
+        if gauge not in ("fixed", "zpg"):
+            raise ValueError(f"gauge must be 'fixed' or 'zpg', got {gauge!r}")
+        self.gauge = gauge
+        self.P_fix = float(P_fix)
+        if not math.isfinite(self.P_fix):
+            raise ValueError(f"P_fix must be finite, got {P_fix}")
+        if gauge == "zpg":
+            if ref_areas is None:
+                raise ValueError("gauge='zpg' needs ref_areas (the cell areas of the reference frame)")
+            a = np.asarray(ref_areas, dtype=float)
+            if a.shape != self.groups.shape or not np.all(np.isfinite(a)):
+                raise ValueError(f"ref_areas must be {self.groups.size} finite areas, got shape {a.shape}")
+            # <K_Ac A_c> = sum_g (sum of areas in g / Nc) K_g
+            self._area_weights = np.bincount(self.groups, weights=a) / a.size
+        self.names = [f"logK_{g}" for g in range(self.n_groups)] + [f"dB_{g}" for g in range(1, self.n_groups)]
+
+    def target_gauge_pressure(self, u):
+        """The gauge pressure this parameterisation imposes, for stiffnesses exp(u)."""
+        if self.gauge == "fixed":
+            return self.P_fix
+        return float(self._area_weights @ np.exp(u))
+
+    def to_logkb(self, theta):
+        th = self.check_theta(theta)
+        G = self.n_groups
+        u = th[:G].copy()
+        c = np.concatenate([[0.0], th[G:]])
+        # sum_g f_g (B_0 + c_g) = P  =>  B_0 = P - f.c
+        B0 = self.target_gauge_pressure(u) - self.fractions @ c
+        return u, B0 + c
+
+    def from_logkb(self, u, B):
+        """Project onto the slice: the point of the same orbit in this gauge."""
+        u = np.asarray(u, dtype=float)
+        B = np.asarray(B, dtype=float)
+        return np.concatenate([u, B[1:] - B[0]])
+
+    def describe(self):
+        d = super().describe()
+        d.update(gauge=self.gauge, P_fix=self.P_fix)
+        return d
+
+
+# --------------------------------------------------------------------------------------
+# priors
+# --------------------------------------------------------------------------------------
+
+
+class Prior:
+    """A product of proper 1-D priors, stated in one coordinate system.
+
+    Parameters
+    ----------
+    param : Parameterisation
+        The sampling coordinates.
+    components : sequence of distributions
+        One per coordinate of ``coords`` (``len == param.ndim`` for "native", ``2 G`` for
+        "raw"/"logkb"), in that system's order.
+    coords : "native", "raw" or "logkb"
+
+    Raises
+    ------
+    ValueError
+        Wrong number of components, or an improper component.  Improper priors on a target
+        area or ``B`` of a parameterisation without gauge fixing are refused with a message
+        naming the gauge orbit: the likelihood is exactly flat along it, so the posterior
+        would be improper too.
+    """
+
+    def __init__(self, param: Parameterisation, components, coords="native"):
+        if coords not in ("native", "raw", "logkb"):
+            raise ValueError(f"coords must be 'native', 'raw' or 'logkb', got {coords!r}")
+        self.param = param
+        self.coords = coords
+        self.components = list(components)
+        names = self.coordinate_names
+        if len(self.components) != len(names):
+            raise ValueError(f"prior has {len(self.components)} components but coordinates {coords!r} "
+                             f"have {len(names)}: {names}")
+        for name, comp in zip(names, self.components):
+            if not hasattr(comp, "logpdf"):
+                raise ValueError(f"prior component for {name} has no logpdf: {comp!r}")
+            if not getattr(comp, "proper", False):
+                along = name.startswith(("A0_", "B_")) and not param.gauge_fixed
+                if along:
+                    raise ValueError(
+                        f"prior for {name} is improper; without gauge fixing the likelihood is exactly flat "
+                        "along the gauge orbit A0 -> A0 + P0/K_A (B -> B + P0), so an improper prior there "
+                        "gives an improper posterior. Use a bounded prior (e.g. Uniform) on the target areas "
+                        "or B, or sample in GaugeFixed coordinates.")
+                raise ValueError(f"prior for {name} is improper ({comp!r}); every prior must be proper")
+
+    @property
+    def coordinate_names(self):
+        p = self.param
+        G = p.n_groups
+        if self.coords == "native":
+            return list(p.names)
+        if self.coords == "raw":
+            return [f"K_A_{g}" for g in range(G)] + [f"A0_{g}" for g in range(G)]
+        return [f"logK_{g}" for g in range(G)] + [f"B_{g}" for g in range(G)]
+
+    def logpdf(self, theta):
+        """Log prior density in the sampling coordinates (Jacobian included)."""
+        x = self.param.coords_of(theta, self.coords)
+        if not np.all(np.isfinite(x)):
+            return -np.inf
+        lp = 0.0
+        for comp, xi in zip(self.components, x):
+            lp += float(comp.logpdf(xi))
+            if lp == -np.inf:
+                return -np.inf
+        return lp + self.param.log_jacobian(theta, self.coords)
+
+    def sample(self, rng, size):
+        """Draws ``(size, ndim)`` in the sampling coordinates.
+
+        Supported when the prior is stated in the native coordinates, or in raw / log-K-B
+        coordinates of a parameterisation that is a bijection of them (not gauge fixed).
+        """
+        rng = np.random.default_rng(rng)
+        cols = np.column_stack([c.sample(rng, size) for c in self.components])
+        if self.coords == "native":
+            return cols
+        if self.param.gauge_fixed:
+            raise ValueError("cannot sample a prior stated in raw/logkb coordinates on a gauge-fixed slice; "
+                             "state it in the native coordinates")
+        G = self.param.n_groups
+        if self.coords == "raw":
+            return np.array([self.param.from_raw(r[:G], r[G:]) for r in cols])
+        return np.array([self.param.from_logkb(r[:G], r[G:]) for r in cols])
+
+    def bounds(self):
+        """(lo, hi) per coordinate of ``coords``."""
+        return np.array([c.bounds for c in self.components], dtype=float)
+
+    def at_bound_fraction(self, samples, rtol=0.01):
+        """Fraction of samples within ``rtol`` of the prior width from a finite bound of any
+        coordinate of ``coords`` (a sign that the posterior is the prior's box)."""
+        s = np.asarray(samples, dtype=float).reshape(-1, self.param.ndim)
+        x = np.array([self.param.coords_of(t, self.coords) for t in s])
+        b = self.bounds()
+        width = np.where(np.isfinite(b[:, 1] - b[:, 0]), b[:, 1] - b[:, 0], np.inf)
+        near = (np.abs(x - b[:, 0]) < rtol * width) | (np.abs(b[:, 1] - x) < rtol * width)
+        return float(np.mean(np.any(near, axis=1)))

@@ -1,0 +1,59 @@
+"""Shared fixtures: small heterogeneous tissues of every border kind."""
+
+import numpy as np
+import pytest
+
+import vmenv
+from vmenv import generate
+
+
+def randomise(t, rng, *, ka=(0.2, 5.0), a0=(0.6, 1.4), kl=(0.2, 2.0), p0=(3.3, 3.9)):
+    """Per-cell random parameters (log-uniform K_A), L0 from a random target shape index."""
+    n = t.n_cells
+    k_a = np.exp(rng.uniform(np.log(ka[0]), np.log(ka[1]), n))
+    a_0 = rng.uniform(*a0, n)
+    return t.replace(K_A=k_a, A0=a_0, K_L=rng.uniform(*kl, n), L0=rng.uniform(*p0, n) * np.sqrt(a_0))
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
+
+
+@pytest.fixture
+def periodic_tissue(rng):
+    return randomise(generate.periodic_voronoi(30, seed=3, lloyd=2), rng)
+
+
+@pytest.fixture
+def free_tissue(rng):
+    return randomise(generate.voronoi_patch(30, seed=4, lloyd=2), rng)
+
+
+def central_difference_forces(t, h=1e-6):
+    """-dE/dr by central differences of vmenv.energy (independent of the force kernels)."""
+    d = t.dynamics()
+    v = np.array(t.vertices)
+    g = np.zeros_like(v)
+    for i in range(v.shape[0]):
+        for k in range(2):
+            vp = v.copy()
+            vp[i, k] += h
+            vm = v.copy()
+            vm[i, k] -= h
+            g[i, k] = -(d.energy(vp) - d.energy(vm)) / (2 * h)
+    return g
+
+
+def euler_characteristic(t):
+    return t.n_vertices - t.n_edges + t.n_cells
+
+
+def assert_valid_mesh(t):
+    """Every cell a simple counter-clockwise polygon (raises otherwise)."""
+    t.validate()
+    assert np.all(t.areas() > 0)
+    assert np.all(np.isfinite(t.vertices))
+
+
+__all__ = ["randomise", "central_difference_forces", "euler_characteristic", "assert_valid_mesh", "vmenv"]

@@ -1,0 +1,54 @@
+"""The benchmark pieces run on tiny sizes and write finite numbers (no time assertions)."""
+
+import json
+import math
+
+from benchmarks import engine, scaling, work_precision
+from benchmarks.__main__ import main
+
+
+def _finite_numbers(x):
+    if isinstance(x, dict):
+        return all(_finite_numbers(v) for v in x.values())
+    if isinstance(x, list):
+        return all(_finite_numbers(v) for v in x)
+    if isinstance(x, float):
+        return math.isfinite(x)
+    return True
+
+
+def test_engine_measure_small():
+    r = engine.measure(100)
+    assert r["n_vertices"] == 200
+    assert all(r[k] > 0 for k in ("forces_ns_per_vertex", "full_step_ns_per_vertex", "reference_ns_per_vertex"))
+
+
+def test_scaling_step_and_memory_small():
+    import vmenv
+
+    t = vmenv.generate.periodic_voronoi(50, seed=1)
+    step, peak = scaling.step_and_memory(t)
+    assert step > 0 and peak > 0
+
+
+def test_time_at_error_interpolates():
+    rows = [{"method": "m", "error": 1e-4, "time_s": 1.0}, {"method": "m", "error": 1e-8, "time_s": 16.0}]
+    assert work_precision.time_at_error(rows, "m", 1e-6) == 4.0 or abs(
+        work_precision.time_at_error(rows, "m", 1e-6) - 4.0) < 1e-9
+    assert work_precision.time_at_error(rows, "m", 1e-9) is None
+
+
+def test_main_writes_json_with_finite_numbers(tmp_path):
+    main(["--quick", "--only", "soak", "--soak", "3", "--out", str(tmp_path)])
+    data = json.loads((tmp_path / "results.json").read_text())
+    assert data["soak"]["n_scenes"] == 3
+    assert sum(data["soak"]["counts"].values()) == 3
+    assert _finite_numbers(data)
+
+
+def test_peers_skip_with_a_message_without_their_venv(tmp_path, monkeypatch):
+    from benchmarks import peers
+
+    monkeypatch.setattr(peers, "VENV", tmp_path / "absent")
+    r = peers.run(quick=True, install=False)
+    assert "skipped" in r and "tyssue" in r["skipped"]

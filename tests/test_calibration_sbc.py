@@ -1,0 +1,57 @@
+"""Simulation-based calibration (Talts et al. 2018) on a cheap configuration, and the
+synthetic likelihood's noise rule."""
+
+import numpy as np
+import pytest
+
+from calibration import data, likelihood, params, sbc
+from calibration.forward import RelaxationModel
+
+
+@pytest.fixture(scope="module")
+def cheap():
+    ds = data.synthetic_dataset(n_cells=16, times=(0.3,), sigma=0.01, seed=2)
+    gf = params.GaugeFixed(ds.groups, gauge="zpg", ref_areas=ds.tissue0.areas())
+    t = ds.truth_identifiable()
+    # a narrow prior so the importance-sampling bank covers every posterior
+    prior = params.Prior(gf, [params.Uniform(t[0] - 0.1, t[0] + 0.1), params.Uniform(t[1] - 0.1, t[1] + 0.1),
+                              params.Uniform(t[2] - 0.2, t[2] + 0.2)])
+    model = RelaxationModel(ds.tissue0, ds.times, rtol=1e-4)
+    return ds, gf, prior, model
+
+
+def test_sbc_ranks_are_uniform_and_a_misspecified_model_is_caught(cheap):
+    ds, gf, prior, model = cheap
+    res = sbc.sbc_importance(gf, prior, model, ds.sigma, n_rep=120, n_bank=600, seed=2)
+    print("SBC p-values (KS, chi2) per", res["names"], res["pvalues"], "median ESS", np.median(res["ess"]))
+    assert np.median(res["ess"]) > 20  # the posteriors are resolved by the bank
+    # 3 coordinates x 2 tests: Bonferroni at a family-wise level of 1%
+    level = 0.01 / 6
+    assert min(res["pvalues"]["ks"]) > level and min(res["pvalues"]["chi2"]) > level
+    # negative control: the posterior assumes a 3x smaller noise -> overconfident -> non-uniform
+    bad = sbc.sbc_importance(gf, prior, model, ds.sigma, n_rep=120, n_bank=600, seed=2, sigma_fit=ds.sigma / 3)
+    print("misspecified p-values", bad["pvalues"])
+    assert min(bad["pvalues"]["ks"] + bad["pvalues"]["chi2"]) < level
+
+
+def test_synthetic_likelihood_noise_rule_and_invariance(cheap):
+    ds, gf, prior, model = cheap
+    sl = likelihood.SyntheticLikelihood(model, ds.frames, ds.sigma, ds.groups, seed=0)
+    K = np.asarray(ds.truth["K_A"])[ds.groups]
+    A0 = np.asarray(ds.truth["A0"])[ds.groups]
+    n, sd, table = likelihood.choose_n_rep(sl, K, A0, n_trials=8, seed=0)
+    # independent check with fresh noise seeds at the chosen n_rep
+    x = model.run(K, A0)
+    vals = [sl.from_prediction(x, np.random.default_rng(1000 + k)) for k in range(12)]
+    assert np.std(vals, ddof=1) < 1.6
+    # a stricter target forces doubling: the noise falls with the replicate count
+    sl2 = likelihood.SyntheticLikelihood(model, ds.frames, ds.sigma, ds.groups, seed=0)
+    n2, sd2, table2 = likelihood.choose_n_rep(sl2, K, A0, target_sd=0.25, n_trials=8, start=8, seed=0)
+    assert len(table2) >= 2 and table2[0][1] > table2[-1][1] and sd2 <= 0.25
+    print("synthetic likelihood: n_rep", n, "sd", sd, "; doubling table", table2)
+    # exactly invariant along the gauge orbit (CRN), sensitive across it
+    base = sl(K, A0)
+    assert sl(K, A0 + 0.8 / K) == pytest.approx(base, abs=1e-3)  # integrator round-off only
+    B = K * A0
+    A0_c = np.where(ds.groups == 1, (B + 0.3) / K, A0)
+    assert sl(K, A0_c) < base - 1.0

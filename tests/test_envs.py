@@ -1,0 +1,304 @@
+"""Tests of the Gymnasium environments (vmenv.envs) and the fused kernels (vmenv.kernels.batch).
+
+Independent references: vmenv.integrate (the driver's own Euler/RK4 loop and T1 handling),
+vmenv.observables (plain numpy statistics), vmenv.gauge.transform, and the numpy ActionMap.
+"""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+
+import vmenv
+from vmenv import gauge, observables
+from vmenv.envs import ENVS, Scene
+from vmenv.envs.actions import ActionMap
+from vmenv.envs.core import EnvCore, TissueBatch
+from vmenv.envs.tasks import Matching, ShapeTarget
+from vmenv.kernels import batch as kb
+
+SMALL = dict(n_cells=16, n_layouts=2)
+MODES = ("global", "group", "cell")
+
+
+def make(env_id, **kw):
+    kw.setdefault("scene", SMALL)
+    return gym.make(env_id, **kw)
+
+
+def rollout(env, actions, seed=None, options=None):
+    obs, _ = env.reset(seed=seed, options=options)
+    out = [(obs, 0.0, False, False)]
+    for a in actions:
+        obs, r, term, trunc, info = env.step(a)
+        out.append((obs, r, term, trunc))
+        if term or trunc:
+            break
+    return out
+
+
+@pytest.mark.parametrize("env_id", sorted(ENVS))
+def test_check_env_on_every_registered_env(env_id):
+    env = make(env_id)
+    assert env.spec.max_episode_steps == ENVS[env_id][2]
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message=".*infinity.*")  # unbounded stress / pressure entries
+        check_env(env.unwrapped)
+        check_env(make(env_id, obs_mode="dict").unwrapped, skip_render_check=True)
+
+
+def test_registration_has_vector_entry_point_and_import_is_cheap():
+    import subprocess
+    import sys
+
+    code = "import sys, vmenv, gymnasium as g; print('matplotlib' in sys.modules, 'vmenv/Pattern-v0' in g.registry)"
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split()
+    assert out == ["False", "True"]
+    for env_id in ENVS:
+        assert gym.spec(env_id).vector_entry_point is not None
+
+
+def test_same_seed_and_actions_give_identical_episodes():
+    env_a, env_b = make("vmenv/Matching-v0", action_mode="cell"), make("vmenv/Matching-v0", action_mode="cell")
+    acts = np.random.default_rng(3).uniform(-1, 1, (12, env_a.action_space.shape[0])).astype(np.float32)
+    ra, rb = rollout(env_a, acts, seed=5), rollout(env_b, acts, seed=5)
+    assert len(ra) == len(rb)
+    for (oa, a_r, a_t, a_tr), (ob, b_r, b_t, b_tr) in zip(ra, rb):
+        np.testing.assert_array_equal(oa, ob)
+        assert (a_r, a_t, a_tr) == (b_r, b_t, b_tr)
+        assert isinstance(a_r, float) and isinstance(a_t, bool)
+    other = rollout(env_a, acts, seed=6)
+    assert not np.array_equal(other[0][0], ra[0][0])  # the seed matters
+
+
+@pytest.mark.parametrize("env_id", ["vmenv/Pattern-v0", "vmenv/Matching-v0"])
+def test_batched_env_matches_single_envs_step_for_step(env_id):
+    n, horizon, seed = 3, 6, 11
+    venv = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", scene=SMALL,
+                        max_episode_steps=horizon)
+    assert venv.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+    singles = [make(env_id, max_episode_steps=horizon) for _ in range(n)]
+    vobs, _ = venv.reset(seed=seed)
+    sobs = [e.reset(seed=seed + i)[0] for i, e in enumerate(singles)]
+    np.testing.assert_array_equal(vobs, np.stack(sobs))
+    rng = np.random.default_rng(0)
+    done = np.zeros(n, dtype=bool)
+    n_truncated = 0
+    for step in range(2 * horizon + 3):
+        acts = rng.uniform(-1, 1, venv.action_space.shape).astype(np.float32)
+        vobs, vrew, vterm, vtrunc, _ = venv.step(acts)
+        for i, e in enumerate(singles):
+            if done[i]:  # NEXT_STEP autoreset: this step is the reset
+                o, _ = e.reset()
+                r, te, tr = 0.0, False, False
+            else:
+                o, r, te, tr, _ = e.step(acts[i])
+            np.testing.assert_array_equal(vobs[i], o)
+            assert vrew[i] == r and vterm[i] == te and vtrunc[i] == tr
+            done[i] = te or tr
+            n_truncated += tr
+    assert n_truncated >= n  # the time limit was reached and autoreset exercised
+
+
+def _two_gauges(env_id, mode, gauge_fixed, P0=3.7, n_steps=8):
+    tissue = Scene(**SMALL).draw(np.random.default_rng(4))
+    shifted = gauge.transform(tissue, P0)
+    assert abs(gauge.gauge_pressure(shifted) - gauge.gauge_pressure(tissue) - P0) < 1e-9
+    env = make(env_id, action_mode=mode, gauge_fixed=gauge_fixed)
+    acts = np.random.default_rng(8).uniform(-1, 1, (n_steps, env.action_space.shape[0])).astype(np.float32)
+    ra = rollout(env, acts, seed=2, options={"tissue": tissue})
+    rb = rollout(env, acts, seed=2, options={"tissue": shifted})
+    return ra, rb
+
+
+@pytest.mark.parametrize("mode", MODES)
+@pytest.mark.parametrize("gauge_fixed", [False, True])
+def test_gauge_equivalent_resets_give_identical_observations_and_rewards(mode, gauge_fixed):
+    ra, rb = _two_gauges("vmenv/Matching-v0", mode, gauge_fixed)
+    assert len(ra) == len(rb) > 2
+    for (oa, a_r, a_t, _), (ob, b_r, b_t, _) in zip(ra, rb):
+        # identical up to the rounding of A0 + P0/K_A (float32 observations)
+        np.testing.assert_allclose(oa, ob, rtol=1e-5, atol=1e-6)
+        assert abs(a_r - b_r) <= 1e-6 * max(1.0, abs(a_r)) and a_t == b_t
+
+
+def test_multiplicative_A0_change_would_break_gauge_equivalence():
+    """The check above can fail: scaling the A0 of one group (instead of moving its B)
+    separates the two gauges, since lambda (A0 + P0/K) is not A0' + P0'/K for one P0'."""
+    tissue = Scene(**SMALL).draw(np.random.default_rng(4))
+    shifted = gauge.transform(tissue, 3.7)
+    factor = np.where(tissue.cell_types == 0, 1.2, 1.0)
+    obs = []
+    for t in (tissue, shifted):
+        env = make("vmenv/Matching-v0")
+        env.reset(seed=2, options={"tissue": t.replace(A0=factor * t.A0)})
+        obs.append(env.step(np.zeros(env.action_space.shape, np.float32))[0])
+    assert not np.allclose(obs[0], obs[1], rtol=1e-3, atol=1e-3)
+
+
+def test_action_mapping_commutes_with_gauge_and_reports_pure_gauge():
+    rng = np.random.default_rng(1)
+    t = Scene(**SMALL).draw(rng)
+    groups = t.cell_types[None, :]
+    P0 = 2.5
+    for mode in MODES:
+        amap = ActionMap(mode, t.n_cells, 2)
+        a = rng.uniform(-1, 1, (1, amap.space().shape[0]))
+        k1, a1, f1 = amap.apply(a, groups, t.K_A[None], t.A0[None], np.ones(1))
+        k2, a2, f2 = amap.apply(a, groups, t.K_A[None], (t.A0 + P0 / t.K_A)[None], np.ones(1))
+        np.testing.assert_allclose(k1, k2, rtol=1e-14)
+        np.testing.assert_allclose(k2 * a2 - k1 * a1, P0, rtol=1e-12)  # still gauge-equivalent
+        assert f1[0] == f2[0] and 0 <= f1[0] <= 1
+    amap = ActionMap("global", t.n_cells, 2)
+    pure = np.array([[0.0, 1.0]])  # B channel only, common to all cells: pure gauge
+    _, _, frac = amap.apply(pure, groups, t.K_A[None], t.A0[None], np.ones(1))
+    assert frac[0] == pytest.approx(1.0)
+    fixed = ActionMap("global", t.n_cells, 2, gauge_fixed=True)
+    k, a0, _ = fixed.apply(pure, groups, t.K_A[None], t.A0[None], np.ones(1))
+    np.testing.assert_allclose(a0[0], t.A0, rtol=1e-13)  # the pure-gauge move was removed
+
+
+def test_fused_action_kernel_matches_numpy_reference():
+    rng = np.random.default_rng(2)
+    t = Scene(**SMALL).draw(rng)
+    for mode, code in (("global", 0), ("group", 1), ("cell", 2)):
+        for gf in (False, True):
+            amap = ActionMap(mode, t.n_cells, 2, gauge_fixed=gf, B_contrast=0.3)
+            a = rng.uniform(-1.5, 1.5, amap.space().shape[0])
+            ref_k, ref_a0, ref_f = amap.apply(a[None], t.cell_types[None], t.K_A[None], t.A0[None], np.full(1, 1.7))
+            params = np.stack([t.K_A, t.A0, t.K_L, t.L0]).copy()
+            acfg = np.array([amap.kappa_step, amap.B_step, *amap.log_bounds, amap.B_contrast])
+            f = kb.apply_action(a, code, t.cell_types, params, 1.7, acfg, gf, np.zeros((2, t.n_cells)))
+            np.testing.assert_allclose(params[0], ref_k[0], rtol=1e-12)
+            np.testing.assert_allclose(params[1], ref_a0[0], rtol=1e-10, atol=1e-12)
+            assert f == pytest.approx(ref_f[0], rel=1e-12)
+
+
+def _core(scene, task=None):
+    core = EnvCore(1, scene, task or ShapeTarget())
+    return core
+
+
+@pytest.mark.parametrize("method", ["euler", "rk4"])
+@pytest.mark.parametrize("geometry", ["periodic", "fixed"])
+def test_fused_substeps_match_integrate(method, geometry):
+    scene = Scene(geometry=geometry, method=method, t1=False, dt=0.03, substeps=7, **SMALL)
+    t = scene.draw(np.random.default_rng(0))
+    core = _core(scene)
+    core.reset_env(0, np.random.default_rng(0), t)
+    core.batch.advance(np.ones(1, bool), scene.substeps)
+    ref = vmenv.integrate(t, scene.control_time, method=method, dt=scene.dt, t1=False)
+    np.testing.assert_allclose(core.batch.verts[0], ref.tissue.vertices, rtol=0, atol=1e-11)
+
+
+def test_t1_path_matches_integrate():
+    scene = Scene(t1_threshold=0.35, dt=0.02, substeps=10, **SMALL)
+    t = scene.draw(np.random.default_rng(0))
+    core = _core(scene)
+    core.reset_env(0, np.random.default_rng(0), t)
+    n_t1 = 0
+    for _ in range(5):
+        _, _, k, _ = core.batch.advance(np.ones(1, bool), scene.substeps)
+        n_t1 += int(k[0])
+    thr = scene.t1_threshold * np.sqrt(np.mean(t.areas()))
+    ref = vmenv.integrate(t, 5 * scene.control_time, method="euler", dt=scene.dt, t1=True, t1_threshold=thr)
+    assert n_t1 == ref.n_t1 > 0
+    got = core.batch.tissue(0)
+    assert [list(c) for c in got.cells] == [list(c) for c in ref.tissue.cells]
+    np.testing.assert_allclose(got.vertices, ref.tissue.vertices, atol=1e-10)
+
+
+@pytest.mark.parametrize("geometry", ["periodic", "free"])
+def test_observation_statistics_match_observables(geometry):
+    kw = dict(SMALL, geometry=geometry, observables=("shape", "area", "pressure", "stress", "elongation",
+                                                     "neighbours", "t1", "groups"))
+    if geometry == "free":
+        kw["line_tension"] = 0.3
+    scene = Scene(**kw)
+    t = scene.draw(np.random.default_rng(7))
+    core = _core(scene)
+    core.reset_env(0, np.random.default_rng(0), t)
+    s = core.batch.stats[0]
+    q = observables.cell_shape_index(t)
+    a = t.areas()
+    dp = observables.relative_pressure(t)
+    sigma = observables.stress_in_gauge(t, dp)
+    tissue_sigma = np.einsum("c,cij->ij", a, sigma) / a.sum()
+    sides = observables.neighbour_counts(t)
+    np.testing.assert_allclose(s[kb.Q_MEAN], q.mean(), rtol=1e-12)
+    np.testing.assert_allclose(s[kb.Q_STD], q.std(), rtol=1e-9)
+    np.testing.assert_allclose(s[kb.AREA_CV], a.std() / a.mean(), rtol=1e-9)
+    np.testing.assert_allclose(s[kb.DP_Q:kb.DP_Q + 5], np.quantile(dp, kb.QUANTILES), rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(s[[kb.SIGMA_XX, kb.SIGMA_YY, kb.SIGMA_XY]],
+                               tissue_sigma[[0, 1, 0], [0, 1, 1]], rtol=1e-9, atol=1e-12)
+    np.testing.assert_allclose(s[kb.ELONGATION], observables.elongation(t).mean(), rtol=1e-12)
+    frac = [np.mean(sides <= 4), *(np.mean(sides == k) for k in (5, 6, 7)), np.mean(sides >= 8)]
+    np.testing.assert_allclose(s[kb.SIDES:kb.SIDES + 5], frac, rtol=1e-12)
+    for g in range(scene.n_groups):
+        np.testing.assert_allclose(s[kb.GROUP_DP + g], dp[t.cell_types == g].mean(), rtol=1e-9, atol=1e-12)
+
+
+def test_scene_plan_skips_what_is_not_needed():
+    lean = Scene(observables=("shape",), t1=False, **SMALL)
+    plan = lean.plan(ShapeTarget.extra)
+    assert not plan.stress and not plan.t1 and not plan.border_terms
+    core = _core(lean)
+    core.reset_env(0, np.random.default_rng(0))
+    assert core.layout.names == ["q_mean", "q_std"]
+    assert core.batch.stats[0, kb.SIGMA_XX] == 0.0 and core.batch.t1_threshold[0] == 0.0
+    assert Scene(geometry="fixed", **SMALL).plan().border_terms
+    assert Scene(**SMALL).plan(Matching.extra).stress  # observed by default
+
+
+def test_numerical_failure_terminates_with_finite_observation():
+    env = make("vmenv/ShapeTarget-v0", scene=dict(SMALL, dt=20.0), target_q=10.0)
+    obs0, _ = env.reset(seed=0)
+    obs, r, term, trunc, info = env.step(env.action_space.sample())
+    assert term and not trunc and "failure" in info and "invalid mesh" in info["failure"]
+    assert np.all(np.isfinite(obs)) and np.isfinite(r) and env.observation_space.contains(obs)
+    assert info["is_success"] is False
+    with pytest.raises(vmenv.SimulationError):
+        env.step(env.action_space.sample())
+    with pytest.raises(ValueError, match="non-finite"):
+        env.reset(seed=0)
+        env.step(np.full(env.action_space.shape, np.nan, np.float32))
+
+
+def test_truncated_only_by_time_limit():
+    env = make("vmenv/ShapeTarget-v0", target_q=10.0, max_episode_steps=5)
+    env.reset(seed=0)
+    flags = [env.step(np.zeros(env.action_space.shape, np.float32))[2:4] for _ in range(5)]
+    assert flags == [(False, False)] * 4 + [(False, True)]
+    raw = env.unwrapped
+    raw.reset(seed=0)
+    assert not any(raw.step(np.zeros(raw.action_space.shape, np.float32))[3] for _ in range(8))
+
+
+def test_success_terminates():
+    env = make("vmenv/ShapeTarget-v0")
+    q0 = env.reset(seed=0)[0][0]
+    env = make("vmenv/ShapeTarget-v0", target_q=float(q0), tolerance=0.05)
+    env.reset(seed=0)
+    _, _, term, trunc, info = env.step(np.zeros(env.action_space.shape, np.float32))
+    assert term and not trunc and info["is_success"] and "failure" not in info
+
+
+def test_render_rgb_array_shape():
+    env = make("vmenv/Pattern-v0", scene=dict(SMALL, render_size=(48, 64)), render_mode="rgb_array")
+    env.reset(seed=0)
+    img = env.render()
+    assert img.shape == (48, 64, 3) and img.dtype == np.uint8 and img.std() > 0
+
+
+def test_bad_input_names_the_parameter():
+    with pytest.raises(ValueError, match="action_mode"):
+        make("vmenv/ShapeTarget-v0", action_mode="diagonal")
+    with pytest.raises(ValueError, match="Scene.dt"):
+        Scene(dt=-1.0)
+    with pytest.raises(ValueError, match="border"):
+        make("vmenv/ShapeTarget-v0").reset(options={"tissue": vmenv.generate.voronoi_patch(16, seed=0)})
+    with pytest.raises(ValueError, match="table sizes"):
+        TissueBatch(1, Scene(**SMALL), Scene(**SMALL).plan(), (1, 1, 1, 1)).load(
+            0, Scene(**SMALL).draw(np.random.default_rng(0)), np.zeros(16, dtype=np.int64))

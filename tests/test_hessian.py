@@ -1,0 +1,113 @@
+"""The sparse analytic Hessian against finite differences of the forces, and what it serves."""
+
+import numpy as np
+import pytest
+import scipy.optimize as so
+
+import vmenv
+from vmenv import generate
+from vmenv.hessian import HessianBuilder, _affine_state, hessian, shear_modulus, soft_modes
+
+
+def _heterogeneous(t, seed, line_tension=False):
+    rng = np.random.default_rng(seed)
+    n = t.n_cells
+    t = t.replace(K_A=10 ** rng.uniform(-2, 2, n), A0=rng.uniform(0.5, 1.5, n), K_L=rng.uniform(0.2, 2, n),
+                  L0=rng.uniform(2.0, 4.5, n))
+    if line_tension:
+        t = t.replace(line_tension=rng.uniform(0.1, 1.0, t.border_segments.shape[0]))
+    return t
+
+
+def _fd_hessian(t, eps=1e-6):
+    d = t.dynamics()
+    x = np.array(t.vertices).ravel()
+    h = np.empty((x.size, x.size))
+    for j in range(x.size):
+        xp, xm = x.copy(), x.copy()
+        xp[j] += eps
+        xm[j] -= eps
+        h[:, j] = -(d.raw_forces(xp.reshape(-1, 2)) - d.raw_forces(xm.reshape(-1, 2))).ravel() / (2 * eps)
+    return h
+
+
+@pytest.mark.parametrize("case", ["periodic", "free_line_tension", "hex_types"])
+def test_hessian_matches_finite_differences_of_forces(case):
+    if case == "periodic":
+        t = _heterogeneous(generate.periodic_voronoi(30, seed=1), 0)
+    elif case == "free_line_tension":
+        t = _heterogeneous(generate.voronoi_patch(20, seed=2), 1, line_tension=True)
+    else:  # two cell types with K_A 1e-2 vs 1e2: an interface between very different cells
+        t = generate.hexagonal(4, 4, noise=0.1, seed=3)
+        types = generate.assign_types(t.n_cells, 2, seed=3)
+        t = t.replace(K_A=np.where(types == 0, 1e-2, 1e2), A0=np.where(types == 0, 0.7, 1.3))
+    h = hessian(t).toarray()
+    h_fd = _fd_hessian(t)
+    assert np.max(np.abs(h - h_fd)) <= 1e-6 * np.max(np.abs(h))
+    assert np.allclose(h, h.T, rtol=0, atol=1e-12 * np.max(np.abs(h)))
+
+
+def test_hessian_couples_only_vertices_of_one_cell():
+    t = generate.periodic_voronoi(20, seed=4)
+    h = hessian(t).tocoo()
+    same = set()
+    for cell in t.cells:
+        for a in cell:
+            for b in cell:
+                same.add((int(a), int(b)))
+    pairs = {(int(r) // 2, int(c) // 2) for r, c in zip(h.row, h.col)}
+    assert pairs <= same
+
+
+def test_velocity_jacobian_holds_fixed_border_rows():
+    t = generate.voronoi_patch(15, seed=5).replace(border="fixed")
+    d = t.dynamics()
+    j = HessianBuilder(d).velocity_jacobian(np.array(t.vertices)).toarray()
+    b = t.border_vertices
+    assert np.all(j[2 * b] == 0) and np.all(j[2 * b + 1] == 0)
+    bulk = np.setdiff1d(np.arange(t.n_vertices), b)
+    assert np.max(np.abs(j[2 * bulk])) > 0
+
+
+def _minimise(t, gamma=0.0):
+    """Energy minimum over vertex positions at affine simple shear gamma (independent of the
+    Hessian: L-BFGS on energy and forces of the exact kernels)."""
+    d = t.dynamics()
+    f = np.empty_like(t.vertices)
+    x0 = np.array(t.vertices)
+
+    def fg(u):
+        e = _affine_state(d, u.reshape(-1, 2), gamma, f)
+        # forces in the sheared frame -> gradient in the unsheared coordinates
+        g = -f.copy()
+        g[:, 1] += gamma * g[:, 0]
+        return e, g.ravel()
+
+    r = so.minimize(fg, x0.ravel(), jac=True, method="L-BFGS-B",
+                    options=dict(gtol=1e-12, ftol=1e-15, maxiter=20000, maxcor=30))
+    return r.fun, r.x.reshape(-1, 2)
+
+
+def test_shear_modulus_matches_relaxation_under_shear():
+    t = generate.hexagonal(4, 4, p0=3.5, noise=0.1, seed=1)
+    _, x = _minimise(t)
+    t = t.replace(vertices=x)
+    g = shear_modulus(t)
+    s = 2e-3
+    e = [_minimise(t, gm)[0] for gm in (-s, 0.0, s)]
+    box = t.box
+    g_relaxed = (e[0] - 2 * e[1] + e[2]) / s**2 / (box[0] * box[1])
+    assert g > 0.05
+    assert g == pytest.approx(g_relaxed, rel=2e-3)
+
+
+def test_soft_modes_of_a_relaxed_periodic_tissue():
+    t = generate.hexagonal(4, 4, p0=3.5, noise=0.1, seed=2)
+    _, x = _minimise(t)
+    w, modes = soft_modes(t.replace(vertices=x), k=4)
+    scale = np.max(np.abs(w))
+    assert np.all(np.abs(w[:2]) < 1e-5 * scale)  # the two translations
+    assert w[2] > 1e-6  # nothing else is floppy in a solid honeycomb
+    tr = modes[:2].reshape(2, -1, 2)
+    # the zero modes are uniform translations: every vertex moves the same way
+    assert np.allclose(tr - tr.mean(axis=1, keepdims=True), 0, atol=1e-6)

@@ -1,0 +1,79 @@
+"""The Rosenbrock (stiff) integrator: order, accuracy, and where it wins (counts, not times)."""
+
+import numpy as np
+import pytest
+
+import vmenv
+from vmenv import generate
+from vmenv.stiff import _Linear, rosenbrock_step
+
+
+def _stiff_tissue(nx=5, seed=0):
+    rng = np.random.default_rng(seed)
+    t = generate.hexagonal(nx, 2 * (nx // 2), noise=0.15, seed=1, p0=3.7)
+    n = t.n_cells
+    return t.replace(K_A=10 ** rng.uniform(-2, 2, n), A0=rng.uniform(0.8, 1.2, n))
+
+
+def _fixed_steps(t, h, n):
+    """n Rosenbrock steps of size h (Jacobian refreshed every step)."""
+    d = t.dynamics()
+    lin = _Linear(reuse=False)
+    y = np.array(t.vertices)
+    f0 = d.velocity(y)
+    for k in range(n):
+        lin.stale()
+        y, f0, _ = rosenbrock_step(d, lin, y, k * h, h, f0)
+    return y
+
+
+def test_rosenbrock_is_second_order():
+    rng = np.random.default_rng(3)
+    t = generate.hexagonal(4, 4, noise=0.1, seed=2, p0=3.7)
+    t = t.replace(K_A=rng.uniform(0.5, 2.0, t.n_cells), A0=rng.uniform(0.8, 1.2, t.n_cells))
+    t_end = 0.4
+    ref = vmenv.integrate(t, t_end, method="dopri5", rtol=1e-12, t1=False).vertices[-1]
+    errs = [np.max(np.abs(_fixed_steps(t, t_end / n, n) - ref)) for n in (8, 16, 32)]
+    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
+    assert np.all(orders > 1.8) and np.all(orders < 2.3), orders
+
+
+@pytest.mark.parametrize("rtol", [1e-4, 1e-6])
+def test_rosenbrock_meets_its_tolerance_against_converged_reference(rtol):
+    t = _stiff_tissue()
+    t_end = 5.0
+    ref = vmenv.integrate(t, t_end, method="dopri5", rtol=1e-11, t1=False, save_at=[1.0, t_end])
+    tr = vmenv.integrate(t, t_end, method="rosenbrock", rtol=rtol, t1=False, save_at=[1.0, t_end])
+    ell = np.sqrt(np.mean(t.areas()))
+    err = np.max(np.abs(tr.vertices - ref.vertices)) / ell
+    # rtol bounds the local error; the global error stays within two decades of it here
+    assert err < 100 * rtol
+    assert err > 0  # really an independent run
+
+
+def test_rosenbrock_wins_on_a_stiff_tissue_in_force_evaluations():
+    t = _stiff_tissue(nx=6)
+    t_end = 30.0
+    ex = vmenv.integrate(t, t_end, method="dopri5", rtol=1e-4, t1=False)
+    im = vmenv.integrate(t, t_end, method="rosenbrock", rtol=1e-4, t1=False)
+    assert im.n_force_evals * 10 < ex.n_force_evals
+    assert im.n_steps * 5 < ex.n_steps
+    assert np.max(np.abs(im.vertices[-1] - ex.vertices[-1])) < 0.05
+
+
+def test_rosenbrock_with_t1_keeps_a_valid_mesh():
+    t = generate.periodic_voronoi(40, seed=2, p0=4.0)
+    try:
+        tr = vmenv.integrate(t, 3.0, method="rosenbrock", rtol=1e-4)
+    except vmenv.SimulationError as exc:  # the clean failure: last state kept and valid
+        assert exc.last_valid is not None
+        exc.last_valid.validate()
+        return
+    assert tr.method == "rosenbrock"
+    assert tr.n_t1 > 0
+    tr.tissue.validate()
+    assert np.all(np.isfinite(tr.vertices))
+
+
+def test_rosenbrock_is_listed_in_integrate_methods():
+    assert "rosenbrock" in vmenv.integrate.__globals__["METHODS"]

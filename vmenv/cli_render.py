@@ -1,0 +1,129 @@
+"""``vmenv render traj.nc --out DIR``: PNG frames (and optionally a GIF) of a saved run.
+
+Cells are coloured by a per-cell quantity on one colour scale for the whole run, so frames
+compare: ``relative_pressure`` (default, gauge invariant), ``pressure`` (the raw gauge of the
+file), ``area``, ``shape_index``, ``type`` or ``none``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .cli import UserError
+
+COLOURS = ("relative_pressure", "pressure", "area", "shape_index", "type", "none")
+
+
+def add_arguments(p):
+    p.add_argument("trajectory", help="trajectory file written by `vmenv run` (.nc)")
+    p.add_argument("--out", default="render-out", help="output folder (default: render-out)")
+    p.add_argument("--color", default="relative_pressure", choices=COLOURS, help="per-cell colour")
+    p.add_argument("--every", type=int, default=1, help="render every N-th frame (default: 1)")
+    p.add_argument("--gif", action="store_true", help="also write animation.gif (needs pillow)")
+    p.add_argument("--fps", type=float, default=5.0, help="GIF frames per second (default: 5)")
+    p.add_argument("--dpi", type=int, default=100, help="PNG resolution (default: 100)")
+
+
+def cell_values(t, colour):
+    """The per-cell values drawn for ``colour`` (None for plain cells)."""
+    from . import observables as obs
+
+    if colour == "none":
+        return None
+    if colour == "type":
+        if t.cell_types is None:
+            raise UserError("--color type: the trajectory has no cell types")
+        return t.cell_types.astype(float)
+    return {"relative_pressure": obs.relative_pressure, "pressure": obs.pressure, "area": obs.areas,
+            "shape_index": obs.cell_shape_index}[colour](t)
+
+
+def _limits(values, centred):
+    finite = [v for v in values if v is not None]
+    if not finite:
+        return None
+    allv = np.concatenate(finite)
+    if centred:
+        m = float(np.max(np.abs(allv))) or 1.0
+        return -m, m
+    lo, hi = float(allv.min()), float(allv.max())
+    return (lo, hi) if hi > lo else (lo - 0.5, hi + 0.5)
+
+
+def run(args) -> int:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    from . import io, render
+
+    if args.every < 1:
+        raise UserError(f"--every must be >= 1, got {args.every}")
+    if args.fps <= 0:
+        raise UserError(f"--fps must be > 0, got {args.fps}")
+    with io.open_trajectory(args.trajectory) as ds:
+        ds = ds.load()
+    ks = list(range(0, ds.sizes["time"], args.every))
+    tissues = [io.tissue_at(ds, k) for k in ks]
+    times = ds["time"].values[ks]
+    values = [cell_values(t, args.color) for t in tissues]
+    centred = args.color in ("relative_pressure", "pressure")
+    lims = _limits(values, centred)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    extent = _extent(tissues)
+    fig, ax = plt.subplots(figsize=(6, 6))
+    paths = []
+    for k, t, v, time in zip(ks, tissues, values, times):
+        ax.clear()
+        render.draw(t, v, ax=ax, colorbar=False, centered=False, cmap="Set2" if args.color == "type" else "coolwarm",
+                    title=f"{args.color.replace('_', ' ')}, t = {time:.4g}")
+        if v is not None and lims is not None:
+            ax.collections[0].set_clim(*lims)
+        ax.set_xlim(extent[0], extent[1])
+        ax.set_ylim(extent[2], extent[3])
+        p = out / f"frame_{k:05d}.png"
+        fig.savefig(p, dpi=args.dpi)
+        paths.append(p)
+    plt.close(fig)
+    msg = f"vmenv render: wrote {len(paths)} frames to {out}"
+    if args.gif:
+        msg += "; " + _write_gif(paths, out / "animation.gif", args.fps)
+    print(msg)
+    return 0
+
+
+def _extent(tissues):
+    from .render import cell_polygons
+
+    pts = np.vstack([np.vstack(cell_polygons(t)) for t in tissues])
+    lo, hi = pts.min(axis=0) - 0.2, pts.max(axis=0) + 0.2
+    return lo[0], hi[0], lo[1], hi[1]
+
+
+def _write_gif(paths, target, fps):
+    """Assemble the PNG frames into a GIF with matplotlib's PillowWriter."""
+    try:
+        import PIL  # noqa: F401  (PillowWriter needs it)
+    except ImportError:
+        return "no GIF: pillow is not installed (pip install pillow)"
+    import matplotlib.image as mpimg
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import PillowWriter
+
+    first = mpimg.imread(paths[0])
+    h, w = first.shape[:2]
+    fig = plt.figure(figsize=(w / 100, h / 100), dpi=100)
+    ax = fig.add_axes([0, 0, 1, 1])
+    ax.axis("off")
+    im = ax.imshow(first)
+    writer = PillowWriter(fps=fps)
+    with writer.saving(fig, str(target), dpi=100):
+        for p in paths:
+            im.set_data(mpimg.imread(p))
+            writer.grab_frame()
+    plt.close(fig)
+    return f"wrote {target}"

@@ -1,0 +1,247 @@
+"""The declarative Scene: what an environment simulates, and what it must compute.
+
+A :class:`Scene` fixes the geometry and border, the number of cells and how their
+heterogeneity is drawn, T1s, the integrator and its substeps, and the observables.  From it
+(and the task's needs) :meth:`Scene.plan` derives a :class:`Plan`: the environment computes
+only what the plan lists (no stress tensor unless observed or rewarded, no T1 search when
+T1s are off, no border terms in a periodic scene, no picture unless rendering).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .. import generate
+from ..kernels import batch as kb
+
+GEOMETRIES = ("periodic", "free", "fixed")
+GROUPINGS = ("types", "stripes")
+OBSERVABLE_GROUPS = ("shape", "area", "pressure", "stress", "elongation", "neighbours", "t1", "groups")
+DEFAULT_OBSERVABLES = ("shape", "area", "pressure", "stress", "elongation", "neighbours", "t1")
+
+
+@dataclass(frozen=True)
+class Plan:
+    """What one control step computes (derived from a Scene and a task)."""
+
+    need: int  # bit mask of vmenv.kernels.batch.NEED_*
+    t1: bool
+    border_terms: bool
+    zpg: bool  # subtract the mean pressure inside the force kernel (conditioning only)
+
+    @property
+    def stress(self) -> bool:
+        return bool(self.need & kb.NEED_STRESS)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """What is simulated.
+
+    Parameters
+    ----------
+    geometry : "periodic", "free" or "fixed"
+        Periodic box, free-standing patch, or patch with its border vertices held in place.
+    n_cells : int
+        Number of cells (>= 12).
+    lloyd : int
+        Lloyd iterations of the Voronoi layouts (>= 2 gives well-shaped cells).
+    n_layouts, layout_seed : int
+        Initial geometries are drawn from ``n_layouts`` Voronoi layouts made once from
+        ``layout_seed`` (cached), so a reset costs no tessellation.
+    groups, n_groups : "types" or "stripes", int
+        Cell groups for the per-group action mode and the pattern task: random types
+        (``vmenv.generate.assign_types``) or vertical stripes of the box.
+    K_A : float or tuple
+        Mean area stiffness of each group (a float: the same for all).
+    K_A_spread, A0_spread : float
+        Per-cell log-normal spread of K_A and relative normal spread of A0.
+    p0 : float
+        Target shape index: ``L0 = p0 sqrt(<A>)``.
+    K_L : float
+        Perimeter stiffness.
+    line_tension : float
+        External tension on the border edges of a free patch.
+    t1 : bool
+        T1 transitions on or off; ``t1_threshold`` in units of ``sqrt(<A>)``.
+    method, dt, substeps : integrator ("euler" or "rk4"), step and substeps per control step.
+    observables : tuple of str
+        Groups of the observation vector (see :mod:`vmenv.envs.observations`).
+    border_terms : bool or None
+        None: border handling only where the geometry has a border.  True forces the border
+        code path on (used by the benchmark to show what skipping it saves).
+    render_size : (H, W) of rgb_array frames.
+    """
+
+    geometry: str = "periodic"
+    n_cells: int = 64
+    lloyd: int = 2
+    n_layouts: int = 4
+    layout_seed: int = 0
+    groups: str = "types"
+    n_groups: int = 2
+    K_A: float | tuple = (1.0, 2.0)
+    K_A_spread: float = 0.1
+    A0_spread: float = 0.1
+    p0: float = 3.7
+    K_L: float = 1.0
+    line_tension: float = 0.0
+    t1: bool = True
+    t1_threshold: float = 0.05
+    method: str = "euler"
+    dt: float = 0.05
+    substeps: int = 5
+    observables: tuple = field(default=DEFAULT_OBSERVABLES)
+    border_terms: bool | None = None
+    render_size: tuple = (256, 256)
+
+    def __post_init__(self):
+        _check_choice("geometry", self.geometry, GEOMETRIES)
+        _check_choice("groups", self.groups, GROUPINGS)
+        _check_choice("method", self.method, tuple(kb.METHOD_CODES))
+        _check_int("n_cells", self.n_cells, 12)
+        _check_int("lloyd", self.lloyd, 0)
+        _check_int("n_layouts", self.n_layouts, 1)
+        _check_int("n_groups", self.n_groups, 1)
+        _check_int("substeps", self.substeps, 1)
+        for name in ("dt", "K_L", "p0", "t1_threshold"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
+                raise ValueError(f"Scene.{name} must be a finite number > 0, got {v!r}")
+        for name in ("K_A_spread", "A0_spread"):
+            v = getattr(self, name)
+            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
+                raise ValueError(f"Scene.{name} must be a finite number >= 0, got {v!r}")
+        ka = self.group_K_A
+        if ka.shape != (self.n_groups,) or not np.all(np.isfinite(ka) & (ka > 0)):
+            raise ValueError(f"Scene.K_A must be a positive float or {self.n_groups} positive floats, got {self.K_A!r}")
+        if self.line_tension != 0.0 and self.geometry != "free":
+            raise ValueError("Scene.line_tension acts on the border of a free patch; geometry is "
+                             f"{self.geometry!r}")
+        bad = [o for o in self.observables if o not in OBSERVABLE_GROUPS]
+        if bad or not self.observables:
+            raise ValueError(f"Scene.observables: unknown group(s) {bad}; choose from {OBSERVABLE_GROUPS}")
+        if len(self.render_size) != 2 or min(self.render_size) < 16:
+            raise ValueError(f"Scene.render_size must be (H, W) >= 16 pixels, got {self.render_size!r}")
+
+    @property
+    def group_K_A(self) -> np.ndarray:
+        ka = np.atleast_1d(np.asarray(self.K_A, dtype=np.float64))
+        return np.full(self.n_groups, ka[0]) if ka.size == 1 else ka
+
+    @property
+    def control_time(self) -> float:
+        """Simulated time per control step."""
+        return self.dt * self.substeps
+
+    def plan(self, extra=()) -> Plan:
+        """The computations a step needs: the scene's observables plus the task's ``extra``."""
+        wanted = set(self.observables) | set(extra)
+        need = 0
+        if "pressure" in wanted:
+            need |= kb.NEED_PRESSURE
+        if "stress" in wanted:
+            need |= kb.NEED_STRESS
+        if "elongation" in wanted:
+            need |= kb.NEED_ELONGATION
+        if "groups" in wanted:
+            need |= kb.NEED_GROUPS
+        border = self.geometry != "periodic" if self.border_terms is None else bool(self.border_terms)
+        return Plan(need=need, t1=bool(self.t1), border_terms=border, zpg=self.geometry != "free")
+
+    # -- drawing tissues ------------------------------------------------------------------
+    def layouts(self):
+        """The cached base layouts of this scene (tissues with unit mean area)."""
+        key = (self.geometry, self.n_cells, self.lloyd, self.n_layouts, self.layout_seed)
+        if key not in _LAYOUTS:
+            _LAYOUTS[key] = [self._make_layout(k) for k in range(self.n_layouts)]
+        return _LAYOUTS[key]
+
+    def _make_layout(self, k):
+        """Layout k: a Voronoi tessellation relaxed briefly (adaptive steps, T1s on) with
+        uniform parameters, so that episodes do not start on the near-zero edges of a raw
+        tessellation.  A draw that cannot be relaxed is replaced by the next one."""
+        from ..errors import SimulationError
+        from ..integrate import integrate
+
+        last = None
+        for attempt in range(_LAYOUT_ATTEMPTS):
+            rng = np.random.default_rng(np.random.SeedSequence([self.layout_seed, k, attempt]))
+            if self.geometry == "periodic":
+                t = generate.periodic_voronoi(self.n_cells, seed=rng, lloyd=self.lloyd)
+            else:
+                t = generate.voronoi_patch(self.n_cells, seed=rng, lloyd=self.lloyd)
+                if self.geometry == "fixed":
+                    t = t.replace(border="fixed")
+            a = float(np.mean(t.areas()))
+            t = t.replace(K_A=1.0, A0=a, K_L=self.K_L, L0=self.p0 * math.sqrt(a))
+            try:
+                return integrate(t, _LAYOUT_RELAX_TIME, method="dopri5", t1=True,
+                                 t1_threshold=_LAYOUT_T1 * math.sqrt(a)).tissue
+            except SimulationError as exc:
+                last = exc
+        raise ValueError(f"Scene: could not relax a {self.geometry} layout of {self.n_cells} cells in "
+                         f"{_LAYOUT_ATTEMPTS} draws ({last}); try more cells or lloyd")
+
+    def cell_groups(self, tissue, rng) -> np.ndarray:
+        """Group label of each cell: the tissue's cell_types if set, else by the scene rule."""
+        if tissue.cell_types is not None:
+            g = np.asarray(tissue.cell_types, dtype=np.int64)
+            if g.min() < 0 or g.max() >= self.n_groups:
+                raise ValueError(f"tissue cell_types must lie in [0, {self.n_groups}) for this scene, "
+                                 f"got range [{g.min()}, {g.max()}]")
+            return g
+        if self.groups == "types":
+            return generate.assign_types(tissue.n_cells, self.n_groups, seed=rng).astype(np.int64)
+        x = cell_centres(tissue)[:, 0]
+        lo, hi = (0.0, tissue.box[0]) if tissue.periodic else (x.min(), x.max() + 1e-12)
+        return np.minimum(((x - lo) / (hi - lo) * self.n_groups).astype(np.int64), self.n_groups - 1)
+
+    def draw(self, rng: np.random.Generator):
+        """A fresh tissue: a random layout with heterogeneity drawn from rng."""
+        layouts = self.layouts()
+        base = layouts[int(rng.integers(len(layouts)))]
+        groups = self.cell_groups(base, rng)
+        n = base.n_cells
+        mean_area = float(np.mean(base.areas()))
+        ka = self.group_K_A[groups] * np.exp(self.K_A_spread * rng.standard_normal(n))
+        a0 = mean_area * np.maximum(1.0 + self.A0_spread * rng.standard_normal(n), 0.2)
+        kw = dict(K_A=ka, A0=a0, K_L=self.K_L, L0=self.p0 * math.sqrt(mean_area), cell_types=groups)
+        if self.line_tension:
+            kw["line_tension"] = self.line_tension
+        return base.replace(**kw)
+
+
+_LAYOUTS: dict = {}
+_LAYOUT_ATTEMPTS = 5
+_LAYOUT_RELAX_TIME = 5.0
+_LAYOUT_T1 = 0.1  # generous T1 threshold for the relaxation of a raw tessellation
+
+
+def cell_centres(tissue) -> np.ndarray:
+    """Vertex mean of each cell (unwrapped around its first vertex, then wrapped into the box)."""
+    topo = tissue.topology
+    ev = tissue.geometry()[0]
+    d = ev[topo.he_edge, :2] * topo.he_sign[:, None]
+    out = np.empty((tissue.n_cells, 2))
+    v = tissue.vertices
+    for c in range(tissue.n_cells):
+        h0, h1 = topo.ptr[c], topo.ptr[c + 1]
+        steps = np.vstack([np.zeros(2), np.cumsum(d[h0:h1 - 1], axis=0)])
+        out[c] = v[topo.idx[h0]] + steps.mean(axis=0)
+    if tissue.periodic:
+        out = np.mod(out, tissue.box)
+    return out
+
+
+def _check_choice(name, value, choices):
+    if value not in choices:
+        raise ValueError(f"Scene.{name} must be one of {choices}, got {value!r}")
+
+
+def _check_int(name, value, minimum):
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise ValueError(f"Scene.{name} must be an integer >= {minimum}, got {value!r}")

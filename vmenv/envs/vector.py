@@ -1,0 +1,154 @@
+"""Layer 4: native batched VectorEnv (one numba call per control step for all tissues).
+
+Sub-environment i seeded with ``seed + i`` is the single environment seeded with
+``seed + i``, step for step (same core, same kernel); reset episodes restart on the next
+step (``AutoresetMode.NEXT_STEP``, as ``CartPoleVectorEnv``).  All tissues in the batch
+must have the same table sizes: periodic scenes always do; patches (free or fixed border)
+generally do not, so those scenes raise ``ValueError`` here unless their layouts agree.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from gymnasium.utils import seeding
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+
+from .core import EnvCore
+from .tasks import Matching, Pattern, ShapeTarget
+
+
+class TissueVectorEnv(VectorEnv):
+    """Batched tissue environment; see the single environments for the task documentation.
+
+    Parameters
+    ----------
+    num_envs : int
+    max_episode_steps : int
+        Truncation (the registration's value when made with ``gymnasium.make_vec``).
+    Other keyword arguments as the single environment (``obs_mode`` must be "vector").
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10, "autoreset_mode": AutoresetMode.NEXT_STEP}
+    task_class = None
+
+    def __init__(self, num_envs=1, max_episode_steps=200, scene=None, *, render_mode=None, render_values="pressure",
+                 obs_mode="vector", action_mode="group", gauge_fixed=False, kappa_step=0.05, B_step=0.02,
+                 K_A_bounds=(0.1, 10.0), B_contrast=1.0, action_cost=0.01, failure_penalty=10.0, **task_kwargs):
+        if int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
+            raise ValueError(f"max_episode_steps must be an integer >= 1, got {max_episode_steps!r}")
+        if obs_mode != "vector":
+            raise ValueError("the batched environment supports obs_mode='vector' only")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        self.num_envs = int(num_envs)
+        self.max_episode_steps = int(max_episode_steps)
+        self.render_mode = render_mode
+        self.render_values = render_values
+        self.core = EnvCore(self.num_envs, scene, self.task_class(**task_kwargs), action_mode=action_mode,
+                            gauge_fixed=gauge_fixed, kappa_step=kappa_step, B_step=B_step, K_A_bounds=K_A_bounds,
+                            B_contrast=B_contrast, action_cost=action_cost, failure_penalty=failure_penalty)
+        self.scene = self.core.scene
+        self.single_action_space = self.core.actions.space()
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        self.single_observation_space = self.core.layout.space()
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+        self.steps = np.zeros(self.num_envs, dtype=np.int64)
+        self.prev_done = np.zeros(self.num_envs, dtype=np.bool_)
+        self._rngs = None
+        self._all = np.ones(self.num_envs, dtype=np.bool_)
+
+    @property
+    def observation_names(self):
+        return list(self.core.layout.names)
+
+    def _seed_all(self, seed):
+        if seed is None:
+            seeds = [None] * self.num_envs
+        elif isinstance(seed, (int, np.integer)):
+            seeds = [int(seed) + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"seed list has {len(seeds)} entries; expected num_envs={self.num_envs}")
+        self._rngs = [seeding.np_random(s)[0] for s in seeds]
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed if isinstance(seed, (int, np.integer)) or seed is None else None)
+        if seed is not None or self._rngs is None:
+            self._seed_all(seed)
+        tissues = [None] * self.num_envs
+        if options:
+            unknown = set(options) - {"tissue", "tissues"}
+            if unknown:
+                raise ValueError(f"reset options: unknown key(s) {sorted(unknown)}; allowed: ['tissue', 'tissues']")
+            if "tissue" in options:
+                tissues = [options["tissue"]] * self.num_envs
+            if "tissues" in options:
+                tissues = list(options["tissues"])
+                if len(tissues) != self.num_envs:
+                    raise ValueError(f"options['tissues'] has {len(tissues)} tissues; expected {self.num_envs}")
+        obs = np.stack([self.core.reset_env(b, self._rngs[b], tissues[b]) for b in range(self.num_envs)])
+        self.steps[:] = 0
+        self.prev_done[:] = False
+        return self.core.layout.to_float32(obs), {}
+
+    def step(self, actions):
+        if self._rngs is None:
+            raise RuntimeError("call reset() before step()")
+        done = self.prev_done
+        for b in np.flatnonzero(done):
+            self.core.reset_env(b, self._rngs[b])
+        active = ~done
+        obs, reward, terminated, frac, t1, messages = self.core.step(actions, active)
+        self.steps[done] = 0
+        self.steps[active] += 1
+        truncated = active & (self.steps >= self.max_episode_steps)
+        reward = np.where(done, 0.0, reward)
+        terminated = terminated & active
+        failed = np.array([bool(m) for m in messages])
+        info = {
+            "pure_gauge_fraction": np.where(active, frac, 0.0), "_pure_gauge_fraction": active.copy(),
+            "t1_events": np.where(active, t1, 0).astype(np.int64), "_t1_events": active.copy(),
+            "time": self.core.time.copy(), "_time": self._all.copy(),
+            "is_success": terminated & ~failed, "_is_success": active.copy(),
+        }
+        if failed.any():
+            info["failure"] = np.array(messages, dtype=object)
+            info["_failure"] = failed
+        self.prev_done = terminated | truncated
+        return self.core.layout.to_float32(obs), reward, terminated, truncated, info
+
+    def render(self):
+        if self.render_mode != "rgb_array":
+            return None
+        from .. import observables
+        from ..render import to_rgb_array
+
+        frames = []
+        for b in range(self.num_envs):
+            t = self.core.batch.tissue(b)
+            v = observables.relative_pressure(t) if self.render_values == "pressure" else observables.cell_shape_index(t)
+            frames.append(to_rgb_array(t, v, size=tuple(self.scene.render_size),
+                                       centered=self.render_values == "pressure"))
+        return tuple(frames)
+
+
+class ShapeTargetVectorEnv(TissueVectorEnv):
+    """Batched ``vmenv/ShapeTarget-v0``."""
+
+    task_class = ShapeTarget
+
+
+class PatternVectorEnv(TissueVectorEnv):
+    """Batched ``vmenv/Pattern-v0``."""
+
+    task_class = Pattern
+
+
+class MatchingVectorEnv(TissueVectorEnv):
+    """Batched ``vmenv/Matching-v0``."""
+
+    task_class = Matching

@@ -1,0 +1,777 @@
+"""Layer 3: tissues and trajectories on disk.
+
+Three formats, each for its own reader:
+
+* **Tissue** -> ``.npz`` (:func:`save_tissue`, :func:`load_tissue`): every array that defines
+  the tissue, in float64/int64, so forces and energies are bit-for-bit the same after a
+  round trip.
+* **Trajectory** -> netCDF-4 (:func:`save_trajectory`, :class:`TrajectoryWriter`,
+  :func:`open_trajectory`, :func:`load_trajectory`): an xarray Dataset, written with the
+  ``h5netcdf`` engine, readable by xarray, arviz, ncdump, ParaView's netCDF reader...
+  Parameters, units and the gauge are attributes.  :class:`TrajectoryWriter` appends frames
+  during a run (``integrate(..., on_save=writer)``) and flushes each one, so a run that is
+  interrupted leaves a file with every completed frame.
+* **VTK PolyData** -> ``.vtp`` (:func:`write_vtp`, :func:`write_vtp_series`) for ParaView.
+
+Trajectory layout (``format = "vmenv-trajectory"``, ``format_version = 1``)
+------------------------------------------------------------------------------
+
+=====================  ==========================  ============================================
+variable               dimensions                  meaning
+=====================  ==========================  ============================================
+``time``               (time)                      saved times (coordinate)
+``vertices``           (time, vertex, xy)          positions, never wrapped into the box
+``mean_pressure``      (time)                      ``<P_c>`` in the gauge of the run
+``frame_topology``     (time)                      index of the topology in force at the frame
+``target_area``        (time, cell)                target areas per frame (only gauge "zpg")
+``K_A A0 K_L L0``      (cell)                      per-cell parameters (``A0`` as at the start)
+``cell_types``         (cell)                      optional integer labels
+``cell_size``          (topology, cell)            vertices of each cell, per topology
+``cell_vertices``      (topology, half_edge)       CSR vertex lists (counter-clockwise)
+``topology_start``     (topology)                  first frame of each topology
+``line_tension``       (border_edge)               external tension on border edges
+``border_velocity``    (border_vertex, xy)         imposed velocity ("driven" border)
+``t1_time`` ...        (t1), (t1, pair)            T1 events (when known)
+=====================  ==========================  ============================================
+
+Global attributes: ``border``, ``periodic``, ``box`` ([Lx, Ly] or empty), ``gamma``,
+``gauge`` ("none" or "zpg"), ``gauge_pressure`` (``<K_A A0>`` of the stored parameters),
+``method``, ``units_length`` / ``units_time`` / ``units_energy``, ``complete`` (1 once the
+run finished), the run counters, and anything passed as ``attrs``.
+"""
+
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+from pathlib import Path
+
+import numpy as np
+
+from .tissue import Tissue, build_topology
+
+TISSUE_FORMAT = "vmenv-tissue"
+TRAJECTORY_FORMAT = "vmenv-trajectory"
+FORMAT_VERSION = 1
+DEFAULT_UNITS = {"length": "model length unit", "time": "model time unit", "energy": "model energy unit"}
+
+_PARAM_UNITS = {"K_A": "energy / length^4", "A0": "length^2", "K_L": "energy / length^2", "L0": "length"}
+
+
+# -- tissues ----------------------------------------------------------------------------------
+def _check_plain_tissue(t, what):
+    if not isinstance(t, Tissue):
+        raise ValueError(f"{what} supports planar vmenv.Tissue objects, got {type(t).__name__}")
+    if callable(t.border_velocity):
+        raise ValueError(
+            f"{what}: the tissue's border_velocity is a callable v(r, t), which cannot be saved; "
+            "evaluate it into an array (one row per border vertex) before saving")
+
+
+def tissue_arrays(t: Tissue) -> dict:
+    """Every array needed to rebuild ``t`` exactly, as a dict of numpy arrays.
+
+    Parameters
+    ----------
+    t : Tissue
+        A planar tissue whose ``border_velocity`` (if any) is an array.
+
+    Returns
+    -------
+    dict
+        ``vertices``, ``cell_ptr``, ``cell_vertices``, ``box`` (empty if not periodic),
+        ``border``, ``gamma``, ``K_A``, ``A0``, ``K_L``, ``L0``, ``line_tension``, and
+        ``border_velocity`` / ``cell_types`` when present.
+    """
+    _check_plain_tissue(t, "save_tissue")
+    topo = t.topology
+    out = {
+        "format": np.array(TISSUE_FORMAT),
+        "format_version": np.array(FORMAT_VERSION),
+        "vertices": np.asarray(t.vertices, dtype=np.float64),
+        "cell_ptr": np.asarray(topo.ptr, dtype=np.int64),
+        "cell_vertices": np.asarray(topo.idx, dtype=np.int64),
+        "box": np.zeros(0) if t.box is None else np.asarray(t.box, dtype=np.float64),
+        "border": np.array(t.border),
+        "gamma": np.array(t.gamma, dtype=np.float64),
+        "line_tension": np.asarray(t.line_tension, dtype=np.float64),
+    }
+    out.update({k: np.asarray(v, dtype=np.float64) for k, v in t.parameters().items()})
+    if t.border_velocity is not None:
+        out["border_velocity"] = np.asarray(t.border_velocity, dtype=np.float64)
+    if t.cell_types is not None:
+        out["cell_types"] = np.asarray(t.cell_types, dtype=np.int64)
+    return out
+
+
+def tissue_from_arrays(a, *, source="arrays") -> Tissue:
+    """Rebuild a Tissue from the dict written by :func:`tissue_arrays`.
+
+    Parameters
+    ----------
+    a : mapping of str to array
+    source : str
+        Name used in error messages (e.g. the file name).
+
+    Returns
+    -------
+    Tissue
+    """
+    for key in ("vertices", "cell_ptr", "cell_vertices", "K_A", "A0", "K_L", "L0", "border"):
+        if key not in a:
+            raise ValueError(f"{source}: not a vmenv tissue file (missing array {key!r})")
+    ptr = np.asarray(a["cell_ptr"], dtype=np.int64)
+    idx = np.asarray(a["cell_vertices"], dtype=np.int64)
+    if ptr.ndim != 1 or ptr.size < 2 or ptr[0] != 0 or ptr[-1] != idx.size or np.any(np.diff(ptr) < 0):
+        raise ValueError(f"{source}: cell_ptr is not a valid CSR pointer for {idx.size} cell vertices")
+    cells = [idx[ptr[c]:ptr[c + 1]] for c in range(ptr.size - 1)]
+    box = np.asarray(a.get("box", np.zeros(0)), dtype=np.float64)
+    try:
+        return Tissue(
+            a["vertices"], cells, box=None if box.size == 0 else box, K_A=a["K_A"], A0=a["A0"],
+            K_L=a["K_L"], L0=a["L0"], border=str(a["border"]), line_tension=a.get("line_tension", 0.0),
+            border_velocity=a.get("border_velocity"), gamma=float(a.get("gamma", 1.0)),
+            cell_types=a.get("cell_types"))
+    except ValueError as exc:
+        raise ValueError(f"{source}: {exc}") from None
+
+
+def save_tissue(path, t: Tissue) -> Path:
+    """Save a tissue losslessly to a ``.npz`` file.
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination; ``.npz`` is appended if missing (numpy's convention).
+    t : Tissue
+
+    Returns
+    -------
+    Path
+        The file written.
+
+    Raises
+    ------
+    ValueError
+        If the tissue's border velocity is a callable (it cannot be serialised).
+    """
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_name(path.name + ".npz")
+    arrays = tissue_arrays(t)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    np.savez(path, **arrays)
+    return path
+
+
+def load_tissue(path, *, frame: int = -1) -> Tissue:
+    """Load a tissue from a ``.npz`` tissue file or a frame of a netCDF trajectory.
+
+    Parameters
+    ----------
+    path : str or Path
+        A file written by :func:`save_tissue` (``.npz``) or a trajectory (``.nc``).
+    frame : int
+        For a trajectory, the frame to load (default: the last).
+
+    Returns
+    -------
+    Tissue
+    """
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file")
+    if path.suffix == ".nc":
+        ds = open_trajectory(path)
+        try:
+            return tissue_at(ds, frame)
+        finally:
+            ds.close()
+    try:
+        with np.load(path, allow_pickle=False) as z:
+            arrays = {k: z[k] for k in z.files}
+    except (OSError, ValueError) as exc:
+        raise ValueError(f"{path}: not a readable .npz tissue file ({exc})") from None
+    fmt = str(arrays.get("format", ""))
+    if fmt != TISSUE_FORMAT:
+        raise ValueError(f"{path}: not a vmenv tissue file (format {fmt!r}, expected {TISSUE_FORMAT!r})")
+    return tissue_from_arrays(arrays, source=str(path))
+
+
+# -- trajectories -----------------------------------------------------------------------------
+def _static_variables(t: Tissue):
+    """(name, dims, values, attrs) of the per-run constants of a trajectory."""
+    out = []
+    for name, values in t.parameters().items():
+        out.append((name, ("cell",), values, {"units": _PARAM_UNITS[name], "long_name": f"{name} per cell"}))
+    if t.cell_types is not None:
+        out.append(("cell_types", ("cell",), np.asarray(t.cell_types, dtype=np.int64), {"long_name": "cell type"}))
+    if t.border_segments.shape[0]:
+        out.append(("line_tension", ("border_edge",), np.asarray(t.line_tension, dtype=np.float64),
+                    {"units": "energy / length", "long_name": "external tension of each border edge"}))
+    if t.border_velocity is not None:
+        out.append(("border_velocity", ("border_vertex", "xy"), np.asarray(t.border_velocity, dtype=np.float64),
+                    {"units": "length / time", "long_name": "imposed velocity of each border vertex"}))
+    return out
+
+
+def _global_attrs(t: Tissue, *, gauge, method, units, attrs):
+    from . import __version__
+    from .gauge import gauge_pressure
+
+    u = dict(DEFAULT_UNITS)
+    u.update(units or {})
+    out = {
+        "format": TRAJECTORY_FORMAT, "format_version": FORMAT_VERSION, "vmenv_version": __version__,
+        "border": t.border, "periodic": int(t.periodic),
+        "box": np.zeros(0) if t.box is None else np.asarray(t.box, dtype=np.float64),
+        "gamma": float(t.gamma), "gauge": gauge or "none", "gauge_pressure": gauge_pressure(t),
+        "method": method or "unknown", "complete": 0,
+        "units_length": u["length"], "units_time": u["time"], "units_energy": u["energy"],
+    }
+    for k, v in (attrs or {}).items():
+        out[str(k)] = v if isinstance(v, (str, int, float, np.ndarray)) else str(v)
+    return out
+
+
+def _topology_arrays(topo):
+    return np.diff(topo.ptr).astype(np.int64), np.asarray(topo.idx, dtype=np.int64)
+
+
+class TrajectoryWriter:
+    """Write a trajectory to netCDF one frame at a time, flushing after each frame.
+
+    Use it as the ``on_save`` callback of :func:`vmenv.integrate`; an interrupted run (an
+    exception, Ctrl-C, a killed job) leaves a file with every completed frame.  The file is
+    opened and closed for each frame: HDF5 only guarantees a consistent file on disk once it
+    is closed (a flush is not enough when the process is killed).
+
+    Parameters
+    ----------
+    path : str or Path
+        The ``.nc`` file to create (overwritten).
+    tissue : Tissue
+        The initial tissue: it fixes the parameters, the border and the sizes.
+    gauge : None or "zpg"
+        The gauge of the run (``integrate(gauge=...)``); with "zpg" the target areas of each
+        frame are stored in ``target_area``.
+    method : str, optional
+        Integration method, recorded as an attribute.
+    units : dict, optional
+        Names of the ``length``, ``time`` and ``energy`` units (attributes).
+    attrs : dict, optional
+        Extra global attributes (e.g. the scene file's text).
+
+    Examples
+    --------
+    >>> with TrajectoryWriter("run.nc", t, gauge="zpg") as w:          # doctest: +SKIP
+    ...     traj = vmenv.integrate(t, 10.0, save_every=1.0, gauge="zpg", on_save=w)
+    ...     w.finish(traj)
+    """
+
+    def __init__(self, path, tissue: Tissue, *, gauge=None, method=None, units=None, attrs=None):
+        import h5netcdf
+
+        _check_plain_tissue(tissue, "TrajectoryWriter")
+        if gauge not in (None, "none", "zpg"):
+            raise ValueError(f"gauge must be None or 'zpg', got {gauge!r}")
+        self.path = Path(path)
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self.zpg = gauge == "zpg"
+        self.n_frames = 0
+        self.n_topologies = 0
+        self._last_idx = None
+        self._n_half_edges = int(tissue.topology.idx.size)
+        self._closed = False
+        f = h5netcdf.File(self.path, "w")
+        self._f = f
+        f.dimensions.update({"time": None, "vertex": tissue.n_vertices, "xy": 2, "cell": tissue.n_cells,
+                             "topology": None, "half_edge": self._n_half_edges})
+        if tissue.border_segments.shape[0]:
+            f.dimensions["border_edge"] = int(tissue.border_segments.shape[0])
+        if tissue.border_velocity is not None:
+            f.dimensions["border_vertex"] = int(tissue.border_vertices.size)
+        f.attrs.update(_global_attrs(tissue, gauge=gauge, method=method, units=units, attrs=attrs))
+        u = {k: f.attrs[f"units_{k}"] for k in ("length", "time", "energy")}
+        self._var("time", ("time",), np.float64, units=u["time"], long_name="time")
+        self._var("vertices", ("time", "vertex", "xy"), np.float64, units=u["length"],
+                  long_name="vertex positions (not wrapped into the periodic box)")
+        self._var("mean_pressure", ("time",), np.float64, units="energy / length^2",
+                  long_name="mean cell pressure <P_c> in the gauge of the run")
+        self._var("frame_topology", ("time",), np.int64, long_name="index of the topology of each frame")
+        if self.zpg:
+            self._var("target_area", ("time", "cell"), np.float64, units="length^2",
+                      long_name="target areas A0c(t) of the zero-average-pressure gauge")
+        self._var("cell_size", ("topology", "cell"), np.int64, long_name="number of vertices of each cell")
+        self._var("cell_vertices", ("topology", "half_edge"), np.int64,
+                  long_name="vertex indices of the cells, counter-clockwise, concatenated (CSR)")
+        self._var("topology_start", ("topology",), np.int64, long_name="first frame with this topology")
+        for name, dims, values, var_attrs in _static_variables(tissue):
+            v = f.create_variable(name, dims, data=values)
+            v.attrs.update(var_attrs)
+        self._n_vertices, self._n_cells = tissue.n_vertices, tissue.n_cells
+        f.close()
+        self._f = None
+
+    def _open(self):
+        import h5netcdf
+
+        if self._closed:
+            raise ValueError(f"{self.path}: the writer is closed")
+        self._f = h5netcdf.File(self.path, "a")
+        return self._f
+
+    def _done(self):
+        self._f.close()
+        self._f = None
+
+    def _var(self, name, dims, dtype, **attrs):
+        v = self._f.create_variable(name, dims, dtype)
+        v.attrs.update(attrs)
+        return v
+
+    def __call__(self, k, time, tissue):
+        """The ``on_save(k, time, tissue)`` callback: append ``tissue`` as the next frame."""
+        self.append(time, tissue)
+
+    def append(self, time, tissue: Tissue, *, mean_pressure=None):
+        """Append one frame and flush it to disk.
+
+        Parameters
+        ----------
+        time : float
+        tissue : Tissue
+            The tissue at ``time`` (same vertices and cells count as the initial one).
+        mean_pressure : float, optional
+            ``<P_c>``; computed from ``tissue`` if not given.
+        """
+        if tissue.n_vertices != self._n_vertices or tissue.n_cells != self._n_cells:
+            raise ValueError(f"{self.path}: frame has {tissue.n_vertices} vertices and {tissue.n_cells} cells; "
+                             "the file was created for a different tissue")
+        if mean_pressure is None:
+            mean_pressure = float(np.mean(-tissue.K_A * (tissue.areas() - tissue.A0)))
+        f = self._open()
+        k = self.n_frames
+        try:
+            self._maybe_new_topology(tissue, k)
+            self._write_frame(f, k, time, tissue, mean_pressure)
+        finally:
+            self._done()
+        self.n_frames = k + 1
+
+    def _write_frame(self, f, k, time, tissue, mean_pressure):
+        f.resize_dimension("time", k + 1)
+        f["time"][k] = float(time)
+        f["vertices"][k] = np.asarray(tissue.vertices, dtype=np.float64)
+        f["mean_pressure"][k] = float(mean_pressure)
+        f["frame_topology"][k] = self.n_topologies - 1
+        if self.zpg:
+            f["target_area"][k] = np.asarray(tissue.A0, dtype=np.float64)
+
+    def _maybe_new_topology(self, tissue, k):
+        sizes, idx = _topology_arrays(tissue.topology)
+        if self._last_idx is not None and np.array_equal(idx, self._last_idx[1]) \
+                and np.array_equal(sizes, self._last_idx[0]):
+            return
+        if idx.size != self._n_half_edges:
+            raise ValueError(f"{self.path}: the number of cell-vertex entries changed from {self._n_half_edges} "
+                             f"to {idx.size}; format version {FORMAT_VERSION} keeps it fixed")
+        f = self._f
+        j = self.n_topologies
+        f.resize_dimension("topology", j + 1)
+        f["cell_size"][j] = sizes
+        f["cell_vertices"][j] = idx
+        f["topology_start"][j] = k
+        self.n_topologies = j + 1
+        self._last_idx = (sizes, idx)
+
+    def finish(self, trajectory=None):
+        """Mark the run complete and record its counters and T1 events; closes the file.
+
+        Parameters
+        ----------
+        trajectory : Trajectory, optional
+            The run's result, for ``n_steps``, ``n_rejected``, ``n_force_evals`` and T1 events.
+        """
+        if self._closed:
+            return
+        f = self._open()
+        if trajectory is not None:
+            f.attrs.update({"n_steps": int(trajectory.n_steps), "n_rejected": int(trajectory.n_rejected),
+                            "n_force_evals": int(trajectory.n_force_evals), "method": str(trajectory.method)})
+            _write_t1(f, trajectory.t1_events)
+        f.attrs["complete"] = 1
+        self._done()
+        self.close()
+
+    def close(self):
+        """Stop writing (the file holds every frame appended so far)."""
+        if self._f is not None:
+            self._done()
+        self._closed = True
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+        return False
+
+
+def _write_t1(f, events):
+    if not events:
+        return
+    f.dimensions["t1"] = len(events)
+    f.dimensions["pair"] = 2
+    f.create_variable("t1_time", ("t1",), data=np.array([e.time for e in events], dtype=np.float64))
+    for name in ("vertices", "lost", "gained"):
+        f.create_variable(f"t1_{name}", ("t1", "pair"),
+                          data=np.array([getattr(e, name) for e in events], dtype=np.int64))
+
+
+def save_trajectory(path, trajectory, *, initial=None, units=None, attrs=None) -> Path:
+    """Write a finished :class:`vmenv.Trajectory` to a netCDF file.
+
+    Parameters
+    ----------
+    path : str or Path
+        Destination ``.nc`` file (overwritten).
+    trajectory : Trajectory
+    initial : Tissue, optional
+        The tissue the run started from; its target areas are stored as ``A0``.  By default
+        the parameters of ``trajectory.tissue`` are used.
+    units, attrs : dict, optional
+        See :class:`TrajectoryWriter`.
+
+    Returns
+    -------
+    Path
+    """
+    ref = trajectory.tissue if initial is None else initial
+    w = TrajectoryWriter(path, ref, gauge=trajectory.gauge, method=trajectory.method, units=units, attrs=attrs)
+    try:
+        for k in range(len(trajectory.times)):
+            w.append(trajectory.times[k], trajectory.tissue_at(k), mean_pressure=trajectory.mean_pressure[k])
+        w.finish(trajectory)
+    finally:
+        w.close()
+    return Path(path)
+
+
+def open_trajectory(path):
+    """Open a trajectory file as an :class:`xarray.Dataset` (engine ``h5netcdf``).
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    xarray.Dataset
+        Lazily loaded; close it (or use ``with``) when done.
+    """
+    import xarray as xr
+
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file")
+    try:
+        ds = xr.open_dataset(path, engine="h5netcdf")
+    except Exception as exc:  # h5py/h5netcdf raise OSError or their own errors for non-HDF5 files
+        raise ValueError(f"{path}: not a readable netCDF-4 file ({type(exc).__name__}: {exc})") from None
+    if ds.attrs.get("format") != TRAJECTORY_FORMAT:
+        ds.close()
+        raise ValueError(f"{path}: not a vmenv trajectory (attribute format={ds.attrs.get('format')!r})")
+    if ds.sizes.get("time", 0) == 0:
+        ds.close()
+        raise ValueError(f"{path}: the trajectory holds no frame")
+    return ds
+
+
+def to_dataset(trajectory, *, initial=None, units=None, attrs=None):
+    """A finished trajectory as an in-memory :class:`xarray.Dataset` (the file layout).
+
+    Parameters
+    ----------
+    trajectory : Trajectory
+    initial, units, attrs
+        As in :func:`save_trajectory`.
+
+    Returns
+    -------
+    xarray.Dataset
+    """
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        p = save_trajectory(Path(d) / "t.nc", trajectory, initial=initial, units=units, attrs=attrs)
+        ds = open_trajectory(p)
+        out = ds.load()
+        ds.close()
+    return out
+
+
+def _base_tissue(ds, topology_index):
+    sizes = np.asarray(ds["cell_size"].values[topology_index], dtype=np.int64)
+    idx = np.asarray(ds["cell_vertices"].values[topology_index], dtype=np.int64)
+    ptr = np.zeros(sizes.size + 1, dtype=np.int64)
+    np.cumsum(sizes, out=ptr[1:])
+    return ptr, idx
+
+
+def _tissue_kwargs(ds):
+    box = np.asarray(ds.attrs.get("box", np.zeros(0)), dtype=np.float64).ravel()
+    kw = dict(box=None if box.size == 0 else box, border=str(ds.attrs["border"]), gamma=float(ds.attrs["gamma"]))
+    for name in ("K_A", "A0", "K_L", "L0"):
+        kw[name] = np.asarray(ds[name].values, dtype=np.float64)
+    if "cell_types" in ds:
+        kw["cell_types"] = np.asarray(ds["cell_types"].values, dtype=np.int64)
+    if "line_tension" in ds:
+        kw["line_tension"] = np.asarray(ds["line_tension"].values, dtype=np.float64)
+    if "border_velocity" in ds:
+        kw["border_velocity"] = np.asarray(ds["border_velocity"].values, dtype=np.float64)
+    return kw
+
+
+def tissue_at(ds, k: int = -1) -> Tissue:
+    """The tissue of frame ``k`` of a trajectory Dataset (from :func:`open_trajectory`).
+
+    Parameters
+    ----------
+    ds : xarray.Dataset
+    k : int
+        Frame index (negative counts from the end).
+
+    Returns
+    -------
+    Tissue
+        With the topology in force at that frame and, for a "zpg" run, that frame's target areas.
+    """
+    n = ds.sizes["time"]
+    try:
+        k = range(n)[int(k)]
+    except IndexError:
+        raise ValueError(f"frame {k} is out of range: the trajectory has {n} frames") from None
+    j = int(ds["frame_topology"].values[k])
+    ptr, idx = _base_tissue(ds, j)
+    kw = _tissue_kwargs(ds)
+    if "target_area" in ds:
+        kw["A0"] = np.asarray(ds["target_area"].values[k], dtype=np.float64)
+    verts = np.asarray(ds["vertices"].values[k], dtype=np.float64)
+    cells = [idx[ptr[c]:ptr[c + 1]] for c in range(ptr.size - 1)]
+    return Tissue(verts, cells, **kw)
+
+
+def load_trajectory(path):
+    """Read a trajectory file back into a :class:`vmenv.Trajectory`.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    Trajectory
+        ``tissue`` is the last frame; ``topologies``, ``A0`` (gauge "zpg"), ``mean_pressure``
+        and the T1 events are restored; counters of an interrupted run are -1.
+    """
+    from .integrate import Trajectory
+    from .topology import T1Event
+
+    ds = open_trajectory(path)
+    try:
+        ds = ds.load()
+    finally:
+        ds.close()
+    n = ds.sizes["time"]
+    nv = ds.sizes["vertex"]
+    first = tissue_at(ds, 0)
+    topologies = []
+    for j in range(ds.sizes["topology"]):
+        start = int(ds["topology_start"].values[j])
+        if start >= n:
+            break  # a topology written just before an interruption, with no frame of its own
+        topo = first.topology if j == int(ds["frame_topology"].values[0]) else build_topology(*_base_tissue(ds, j), nv)
+        topologies.append((start, topo))
+    events = []
+    if "t1_time" in ds:
+        for i in range(ds.sizes["t1"]):
+            events.append(T1Event(float(ds["t1_time"].values[i]), tuple(int(x) for x in ds["t1_vertices"].values[i]),
+                                  tuple(int(x) for x in ds["t1_lost"].values[i]),
+                                  tuple(int(x) for x in ds["t1_gained"].values[i])))
+    gauge = None if ds.attrs.get("gauge", "none") == "none" else str(ds.attrs["gauge"])
+    a0 = np.asarray(ds["target_area"].values, dtype=np.float64) if "target_area" in ds else None
+    last = tissue_at(ds, n - 1)
+    return Trajectory(
+        times=np.asarray(ds["time"].values, dtype=np.float64), vertices=np.asarray(ds["vertices"].values, dtype=np.float64),
+        tissue=last, t1_events=events, n_steps=int(ds.attrs.get("n_steps", -1)),
+        n_rejected=int(ds.attrs.get("n_rejected", -1)), n_force_evals=int(ds.attrs.get("n_force_evals", -1)),
+        method=str(ds.attrs.get("method", "unknown")), gauge=gauge,
+        mean_pressure=np.asarray(ds["mean_pressure"].values, dtype=np.float64), A0=a0, topologies=topologies)
+
+
+# -- VTK ----------------------------------------------------------------------------------------
+def _vtk_geometry(t: Tissue):
+    """Points (with z = 0) and polygon lists; periodic cells are unwrapped, one copy per cell,
+    so that no polygon spans the box."""
+    if t.periodic:
+        from .render import cell_polygons
+
+        polys = cell_polygons(t)
+        pts = np.vstack(polys)
+        sizes = np.array([p.shape[0] for p in polys], dtype=np.int64)
+        conn = np.arange(pts.shape[0], dtype=np.int64)
+    else:
+        pts = np.asarray(t.vertices)
+        sizes = np.diff(t.topology.ptr)
+        conn = np.asarray(t.topology.idx, dtype=np.int64)
+    pts3 = np.column_stack([pts, np.zeros(pts.shape[0])])
+    return pts3, conn, np.cumsum(sizes)
+
+
+def _default_cell_data(t: Tissue):
+    from . import observables as obs
+
+    data = {"area": obs.areas(t), "perimeter": obs.perimeters(t), "pressure": obs.pressure(t),
+            "relative_pressure": obs.relative_pressure(t), "shape_index": obs.cell_shape_index(t)}
+    data.update(t.parameters())
+    if t.cell_types is not None:
+        data["cell_type"] = np.asarray(t.cell_types)
+    return data
+
+
+def _data_array(parent, name, values, ncomp=1):
+    values = np.asarray(values)
+    vtype = "Int64" if np.issubdtype(values.dtype, np.integer) else "Float64"
+    el = ET.SubElement(parent, "DataArray", type=vtype, Name=name, format="ascii")
+    if ncomp != 1:
+        el.set("NumberOfComponents", str(ncomp))
+    fmt = "%d" if vtype == "Int64" else "%.17g"
+    el.text = " ".join(fmt % x for x in values.ravel())
+    return el
+
+
+def write_vtp(path, t: Tissue, cell_data=None) -> Path:
+    """Export a tissue as VTK XML PolyData (``.vtp``) for ParaView.
+
+    Parameters
+    ----------
+    path : str or Path
+    t : Tissue
+    cell_data : dict of str to array (Nc,), optional
+        Per-cell fields; default: area, perimeter, pressure (raw gauge), relative_pressure,
+        shape_index, K_A, A0, K_L, L0 and cell_type.
+
+    Returns
+    -------
+    Path
+
+    Notes
+    -----
+    Coordinates are written with 17 significant digits, so they read back exactly.  A
+    periodic tissue is written with each cell unwrapped (its own copy of its corners).
+    """
+    pts, conn, offsets = _vtk_geometry(t)
+    data = _default_cell_data(t) if cell_data is None else dict(cell_data)
+    for name, values in data.items():
+        if np.shape(values) != (t.n_cells,):
+            raise ValueError(f"cell_data[{name!r}] has shape {np.shape(values)}; expected ({t.n_cells},)")
+    root = ET.Element("VTKFile", type="PolyData", version="1.0", byte_order="LittleEndian")
+    piece = ET.SubElement(ET.SubElement(root, "PolyData"), "Piece", NumberOfPoints=str(pts.shape[0]),
+                          NumberOfVerts="0", NumberOfLines="0", NumberOfStrips="0", NumberOfPolys=str(t.n_cells))
+    _data_array(ET.SubElement(piece, "Points"), "Points", pts, ncomp=3)
+    cd = ET.SubElement(piece, "CellData")
+    for name, values in data.items():
+        _data_array(cd, name, values)
+    polys = ET.SubElement(piece, "Polys")
+    _data_array(polys, "connectivity", conn)
+    _data_array(polys, "offsets", offsets)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    ET.ElementTree(root).write(path, xml_declaration=True, encoding="utf-8")
+    return path
+
+
+def write_vtp_series(directory, source, *, prefix="frame") -> Path:
+    """Export every frame of a trajectory as ``.vtp`` files plus a ParaView ``.pvd`` index.
+
+    Parameters
+    ----------
+    directory : str or Path
+    source : Trajectory, xarray.Dataset or path of a trajectory file
+    prefix : str
+        File name prefix of the frames.
+
+    Returns
+    -------
+    Path
+        The ``.pvd`` collection file (open it in ParaView to get the time series).
+    """
+    directory = Path(directory)
+    directory.mkdir(parents=True, exist_ok=True)
+    frames = _frames(source)
+    root = ET.Element("VTKFile", type="Collection", version="1.0", byte_order="LittleEndian")
+    coll = ET.SubElement(root, "Collection")
+    for k, (time, tissue) in enumerate(frames):
+        name = f"{prefix}_{k:05d}.vtp"
+        write_vtp(directory / name, tissue)
+        ET.SubElement(coll, "DataSet", timestep=repr(float(time)), group="", part="0", file=name)
+    pvd = directory / f"{prefix}.pvd"
+    ET.ElementTree(root).write(pvd, xml_declaration=True, encoding="utf-8")
+    return pvd
+
+
+def _frames(source):
+    """(time, Tissue) of each frame of a Trajectory, a Dataset or a trajectory file."""
+    if isinstance(source, (str, os.PathLike)):
+        with open_trajectory(source) as ds:
+            ds = ds.load()
+        return [(float(ds["time"].values[k]), tissue_at(ds, k)) for k in range(ds.sizes["time"])]
+    if hasattr(source, "tissue_at") and hasattr(source, "times"):
+        return [(float(source.times[k]), source.tissue_at(k)) for k in range(len(source.times))]
+    return [(float(source["time"].values[k]), tissue_at(source, k)) for k in range(source.sizes["time"])]
+
+
+def read_vtp(path):
+    """Read back the points, polygons and cell data of a ``.vtp`` written by :func:`write_vtp`.
+
+    Parameters
+    ----------
+    path : str or Path
+
+    Returns
+    -------
+    points : ndarray (Np, 3)
+    polygons : list of ndarray of int
+    cell_data : dict of str to ndarray
+    """
+    root = ET.parse(path).getroot()
+    piece = root.find("PolyData/Piece")
+    if piece is None:
+        raise ValueError(f"{path}: not a VTK PolyData file")
+
+    def parse(el):
+        dtype = np.int64 if el.get("type", "").startswith("Int") else np.float64
+        return np.array((el.text or "").split(), dtype=dtype)
+
+    pts = parse(piece.find("Points/DataArray")).reshape(-1, 3)
+    arrays = {el.get("Name"): parse(el) for el in piece.find("Polys")}
+    offsets = arrays["offsets"]
+    starts = np.concatenate([[0], offsets[:-1]])
+    polygons = [arrays["connectivity"][a:b] for a, b in zip(starts, offsets)]
+    cell_data = {el.get("Name"): parse(el) for el in piece.find("CellData")}
+    return pts, polygons, cell_data
+
+
+def polygon_area(points) -> float:
+    """Shoelace area of a polygon given by its (n, 2+) corner coordinates."""
+    p = np.asarray(points)[:, :2]
+    x, y = p[:, 0], p[:, 1]
+    return 0.5 * float(np.dot(x, np.roll(y, -1)) - np.dot(np.roll(x, -1), y))
+
+
+__all__ = [
+    "save_tissue", "load_tissue", "tissue_arrays", "tissue_from_arrays", "TrajectoryWriter", "save_trajectory",
+    "open_trajectory", "load_trajectory", "to_dataset", "tissue_at", "write_vtp", "write_vtp_series", "read_vtp",
+    "polygon_area",
+]

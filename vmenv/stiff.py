@@ -1,0 +1,173 @@
+"""Layer 3: a linearly implicit (Rosenbrock-type) integrator for stiff tissues.
+
+A tissue whose K_A spans decades is stiff: the stiffest cells set the explicit stability
+limit ``h < ~3 gamma / (K_A,max |grad A|^2)`` while the dynamics of interest runs on the
+softest cells' time scale, so ``dopri5`` takes steps that its error bound does not need.
+
+``method="rosenbrock"`` of :func:`vmenv.integrate` is the modified Rosenbrock triple of
+Shampine & Reichelt (SIAM J. Sci. Comput. 18, 1997; MATLAB's ``ode23s``)::
+
+    W  = I - h d J,        d = 1 / (2 + sqrt 2),  J = -H / gamma (H: sparse analytic Hessian)
+    k1 = W^-1 F0                                   F0 = f(y)
+    k2 = W^-1 (F1 - k1) + k1                       F1 = f(y + h k1 / 2)
+    y1 = y + h k2                                  F2 = f(y1)   (reused as the next F0)
+    k3 = W^-1 (F2 - e32 (k2 - F1) - 2 (k1 - F0))   e32 = 6 + sqrt 2
+    err = h / 6 (k1 - 2 k2 + k3)
+
+Second order and L-stable; it is a W-method, so its order does not rest on J being the
+exact Jacobian (the ZPG gauge term and a time-dependent border velocity are left out of J).
+Per step: two force evaluations, one sparse Hessian, one sparse LU of W (scipy SuperLU) and
+three solves.  The error norm, validity checks, T1 handling and saving are those of
+``dopri5`` (:mod:`vmenv.integrate`): per coordinate ``atol + rtol sqrt(<A>)``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+
+from .hessian import HessianBuilder
+
+D = 1.0 / (2.0 + math.sqrt(2.0))
+E32 = 6.0 + math.sqrt(2.0)
+NAME = "rosenbrock"
+REUSE_GROWTH = 2.0  # reuse W while the controller would allow up to this many times its h
+
+
+class _Linear:
+    """The Jacobian and the factorised ``W = I - h d J``, kept across steps.
+
+    The method is a W-method, so W may use a Jacobian from an earlier state: one sparse LU is
+    reused for as long as the step controller is content with the same h (a step at most
+    :data:`REUSE_GROWTH` times shorter than it would allow), and J is refreshed whenever W is
+    refactored.  The LU, not the force, dominates the cost of a step.
+    """
+
+    def __init__(self, reuse=True):
+        self.builder = None
+        self.jac = None
+        self.h = None
+        self.lu = None
+        self.fresh = False
+        self.reuse = reuse
+        self.n_jac = 0
+        self.n_lu = 0
+
+    def stale(self):
+        """The state moved on: the next factorisation must use a new Jacobian."""
+        self.fresh = False
+
+    def step_size(self, h_proposed):
+        """The step to take: the factorised h if its W can be reused, else h_proposed."""
+        if self.reuse and self.h is not None and self.h <= h_proposed <= REUSE_GROWTH * self.h:
+            return self.h
+        return h_proposed
+
+    def factor(self, dyn, y, h):
+        """Make W ready for step h from y; dyn must have been evaluated at y if J is stale."""
+        if self.h == h and self.lu is not None and (self.reuse or self.fresh):
+            return
+        if not self.fresh:
+            if self.builder is None or self.builder.dyn is not dyn:
+                self.builder = HessianBuilder(dyn)
+            self.jac = self.builder.velocity_jacobian(y, evaluated=True)
+            self.fresh = True
+            self.n_jac += 1
+        n = self.jac.shape[0]
+        w = (sp.identity(n, format="csr") - (h * D) * self.jac).tocsc()
+        # minimum degree on A^T + A: W is structurally symmetric, and this ordering gives
+        # 2-3x less fill than COLAMD on periodic tissues
+        self.lu = splu(w, permc_spec="MMD_AT_PLUS_A")
+        self.h = h
+        self.n_lu += 1
+
+    def solve(self, rhs):
+        return self.lu.solve(rhs.ravel()).reshape(rhs.shape)
+
+
+def rosenbrock_step(dyn, lin, y, t, h, f0):
+    """One step from y; returns (y1, F2 = f(y1), error estimate).  dyn ends evaluated at y1."""
+    lin.factor(dyn, y, h)
+    k1 = lin.solve(f0)
+    f1 = dyn.velocity(y + (0.5 * h) * k1, t + 0.5 * h)
+    k2 = lin.solve(f1 - k1) + k1
+    y1 = y + h * k2
+    f2 = dyn.velocity(y1, t + h)
+    k3 = lin.solve(f2 - E32 * (k2 - f1) - 2.0 * (k1 - f0))
+    err = (h / 6.0) * (k1 - 2.0 * k2 + k3)
+    return y1, f2, err
+
+
+def _first_step(f0, scale, span):
+    """First trial step: the fastest vertex moves by 1% of the error scale (the controller
+    grows it by up to 5x a step once the fast transient has decayed)."""
+    d1 = math.sqrt(float(np.mean((f0 / scale) ** 2))) if f0.size else 0.0
+    h = 1e-2 / d1 if d1 > 1e-12 else 1e-2 * max(span, 1.0)
+    return min(h, max(span, 1e-12))
+
+
+def rosenbrock_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge, reuse_lu=True):
+    """The adaptive loop of ``method="rosenbrock"``: the same contract as ``dopri5``'s.
+
+    Returns ((n_steps, n_rejected, n_force_evals), final vertices).  ``run`` is the
+    integrator's shared state (:class:`vmenv.integrate._Run`), ``rec`` its recorder.
+    """
+    y = np.array(verts, dtype=np.float64)
+    scale = atol + rtol * run.ell
+    f0, bad = run.evaluate(y, time)
+    if bad.size:
+        run.fail("the initial state is invalid", 0, time, bad, y, rec, (0, 0, run.n_evals), NAME, gauge)
+    lin = _Linear(reuse=reuse_lu)
+    h = dt if dt is not None else _first_step(f0, scale, save_times[-1] - time)
+    steps = rejected = 0
+    k = 0
+    if save_times[0] <= time + 1e-12:
+        rec.save(y, run.dyn)
+        k = 1
+    h_min_rel = 1e-13
+    for target in save_times[k:]:
+        while time < target:
+            if steps + rejected >= max_steps:
+                run.fail("max_steps exceeded", steps, time, [], y, rec, (steps, rejected, run.n_evals), NAME, gauge)
+            h_use = lin.step_size(h)
+            last = target - time <= h_use * (1 + 1e-9)
+            h_try = target - time if last else h_use
+            try:
+                y_new, f_new, err = rosenbrock_step(run.dyn, lin, y, time, h_try, f0)
+                en = math.sqrt(float(np.mean((err / scale) ** 2))) if err.size else 0.0
+            except RuntimeError:  # singular W (SuperLU): treat as a failed step
+                en = math.inf
+                f_new = np.full_like(y, np.nan)
+            ok = math.isfinite(en) and en <= 1.0
+            bad = run.dyn.bad_cells()  # the last evaluation was at y_new
+            if ok and bad.size == 0 and np.all(np.isfinite(f_new)):
+                time = target if last else time + h_try
+                y = y_new
+                f0 = f_new
+                steps += 1
+                # error estimate is O(h^3)
+                fac = 0.9 * max(en, 1e-10) ** (-1.0 / 3.0)
+                h_next = h_try * min(5.0, max(0.2, fac))
+                h = h_next if not last else max(h, h_next)
+                y, changed = run.maybe_t1(y, time, rec)
+                if changed:
+                    f0, _ = run.evaluate(y, time)
+                lin.stale()  # dyn was last evaluated at y (stage F2, or after T1s): J can be rebuilt from it
+                if bar is not None:
+                    bar.update(h_try)
+            else:
+                rejected += 1
+                if not lin.fresh:  # the rejection may be W's stale Jacobian: rebuild it at y
+                    run.dyn.update_geometry(y)
+                shrink = 0.25 if not (math.isfinite(en) and en > 1.0) else max(0.1, 0.9 * en ** (-1.0 / 3.0))
+                h = h_try * shrink
+                if h < h_min_rel * max(1.0, abs(time)) or rejected > 100 + 10 * steps:
+                    run.fail(f"{NAME} step size underflow: the state cannot be advanced with a valid mesh",
+                             steps, time, bad, y, rec, (steps, rejected, run.n_evals), NAME, gauge)
+        rec.save(y, run.dyn)
+    run.stiff_stats = {"n_jacobians": lin.n_jac, "n_factorisations": lin.n_lu}
+    return (steps, rejected, run.n_evals), y
+
