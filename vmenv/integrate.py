@@ -156,6 +156,7 @@ class _Run:
         self.check_simple = check_simple
         self.events: list[T1Event] = []
         self.n_rescues = 0
+        self._ineligible = (None, np.zeros(0, np.int64))  # (topology, short edges that cannot T1)
         self.n_evals_before = 0
 
     @property
@@ -183,9 +184,15 @@ class _Run:
         if not self.t1:
             return verts, False
         cand = short_edges(self.dyn.ev[:, 2], self.t1_threshold)
+        if cand.size and self._ineligible[0] is self.dyn.topo:
+            cand = cand[~np.isin(cand, self._ineligible[1])]  # known not to allow a T1
         if cand.size == 0:
             return verts, False
-        return self._apply(verts, cand, time, recorder)
+        new_verts, changed = self._apply(verts, cand, time, recorder)
+        if not changed:
+            known = self._ineligible[1] if self._ineligible[0] is self.dyn.topo else np.zeros(0, np.int64)
+            self._ineligible = (self.dyn.topo, np.union1d(known, cand))
+        return new_verts, changed
 
     def rescue_t1(self, verts, bad, time, recorder, forces=None):
         """T1 on the shortest eligible edge near where the run is blocked.
@@ -413,13 +420,13 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
     k1, bad = run.evaluate(y, time)
     if bad.size:
         run.fail("the initial state is invalid", 0, time, bad, y, rec, (0, 0, run.n_evals), "dopri5", gauge)
+    k = 0
+    if save_times[0] <= time + 1e-12:
+        rec.save(y, run.dyn)  # before the step-size probe moves the dynamics' state
+        k = 1
     h = dt if dt is not None else _initial_step(run.dyn, y, time, scale, k1)
     steps = rejected = 0
     err_prev = 1e-4
-    k = 0
-    if save_times[0] <= time + 1e-12:
-        rec.save(y, run.dyn)
-        k = 1
     h_min_rel = 1e-13
     h_good = h
     for target in save_times[k:]:

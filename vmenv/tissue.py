@@ -220,6 +220,7 @@ class Tissue:
         v = _as_vertices(vertices)
         if _topology is None:
             ptr, idx = _as_cell_table(cells, v.shape[0])
+            _check_orientation(v, ptr, idx, box)
             topo = build_topology(ptr, idx, v.shape[0])
         else:
             topo = _topology
@@ -314,20 +315,26 @@ class Tissue:
         del nv
 
     def _check_minimum_image(self):
-        """Every cell must fit in half the box, or minimum-image edges would be wrong."""
-        ptr, idx = self._topo.ptr, self._topo.idx
-        v = self._v
-        d = v[idx[self._topo.he_next]] - v[idx]
-        d -= self._box * np.floor(d / self._box + 0.5)
-        sizes = np.diff(ptr)
-        for c in np.flatnonzero(sizes > 0):
-            chain = np.cumsum(d[ptr[c]:ptr[c + 1]], axis=0)
-            extent = chain.max(axis=0) - chain.min(axis=0)
-            if np.any(extent >= 0.5 * self._box) or np.any(np.abs(chain[-1]) > 1e-9 * self._box):
-                raise ValueError(
-                    f"cell {int(c)} spans {extent.tolist()} of the periodic box {self._box.tolist()}; "
-                    "cells must be smaller than half the box (minimum-image convention)"
-                )
+        """Every edge must be shorter than half the box, or its image shift is ambiguous, and
+        each cell's chained edges must close (a cell may not wrap around the torus)."""
+        topo = self._topo
+        d = self._v[topo.edges[:, 1]] - self._v[topo.edges[:, 0]] + self._shifts
+        too_long = np.flatnonzero(np.any(np.abs(d) >= 0.5 * self._box, axis=1))
+        if too_long.size:
+            e = int(too_long[0])
+            c = int(topo.edge_cells[e, 0])
+            raise ValueError(
+                f"cell {c}: edge {int(topo.edges[e, 0])}-{int(topo.edges[e, 1])} spans {np.abs(d[e]).tolist()} "
+                f"of the periodic box {self._box.tolist()}; edges must be shorter than half the box "
+                "(minimum-image convention): use a larger box or smaller cells"
+            )
+        he = d[topo.he_edge] * topo.he_sign[:, None]
+        closure = np.add.reduceat(he, topo.ptr[:-1], axis=0)
+        open_cells = np.flatnonzero(np.any(np.abs(closure) > 1e-9 * self._box, axis=1))
+        if open_cells.size:
+            c = int(open_cells[0])
+            raise ValueError(f"cell {c} wraps around the periodic box {self._box.tolist()} "
+                             "(its minimum-image edges do not close); cells must be smaller than the box")
 
     # -- public read-only state ---------------------------------------------------------------
     @property
@@ -491,6 +498,26 @@ def edge_shifts(verts, edges, box, periodic):
         return np.zeros((edges.shape[0], 2))
     d = verts[edges[:, 1]] - verts[edges[:, 0]]
     return -box * np.floor(d / box + 0.5)
+
+
+def _check_orientation(verts, ptr, idx, box):
+    """Name a clockwise cell before the edge tables report it as an overlap."""
+    sizes = np.diff(ptr)
+    nxt = np.arange(idx.size) + 1
+    nxt[ptr[1:] - 1] = ptr[:-1]
+    d = verts[idx[nxt]] - verts[idx]
+    b = None if box is None else np.asarray(box, dtype=np.float64)
+    if b is not None and b.shape == (2,) and np.all(b > 0):
+        d -= b * np.floor(d / b + 0.5)
+    before = np.cumsum(d, axis=0) - d  # chained position of each half-edge's start...
+    rel = before - np.repeat(before[ptr[:-1]], sizes, axis=0)  # ...relative to its cell's first vertex
+    area = 0.5 * np.add.reduceat(rel[:, 0] * d[:, 1] - rel[:, 1] * d[:, 0], ptr[:-1])
+    bad = np.flatnonzero(area < 0)
+    if bad.size:
+        hint = ("; in a periodic box an edge longer than half the box also does this (minimum-image "
+                "convention): cells must be smaller than half the box") if b is not None else ""
+        raise ValueError(f"cell {int(bad[0])} is clockwise (signed area {area[bad[0]]:.6g}); "
+                         f"cells must be counter-clockwise{hint}")
 
 
 def _as_box(box):
