@@ -215,7 +215,11 @@ def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt):
     rep["ess_min"] = min(ess_ps["gauge_fixed"]["ess_tau"].values())
     gf_samples = runs["gauge_fixed"].flat(burn["gauge_fixed"])
     inside, lo, hi = diag.interval_contains(gf_samples, truth_id)
-    rep["truth_in_95ci"] = bool(np.all(inside))
+    # each marginal 95% interval misses the truth 5% of the time, so with d parameters "all
+    # inside" fails for 1 - 0.95^d of data sets even when the posterior is exactly calibrated
+    # (14% for d = 3; the SBC test checks calibration): the 95% claim is the joint region
+    rep["truth_in_95ci_marginal"] = bool(np.all(inside))
+    rep["truth_mahalanobis2"], rep["truth_in_95ci"] = _in_joint_region(gf_samples, truth_id, 0.95)
     rep["truth_intervals"] = {n: {"truth": float(t), "lo": float(a), "hi": float(b), "inside": bool(i)}
                               for n, t, a, b, i in zip(gf.names, truth_id, lo, hi, inside)}
     # (a) the ridge, (b) its collapse
@@ -242,6 +246,18 @@ def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt):
     }
     _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, steps, growth, out, plt)
     return rep
+
+
+def _in_joint_region(samples, truth, level):
+    """Is the truth inside the posterior's joint ``level`` credible ellipsoid (Gaussian
+    approximation: squared Mahalanobis distance below the chi-square quantile)?"""
+    from scipy.stats import chi2
+
+    mean = samples.mean(axis=0)
+    cov = np.cov(samples, rowvar=False)
+    d = np.asarray(truth, dtype=float) - mean
+    m2 = float(d @ np.linalg.solve(cov, d))
+    return m2, bool(m2 <= chi2.ppf(level, samples.shape[1]))
 
 
 def _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, steps, growth, out, plt):
@@ -353,8 +369,8 @@ def _print_report(r, out):
     print(f"vmcal demo ({'quick' if r['config']['quick'] else 'full'}): {r['runtime_s']:.1f} s")
     print(f"  ridge: spread along/across the orbit = {r['ridge_spread_ratio']:.1f}; collapse after re-gauging = "
           f"{r['collapse_ratio']:.1f}")
-    print(f"  gauge-fixed: R-hat max = {r['rhat_max']:.4f}, ESS min = {r['ess_min']:.0f}, truth in 95% CI: "
-          f"{r['truth_in_95ci']}")
+    print(f"  gauge-fixed: R-hat max = {r['rhat_max']:.4f}, ESS min = {r['ess_min']:.0f}, truth in the joint 95% region: "
+          f"{r['truth_in_95ci']} (every marginal 95% interval: {r['truth_in_95ci_marginal']})")
     print("  ESS/s (identifiable quantities): " + ", ".join(f"{k} {v:.2f}" for k, v in eps.items()))
     print(f"  ABC-SMC: ridge {r['abc']['ridge_spread_ratio']:.1f}, collapse {r['abc']['collapse_ratio']:.1f}")
     print(f"  wrote {out / 'report.json'} and figures")

@@ -26,7 +26,8 @@ def quick(tmp_path_factory):
 def _check_claims(r):
     assert r["rhat_max"] < 1.01
     assert r["config"]["budget"]["gf"][0] >= 4
-    assert r["truth_in_95ci"] is True
+    assert r["truth_in_95ci"] is True  # joint 95% credible region
+    assert r["truth_mahalanobis2"] >= 0
     assert r["ridge_spread_ratio"] >= 20
     assert r["collapse_ratio"] >= 20
     assert r["collapse_ratio_vs_gauge_fixed_run"] >= 20

@@ -33,7 +33,7 @@ import numpy as np
 from .kernels import mesh as km
 from .kernels import sphere as ks
 from .model import zpg_target_areas
-from .tissue import (DEFAULT_K_L, DEFAULT_L0, Topology, _as_cell_table, _as_parameter, _as_types, _readonly,
+from .tissue import (DEFAULT_K_L, DEFAULT_L0, CellTissueBase, Topology, _as_cell_table, _as_parameter, _as_types, _readonly,
                      build_topology)
 from .topology import apply_t1 as _apply_t1_topology
 
@@ -90,7 +90,7 @@ def on_sphere(verts, radius):
     return out
 
 
-class SphereTissue:
+class SphereTissue(CellTissueBase):
     """A heterogeneous vertex-model tissue tiling a sphere.
 
     Parameters
@@ -194,18 +194,8 @@ class SphereTissue:
         return self
 
     # -- read-only state ----------------------------------------------------------------------
-    @property
-    def vertices(self):
-        return self._v
 
-    @property
-    def cells(self):
-        ptr, idx = self._topo.ptr, self._topo.idx
-        return [idx[ptr[c]:ptr[c + 1]] for c in range(ptr.shape[0] - 1)]
 
-    @property
-    def topology(self) -> Topology:
-        return self._topo
 
     @property
     def radius(self) -> float:
@@ -219,61 +209,22 @@ class SphereTissue:
     def pressure_force(self) -> str:
         return self._pressure_force
 
-    @property
-    def n_cells(self) -> int:
-        return self._topo.n_cells
 
-    @property
-    def n_vertices(self) -> int:
-        return self._v.shape[0]
 
-    @property
-    def n_edges(self) -> int:
-        return self._topo.edges.shape[0]
 
-    @property
-    def edges(self):
-        return self._topo.edges
 
-    @property
-    def border_segments(self):
-        return self._topo.border_segments
 
-    @property
-    def border_vertices(self):
-        return self._topo.border_vertices
 
     @property
     def line_tension(self):
         return np.zeros(0)
 
-    @property
-    def K_A(self):
-        return self._params["K_A"]
 
-    @property
-    def A0(self):
-        return self._params["A0"]
 
-    @property
-    def K_L(self):
-        return self._params["K_L"]
 
-    @property
-    def L0(self):
-        return self._params["L0"]
 
-    @property
-    def gamma(self) -> float:
-        return self._gamma
 
-    @property
-    def cell_types(self):
-        return self._types
 
-    def parameters(self):
-        """Dict of the per-cell parameter arrays (copies)."""
-        return {k: v.copy() for k, v in self._params.items()}
 
     # -- geometry -----------------------------------------------------------------------------
     def _geometry(self, planar):

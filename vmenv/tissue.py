@@ -186,7 +186,78 @@ def _as_parameter(name, value, n_cells, *, positive=False, nonnegative=False):
     return _readonly(a)
 
 
-class Tissue:
+class CellTissueBase:
+    """Read-only accessors shared by every tissue geometry (planar, sphere): the cell table,
+    its topology and the per-cell parameters, stored as ``_v``, ``_topo``, ``_params``,
+    ``_gamma`` and ``_types``."""
+
+    @property
+    def vertices(self):
+        return self._v
+
+    @property
+    def cells(self):
+        ptr, idx = self._topo.ptr, self._topo.idx
+        return [idx[ptr[c]:ptr[c + 1]] for c in range(ptr.shape[0] - 1)]
+
+    @property
+    def topology(self) -> Topology:
+        return self._topo
+
+    @property
+    def n_cells(self) -> int:
+        return self._topo.n_cells
+
+    @property
+    def n_vertices(self) -> int:
+        return self._v.shape[0]
+
+    @property
+    def n_edges(self) -> int:
+        return self._topo.edges.shape[0]
+
+    @property
+    def K_A(self):
+        return self._params["K_A"]
+
+    @property
+    def A0(self):
+        return self._params["A0"]
+
+    @property
+    def K_L(self):
+        return self._params["K_L"]
+
+    @property
+    def L0(self):
+        return self._params["L0"]
+
+    @property
+    def gamma(self) -> float:
+        return self._gamma
+
+    @property
+    def cell_types(self):
+        return self._types
+
+    @property
+    def edges(self):
+        return self._topo.edges
+
+    @property
+    def border_segments(self):
+        return self._topo.border_segments
+
+    @property
+    def border_vertices(self):
+        return self._topo.border_vertices
+
+    def parameters(self):
+        """Dict of the per-cell parameter arrays (copies)."""
+        return {k: v.copy() for k, v in self._params.items()}
+
+
+class Tissue(CellTissueBase):
     """A heterogeneous 2D vertex-model tissue.
 
     Parameters
@@ -337,18 +408,6 @@ class Tissue:
                              "(its minimum-image edges do not close); cells must be smaller than the box")
 
     # -- public read-only state ---------------------------------------------------------------
-    @property
-    def vertices(self):
-        return self._v
-
-    @property
-    def cells(self):
-        ptr, idx = self._topo.ptr, self._topo.idx
-        return [idx[ptr[c]:ptr[c + 1]] for c in range(ptr.shape[0] - 1)]
-
-    @property
-    def topology(self) -> Topology:
-        return self._topo
 
     @property
     def box(self):
@@ -363,60 +422,12 @@ class Tissue:
         return self._border
 
     @property
-    def n_cells(self) -> int:
-        return self._topo.n_cells
-
-    @property
-    def n_vertices(self) -> int:
-        return self._v.shape[0]
-
-    @property
-    def n_edges(self) -> int:
-        return self._topo.edges.shape[0]
-
-    @property
-    def K_A(self):
-        return self._params["K_A"]
-
-    @property
-    def A0(self):
-        return self._params["A0"]
-
-    @property
-    def K_L(self):
-        return self._params["K_L"]
-
-    @property
-    def L0(self):
-        return self._params["L0"]
-
-    @property
-    def gamma(self) -> float:
-        return self._gamma
-
-    @property
     def line_tension(self):
         return self._line_tension
 
     @property
     def border_velocity(self):
         return self._border_velocity
-
-    @property
-    def cell_types(self):
-        return self._types
-
-    @property
-    def edges(self):
-        return self._topo.edges
-
-    @property
-    def border_segments(self):
-        return self._topo.border_segments
-
-    @property
-    def border_vertices(self):
-        return self._topo.border_vertices
 
     @property
     def has_line_tension(self) -> bool:
@@ -444,9 +455,6 @@ class Tissue:
     def perimeters(self):
         return self.geometry()[2]
 
-    def parameters(self):
-        """Dict of the per-cell parameter arrays (copies)."""
-        return {k: v.copy() for k, v in self._params.items()}
 
     # -- copies -------------------------------------------------------------------------------
     def replace(self, **changes) -> "Tissue":
