@@ -195,8 +195,6 @@ class SphereTissue(CellTissueBase):
 
     # -- read-only state ----------------------------------------------------------------------
 
-
-
     @property
     def radius(self) -> float:
         return self._radius
@@ -208,12 +206,6 @@ class SphereTissue(CellTissueBase):
     @property
     def pressure_force(self) -> str:
         return self._pressure_force
-
-
-
-
-
-
 
     @property
     def line_tension(self):

@@ -212,6 +212,21 @@ def _segments_cross(ax, ay, bx, by, cx, cy, dx, dy):
 
 
 @njit(cache=True, error_model="numpy")
+def polygon_is_simple(pts, n):
+    """No two non-adjacent edges of the polygon pts[0..n-1] cross (pts needs n+1 rows)."""
+    pts[n, 0] = pts[0, 0]
+    pts[n, 1] = pts[0, 1]
+    for a in range(n):
+        for b in range(a + 2, n):
+            if a == 0 and b == n - 1:
+                continue
+            if _segments_cross(pts[a, 0], pts[a, 1], pts[a + 1, 0], pts[a + 1, 1],
+                               pts[b, 0], pts[b, 1], pts[b + 1, 0], pts[b + 1, 1]):
+                return False
+    return True
+
+
+@njit(cache=True, error_model="numpy")
 def bad_cells(ptr, he_edge, he_sign, ev, flags):
     """Cells that are INVALID, or NONCONVEX and self-intersecting (all pairs of non-adjacent
     edges tested on the chained polygon).  Call after cell_pass; convex cells cost nothing."""
@@ -240,20 +255,7 @@ def bad_cells(ptr, he_edge, he_sign, ev, flags):
             s = he_sign[h0 + k]
             px += s * ev[e, 0]
             py += s * ev[e, 1]
-        pts[n, 0] = pts[0, 0]
-        pts[n, 1] = pts[0, 1]
-        simple = True
-        for a in range(n):
-            for b in range(a + 2, n):
-                if a == 0 and b == n - 1:
-                    continue
-                if _segments_cross(pts[a, 0], pts[a, 1], pts[a + 1, 0], pts[a + 1, 1],
-                                   pts[b, 0], pts[b, 1], pts[b + 1, 0], pts[b + 1, 1]):
-                    simple = False
-                    break
-            if not simple:
-                break
-        if not simple:
+        if not polygon_is_simple(pts, n):
             out[nbad] = c
             nbad += 1
     return out[:nbad]

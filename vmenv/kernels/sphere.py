@@ -35,7 +35,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .mesh import INVALID, NONCONVEX, OK, _segments_cross
+from .mesh import INVALID, NONCONVEX, OK, polygon_is_simple
 
 W_GEODESIC, W_GIRARD = 0, 1
 
@@ -272,20 +272,7 @@ def bad_cells(verts, ptr, idx, flags):
             d = ux * nx + uy * ny + uz * nz
             pts[k, 0] = (ux * ex + uy * ey + uz * ez) / d
             pts[k, 1] = (ux * fx + uy * fy + uz * fz) / d
-        pts[n, 0] = pts[0, 0]
-        pts[n, 1] = pts[0, 1]
-        simple = True
-        for a in range(n):
-            for b in range(a + 2, n):
-                if a == 0 and b == n - 1:
-                    continue
-                if _segments_cross(pts[a, 0], pts[a, 1], pts[a + 1, 0], pts[a + 1, 1],
-                                   pts[b, 0], pts[b, 1], pts[b + 1, 0], pts[b + 1, 1]):
-                    simple = False
-                    break
-            if not simple:
-                break
-        if not simple:
+        if not polygon_is_simple(pts, n):
             out[nbad] = c
             nbad += 1
     return out[:nbad]
