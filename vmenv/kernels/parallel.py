@@ -14,12 +14,13 @@ The default path of the engine stays single-threaded; this module is opt-in
 
 from __future__ import annotations
 
+import math
 
 import numba
 import numpy as np
 from numba import njit, prange
 
-from .mesh import FASTMATH, cell_geometry, cell_stress, edge_force, edge_vector
+from .mesh import FASTMATH, INVALID, NONCONVEX, OK
 
 
 def vertex_edge_table(edges, n_vertices):
@@ -44,19 +45,83 @@ def evaluate_parallel(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, k
     ne = edges.shape[0]
     nc = ptr.shape[0] - 1
     for e in prange(ne):
-        edge_vector(e, verts, edges, shifts, ev)
+        i = edges[e, 0]
+        j = edges[e, 1]
+        dx = verts[j, 0] - verts[i, 0] + shifts[e, 0]
+        dy = verts[j, 1] - verts[i, 1] + shifts[e, 1]
+        ln = math.sqrt(dx * dx + dy * dy)
+        ev[e, 0] = dx
+        ev[e, 1] = dy
+        ev[e, 2] = ln
+        ev[e, 3] = 1.0 / ln
     nflag = 0
     for c in prange(nc):
-        nflag += cell_geometry(c, ptr, he_edge, he_sign, ev, area, perim, flags)
+        a2 = 0.0
+        p = 0.0
+        px = 0.0
+        py = 0.0
+        h0 = ptr[c]
+        h1 = ptr[c + 1]
+        e = he_edge[h1 - 1]
+        s = he_sign[h1 - 1]
+        qx = s * ev[e, 0]
+        qy = s * ev[e, 1]
+        convex = True
+        wraps = 0
+        short = False
+        for h in range(h0, h1):
+            e = he_edge[h]
+            s = he_sign[h]
+            dx = s * ev[e, 0]
+            dy = s * ev[e, 1]
+            a2 += px * dy - py * dx
+            px += dx
+            py += dy
+            ln = ev[e, 2]
+            p += ln
+            if not ln > 0.0:
+                short = True
+            if qx * dy - qy * dx <= 0.0:
+                convex = False
+            if qy < 0.0 and dy >= 0.0:
+                wraps += 1
+            qx = dx
+            qy = dy
+        a = 0.5 * a2
+        area[c] = a
+        perim[c] = p
+        if not (a > 0.0) or short or not math.isfinite(p):
+            flags[c] = INVALID
+            nflag += 1
+        elif not convex or wraps != 1:
+            flags[c] = NONCONVEX
+            nflag += 1
+        else:
+            flags[c] = OK
     shift = 0.0
     if zpg:
         for c in prange(nc):
             shift += ka[c] * (area[c] - a0[c])
         shift /= nc
     for c in prange(nc):
-        cell_stress(c, ka, a0, kl, l0, area, perim, shift, hp, tc)
+        hp[c] = -0.5 * (ka[c] * (area[c] - a0[c]) - shift)
+        tc[c] = kl[c] * (perim[c] - l0[c])
     for e in prange(ne):
-        fe[e, 0], fe[e, 1], fe[e, 2], fe[e, 3] = edge_force(e, edge_cells, ev, hp, tc, ext, use_ext)
+        cl = edge_cells[e, 0]
+        cr = edge_cells[e, 1]
+        if cr >= 0:
+            dp = hp[cl] - hp[cr]
+            t = tc[cl] + tc[cr]
+        else:
+            dp = hp[cl]
+            t = tc[cl]
+        if use_ext:
+            t += ext[e]
+        tu = t * ev[e, 3]
+        fe[e, 0] = dp * ev[e, 1]
+        fe[e, 1] = -dp * ev[e, 0]
+        fe[e, 2] = tu * ev[e, 0]
+        fe[e, 3] = tu * ev[e, 1]
     for v in prange(vptr.shape[0] - 1):
         fx = 0.0
         fy = 0.0
