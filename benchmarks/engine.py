@@ -52,11 +52,14 @@ def measure(n):
     h = 1e-9  # the state hardly moves, so every repeat times the same step
 
     def step():
+        # as vmenv.integrate does it: the force pass at a state also flags its invalid cells,
+        # so checking a new state costs no extra geometry pass
         d.velocity(y, 0.0, k)
-        y_new = y + h * k
-        d.update_geometry(y_new)
         d.bad_cells()
+        np.all(np.isfinite(k))
         short_edges(d.ev[:, 2], thr)
+        y_new = y + h * k
+        del y_new
 
     full = median_time(step)
     return {"n_cells": n, "n_vertices": nv, "forces_ns_per_vertex": 1e9 * forces / nv,
