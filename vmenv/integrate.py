@@ -19,9 +19,15 @@ from the origin carries no meaning: the tolerance must not change when the tissu
 translated.
 
 Every accepted step is checked: finite positions and forces, every cell counter-clockwise
-and simple.  An adaptive method rejects a failing step and shrinks it; a fixed-step method
-raises :class:`vmenv.SimulationError` naming the step, the time and the cells, with the
-last valid tissue and the trajectory so far attached.
+and simple (the force pass flags cells for free; only non-convex ones get the full
+self-intersection test).  An adaptive method rejects a failing step and shrinks it; when the
+step has shrunk 1e4-fold against a cell that keeps pinching (typically an edge next to a
+recent T1 buckling under negative tension), it tries the T1 that cell needs on its shortest
+edge below ``5 * t1_length`` (a "rescue" T1, listed with the others) before giving up.  A
+fixed-step method raises :class:`vmenv.SimulationError` naming the step, the time and the
+cells, with the last valid tissue and the trajectory so far attached; so does an adaptive
+one whose step underflows.  Fluid tissues (target shape index above ~3.81) can pinch cells in
+ways no step avoids: such runs stop with that error, never with an invalid mesh.
 """
 
 from __future__ import annotations
