@@ -10,13 +10,13 @@ from . import envs  # registers the vmenv/ Gymnasium environments
 from .errors import SimulationError, VmenvError
 from .integrate import RelaxResult, Trajectory, integrate, relax
 from .model import energy, forces
+from .sphere import SphereTissue
 from .tissue import Tissue
-from .sphere import SphereTissue  # noqa: E402,F401  tissues on a sphere (vmenv/sphere.py)
 from .topology import T1Event
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "Tissue", "energy", "forces", "integrate", "relax", "Trajectory", "RelaxResult", "T1Event",
+    "Tissue", "SphereTissue", "energy", "forces", "integrate", "relax", "Trajectory", "RelaxResult", "T1Event",
     "SimulationError", "VmenvError", "generate", "observables", "gauge",
 ]
