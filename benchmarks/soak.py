@@ -41,6 +41,8 @@ def _summary(outcomes, n, seed0, t0):
         "by_kind": {f"{k}/{s}": v for (k, s), v in sorted(by_kind.items())},
         "failures": [{"seed": o.seed, "kind": o.kind, "status": o.status, "message": o.message}
                      for o in outcomes if o.status in FAILURES][:50],
+        "inaccurate": [{"seed": o.seed, "kind": o.kind, "error_in_rtol_ell": o.error}
+                       for o in outcomes if o.status == "inaccurate"][:50],
         "outgrew_box_seeds": [o.seed for o in outcomes if o.status == "outgrew_box"][:50],
         "checked_error_max_in_ell": max(errors) if errors else None,
         "n_error_checked": len(errors),

@@ -195,10 +195,31 @@ class _Run:
         if cand.size == 0:
             return verts, False
         new_verts, changed = self._apply(verts, cand, time, recorder)
-        if not changed:
+        if not changed:  # topologically ineligible (border, triangle, 4-fold): cache it
             known = self._ineligible[1] if self._ineligible[0] is self.dyn.topo else np.zeros(0, np.int64)
             self._ineligible = (self.dyn.topo, np.union1d(known, cand))
-        return new_verts, changed
+            return verts, False
+        if self._valid_after(new_verts):
+            return new_verts, True
+        self._undo()
+        return self._apply_one_valid(verts, cand, time, recorder)
+
+    def _apply_one_valid(self, verts, cand, time, recorder):
+        """The first T1 among cand that leaves every cell simple (a rotated edge can cut
+        through a thin neighbour cell: that T1 is not done now, and is tried again later)."""
+        for e in cand:
+            trial, ok = self._apply(verts, np.array([e]), time, recorder)
+            if not ok:
+                continue
+            if self._valid_after(trial):
+                return trial, True  # the other short edges are looked at after the next step
+            self._undo()
+        self.dyn.update_geometry(verts)
+        return verts, False
+
+    def _valid_after(self, verts):
+        self.dyn.update_geometry(verts)
+        return self.dyn.bad_cells().size == 0 and bool(np.all(np.isfinite(verts)))
 
     def rescue_t1(self, verts, bad, time, recorder, forces=None):
         """T1 on the shortest eligible edge near where the run is blocked.
