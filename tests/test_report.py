@@ -37,7 +37,8 @@ def test_report_json_states_the_paper_results(report):
     rig = d["rigidity"]
     assert set(rig) == {"A_total/Nc", "A_total/(4 Nc)"}
     assert rig["A_total/(4 Nc)"]["p0"] == pytest.approx([2 * x for x in rig["A_total/Nc"]["p0"]])
-    assert "available" in d["sphere"]
+    sph = d["sphere"]
+    assert abs(sph["slope_full"] + 1) < 0.1 and max(sph["rel_quasi_spherical_planar"]) < 1e-12
 
 
 def test_report_writes_figures(report):

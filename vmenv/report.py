@@ -135,16 +135,12 @@ def rigidity_section(p0, n_cells, seed, shear):
 
 
 def sphere_section():
-    """The sphere engineer's gauge scaling (planar approximation vs quasi-spherical), when present."""
-    try:
-        from .sphere import gauge_scaling
-    except (ImportError, AttributeError):
-        return {"available": False}
-    try:
-        result = gauge_scaling()
-    except Exception as exc:  # the hook is optional: record its failure, keep the report
-        return {"available": True, "error": f"{type(exc).__name__}: {exc}"}
-    return {"available": True, "result": json.loads(json.dumps(result, default=_jsonable))}
+    """Tissue on a sphere: the gauge force change of the local planar approximation against
+    R (slope ~ -1, tangential part ~ -2) and its absence with quasi-spherical forces or
+    Girard areas (:func:`vmenv.sphere.gauge_scaling`)."""
+    from .sphere import gauge_scaling
+
+    return json.loads(json.dumps(gauge_scaling(), default=_jsonable))
 
 
 def _jsonable(x):
