@@ -82,16 +82,30 @@ def test_t1_rule_geometry_and_counts():
     assert frozenset(event.lost) not in ec and frozenset(event.gained) in ec
 
 
+def cell_edge_ids(t, c):
+    topo = t.topology
+    return np.unique(topo.he_edge[topo.ptr[c]:topo.ptr[c + 1]])
+
+
 def test_t1_never_leaves_a_cell_with_fewer_than_three_sides():
-    t = generate.periodic_voronoi(30, seed=4, lloyd=2)
-    sides = np.diff(t.topology.ptr)
-    # an edge of a cell that would drop to 3 sides is refused only when that cell has 3 sides
-    tri = generate.hexagonal(4, 4)
-    for e in range(tri.n_edges):
-        v, topo, ev = apply_t1(tri.vertices, tri.topology, tri._box, True, np.array([e]), 0.1)
-        if topo is not None:
-            assert np.diff(topo.ptr).min() >= 5 - 1
-    assert sides.min() >= 3
+    """Shrink one hexagon to a triangle by T1s on its own edges; then every T1 that would
+    take a side from it is refused."""
+    t = generate.hexagonal(6, 6, noise=0.02, seed=1)
+    c = 14
+    while np.diff(t.topology.ptr)[c] > 3:
+        for e in cell_edge_ids(t, c):
+            v, topo, ev = apply_t1(t.vertices, t.topology, t._box, True, np.array([e]), 0.05)
+            if topo is not None:
+                assert c in ev[0].lost
+                t = t.with_topology(topo, v)
+                break
+        else:
+            pytest.fail("no T1 could shrink the cell")
+    assert np.diff(t.topology.ptr)[c] == 3
+    t.validate()
+    for e in cell_edge_ids(t, c):
+        _, topo, ev = apply_t1(t.vertices, t.topology, t._box, True, np.array([e]), 0.05)
+        assert topo is None and ev == []
 
 
 def test_t1_events_are_reported_by_integrate():
