@@ -517,12 +517,16 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
     """Minimise the energy with FIRE (Bitzek et al. 2006) until max |F| < ftol.
 
     The energy never rises under a FIRE step (beyond its round-off, 1e-14 relative): a step
-    that would raise it, or invert a cell, is undone (velocities zeroed, step halved).  T1 transitions (when
-    ``t1``) are applied between steps as in :func:`integrate`; each may change the energy by
-    about ``T_k * t1_threshold``, and ``RelaxResult.t1_events`` lists them.  Fixed and driven
-    border vertices are held in place.  When no valid downhill step is left (step size down
-    by 1e10, e.g. an edge collapsing with ``t1=False``) it stops with ``converged=False``.
-    Returns the relaxed Tissue, or a :class:`RelaxResult` with ``full_output=True``.
+    that would raise it, or invert a cell, is undone (velocities zeroed, step halved).  A
+    transient self-intersection on the way down is allowed (blocking it stalls FIRE in fluid
+    tissues, p0 > 3.81); the last fully valid state is kept every few iterations, and if the
+    result is not a valid mesh a :class:`SimulationError` carries that state.  T1 transitions
+    (when ``t1``) are applied between steps as in :func:`integrate`; each may change the energy
+    by about ``T_k * t1_threshold``, and ``RelaxResult.t1_events`` lists them.  When progress
+    stalls against a cell about to pinch, a rescue T1 (as in :func:`integrate`) is tried;
+    when no valid downhill step is left it stops with ``converged=False``.  Fixed and driven
+    border vertices are held in place.  Returns the relaxed Tissue, or a
+    :class:`RelaxResult` with ``full_output=True``.
     """
     if not ftol > 0:
         raise ValueError(f"ftol must be > 0, got {ftol}")
