@@ -282,14 +282,17 @@ class EnvCore:
             self.obs[good] = obs[good]
         else:
             self.obs[active] = obs[active]
-        cost = self.action_cost * np.mean(np.clip(act, -1.0, 1.0) ** 2, axis=1)
+        # plain ufuncs: np.clip and np.mean cost ~25 us of Python per call on these tiny arrays
+        clipped = np.minimum(np.maximum(act, -1.0), 1.0)
+        cost = (self.action_cost / act.shape[1]) * np.add.reduce(clipped * clipped, axis=1)
         reward, success = self.task.reward(self.obs, cost, self)
-        if fail.any():
+        any_fail = bool(fail.any())
+        if any_fail:
             reward = np.where(fail, reward - self.failure_penalty, reward)
         terminated = active & (success | fail)
         self.failed |= fail
         messages = [""] * self.n
-        for b in np.flatnonzero(fail):
+        for b in (np.flatnonzero(fail) if any_fail else ()):
             done = int(tb.result[b, 1])
             when = self.time[b] + done * self.scene.dt
             messages[b] = (f"invalid mesh after substep {done + 1} of the control step (time {when:.6g}): "

@@ -69,6 +69,7 @@ class ObservationLayout:
         self.high = np.array([r[3] for r in rows], dtype=np.float32)
         self.scale = np.array([r[4] for r in rows], dtype=np.float64)
         self.n_stats = kb.N_BASE_STATS + n_groups
+        self._lo32 = self._hi32 = None
 
     def __len__(self):
         return self.index.size
@@ -82,7 +83,10 @@ class ObservationLayout:
 
     def to_float32(self, values):
         """The Gymnasium boundary: a fresh float32 array, clipped into the declared bounds."""
-        return np.clip(values, np.maximum(self.low, -F32_MAX), np.minimum(self.high, F32_MAX)).astype(np.float32)
+        if self._lo32 is None:  # bounds as float64 arrays, once (np.clip's Python path is slow)
+            self._lo32 = np.maximum(self.low, -F32_MAX).astype(np.float64)
+            self._hi32 = np.minimum(self.high, F32_MAX).astype(np.float64)
+        return np.minimum(np.maximum(values, self._lo32), self._hi32).astype(np.float32)
 
 
 def cell_features(tissue):
