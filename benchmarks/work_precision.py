@@ -73,6 +73,7 @@ def _engine_sweeps(quick):
         "rk4": [("dt", d) for d in ([8e-3, 4e-3, 2e-3] if quick else [8e-3, 4e-3, 2e-3, 1e-3])],
         "dopri5": [("rtol", r) for r in rtols],
         "rosenbrock": [("rtol", r) for r in rtols[:-1]],
+        "bdf": [("rtol", r) for r in rtols],
     }
 
 

@@ -77,3 +77,32 @@ def test_rosenbrock_with_t1_keeps_a_valid_mesh():
 
 def test_rosenbrock_is_listed_in_integrate_methods():
     assert "rosenbrock" in vmenv.integrate.__globals__["METHODS"]
+
+
+@pytest.mark.parametrize("rtol", [1e-5, 1e-7])
+def test_bdf_meets_its_tolerance_against_converged_reference(rtol):
+    t = _stiff_tissue()
+    t_end = 5.0
+    ref = vmenv.integrate(t, t_end, method="dopri5", rtol=1e-11, t1=False, save_at=[0.3, 1.0, t_end])
+    tr = vmenv.integrate(t, t_end, method="bdf", rtol=rtol, t1=False, save_at=[0.3, 1.0, t_end])
+    np.testing.assert_allclose(tr.times, [0.3, 1.0, t_end])
+    ell = np.sqrt(np.mean(t.areas()))
+    err = np.max(np.abs(tr.vertices - ref.vertices)) / ell  # frames 0.3 and 1.0 come from dense output
+    assert 0 < err < 30 * rtol
+
+
+def test_bdf_wins_on_a_stiff_tissue_in_force_evaluations():
+    t = _stiff_tissue(nx=6)
+    ex = vmenv.integrate(t, 30.0, method="dopri5", rtol=1e-6, t1=False)
+    im = vmenv.integrate(t, 30.0, method="bdf", rtol=1e-6, t1=False)
+    assert im.n_force_evals * 5 < ex.n_force_evals
+    assert np.max(np.abs(im.vertices[-1] - ex.vertices[-1])) < 1e-3
+
+
+def test_bdf_with_t1_keeps_a_valid_mesh():
+    t = generate.periodic_voronoi(40, seed=6, lloyd=1, p0=3.7)
+    tr = vmenv.integrate(t, 2.0, method="bdf", rtol=1e-5, t1_threshold=0.05, save_every=0.5)
+    assert tr.n_t1 > 0
+    tr.tissue.validate()
+    assert np.all(np.isfinite(tr.vertices))
+    np.testing.assert_allclose(tr.times, [0.0, 0.5, 1.0, 1.5, 2.0])

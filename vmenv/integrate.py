@@ -10,6 +10,8 @@ rk4         4         fixed step ``dt``
 dopri5      5(4)      adaptive Dormand-Prince, FSAL, PI step control; the default
 rosenbrock  2(3)      linearly implicit W-method on the sparse Hessian (vmenv.stiff), for stiff
                       tissues (K_A over decades, long horizons, moderate accuracy)
+bdf         1-5       scipy's variable-order BDF stepper with the sparse analytic Jacobian
+                      (vmenv.stiff), for stiff tissues at tight tolerances
 ==========  ========  ================================================================
 
 Error control of ``dopri5``: the local error of every vertex coordinate is kept below
@@ -41,7 +43,7 @@ from .errors import SimulationError
 from .tissue import Tissue
 from .topology import T1Event, short_edges
 
-METHODS = ("euler", "rk4", "dopri5", "rosenbrock")  # rosenbrock: vmenv.stiff
+METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.stiff
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
 ENERGY_NOISE = 1e-14  # relative round-off of E: near the minimum E cannot resolve |F|^2 dt
 SIMPLE_CHECK_EVERY = 50  # FIRE keeps the last fully valid (simple) state this often
@@ -337,6 +339,10 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
 
             counts, verts = rosenbrock_steps(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps,
                                              bar, gauge)
+        elif method == "bdf":
+            from .stiff import bdf_steps
+
+            counts, verts = bdf_steps(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
         else:
             counts, verts = _adaptive(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
     finally:

@@ -171,3 +171,81 @@ def rosenbrock_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_step
     run.stiff_stats = {"n_jacobians": lin.n_jac, "n_factorisations": lin.n_lu}
     return (steps, rejected, run.n_evals), y
 
+
+
+BDF_NAME = "bdf"
+SCIPY_MIN_RTOL = 100 * np.finfo(float).eps  # scipy's floor; the real bound is the atol below
+
+
+def bdf_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
+    """The loop of ``method="bdf"``: scipy's variable-order (1-5) BDF stepper
+    (:class:`scipy.integrate.BDF`, as in ``solve_ivp``) driven one step at a time with the
+    sparse analytic Jacobian ``-H / gamma``, so that every step gets the engine's validity
+    check and T1 handling.
+
+    The error bound is the engine's: ``atol + rtol * sqrt(<A>)`` per coordinate (scipy's
+    rtol is set to its floor).  A step that leaves an invalid mesh is retried from the
+    previous state with a quarter of its size; a T1 restarts the stepper on the new topology.
+    Frames between two accepted steps come from the stepper's dense output.
+    """
+    from scipy.integrate import BDF
+
+    shape = np.shape(verts)
+    y = np.array(verts, dtype=np.float64)
+    scale = atol + rtol * run.ell
+    _, bad = run.evaluate(y, time)
+    if bad.size:
+        run.fail("the initial state is invalid", 0, time, bad, y, rec, (0, 0, run.n_evals), BDF_NAME, gauge)
+    k = 0
+    if save_times[0] <= time + 1e-12:
+        rec.save(y, run.dyn)
+        k = 1
+    t_end = float(save_times[-1])
+    steps = rejected = 0
+
+    def stepper(y0, t0, first_step):
+        dyn = run.dyn
+        jac = HessianBuilder(dyn)
+        return BDF(lambda t, x: dyn.velocity(x.reshape(shape), t).ravel(), t0, y0.ravel(), t_end,
+                   rtol=SCIPY_MIN_RTOL, atol=scale, jac=lambda t, x: jac.velocity_jacobian(x.reshape(shape)),
+                   first_step=first_step)
+
+    solver = stepper(y, time, dt) if time < t_end else None
+    while k < save_times.size:
+        if steps + rejected >= max_steps:
+            run.fail("max_steps exceeded", steps, time, [], y, rec, (steps, rejected, run.n_evals), BDF_NAME, gauge)
+        t_prev = solver.t
+        message = solver.step()
+        if solver.status == "failed":
+            run.fail(f"bdf step failed ({message})", steps, time, [], y, rec, (steps, rejected, run.n_evals),
+                     BDF_NAME, gauge)
+        y_new = solver.y.reshape(shape).copy()
+        _, bad = run.evaluate(y_new, solver.t)
+        if bad.size:
+            rejected += 1
+            h = 0.25 * (solver.t - t_prev)
+            if h < 1e-13 * max(1.0, abs(t_prev)) or rejected > 100 + 10 * steps:
+                run.fail("bdf step size underflow: the state cannot be advanced with a valid mesh", steps, time,
+                         bad, y, rec, (steps, rejected, run.n_evals), BDF_NAME, gauge)
+            solver = stepper(y, t_prev, h)
+            continue
+        steps += 1
+        dense = None
+        while k < save_times.size and save_times[k] <= solver.t + 1e-12 * max(1.0, abs(solver.t)):
+            if save_times[k] < solver.t:
+                dense = dense or solver.dense_output()
+                frame = dense(save_times[k]).reshape(shape)
+            else:
+                frame = y_new
+            run.dyn.update_geometry(frame)
+            rec.save(frame, run.dyn)
+            k += 1
+        if bar is not None:
+            bar.update(solver.t - t_prev)
+        y, time = y_new, float(solver.t)
+        if k < save_times.size:
+            run.dyn.update_geometry(y)
+            y, changed = run.maybe_t1(y, time, rec)
+            if changed:
+                solver = stepper(y, time, solver.step_size)
+    return (steps, rejected, run.n_evals), y
