@@ -186,7 +186,8 @@ def bdf_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
     The error bound is the engine's: ``atol + rtol * sqrt(<A>)`` per coordinate (scipy's
     rtol is set to its floor).  A step that leaves an invalid mesh is retried from the
     previous state with a quarter of its size; a T1 restarts the stepper on the new topology.
-    Frames between two accepted steps come from the stepper's dense output.
+    Frames between two accepted steps come from the stepper's dense output.  Planar tissues
+    only (the Jacobian is :class:`vmenv.hessian.HessianBuilder`'s), like ``rosenbrock``.
     """
     from scipy.integrate import BDF
 
