@@ -40,6 +40,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import SimulationError
+from .model import Dynamics
 from .tissue import Tissue
 from .topology import T1Event, short_edges
 
@@ -292,7 +293,8 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
               rtol: float = 1e-6, atol: float = 0.0, t1: bool = True, t1_threshold: float | None = None,
               t1_length: float | None = None, save_every: float | None = None, save_at=None,
               t_start: float = 0.0, gauge: str | None = None, check_simple: bool = True,
-              max_steps: int = 10_000_000, progress: bool = False, on_save=None) -> Trajectory:
+              max_steps: int = 10_000_000, progress: bool = False, on_save=None,
+              compiled: bool = True) -> Trajectory:
     """Integrate ``dr/dt = F/gamma`` from ``t_start`` to ``t_end``.
 
     Parameters
@@ -312,6 +314,9 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     progress : show a tqdm progress bar.
     on_save : optional callable ``on_save(k, time, tissue)`` called as soon as frame ``k`` is
         saved (e.g. :class:`vmenv.io.TrajectoryWriter`, so an interrupted run keeps its frames).
+    compiled : dopri5 only: run the step loop compiled (:mod:`vmenv.kernels.stepper`) where
+        the scene allows (planar tissue, border velocity not a function); False runs the
+        Python loop, the reference the compiled one is tested against.  Same steps either way.
 
     Returns
     -------
@@ -344,7 +349,8 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
 
             counts, verts = bdf_steps(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
         else:
-            counts, verts = _adaptive(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
+            stepper = _adaptive_compiled if compiled and _compiled_covers(run.dyn) else _adaptive
+            counts, verts = stepper(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
     finally:
         if bar is not None:
             bar.close()
@@ -448,6 +454,8 @@ def _initial_step(dyn, y, t, scale, k1):
 
 
 def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
+    """dopri5 in Python: the reference path of the compiled loop, and the path of scenes it
+    does not cover (a sphere, a border velocity given as a function)."""
     y = np.array(verts, dtype=np.float64)
     scale = atol + rtol * run.ell
     k1, bad = run.evaluate(y, time)
@@ -469,9 +477,10 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
             last = target - time <= h * (1 + 1e-9)
             h_try = target - time if last else h
             y_new, k_new, err = _dopri_step(run.dyn, y, time, h_try, k1)
-            en = math.sqrt(float(np.mean((err / scale) ** 2))) if err.size else 0.0
+            with np.errstate(over="ignore", invalid="ignore"):  # an overflowing trial step is rejected below
+                en = math.sqrt(float(np.mean((err / scale) ** 2))) if err.size else 0.0
             ok = math.isfinite(en) and en <= 1.0
-            bad = run.dyn.bad_cells()  # stage 7 was evaluated at y_new
+            bad = run.dyn.bad_cells(run.check_simple)  # stage 7 was evaluated at y_new
             if ok and bad.size == 0 and np.all(np.isfinite(k_new)):
                 time = target if last else time + h_try
                 y = run.project(y_new)
@@ -505,6 +514,108 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
                              "dopri5", gauge)
         rec.save(y, run.dyn)
     return (steps, rejected, run.n_evals), y
+
+
+def _compiled_covers(dyn):
+    """The compiled dopri5 loop evaluates planar Dynamics with a constant border velocity."""
+    return type(dyn) is Dynamics and not (dyn.border == "driven" and callable(dyn.velocity_field))
+
+
+class _Compiled:
+    """The arrays the compiled dopri5 loop (:mod:`vmenv.kernels.stepper`) works on, rebuilt
+    when a T1 changes the dynamics."""
+
+    def __init__(self, run, y, time):
+        dyn = run.dyn
+        self.dyn = dyn
+        self.ks = np.empty((7,) + y.shape)
+        self.ys = np.empty_like(y)
+        self.mesh, self.params, self.scratch = dyn.kernel_tables()
+        cons = dyn.constrained if dyn.constrained is not None else np.zeros(0, dtype=np.int64)
+        self.cons = np.array(cons, dtype=np.int64)  # writable copies: one compiled signature
+        vb = dyn.border_velocity(y, time) if self.cons.size else np.zeros((0, 2))
+        self.vb = np.array(vb, dtype=np.float64)
+        self.skip = np.zeros(dyn.edges.shape[0], dtype=np.bool_)
+        self.update_skip(run)
+
+    def update_skip(self, run):
+        """Short edges known not to allow a T1 in this topology do not stop the loop."""
+        topo, edges = run._ineligible
+        self.skip[:] = False
+        if topo is self.dyn.topo and edges.size:
+            self.skip[edges] = True
+
+    def args(self):
+        return self.mesh, self.params, self.scratch, self.cons, self.vb, float(self.dyn.gamma)
+
+
+def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
+    """dopri5 with the step loop compiled; T1s, rescues, saves and failures stay here.
+
+    The steps are those of :func:`_adaptive` (tests compare the two paths)."""
+    from .kernels import stepper
+
+    y = np.array(verts, dtype=np.float64)
+    scale = atol + rtol * run.ell
+    k1, bad = run.evaluate(y, time)
+    if bad.size:
+        run.fail("the initial state is invalid", 0, time, bad, y, rec, (0, 0, run.n_evals), "dopri5", gauge)
+    k = 0
+    if save_times[0] <= time + 1e-12:
+        rec.save(y, run.dyn)
+        k = 1
+    h = dt if dt is not None else _initial_step(run.dyn, y, time, scale, k1)
+    st = np.array([time, h, 1e-4, h, 0.0])
+    cnt = np.zeros(3, dtype=np.int64)
+    threshold = run.t1_threshold if run.t1 else 0.0
+    rescue_ratio = RESCUE_STEP_RATIO if run.t1 else 0.0
+    kern = _Compiled(run, y, time)
+    kern.ks[0] = k1
+
+    def counts():
+        return int(cnt[0]), int(cnt[1]), run.n_evals
+
+    def restart(y_new):
+        nonlocal kern
+        y_new = np.array(y_new, dtype=np.float64)
+        k1, _ = run.evaluate(y_new, st[0])
+        kern = _Compiled(run, y_new, st[0])
+        kern.ks[0] = k1
+        return y_new
+
+    for target in save_times[k:]:
+        while st[0] < target:
+            t_before, evals_before = st[0], cnt[2]
+            status = stepper.dopri5(y, kern.ks, kern.ys, float(target), st, cnt, scale, max_steps,
+                                    bool(run.check_simple), threshold, kern.skip, rescue_ratio, *kern.args())
+            dyn = run.dyn
+            dyn.n_evals += int(cnt[2] - evals_before)
+            dyn.n_flagged = int(np.count_nonzero(dyn.flags))  # the flags of the last state tried
+            if bar is not None:
+                bar.update(st[0] - t_before)
+            time = float(st[0])
+            if status == stepper.T1_DUE:
+                y_t1, changed = run.maybe_t1(y, time, rec)
+                if changed:
+                    y = restart(y_t1)
+                else:
+                    kern.update_skip(run)
+            bad = dyn.bad_cells(run.check_simple) if status in (stepper.RESCUE, stepper.UNDERFLOW) else None
+            if status == stepper.RESCUE:
+                # crawling into a mesh barrier (a pinched cell): try the T1 it needs
+                y_r, changed = run.rescue_t1(y, bad, time, rec)
+                if changed:
+                    y = restart(y_r)
+                    st[1] = st[3]
+                elif stepper.underflow(st[1], time, cnt[0], cnt[1]):
+                    status = stepper.UNDERFLOW
+            if status == stepper.UNDERFLOW:
+                run.fail("dopri5 step size underflow: the state cannot be advanced with a valid mesh",
+                         int(cnt[0]), time, bad, y, rec, counts(), "dopri5", gauge)
+            if status == stepper.MAX_STEPS:
+                run.fail("max_steps exceeded", int(cnt[0]), time, [], y, rec, counts(), "dopri5", gauge)
+        rec.save(y, run.dyn)
+    return counts(), y
 
 
 @dataclass

@@ -93,6 +93,14 @@ class Dynamics:
         self.n_evals += 1
         return out
 
+    def kernel_tables(self):
+        """(mesh, params, scratch): the tuples of arrays the compiled stepper
+        (:mod:`vmenv.kernels.stepper`) evaluates this dynamics with, scratch shared with self."""
+        mesh = (self.edges, self.shifts, self.edge_cells, self.ptr, self.he_edge, self.he_sign)
+        params = (self.ka, self.a0, self.kl, self.l0, self.ext, bool(self.use_ext), bool(self.zpg))
+        scratch = (self.ev, self.area, self.perim, self.flags, self.hp, self.tc)
+        return mesh, params, scratch
+
     def border_velocity(self, verts, time):
         b = self.constrained
         if self.border == "fixed":

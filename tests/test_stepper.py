@@ -1,0 +1,133 @@
+"""The compiled dopri5 loop (vmenv.kernels.stepper) against the Python loop it replaces.
+
+Both run the same steps in the same order, so step counts, T1 events and rejections must be
+identical and positions agree to round-off (fastmath may reassociate sums)."""
+
+import numpy as np
+import pytest
+from conftest import assert_valid_mesh, randomise
+
+import vmenv
+from vmenv import generate
+from vmenv.integrate import _compiled_covers
+
+
+def both(t, t_end, **kw):
+    out = []
+    for compiled in (True, False):
+        try:
+            out.append(vmenv.integrate(t, t_end, compiled=compiled, **kw))
+        except vmenv.SimulationError as err:
+            out.append(err)
+    return out
+
+
+def assert_same_run(a, b, tol=1e-10):
+    """Both runs finished with the same steps, or both stopped at the same place and cells
+    (the step count of a crawl into a pinching cell, steps shrunk 1e4-fold and rescue T1s
+    tried, depends on round-off)."""
+    assert type(a) is type(b)
+    if isinstance(a, vmenv.SimulationError):
+        assert a.cells == b.cells and a.time == pytest.approx(b.time, rel=1e-6)
+        assert_valid_mesh(a.last_valid)
+        assert_valid_mesh(b.last_valid)
+        return
+    assert (a.n_steps, a.n_rejected, a.n_force_evals, a.n_t1) == (b.n_steps, b.n_rejected, b.n_force_evals,
+                                                                   b.n_t1)
+    assert [e.vertices for e in a.t1_events] == [e.vertices for e in b.t1_events]
+    np.testing.assert_allclose([e.time for e in a.t1_events], [e.time for e in b.t1_events], rtol=1e-9)
+    np.testing.assert_array_equal(a.times, b.times)
+    scale = np.sqrt(np.mean(a.tissue.areas()))
+    assert np.max(np.abs(a.vertices - b.vertices)) <= tol * scale
+    np.testing.assert_allclose(a.mean_pressure, b.mean_pressure, rtol=1e-9, atol=1e-12)
+
+
+def stiff_tissue():
+    rng = np.random.default_rng(7)
+    t = generate.hexagonal(6, 6, noise=0.15, seed=1, p0=3.7)
+    return t.replace(K_A=10 ** rng.uniform(-2, 2, t.n_cells), A0=rng.uniform(0.8, 1.2, t.n_cells))
+
+
+def scene(kind):
+    """Solid scenes that finish (generated tissues hold short edges that need T1s)."""
+    rng = np.random.default_rng(12345)
+    if kind in ("free", "line_tension"):
+        t = randomise(generate.hexagonal(6, 6, periodic=False, noise=0.1, seed=2), rng, p0=(3.3, 3.6))
+        return t.replace(line_tension=0.3) if kind == "line_tension" else t
+    if kind in ("periodic", "gamma"):
+        t = randomise(generate.periodic_voronoi(30, seed=3, lloyd=2), rng, p0=(3.3, 3.6))
+        return t.replace(gamma=2.5) if kind == "gamma" else t
+    t = randomise(generate.voronoi_patch(30, seed=4, lloyd=2), rng, p0=(3.3, 3.6))
+    if kind == "fixed":
+        return t.replace(border="fixed")
+    nb = t.topology.border_vertices.size
+    return t.replace(border="driven", border_velocity=np.tile([0.02, -0.01], (nb, 1)))
+
+
+@pytest.mark.parametrize("kind", ["periodic", "free", "fixed", "driven_constant", "line_tension", "gamma"])
+def test_compiled_loop_takes_the_python_loops_steps(kind):
+    t = scene(kind)
+    assert _compiled_covers(t.dynamics())
+    a, b = both(t, 1.0, rtol=1e-7, save_every=0.25, t1=kind != "free")
+    assert not isinstance(a, Exception)
+    assert_same_run(a, b)
+
+
+def test_compiled_loop_in_the_zero_pressure_gauge_matches():
+    t = stiff_tissue()
+    a, b = both(t, 2.0, rtol=1e-6, gauge="zpg", save_at=[0.5, 2.0], t1=False)
+    assert_same_run(a, b)
+    np.testing.assert_allclose(a.A0, b.A0, rtol=1e-10)
+    assert np.max(np.abs(a.mean_pressure)) < 1e-12
+
+
+def test_compiled_loop_applies_the_same_t1s():
+    t = generate.periodic_voronoi(40, seed=6, lloyd=1, p0=3.7)
+    a, b = both(t, 2.0, rtol=1e-5, t1_threshold=0.05, save_every=0.5)
+    assert a.n_t1 > 0
+    assert_same_run(a, b, tol=1e-8)
+    assert len(a.topologies) == len(b.topologies)
+    assert_valid_mesh(a.tissue)
+
+
+def test_compiled_loop_fails_like_the_python_loop():
+    """A fluid tissue that pinches a cell: both paths try the same rescue T1s and stop at the
+    same step with a valid last state (or both finish)."""
+    t = generate.periodic_voronoi(40, seed=6, lloyd=1, p0=3.9)
+    a, b = both(t, 2.0, rtol=1e-5, t1_threshold=0.05)
+    assert_same_run(a, b, tol=1e-8)
+
+
+def test_max_steps_is_enforced_by_the_compiled_loop():
+    with pytest.raises(vmenv.SimulationError, match="max_steps") as err:
+        vmenv.integrate(stiff_tissue(), 10.0, rtol=1e-6, max_steps=50, t1=False)
+    assert err.value.trajectory is not None and np.all(np.isfinite(err.value.last_valid.vertices))
+
+
+def test_the_compiled_loop_reaches_the_requested_accuracy():
+    """Against a tight Python-loop reference: the global error stays within a few rtol."""
+    t = stiff_tissue()
+    ref = vmenv.integrate(t, 5.0, rtol=1e-11, t1=False, compiled=False)
+    ell = np.sqrt(np.mean(t.areas()))
+    for rtol in (1e-4, 1e-6):
+        tr = vmenv.integrate(t, 5.0, rtol=rtol, t1=False)
+        assert np.max(np.abs(tr.vertices[-1] - ref.vertices[-1])) <= 3 * rtol * ell
+
+
+def test_a_border_velocity_function_falls_back_to_the_python_loop(free_tissue):
+    t = free_tissue.replace(border="driven", border_velocity=lambda r, time: 0.05 * r)
+    assert not _compiled_covers(t.dynamics())
+    a, b = both(t, 0.5, rtol=1e-6, t1=False)
+    assert_same_run(a, b, tol=0.0)
+
+
+def test_a_step_that_inverts_cells_is_rejected_by_the_compiled_loop():
+    """A first trial step of 50 time units inverts cells and gives non-finite stages: the loop
+    rejects and shrinks it, and what it returns is finite and valid."""
+    t = stiff_tissue()
+    tr = vmenv.integrate(t, 1.0, dt=50.0, rtol=1e-4, t1=False)
+    ref = vmenv.integrate(t, 1.0, dt=50.0, rtol=1e-4, t1=False, compiled=False)
+    assert tr.n_rejected > 0
+    assert_same_run(tr, ref)
+    assert np.all(np.isfinite(tr.vertices))
+    assert_valid_mesh(tr.tissue)

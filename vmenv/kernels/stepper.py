@@ -1,0 +1,178 @@
+"""Layer 1: the adaptive Dormand-Prince loop of ``integrate(method="dopri5")``, compiled.
+
+The Python loop in :mod:`vmenv.integrate` pays ~25 us of interpreter work per force
+evaluation, which on a tissue of a few hundred vertices is 5-10x the kernel itself.  This
+loop runs the same steps (same tableau, error norm, PI controller and validity checks, in the
+same order, so the two paths agree to round-off; ``tests/test_stepper.py`` compares them) and
+returns to Python only for what needs Python: a saved frame, a due T1, a rescue T1, or a
+failure.  What it leaves to its caller:
+
+- it stops *after* an accepted step that left an edge shorter than ``t1_threshold`` which is
+  not marked in ``skip`` (edges known not to allow a T1): the caller applies the T1s;
+- it stops after a step rejected on an invalid mesh once the step has shrunk
+  ``rescue_ratio``-fold (0 disables): the caller may try a rescue T1, then checks
+  :func:`underflow` itself;
+- the scratch arrays (``ev, area, perim, flags, hp, tc``) end evaluated at the last state
+  tried: the accepted ``y`` on REACHED and T1_DUE, the rejected trial otherwise.
+
+State in and out: ``st = [t, h, err_prev, h_good, en]`` and ``cnt = [steps, rejected, evals]``.
+
+No fastmath here (the force kernel it calls keeps its own): an approximate ``pow`` in the
+step controller moved a step-size-underflow decision by one step against the Python loop.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .mesh import INVALID, bad_cells, evaluate
+
+REACHED, T1_DUE, RESCUE, UNDERFLOW, MAX_STEPS = 0, 1, 2, 3, 4
+H_MIN_REL = 1e-13
+
+# Dormand-Prince 5(4): the same numbers as vmenv.integrate's Python stepper
+C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
+A = np.zeros((7, 6))
+A[1, :1] = [1 / 5]
+A[2, :2] = [3 / 40, 9 / 40]
+A[3, :3] = [44 / 45, -56 / 15, 32 / 9]
+A[4, :4] = [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729]
+A[5, :5] = [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656]
+A[6, :6] = [35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84]
+E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40])
+
+
+@njit(cache=True, error_model="numpy")
+def _velocity(ys, out, mesh, params, scratch, cons, vb, gamma):
+    """dr/dt at ys into out (Dynamics.velocity); returns the number of flagged cells."""
+    edges, shifts, edge_cells, ptr, he_edge, he_sign = mesh
+    ka, a0, kl, l0, ext, use_ext, zpg = params
+    ev, area, perim, flags, hp, tc = scratch
+    nflag = evaluate(ys, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
+                     ev, area, perim, flags, hp, tc, out)
+    for b in range(cons.shape[0]):
+        out[cons[b], 0] = gamma * vb[b, 0]
+        out[cons[b], 1] = gamma * vb[b, 1]
+    if gamma != 1.0:
+        g = 1.0 / gamma
+        for i in range(out.shape[0]):
+            out[i, 0] *= g
+            out[i, 1] *= g
+    return nflag
+
+
+@njit(cache=True, error_model="numpy")
+def _n_bad(nflag, check_simple, ptr, he_edge, he_sign, ev, flags):
+    """How many cells make the state last evaluated invalid (Dynamics.bad_cells)."""
+    if nflag == 0:
+        return 0
+    if check_simple:
+        return bad_cells(ptr, he_edge, he_sign, ev, flags).shape[0]
+    n = 0
+    for c in range(flags.shape[0]):
+        n += flags[c] == INVALID
+    return n
+
+
+@njit(cache=True)
+def underflow(h, t, steps, rejected):
+    """The step cannot get any shorter, or rejections swamp the accepted steps."""
+    return h < H_MIN_REL * max(1.0, abs(t)) or rejected > 100 + 10 * steps
+
+
+@njit(cache=True, error_model="numpy")
+def _t1_due(ev, threshold, skip):
+    for e in range(ev.shape[0]):
+        if ev[e, 2] < threshold and not skip[e]:
+            return True
+    return False
+
+
+@njit(cache=True, error_model="numpy")
+def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_threshold, skip, rescue_ratio,
+           mesh, params, scratch, cons, vb, gamma):
+    """Adaptive steps from (st[0], y) towards t_target; ks[0] must hold dr/dt at y.
+
+    Returns REACHED (st[0] == t_target), T1_DUE, RESCUE, UNDERFLOW or MAX_STEPS; y, ks[0],
+    st and cnt are updated in place.
+    """
+    ptr = mesh[3]
+    he_edge = mesh[4]
+    he_sign = mesh[5]
+    ev = scratch[0]
+    flags = scratch[3]
+    nv = y.shape[0]
+    n_coord = 2 * nv
+    t = st[0]
+    h = st[1]
+    err_prev = st[2]
+    h_good = st[3]
+    status = REACHED
+    while t < t_target:
+        if cnt[0] + cnt[1] >= max_steps:
+            status = MAX_STEPS
+            break
+        last = t_target - t <= h * (1 + 1e-9)
+        h_try = t_target - t if last else h
+        for s in range(1, 7):
+            for i in range(nv):
+                ys[i, 0] = y[i, 0]
+                ys[i, 1] = y[i, 1]
+            for j in range(s):
+                a = A[s, j]
+                if a != 0.0:
+                    ha = h_try * a
+                    for i in range(nv):
+                        ys[i, 0] += ha * ks[j, i, 0]
+                        ys[i, 1] += ha * ks[j, i, 1]
+            nflag = _velocity(ys, ks[s], mesh, params, scratch, cons, vb, gamma)
+        cnt[2] += 6
+        acc = 0.0
+        finite = True
+        for i in range(nv):
+            for d in range(2):
+                err = 0.0
+                for s in range(7):
+                    if E[s] != 0.0:
+                        err += E[s] * ks[s, i, d]
+                q = h_try * err / scale
+                acc += q * q
+                finite = finite and math.isfinite(ks[6, i, d])
+        en = math.sqrt(acc / n_coord) if n_coord else 0.0
+        n_bad = _n_bad(nflag, check_simple, ptr, he_edge, he_sign, ev, flags)
+        st[4] = en
+        if math.isfinite(en) and en <= 1.0 and n_bad == 0 and finite:
+            t = t_target if last else t + h_try
+            for i in range(nv):
+                y[i, 0] = ys[i, 0]
+                y[i, 1] = ys[i, 1]
+                ks[0, i, 0] = ks[6, i, 0]
+                ks[0, i, 1] = ks[6, i, 1]
+            cnt[0] += 1
+            h_good = max(0.98 * h_good, h_try)
+            # PI controller (Hairer & Wanner II, IV.2)
+            fac = 0.9 * max(en, 1e-10) ** (-0.7 / 5) * err_prev ** (0.4 / 5)
+            h_next = h_try * min(5.0, max(0.2, fac))
+            h = h_next if not last else max(h, h_next)
+            err_prev = max(en, 1e-4)
+            if t1_threshold > 0.0 and _t1_due(ev, t1_threshold, skip):
+                status = T1_DUE
+                break
+        else:
+            cnt[1] += 1
+            shrink = 0.25 if not (math.isfinite(en) and en > 1.0) else max(0.1, 0.9 * en ** (-1 / 5))
+            h = h_try * shrink
+            if n_bad > 0 and h_try < rescue_ratio * h_good:
+                status = RESCUE  # the caller may try a rescue T1 before going on with the shorter h
+                break
+            if underflow(h, t, cnt[0], cnt[1]):
+                status = UNDERFLOW
+                break
+    st[0] = t
+    st[1] = h
+    st[2] = err_prev
+    st[3] = h_good
+    return status
