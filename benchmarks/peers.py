@@ -1,18 +1,22 @@
 """Peers measured in the same run: tyssue's gradient at N = 1600 cells against our forces.
 
-tyssue (PyPI ``tyssue``) declares no dependencies and needs pandas < 3, so it lives in its own
-virtual environment ``benchmarks/.venv-tyssue``, created on demand (``--peers``) with
-``pip install tyssue "pandas<3"`` and the scientific stack it imports (scikit-image too).  Without it the
-measurement is skipped with a message.  Our own plain reference path is measured in
-:mod:`benchmarks.engine`.
+tyssue (PyPI ``tyssue``) declares no dependencies, so it lives in its own virtual environment
+``benchmarks/.venv-tyssue``, created on demand (``--peers``).  Which tyssue: 1.1.0, the newest,
+is published only as an sdist whose C++ extension does not build here; 0.8.0 is the newest
+pure-Python wheel, and it still uses ``np.float`` (removed in numpy 1.24), so it needs
+numpy < 1.24 and therefore Python <= 3.11 (see :data:`PACKAGES`).  The venv is made from
+the first ``python3.11`` / ``python3.10`` / ``python3`` that is old enough; without one, or
+without the venv, the measurement is skipped with a message.  Our own plain reference path
+is measured in :mod:`benchmarks.engine`.
 """
 
 from __future__ import annotations
 
 import json
+import os
+import shutil
 import subprocess
 import sys
-import venv
 from pathlib import Path
 
 import numpy as np
@@ -20,7 +24,11 @@ import numpy as np
 from .common import median_time
 
 VENV = Path(__file__).resolve().parent / ".venv-tyssue"
-PACKAGES = ["tyssue", "pandas<3", "numpy", "scipy", "numba", "matplotlib", "scikit-image", "quantities"]  # tyssue imports skimage, quantities
+# tyssue imports skimage and quantities; the upper bounds keep the stack numpy-1.23 compatible
+PACKAGES = ["tyssue==0.8.0", "numpy<1.24", "pandas<2", "scipy<1.12", "numba<0.59", "matplotlib<3.9",
+            "scikit-image<0.23", "quantities"]
+PYTHONS = ("python3.11", "python3.10", "python3")
+
 
 # Runs inside the tyssue venv: a planar periodic-free hexagonal sheet of ~n cells, the
 # planar vertex model's gradient timed by the median of repeats.
@@ -54,21 +62,43 @@ def python():
     return VENV / "bin" / "python"
 
 
+def base_python():
+    """An interpreter old enough for numpy < 1.24 (Python <= 3.11), or None."""
+    for name in PYTHONS:
+        exe = shutil.which(name)
+        if exe is None:
+            continue
+        r = subprocess.run([exe, "-c", "import sys; print(sys.version_info[:2] <= (3, 11))"], capture_output=True,
+                           text=True, env={**os.environ, "PYENV_VERSION": os.environ.get("PYENV_VERSION", "system")})
+        if r.returncode == 0 and r.stdout.strip() == "True":
+            return exe
+    return None
+
+
 def ensure_venv(verbose=True):
     """Create benchmarks/.venv-tyssue with tyssue installed (once); returns True if usable."""
     if python().exists() and _has_tyssue():
         return True
+    exe = base_python()
+    if exe is None:
+        if verbose:
+            print(f"  peers: no Python <= 3.11 found ({', '.join(PYTHONS)}); tyssue 0.8.0 needs numpy < 1.24")
+        return False
     if verbose:
-        print(f"  creating {VENV} and installing {' '.join(PACKAGES)} ...", flush=True)
-    venv.create(VENV, with_pip=True)
-    r = subprocess.run([str(python()), "-m", "pip", "install", "-q", *PACKAGES], capture_output=True, text=True)
+        print(f"  creating {VENV} with {exe} and installing {' '.join(PACKAGES)} ...", flush=True)
+    r = subprocess.run([exe, "-m", "venv", "--clear", str(VENV)], capture_output=True, text=True)
+    if r.returncode == 0:
+        r = subprocess.run([str(python()), "-m", "pip", "install", "-q", *PACKAGES], capture_output=True, text=True)
     if r.returncode != 0 and verbose:
-        print("  pip install failed:", r.stderr[-500:])
+        print("  venv or pip install failed:", r.stderr[-500:])
     return _has_tyssue()
 
 
 def _has_tyssue():
-    r = subprocess.run([str(python()), "-c", "import tyssue"], capture_output=True)
+    """The pinned tyssue imports, generation included (1.1.0 without its extension does not)."""
+    want = PACKAGES[0].split("==")[1]
+    check = f"import tyssue, tyssue.generation; assert tyssue.__version__ == {want!r}"
+    r = subprocess.run([str(python()), "-c", check], capture_output=True)
     return r.returncode == 0
 
 

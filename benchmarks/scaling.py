@@ -1,6 +1,10 @@
 """Scaling: time per full step and peak memory against N (100 to 1e5 cells; --quick to 1e4),
 and the speed-up of the threaded force kernel (:mod:`vmenv.kernels.parallel`) on 2 threads.
 
+Each size is measured as generated (cells in seed order) and after ``Tissue.renumbered()``
+(cells along a Morton curve); the threaded kernel is measured on the renumbered tissue, where
+each thread works on its own part of the tissue.
+
 Peak memory is tracemalloc's peak (numpy reports its buffers to it) while building the
 dynamics and taking steps: the engine's run state, not the tissue generator's.
 """
@@ -74,17 +78,21 @@ def run(quick=False, out_dir=None):
     rows = []
     for n in (QUICK_SIZES if quick else SIZES):
         t = _tissue(n)
+        tr = t.renumbered()
         step, peak = step_and_memory(t)
+        step_r, _ = step_and_memory(tr)
         nv = t.n_vertices
         r = {"n_cells": t.n_cells, "n_vertices": nv, "step_s": step, "step_ns_per_vertex": 1e9 * step / nv,
+             "step_renumbered_ns_per_vertex": 1e9 * step_r / nv,
              "peak_bytes": int(peak), "peak_bytes_per_vertex": peak / nv}
         if n >= 1000:
-            r["threads"] = thread_speedup(t)
+            r["threads"] = thread_speedup(tr)
         rows.append(r)
         th = r.get("threads", {})
-        print(f"  scaling N={n:6d}: step {r['step_ns_per_vertex']:6.1f} ns/v, peak {peak / 2**20:7.2f} MiB "
-              f"({r['peak_bytes_per_vertex']:.0f} B/v)"
-              + (f", forces 1 thr {th.get('threads_1_ns_per_vertex', float('nan')):.1f} / 2 thr "
+        print(f"  scaling N={n:6d}: step {r['step_ns_per_vertex']:6.1f} ns/v ({r['step_renumbered_ns_per_vertex']:.1f} "
+              f"renumbered), peak {peak / 2**20:7.2f} MiB ({r['peak_bytes_per_vertex']:.0f} B/v)"
+              + (f", forces renumbered serial {th.get('serial_ns_per_vertex', float('nan')):.1f} / threaded x1 "
+                 f"{th.get('threads_1_ns_per_vertex', float('nan')):.1f} / x2 "
                  f"{th.get('threads_2_ns_per_vertex', float('nan')):.1f} ns/v" if th else ""), flush=True)
     res = {"sizes": rows}
     if out_dir is not None:
@@ -92,10 +100,11 @@ def run(quick=False, out_dir=None):
         fig, (a1, a2) = plt.subplots(1, 2, figsize=(9, 3.5))
         nc = [r["n_cells"] for r in rows]
         a1.plot(nc, [r["step_ns_per_vertex"] for r in rows], "o-", label="full step, 1 thread")
+        a1.plot(nc, [r["step_renumbered_ns_per_vertex"] for r in rows], "o-", label="full step, renumbered")
         th = [(r["n_cells"], r["threads"]) for r in rows if "threads" in r]
-        for key, label in (("serial_ns_per_vertex", "forces, serial kernel"),
-                           ("threads_1_ns_per_vertex", "forces, threaded kernel x1"),
-                           ("threads_2_ns_per_vertex", "forces, threaded kernel x2")):
+        for key, label in (("serial_ns_per_vertex", "forces, serial kernel (renumbered)"),
+                           ("threads_1_ns_per_vertex", "forces, threaded kernel x1 (renumbered)"),
+                           ("threads_2_ns_per_vertex", "forces, threaded kernel x2 (renumbered)")):
             pts = [(n, d[key]) for n, d in th if key in d]
             if pts:
                 a1.plot(*zip(*pts), "s--", label=label)

@@ -3,7 +3,8 @@ engine and for scipy.integrate.solve_ivp (RK45, DOP853, LSODA, BDF) on the same 
 
 Problems (both heterogeneous, K_A log-uniform over 4 decades, so both are stiff):
 
-- ``relaxation``: a noisy periodic honeycomb with A0 spread +-20 %, relaxing, no T1s.
+- ``relaxation``: a noisy periodic honeycomb with A0 spread +-20 %, relaxing, no T1s
+  (36 cells with --quick, 100 without), and ``relaxation_large``, the same at 144 / 400 cells.
 - ``driven_t1``: a free Voronoi patch whose border is driven in pure shear, T1s on
   (engine only: solve_ivp cannot change the topology inside one ODE solve).
 
@@ -12,6 +13,10 @@ reference (dopri5 at rtol 1e-12).  solve_ivp gets the engine's ODE ``velocity(y)
 engine's error norm (per coordinate ``atol = rtol * sqrt(<A>)``, its own rtol ~0, so the
 tolerance is translation invariant as in the engine); LSODA (dense) and BDF (sparse) get the
 analytic Jacobian of :mod:`vmenv.hessian`, their best case.
+
+``dopri5`` is the engine's default (the compiled step loop of :mod:`vmenv.kernels.stepper`);
+``dopri5-python`` is the same method with ``compiled=False``, the Python loop, in the same
+run.  The driven problem's border velocity is a function, so both run the Python loop there.
 """
 
 from __future__ import annotations
@@ -24,17 +29,21 @@ import numpy as np
 from .common import figure, finite_or_none, save
 
 
-def relaxation_problem(quick):
+def relaxation_problem(quick, large=False):
     import vmenv
 
     rng = np.random.default_rng(7)
-    nx = 6 if quick else 10
+    nx = (12 if quick else 20) if large else (6 if quick else 10)
     t = vmenv.generate.hexagonal(nx, nx, noise=0.15, seed=1, p0=3.7)
     n = t.n_cells
     t = t.replace(K_A=10 ** rng.uniform(-2, 2, n), A0=rng.uniform(0.8, 1.2, n))
     t_end = 10.0 if quick else 40.0
-    return {"name": "relaxation", "tissue": t, "t_end": t_end, "save_at": np.array([0.25, 0.5, 1.0]) * t_end,
-            "t1": False}
+    return {"name": "relaxation_large" if large else "relaxation", "tissue": t, "t_end": t_end,
+            "save_at": np.array([0.25, 0.5, 1.0]) * t_end, "t1": False}
+
+
+def relaxation_large_problem(quick):
+    return relaxation_problem(quick, large=True)
 
 
 def driven_problem(quick):
@@ -57,6 +66,8 @@ def driven_problem(quick):
 def _engine_run(p, method, **kw):
     import vmenv
 
+    if method == "dopri5-python":
+        method, kw = "dopri5", {**kw, "compiled": False}
     t0 = time.perf_counter()
     tr = vmenv.integrate(p["tissue"], p["t_end"], method=method, t1=p["t1"], save_at=p["save_at"], **kw)
     return time.perf_counter() - t0, tr.vertices, tr.n_force_evals, tr.n_t1
@@ -72,6 +83,7 @@ def _engine_sweeps(quick):
         "euler": [("dt", d) for d in ([4e-3, 2e-3, 1e-3] if quick else [4e-3, 2e-3, 1e-3, 5e-4])],
         "rk4": [("dt", d) for d in ([8e-3, 4e-3, 2e-3] if quick else [8e-3, 4e-3, 2e-3, 1e-3])],
         "dopri5": [("rtol", r) for r in rtols],
+        "dopri5-python": [("rtol", r) for r in rtols],
         "rosenbrock": [("rtol", r) for r in rtols[:-1]],
         "bdf": [("rtol", r) for r in rtols],
     }
@@ -182,6 +194,8 @@ def summary(res, target=1e-6):
         bp = min(peers, key=peers.get)
         out["best_scipy"] = bp
         out["speedup_best_vs_best_scipy"] = peers[bp] / ours[best]
+    if times.get("dopri5") and times.get("dopri5-python"):
+        out["speedup_compiled_vs_python_loop"] = times["dopri5-python"] / times["dopri5"]
     return out
 
 
@@ -206,14 +220,16 @@ def plot(results, out_dir):
 
 def run(quick=False, out_dir=None):
     results = []
-    for make in (relaxation_problem, driven_problem):
+    for make in (relaxation_problem, relaxation_large_problem, driven_problem):
         res = run_problem(make(quick), quick)
         res["summary"] = summary(res)
         s = res["summary"]
         print(f"  wp {res['problem']}: time at error 1e-6: " +
               ", ".join(f"{m} {v:.3f}s" for m, v in s["time_at_target"].items() if v is not None) +
-              (f"; best engine/best scipy speed-up {s['speedup_best_vs_best_scipy']:.1f}x"
-               if "speedup_best_vs_best_scipy" in s else ""), flush=True)
+              (f"; best engine ({s['best_engine']}) / best scipy ({s['best_scipy']}) speed-up "
+               f"{s['speedup_best_vs_best_scipy']:.1f}x" if "speedup_best_vs_best_scipy" in s else "") +
+              (f"; compiled / Python dopri5 loop {s['speedup_compiled_vs_python_loop']:.1f}x"
+               if "speedup_compiled_vs_python_loop" in s else ""), flush=True)
         results.append(res)
     out = {"problems": results}
     if out_dir is not None:

@@ -1,15 +1,18 @@
 """Layer 1: a threaded (numba ``prange``) force evaluation, for multi-core runs.
 
-The same passes as :func:`vmenv.kernels.mesh.evaluate`, each parallel over its own items.
-The single-threaded kernel scatters every edge's force into its two vertices; threads cannot
-share that scatter without races, so here each edge first stores its two contributions
-(the pressure part, the same at both ends, and the tension part, opposite at the two ends)
-and then every vertex gathers from its incident edges (a vertex -> edge CSR table built once
-per topology by :func:`vertex_edge_table`).  Sums run in a different order, so results
-agree with the single-threaded kernel to round-off, not bit for bit.
+The same passes as :func:`vmenv.kernels.mesh.evaluate`, each a parallel loop over its own
+items and each its own function, called in turn by :class:`ParallelForces`.  The cell pass
+is the serial one's branch-free loop: an earlier version with early-exit booleans ran slower
+on 2 threads than on 1 (measured 55 vs 41 ns/vertex at 1600 cells), while this one runs 1.7x
+faster on 2.  The single-threaded kernel scatters every edge's force into its two vertices;
+threads cannot share that scatter without races, so here each edge first stores its two
+contributions and every vertex then gathers from its incident edges (a vertex -> edge CSR
+table built once per topology); this measured faster than per-thread copies of the output.
+Sums run in a different order, so results agree with the single-threaded kernel to
+round-off, not bit for bit.
 
 The default path of the engine stays single-threaded; this module is opt-in
-(:class:`vmenv.kernels.parallel.ParallelForces` through ``Dynamics`` arrays).
+(:class:`ParallelForces`, on one :class:`vmenv.model.Dynamics`).
 """
 
 from __future__ import annotations
@@ -20,31 +23,13 @@ import numba
 import numpy as np
 from numba import njit, prange
 
-from .mesh import FASTMATH, INVALID, NONCONVEX, OK
-
-
-def vertex_edge_table(edges, n_vertices):
-    """CSR (vptr, vedge, vsign): edges at each vertex, +1 where it is the edge's i, -1 its j."""
-    ne = edges.shape[0]
-    v = np.concatenate([edges[:, 0], edges[:, 1]])
-    e = np.concatenate([np.arange(ne), np.arange(ne)])
-    s = np.concatenate([np.ones(ne), -np.ones(ne)])
-    order = np.argsort(v, kind="stable")
-    vptr = np.zeros(n_vertices + 1, dtype=np.int64)
-    np.cumsum(np.bincount(v, minlength=n_vertices), out=vptr[1:])
-    return vptr, e[order].astype(np.int64), s[order]
+from .mesh import FASTMATH, INVALID, NONCONVEX, OK, cell_stresses
 
 
 @njit(cache=True, fastmath=FASTMATH, parallel=True, error_model="numpy")
-def evaluate_parallel(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext,
-                      zpg, vptr, vedge, vsign, ev, area, perim, flags, hp, tc, fe, out):
-    """out = -dE/dr (threaded); returns the number of flagged cells (as mesh.evaluate).
-
-    fe : scratch (Ne, 4) for the per-edge contributions.
-    """
-    ne = edges.shape[0]
-    nc = ptr.shape[0] - 1
-    for e in prange(ne):
+def edge_vectors_parallel(verts, edges, shifts, ev):
+    """ev[e] = (dx, dy, length, 1/length), threaded over edges."""
+    for e in prange(edges.shape[0]):
         i = edges[e, 0]
         j = edges[e, 1]
         dx = verts[j, 0] - verts[i, 0] + shifts[e, 0]
@@ -54,8 +39,13 @@ def evaluate_parallel(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, k
         ev[e, 1] = dy
         ev[e, 2] = ln
         ev[e, 3] = 1.0 / ln
+
+
+@njit(cache=True, fastmath=FASTMATH, parallel=True, error_model="numpy")
+def cell_pass_parallel(ptr, he_edge, he_sign, ev, area, perim, flags):
+    """mesh.cell_pass threaded over cells; returns the number flagged."""
     nflag = 0
-    for c in prange(nc):
+    for c in prange(ptr.shape[0] - 1):
         a2 = 0.0
         p = 0.0
         px = 0.0
@@ -66,9 +56,9 @@ def evaluate_parallel(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, k
         s = he_sign[h1 - 1]
         qx = s * ev[e, 0]
         qy = s * ev[e, 1]
-        convex = True
+        right_turns = 0
         wraps = 0
-        short = False
+        shortest = math.inf
         for h in range(h0, h1):
             e = he_edge[h]
             s = he_sign[h]
@@ -79,34 +69,29 @@ def evaluate_parallel(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, k
             py += dy
             ln = ev[e, 2]
             p += ln
-            if not ln > 0.0:
-                short = True
-            if qx * dy - qy * dx <= 0.0:
-                convex = False
-            if qy < 0.0 and dy >= 0.0:
-                wraps += 1
+            shortest = min(shortest, ln)
+            right_turns += qx * dy - qy * dx <= 0.0
+            wraps += (qy < 0.0) & (dy >= 0.0)
             qx = dx
             qy = dy
         a = 0.5 * a2
         area[c] = a
         perim[c] = p
-        if not (a > 0.0) or short or not math.isfinite(p):
+        if not (a > 0.0) or not (shortest > 0.0) or not math.isfinite(p):
             flags[c] = INVALID
             nflag += 1
-        elif not convex or wraps != 1:
+        elif right_turns != 0 or wraps != 1:
             flags[c] = NONCONVEX
             nflag += 1
         else:
             flags[c] = OK
-    shift = 0.0
-    if zpg:
-        for c in prange(nc):
-            shift += ka[c] * (area[c] - a0[c])
-        shift /= nc
-    for c in prange(nc):
-        hp[c] = -0.5 * (ka[c] * (area[c] - a0[c]) - shift)
-        tc[c] = kl[c] * (perim[c] - l0[c])
-    for e in prange(ne):
+    return nflag
+
+
+@njit(cache=True, fastmath=FASTMATH, parallel=True, error_model="numpy")
+def edge_contributions_parallel(edges, edge_cells, ev, hp, tc, ext, use_ext, fe):
+    """fe[e] = (pressure part of F_ij, the same at both ends; tension part, + at i, - at j)."""
+    for e in prange(edges.shape[0]):
         cl = edge_cells[e, 0]
         cr = edge_cells[e, 1]
         if cr >= 0:
@@ -122,6 +107,11 @@ def evaluate_parallel(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, k
         fe[e, 1] = -dp * ev[e, 0]
         fe[e, 2] = tu * ev[e, 0]
         fe[e, 3] = tu * ev[e, 1]
+
+
+@njit(cache=True, fastmath=FASTMATH, parallel=True, error_model="numpy")
+def gather_forces_parallel(vptr, vedge, vsign, fe, out):
+    """out[v] = sum of the contributions of the edges at v (no two threads write one vertex)."""
     for v in prange(vptr.shape[0] - 1):
         fx = 0.0
         fy = 0.0
@@ -132,7 +122,18 @@ def evaluate_parallel(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, k
             fy += fe[e, 1] + s * fe[e, 3]
         out[v, 0] = fx
         out[v, 1] = fy
-    return nflag
+
+
+def vertex_edge_table(edges, n_vertices):
+    """CSR (vptr, vedge, vsign): edges at each vertex, +1 where it is the edge's i, -1 its j."""
+    ne = edges.shape[0]
+    v = np.concatenate([edges[:, 0], edges[:, 1]])
+    e = np.concatenate([np.arange(ne), np.arange(ne)])
+    s = np.concatenate([np.ones(ne), -np.ones(ne)])
+    order = np.argsort(v, kind="stable")
+    vptr = np.zeros(n_vertices + 1, dtype=np.int64)
+    np.cumsum(np.bincount(v, minlength=n_vertices), out=vptr[1:])
+    return vptr, e[order].astype(np.int64), s[order]
 
 
 class ParallelForces:
@@ -154,8 +155,12 @@ class ParallelForces:
             out = np.empty_like(verts)
         if self.n_threads is not None:
             numba.set_num_threads(int(self.n_threads))
-        d.n_flagged = evaluate_parallel(verts, d.edges, d.shifts, d.edge_cells, d.ptr, d.he_edge, d.he_sign, d.ka,
-                                        d.a0, d.kl, d.l0, d.ext, d.use_ext, d.zpg, self.vptr, self.vedge, self.vsign,
-                                        d.ev, d.area, d.perim, d.flags, d.hp, d.tc, self.fe, out)
+        # four parallel regions called from here: the same calls made from inside one
+        # njit function ran 2x slower on 2 threads (measured)
+        edge_vectors_parallel(verts, d.edges, d.shifts, d.ev)
+        d.n_flagged = cell_pass_parallel(d.ptr, d.he_edge, d.he_sign, d.ev, d.area, d.perim, d.flags)
+        cell_stresses(d.ka, d.a0, d.kl, d.l0, d.area, d.perim, d.zpg, d.hp, d.tc)
+        edge_contributions_parallel(d.edges, d.edge_cells, d.ev, d.hp, d.tc, d.ext, d.use_ext, self.fe)
+        gather_forces_parallel(self.vptr, self.vedge, self.vsign, self.fe, out)
         d.n_evals += 1
         return out
