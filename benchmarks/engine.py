@@ -4,10 +4,14 @@ reference path (:func:`vmenv.kernels.reference.add_cell_forces`) in the same run
 
 A full step is what an explicit step costs the engine: forces (velocity), the move, the
 validity check (flags from the force pass, full test of flagged cells) and the T1 search.
+``dopri5_ns_per_vertex_per_eval`` is what ``integrate`` (compiled dopri5 loop, T1s on) costs
+per force evaluation and vertex over a whole run: the forces, the stages, the error norm, the
+checks and the returns to Python for T1s and saves.
 """
 
 from __future__ import annotations
 
+import math
 import os
 import subprocess
 import sys
@@ -28,6 +32,7 @@ def _tissue(n):
 
 
 def measure(n):
+    import vmenv
     from vmenv.kernels import reference as kref
     from vmenv.topology import short_edges
 
@@ -62,9 +67,27 @@ def measure(n):
         del y_new
 
     full = median_time(step)
+    # a noisy honeycomb of the same size: raw Voronoi tissues can pinch a cell within t ~ 0.1
+    side = 2 * max(1, round(math.sqrt(n) / 2))
+    run = dopri5_per_eval(vmenv.generate.hexagonal(side, side, noise=0.1, seed=n, p0=3.7))
     return {"n_cells": n, "n_vertices": nv, "forces_ns_per_vertex": 1e9 * forces / nv,
             "full_step_ns_per_vertex": 1e9 * full / nv, "reference_ns_per_vertex": 1e9 * ref / nv,
-            "reference_over_forces": ref / forces}
+            "reference_over_forces": ref / forces, "dopri5_ns_per_vertex_per_eval": 1e9 * run / nv}
+
+
+def dopri5_per_eval(t, t_end=0.2, repeats=5):
+    """Median over runs of wall time / force evaluations of integrate(t, t_end) (dopri5)."""
+    import time
+
+    import vmenv
+
+    vmenv.integrate(t, 0.01, rtol=1e-6)  # compiled loop loaded
+    per = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        tr = vmenv.integrate(t, t_end, rtol=1e-6)
+        per.append((time.perf_counter() - t0) / tr.n_force_evals)
+    return float(np.median(per))
 
 
 _COMPILE = r"""
@@ -102,8 +125,9 @@ def run(quick=False, out_dir=None):
         r = measure(n)
         rows.append(r)
         print(f"  engine N={n:5d}: forces {r['forces_ns_per_vertex']:6.1f} ns/v, full step "
-              f"{r['full_step_ns_per_vertex']:6.1f} ns/v, reference {r['reference_ns_per_vertex']:6.1f} ns/v "
-              f"({r['reference_over_forces']:.2f}x forces)", flush=True)
+              f"{r['full_step_ns_per_vertex']:6.1f} ns/v, integrate (dopri5) "
+              f"{r['dopri5_ns_per_vertex_per_eval']:6.1f} ns/v per evaluation, reference "
+              f"{r['reference_ns_per_vertex']:6.1f} ns/v ({r['reference_over_forces']:.2f}x forces)", flush=True)
     comp = compile_times()
     print(f"  engine first call: cold compile {comp.get('cold_compile_s')} s, cached {comp.get('cached_load_s')} s")
     res = {"sizes": rows, "compile": comp, "threads": 1}
@@ -112,6 +136,7 @@ def run(quick=False, out_dir=None):
         fig, ax = plt.subplots(figsize=(5, 3.5))
         nc = [r["n_cells"] for r in rows]
         for key, label in (("forces_ns_per_vertex", "forces"), ("full_step_ns_per_vertex", "full step"),
+                           ("dopri5_ns_per_vertex_per_eval", "integrate (dopri5), per evaluation"),
                            ("reference_ns_per_vertex", "reference path")):
             ax.plot(nc, [r[key] for r in rows], "o-", label=label)
         ax.axhline(20, color="gray", ls=":", lw=0.8)
