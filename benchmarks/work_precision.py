@@ -16,7 +16,7 @@ analytic Jacobian of :mod:`vmenv.hessian`, their best case.
 
 ``dopri5`` is the engine's default (the compiled step loop of :mod:`vmenv.kernels.stepper`);
 ``dopri5-python`` is the same method with ``compiled=False``, the Python loop, in the same
-run.  The driven problem's border velocity is a function, so both run the Python loop there.
+run.  The driven problem's shear is a :class:`vmenv.AffineFlow`, so it runs compiled too.
 """
 
 from __future__ import annotations
@@ -55,9 +55,7 @@ def driven_problem(quick):
     t = vmenv.generate.voronoi_patch(30, seed=0, lloyd=3, p0=3.75)
     t = t.replace(K_A=10 ** rng.uniform(-1, 1, t.n_cells))
 
-    def shear(r, time):  # pure shear, rate 0.05
-        return 0.05 * np.stack([r[:, 0], -r[:, 1]], axis=1)
-
+    shear = vmenv.AffineFlow([[0.05, 0.0], [0.0, -0.05]])  # pure shear, rate 0.05
     t = t.replace(border="driven", border_velocity=shear)
     t_end = 4.0 if quick else 6.0
     return {"name": "driven_t1", "tissue": t, "t_end": t_end, "save_at": np.array([0.5, 1.0]) * t_end, "t1": True}

@@ -158,3 +158,16 @@ def test_vtp_series_has_a_pvd_index(periodic, tmp_path):
     pvd = io.write_vtp_series(tmp_path / "vtk", traj)
     text = pvd.read_text()
     assert text.count("<DataSet") == 3 and (tmp_path / "vtk" / "frame_00002.vtp").exists()
+
+
+def test_an_affine_border_flow_round_trips_through_npz_and_netcdf(patch, tmp_path):
+    flow = vmenv.AffineFlow([[0.05, 0.01], [0.0, -0.05]], v0=[0.002, 0.0])
+    t = patch.replace(border="driven", border_velocity=flow)
+    back = io.load_tissue(io.save_tissue(tmp_path / "t.npz", t))
+    assert isinstance(back.border_velocity, vmenv.AffineFlow)
+    assert np.array_equal(back.border_velocity.G, flow.G) and np.array_equal(back.border_velocity.v0, flow.v0)
+    _same_tissue(t, back)
+    traj = vmenv.integrate(t, 0.5, save_every=0.25)
+    tr_back = io.load_trajectory(io.save_trajectory(tmp_path / "run.nc", traj, initial=t))
+    b = tr_back.tissue_at(-1).border_velocity
+    assert isinstance(b, vmenv.AffineFlow) and np.array_equal(b.G, flow.G) and np.array_equal(b.v0, flow.v0)

@@ -131,3 +131,26 @@ def test_a_step_that_inverts_cells_is_rejected_by_the_compiled_loop():
     assert_same_run(tr, ref)
     assert np.all(np.isfinite(tr.vertices))
     assert_valid_mesh(tr.tissue)
+
+
+def test_an_affine_border_flow_runs_compiled_with_the_python_loops_steps():
+    """The same pure shear given as an AffineFlow (compiled loop) and as a lambda (Python
+    loop): same steps, same positions, border vertices moving with the flow."""
+    t = scene("fixed")
+    flow = vmenv.AffineFlow([[0.05, 0.0], [0.0, -0.05]])
+    ta = t.replace(border="driven", border_velocity=flow)
+    tl = t.replace(border="driven", border_velocity=lambda r, time: np.stack([0.05 * r[:, 0], -0.05 * r[:, 1]], 1))
+    assert _compiled_covers(ta.dynamics()) and not _compiled_covers(tl.dynamics())
+    a = vmenv.integrate(ta, 1.0, rtol=1e-7, save_every=0.5)
+    b = vmenv.integrate(tl, 1.0, rtol=1e-7, save_every=0.5)
+    assert_same_run(a, b)
+    bv = t.topology.border_vertices
+    expected = t.vertices[bv] * np.exp([0.05, -0.05])  # dx/dt = G x, G diagonal
+    np.testing.assert_allclose(a.vertices[-1][bv], expected, rtol=1e-6)
+
+
+def test_affine_flow_rejects_bad_input():
+    with pytest.raises(ValueError, match="2x2"):
+        vmenv.AffineFlow([[1.0, 0.0]])
+    with pytest.raises(ValueError, match="v0"):
+        vmenv.AffineFlow(np.eye(2), v0=[np.nan, 0.0])

@@ -11,12 +11,12 @@ from .errors import SimulationError, VmenvError
 from .integrate import RelaxResult, Trajectory, integrate, relax
 from .model import energy, forces
 from .sphere import SphereTissue
-from .tissue import Tissue
+from .tissue import AffineFlow, Tissue
 from .topology import T1Event
 
 __version__ = "0.1.0"
 
 __all__ = [
-    "Tissue", "SphereTissue", "energy", "forces", "integrate", "relax", "Trajectory", "RelaxResult", "T1Event",
+    "Tissue", "AffineFlow", "SphereTissue", "energy", "forces", "integrate", "relax", "Trajectory", "RelaxResult", "T1Event",
     "SimulationError", "VmenvError", "generate", "observables", "gauge",
 ]

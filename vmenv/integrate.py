@@ -7,7 +7,9 @@ method      order     notes
 ==========  ========  ================================================================
 euler       1         fixed step ``dt``
 rk4         4         fixed step ``dt``
-dopri5      5(4)      adaptive Dormand-Prince, FSAL, PI step control; the default
+dopri5      5(4)      adaptive Dormand-Prince, FSAL, PI step control; the default; its step
+                      loop is compiled (vmenv.kernels.stepper) for planar tissues whose border
+                      velocity is an array or an AffineFlow, 4-10x faster than the Python loop
 rosenbrock  2(3)      linearly implicit W-method on the sparse Hessian (vmenv.stiff), for stiff
                       tissues (K_A over decades, long horizons, moderate accuracy)
 bdf         1-5       scipy's variable-order BDF stepper with the sparse analytic Jacobian
@@ -41,7 +43,7 @@ import numpy as np
 
 from .errors import SimulationError
 from .model import Dynamics
-from .tissue import Tissue
+from .tissue import AffineFlow, Tissue
 from .topology import T1Event, short_edges
 
 METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.stiff
@@ -315,7 +317,7 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     on_save : optional callable ``on_save(k, time, tissue)`` called as soon as frame ``k`` is
         saved (e.g. :class:`vmenv.io.TrajectoryWriter`, so an interrupted run keeps its frames).
     compiled : dopri5 only: run the step loop compiled (:mod:`vmenv.kernels.stepper`) where
-        the scene allows (planar tissue, border velocity not a function); False runs the
+        the scene allows (planar tissue; border velocity an array or an AffineFlow); False runs the
         Python loop, the reference the compiled one is tested against.  Same steps either way.
 
     Returns
@@ -455,7 +457,7 @@ def _initial_step(dyn, y, t, scale, k1):
 
 def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
     """dopri5 in Python: the reference path of the compiled loop, and the path of scenes it
-    does not cover (a sphere, a border velocity given as a function)."""
+    does not cover (a sphere, a border velocity given as a general function)."""
     y = np.array(verts, dtype=np.float64)
     scale = atol + rtol * run.ell
     k1, bad = run.evaluate(y, time)
@@ -517,8 +519,11 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
 
 
 def _compiled_covers(dyn):
-    """The compiled dopri5 loop evaluates planar Dynamics with a constant border velocity."""
-    return type(dyn) is Dynamics and not (dyn.border == "driven" and callable(dyn.velocity_field))
+    """The compiled dopri5 loop evaluates planar Dynamics whose border velocity is constant or
+    an :class:`vmenv.tissue.AffineFlow`."""
+    field = dyn.velocity_field
+    return type(dyn) is Dynamics and not (dyn.border == "driven" and callable(field)
+                                          and not isinstance(field, AffineFlow))
 
 
 class _Compiled:
@@ -533,7 +538,13 @@ class _Compiled:
         self.mesh, self.params, self.scratch = dyn.kernel_tables()
         cons = dyn.constrained if dyn.constrained is not None else np.zeros(0, dtype=np.int64)
         self.cons = np.array(cons, dtype=np.int64)  # writable copies: one compiled signature
-        vb = dyn.border_velocity(y, time) if self.cons.size else np.zeros((0, 2))
+        field = dyn.velocity_field
+        self.grad = np.zeros((2, 2))
+        if isinstance(field, AffineFlow) and dyn.border == "driven":
+            self.grad[:] = field.G
+            vb = np.tile(field.v0, (self.cons.size, 1))
+        else:
+            vb = dyn.border_velocity(y, time) if self.cons.size else np.zeros((0, 2))
         self.vb = np.array(vb, dtype=np.float64)
         self.skip = np.zeros(dyn.edges.shape[0], dtype=np.bool_)
         self.update_skip(run)
@@ -546,7 +557,7 @@ class _Compiled:
             self.skip[edges] = True
 
     def args(self):
-        return self.mesh, self.params, self.scratch, self.cons, self.vb, float(self.dyn.gamma)
+        return self.mesh, self.params, self.scratch, self.cons, self.vb, self.grad, float(self.dyn.gamma)
 
 
 def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):

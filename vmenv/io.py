@@ -30,7 +30,9 @@ variable               dimensions                  meaning
 ``cell_vertices``      (topology, half_edge)       CSR vertex lists (counter-clockwise)
 ``topology_start``     (topology)                  first frame of each topology
 ``line_tension``       (border_edge)               external tension on border edges
-``border_velocity``    (border_vertex, xy)         imposed velocity ("driven" border)
+``border_velocity``    (border_vertex, xy)         imposed velocity ("driven" border); an
+                                                   AffineFlow is stored as the attributes
+                                                   ``border_velocity_gradient`` / ``_offset``
 ``t1_time`` ...        (t1), (t1, pair)            T1 events (when known)
 =====================  ==========================  ============================================
 
@@ -48,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .tissue import Tissue, build_topology
+from .tissue import AffineFlow, Tissue, build_topology
 
 TISSUE_FORMAT = "vmenv-tissue"
 TRAJECTORY_FORMAT = "vmenv-trajectory"
@@ -62,10 +64,11 @@ _PARAM_UNITS = {"K_A": "energy / length^4", "A0": "length^2", "K_L": "energy / l
 def _check_plain_tissue(t, what):
     if not isinstance(t, Tissue):
         raise ValueError(f"{what} supports planar vmenv.Tissue objects, got {type(t).__name__}")
-    if callable(t.border_velocity):
+    if callable(t.border_velocity) and not isinstance(t.border_velocity, AffineFlow):
         raise ValueError(
             f"{what}: the tissue's border_velocity is a callable v(r, t), which cannot be saved; "
-            "evaluate it into an array (one row per border vertex) before saving")
+            "evaluate it into an array (one row per border vertex), or give it as a vmenv.AffineFlow, "
+            "before saving")
 
 
 def tissue_arrays(t: Tissue) -> dict:
@@ -97,11 +100,21 @@ def tissue_arrays(t: Tissue) -> dict:
         "line_tension": np.asarray(t.line_tension, dtype=np.float64),
     }
     out.update({k: np.asarray(v, dtype=np.float64) for k, v in t.parameters().items()})
-    if t.border_velocity is not None:
+    if isinstance(t.border_velocity, AffineFlow):
+        out["border_velocity_gradient"] = np.asarray(t.border_velocity.G)
+        out["border_velocity_offset"] = np.asarray(t.border_velocity.v0)
+    elif t.border_velocity is not None:
         out["border_velocity"] = np.asarray(t.border_velocity, dtype=np.float64)
     if t.cell_types is not None:
         out["cell_types"] = np.asarray(t.cell_types, dtype=np.int64)
     return out
+
+
+def _affine_or(gradient, offset, array):
+    """The border velocity stored as an AffineFlow's G and v0, else the stored array."""
+    if gradient is None:
+        return array
+    return AffineFlow(np.reshape(np.asarray(gradient, dtype=np.float64), (2, 2)), np.asarray(offset).ravel())
 
 
 def tissue_from_arrays(a, *, source="arrays") -> Tissue:
@@ -130,7 +143,8 @@ def tissue_from_arrays(a, *, source="arrays") -> Tissue:
         return Tissue(
             a["vertices"], cells, box=None if box.size == 0 else box, K_A=a["K_A"], A0=a["A0"],
             K_L=a["K_L"], L0=a["L0"], border=str(a["border"]), line_tension=a.get("line_tension", 0.0),
-            border_velocity=a.get("border_velocity"), gamma=float(a.get("gamma", 1.0)),
+            border_velocity=_affine_or(a.get("border_velocity_gradient"), a.get("border_velocity_offset"),
+                                       a.get("border_velocity")), gamma=float(a.get("gamma", 1.0)),
             cell_types=a.get("cell_types"))
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}") from None
@@ -209,7 +223,7 @@ def _static_variables(t: Tissue):
     if t.border_segments.shape[0]:
         out.append(("line_tension", ("border_edge",), np.asarray(t.line_tension, dtype=np.float64),
                     {"units": "energy / length", "long_name": "external tension of each border edge"}))
-    if t.border_velocity is not None:
+    if t.border_velocity is not None and not isinstance(t.border_velocity, AffineFlow):
         out.append(("border_velocity", ("border_vertex", "xy"), np.asarray(t.border_velocity, dtype=np.float64),
                     {"units": "length / time", "long_name": "imposed velocity of each border vertex"}))
     return out
@@ -229,6 +243,9 @@ def _global_attrs(t: Tissue, *, gauge, method, units, attrs):
         "method": method or "unknown", "complete": 0,
         "units_length": u["length"], "units_time": u["time"], "units_energy": u["energy"],
     }
+    if isinstance(t.border_velocity, AffineFlow):
+        out["border_velocity_gradient"] = np.asarray(t.border_velocity.G).ravel()
+        out["border_velocity_offset"] = np.asarray(t.border_velocity.v0)
     for k, v in (attrs or {}).items():
         out[str(k)] = v if isinstance(v, (str, int, float, np.ndarray)) else str(v)
     return out
@@ -289,7 +306,7 @@ class TrajectoryWriter:
                              "topology": None, "half_edge": self._n_half_edges})
         if tissue.border_segments.shape[0]:
             f.dimensions["border_edge"] = int(tissue.border_segments.shape[0])
-        if tissue.border_velocity is not None:
+        if tissue.border_velocity is not None and not isinstance(tissue.border_velocity, AffineFlow):
             f.dimensions["border_vertex"] = int(tissue.border_vertices.size)
         f.attrs.update(_global_attrs(tissue, gauge=gauge, method=method, units=units, attrs=attrs))
         u = {k: f.attrs[f"units_{k}"] for k in ("length", "time", "energy")}
@@ -530,6 +547,8 @@ def _tissue_kwargs(ds):
         kw["line_tension"] = np.asarray(ds["line_tension"].values, dtype=np.float64)
     if "border_velocity" in ds:
         kw["border_velocity"] = np.asarray(ds["border_velocity"].values, dtype=np.float64)
+    if "border_velocity_gradient" in ds.attrs:
+        kw["border_velocity"] = _affine_or(ds.attrs["border_velocity_gradient"], ds.attrs["border_velocity_offset"], None)
     return kw
 
 

@@ -147,6 +147,33 @@ def build_topology(ptr, idx, n_vertices):
     )
 
 
+class AffineFlow:
+    """A border velocity ``v(r, t) = G r + v0``: uniform stretch, shear or rotation of a
+    driven border (``border="driven", border_velocity=AffineFlow(G)``).
+
+    It is an ordinary callable ``v(r, t)``, so it works everywhere a function does; given as
+    this object (and not as a lambda) it also lets ``integrate`` run its compiled dopri5 loop,
+    which evaluates ``G r + v0`` at every stage without calling back into Python.
+    """
+
+    def __init__(self, G, v0=(0.0, 0.0)):
+        g = np.array(G, dtype=np.float64)
+        v = np.array(v0, dtype=np.float64)
+        if g.shape != (2, 2) or not np.all(np.isfinite(g)):
+            raise ValueError(f"AffineFlow: G must be a finite 2x2 velocity gradient, got {np.asarray(G).tolist()}")
+        if v.shape != (2,) or not np.all(np.isfinite(v)):
+            raise ValueError(f"AffineFlow: v0 must be a finite 2-vector, got {np.asarray(v0).tolist()}")
+        self.G = _readonly(g)
+        self.v0 = _readonly(v)
+
+    def __call__(self, r, time=0.0):
+        r = np.asarray(r, dtype=np.float64)
+        return r[:, :1] * self.G[:, 0] + r[:, 1:2] * self.G[:, 1] + self.v0
+
+    def __repr__(self):
+        return f"AffineFlow(G={self.G.tolist()}, v0={self.v0.tolist()})"
+
+
 def _morton_keys(points, box=None):
     """Z-order keys of 2D points on a 2^16 grid over their bounding box (or a periodic box)."""
     if box is not None:

@@ -46,16 +46,21 @@ E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525
 
 
 @njit(cache=True, error_model="numpy")
-def _velocity(ys, out, mesh, params, scratch, cons, vb, gamma):
-    """dr/dt at ys into out (Dynamics.velocity); returns the number of flagged cells."""
+def _velocity(ys, out, mesh, params, scratch, cons, vb, grad, gamma):
+    """dr/dt at ys into out (Dynamics.velocity); returns the number of flagged cells.
+
+    Border vertex b moves at ``vb[b] + grad r_b`` (a constant or an affine velocity field)."""
     edges, shifts, edge_cells, ptr, he_edge, he_sign = mesh
     ka, a0, kl, l0, ext, use_ext, zpg = params
     ev, area, perim, flags, hp, tc = scratch
     nflag = evaluate(ys, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
                      ev, area, perim, flags, hp, tc, out)
     for b in range(cons.shape[0]):
-        out[cons[b], 0] = gamma * vb[b, 0]
-        out[cons[b], 1] = gamma * vb[b, 1]
+        i = cons[b]
+        x = ys[i, 0]
+        y = ys[i, 1]
+        out[i, 0] = gamma * (x * grad[0, 0] + y * grad[0, 1] + vb[b, 0])
+        out[i, 1] = gamma * (x * grad[1, 0] + y * grad[1, 1] + vb[b, 1])
     if gamma != 1.0:
         g = 1.0 / gamma
         for i in range(out.shape[0]):
@@ -93,7 +98,7 @@ def _t1_due(ev, threshold, skip):
 
 @njit(cache=True, error_model="numpy")
 def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_threshold, skip, rescue_ratio,
-           mesh, params, scratch, cons, vb, gamma):
+           mesh, params, scratch, cons, vb, grad, gamma):
     """Adaptive steps from (st[0], y) towards t_target; ks[0] must hold dr/dt at y.
 
     Returns REACHED (st[0] == t_target), T1_DUE, RESCUE, UNDERFLOW or MAX_STEPS; y, ks[0],
@@ -128,7 +133,7 @@ def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_thre
                     for i in range(nv):
                         ys[i, 0] += ha * ks[j, i, 0]
                         ys[i, 1] += ha * ks[j, i, 1]
-            nflag = _velocity(ys, ks[s], mesh, params, scratch, cons, vb, gamma)
+            nflag = _velocity(ys, ks[s], mesh, params, scratch, cons, vb, grad, gamma)
         cnt[2] += 6
         acc = 0.0
         finite = True
