@@ -106,3 +106,16 @@ def test_bdf_with_t1_keeps_a_valid_mesh():
     tr.tissue.validate()
     assert np.all(np.isfinite(tr.vertices))
     np.testing.assert_allclose(tr.times, [0.0, 0.5, 1.0, 1.5, 2.0])
+
+
+def test_bdf_restarts_after_a_t1_close_to_the_end_of_the_run():
+    """A T1 shortly before t_end restarted scipy's stepper with a first step past t_end,
+    which scipy refuses (ValueError); the restart step is now capped by what is left."""
+    rng = np.random.default_rng(8)
+    t = generate.voronoi_patch(30, seed=0, lloyd=3, p0=3.75)
+    t = t.replace(K_A=10 ** rng.uniform(-1, 1, t.n_cells), border="driven",
+                  border_velocity=vmenv.AffineFlow([[0.05, 0.0], [0.0, -0.05]]))
+    for rtol in (1e-3, 1e-5, 1e-6):
+        tr = vmenv.integrate(t, 6.0, method="bdf", rtol=rtol, save_at=[3.0, 6.0])
+        assert tr.n_t1 > 0 and tr.times[-1] == 6.0
+        tr.tissue.validate()

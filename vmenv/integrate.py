@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .errors import SimulationError
+from .kernels import stepper
 from .model import Dynamics
 from .tissue import AffineFlow, Tissue
 from .topology import T1Event, short_edges
@@ -351,8 +352,8 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
 
             counts, verts = bdf_steps(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
         else:
-            stepper = _adaptive_compiled if compiled and _compiled_covers(run.dyn) else _adaptive
-            counts, verts = stepper(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
+            loop = _adaptive_compiled if compiled and _compiled_covers(run.dyn) else _adaptive
+            counts, verts = loop(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
     finally:
         if bar is not None:
             bar.close()
@@ -377,14 +378,14 @@ def _fixed_steps(run, rec, verts, time, save_times, dt, method, max_steps, bar, 
     if save_times[0] <= time + 1e-12:
         rec.save(y, run.dyn)
         k = 1
-    stepper = _rk4 if method == "rk4" else _euler
+    advance = _rk4 if method == "rk4" else _euler
     for target in save_times[k:]:
         n = max(1, int(math.ceil((target - time) / dt - 1e-9)))
         h = (target - time) / n
         for _ in range(n):
             if step >= max_steps:
                 run.fail("max_steps exceeded", step, time, [], y, rec, (step, 0, run.n_evals), method, gauge)
-            y_new = run.project(stepper(run.dyn, y, time, h, k1))
+            y_new = run.project(advance(run.dyn, y, time, h, k1))
             k_new, bad = run.evaluate(y_new, time + h)
             if bad.size:
                 run.dyn.update_geometry(y)
@@ -415,19 +416,10 @@ def _rk4(dyn, y, t, h, k1):
     return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
 
 
-# Dormand-Prince 5(4) tableau
-_C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
-_A = [
-    [],
-    [1 / 5],
-    [3 / 40, 9 / 40],
-    [44 / 45, -56 / 15, 32 / 9],
-    [19372 / 6561, -25360 / 2187, 64448 / 6561, -212 / 729],
-    [9017 / 3168, -355 / 33, 46732 / 5247, 49 / 176, -5103 / 18656],
-    [35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84],
-]
-_B = np.array([35 / 384, 0.0, 500 / 1113, 125 / 192, -2187 / 6784, 11 / 84, 0.0])
-_E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525, -1 / 40])  # b5 - b4
+# Dormand-Prince 5(4) tableau: one copy, shared with the compiled loop
+_C = stepper.C
+_A = [list(stepper.A[s, :s]) for s in range(7)]
+_E = stepper.E  # b5 - b4
 
 
 def _dopri_step(dyn, y, t, h, k1):
@@ -564,8 +556,6 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
     """dopri5 with the step loop compiled; T1s, rescues, saves and failures stay here.
 
     The steps are those of :func:`_adaptive` (tests compare the two paths)."""
-    from .kernels import stepper
-
     y = np.array(verts, dtype=np.float64)
     scale = atol + rtol * run.ell
     k1, bad = run.evaluate(y, time)

@@ -247,6 +247,6 @@ def bdf_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
         if k < save_times.size:
             run.dyn.update_geometry(y)
             y, changed = run.maybe_t1(y, time, rec)
-            if changed:
-                solver = stepper(y, time, solver.step_size)
+            if changed:  # restart on the new topology, the step no longer than what is left
+                solver = stepper(y, time, min(solver.step_size, t_end - time))
     return (steps, rejected, run.n_evals), y

@@ -2,14 +2,16 @@
 
 Each scene is small (9-64 cells) and short, built from one seed, of one of these kinds:
 
-``stiff``        K_A log-uniform over 4 decades, A0 spread, dopri5 or rosenbrock;
+``stiff``        K_A log-uniform over 4 decades, A0 spread, dopri5, rosenbrock or bdf;
 ``tiny_cells``   a few cells with A0 ~ 1e-3 - 1e-2 and high K_A: they shrink to near zero area;
 ``short_edges``  an unsmoothed Voronoi tissue (edges down to ~1e-3), T1 on or off;
 ``t1_storm``     high p0 (3.9-4.4) and noisy vertices: many neighbour exchanges;
 ``large_dt``     euler or rk4 at dt = 0.05 - 2 (far above the stability limit);
 ``aspect``       cells stretched by a factor 4-10 along x (an anisotropic hexagonal tissue);
 ``nan_param``    a run split in two, with NaN (or inf) put into one cell's parameter, or a
-                 border velocity that turns NaN, in between / mid-run.
+                 border velocity that turns NaN, in between / mid-run;
+``driven``       a free patch whose border follows a random AffineFlow (stretch, shear,
+                 rotation), T1s on, dopri5 (compiled), rosenbrock or bdf.
 
 :func:`run_scene` runs one and returns an :class:`Outcome`:
 
@@ -41,9 +43,9 @@ import numpy as np
 from . import generate
 from .errors import SimulationError
 from .integrate import integrate
-from .tissue import Tissue
+from .tissue import AffineFlow, Tissue
 
-KINDS = ("stiff", "tiny_cells", "short_edges", "t1_storm", "large_dt", "aspect", "nan_param")
+KINDS = ("stiff", "tiny_cells", "short_edges", "t1_storm", "large_dt", "aspect", "nan_param", "driven")
 OUTCOMES = ("completed", "clean_error", "rejected_input", "inaccurate", "outgrew_box", "nan_escape", "invalid_mesh",
             "unexpected")
 FAILURES = ("nan_escape", "invalid_mesh", "unexpected")
@@ -103,7 +105,7 @@ def _stiff(rng, seed):
     t = _hex(rng, noise=0.15, p0=float(rng.uniform(3.4, 3.8))) if rng.random() < 0.5 else _voronoi(rng, lloyd=2)
     n = t.n_cells
     t = t.replace(K_A=10 ** rng.uniform(-2, 2, n), A0=rng.uniform(0.7, 1.3, n))
-    method = "rosenbrock" if rng.random() < 0.4 else "dopri5"
+    method = str(rng.choice(["dopri5", "rosenbrock", "bdf"], p=[0.5, 0.25, 0.25]))
     rtol = float(10 ** rng.uniform(-7, -3))
     t1 = bool(rng.random() < 0.5)
     return Scene(seed, "stiff", t, float(rng.uniform(0.2, 3.0)), method=method, rtol=rtol, t1=t1,
@@ -126,7 +128,7 @@ def _tiny_cells(rng, seed):
 def _short_edges(rng, seed):
     t = _voronoi(rng, lloyd=0, p0=float(rng.uniform(3.5, 3.9)))
     return Scene(seed, "short_edges", t, float(rng.uniform(0.2, 2.0)),
-                 method=str(rng.choice(["dopri5", "rosenbrock"])), rtol=float(10 ** rng.uniform(-6, -3)),
+                 method=str(rng.choice(["dopri5", "rosenbrock", "bdf"])), rtol=float(10 ** rng.uniform(-6, -3)),
                  t1=bool(rng.random() < 0.7))
 
 
@@ -156,7 +158,7 @@ def _aspect(rng, seed):
     t = Tissue(verts, base.cells, box=box, K_A=10 ** rng.uniform(-1, 1, base.n_cells),
                L0=float(rng.uniform(3.0, 4.2)))
     return Scene(seed, "aspect", t, float(rng.uniform(0.2, 1.5)),
-                 method=str(rng.choice(["dopri5", "rosenbrock"])), rtol=float(10 ** rng.uniform(-6, -3)),
+                 method=str(rng.choice(["dopri5", "rosenbrock", "bdf"])), rtol=float(10 ** rng.uniform(-6, -3)),
                  t1=bool(rng.random() < 0.7))
 
 
@@ -173,6 +175,16 @@ def _nan_param(rng, seed):
                  inject=inject)
 
 
+def _driven(rng, seed):
+    t = generate.voronoi_patch(int(rng.integers(12, 40)), seed=rng, lloyd=int(rng.integers(1, 4)),
+                               p0=float(rng.uniform(3.6, 3.9)))
+    t = t.replace(K_A=10 ** rng.uniform(-1, 1, t.n_cells), border="driven",
+                  border_velocity=AffineFlow(rng.normal(scale=float(rng.uniform(0.02, 0.2)), size=(2, 2))))
+    return Scene(seed, "driven", t, float(rng.uniform(1.0, 5.0)),
+                 method=str(rng.choice(["dopri5", "rosenbrock", "bdf"], p=[0.5, 0.25, 0.25])),
+                 rtol=float(10 ** rng.uniform(-6, -3)), t1=True)
+
+
 class _velocity_turning_nan:
     """A driven-border velocity field that turns NaN at time t_nan (mid-run injection)."""
 
@@ -187,7 +199,7 @@ class _velocity_turning_nan:
 
 
 _MAKERS = {"stiff": _stiff, "tiny_cells": _tiny_cells, "short_edges": _short_edges, "t1_storm": _t1_storm,
-           "large_dt": _large_dt, "aspect": _aspect, "nan_param": _nan_param}
+           "large_dt": _large_dt, "aspect": _aspect, "nan_param": _nan_param, "driven": _driven}
 
 
 def make_scene(seed: int, kind: str | None = None) -> Scene:
@@ -280,7 +292,7 @@ def run_scene(scene: Scene) -> Outcome:
         out.status = "completed"
         return out
     out.status = "completed"
-    if scene.check_error and scene.method in ("dopri5", "rosenbrock") and traj.n_t1 == 0:
+    if scene.check_error and scene.method in ("dopri5", "rosenbrock", "bdf") and traj.n_t1 == 0:
         out.error = _global_error(scene, traj)
         if out.error is not None and out.error > ERROR_FACTOR * scene.rtol:
             out.status = "inaccurate"

@@ -33,7 +33,7 @@ from .mesh import INVALID, bad_cells, evaluate
 REACHED, T1_DUE, RESCUE, UNDERFLOW, MAX_STEPS = 0, 1, 2, 3, 4
 H_MIN_REL = 1e-13
 
-# Dormand-Prince 5(4): the same numbers as vmenv.integrate's Python stepper
+# Dormand-Prince 5(4), the one copy (vmenv.integrate's Python loop reads these too)
 C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
 A = np.zeros((7, 6))
 A[1, :1] = [1 / 5]
