@@ -119,3 +119,17 @@ def test_bdf_restarts_after_a_t1_close_to_the_end_of_the_run():
         tr = vmenv.integrate(t, 6.0, method="bdf", rtol=rtol, save_at=[3.0, 6.0])
         assert tr.n_t1 > 0 and tr.times[-1] == 6.0
         tr.tissue.validate()
+
+
+def test_bdf_treats_a_singular_newton_matrix_as_a_failed_step():
+    """Stress scene 1745 (K_A over 4 decades, no T1s): its state degenerates and SuperLU
+    raised 'Factor is exactly singular' from inside scipy's BDF step.  It must end like every
+    other method: a clean SimulationError with a valid last state."""
+    from vmenv.stress import make_scene
+
+    sc = make_scene(1745)
+    assert sc.method == "bdf"
+    with pytest.raises(vmenv.SimulationError) as err:
+        vmenv.integrate(sc.tissue, sc.t_end, method="bdf", rtol=sc.rtol, t1=sc.t1, max_steps=3000)
+    err.value.last_valid.validate()
+    assert np.all(np.isfinite(err.value.trajectory.vertices))

@@ -184,8 +184,9 @@ def bdf_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
     check and T1 handling.
 
     The error bound is the engine's: ``atol + rtol * sqrt(<A>)`` per coordinate (scipy's
-    rtol is set to its floor).  A step that leaves an invalid mesh is retried from the
-    previous state with a quarter of its size; a T1 restarts the stepper on the new topology.
+    rtol is set to its floor).  A step that leaves an invalid mesh, or whose Newton matrix is
+    singular (SuperLU raises; a degenerate state), is retried from the previous state with a
+    quarter of its size; a T1 restarts the stepper on the new topology.
     Frames between two accepted steps come from the stepper's dense output.  Planar tissues
     only (the Jacobian is :class:`vmenv.hessian.HessianBuilder`'s), like ``rosenbrock``.
     """
@@ -216,19 +217,28 @@ def bdf_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
         if steps + rejected >= max_steps:
             run.fail("max_steps exceeded", steps, time, [], y, rec, (steps, rejected, run.n_evals), BDF_NAME, gauge)
         t_prev = solver.t
-        message = solver.step()
-        if solver.status == "failed":
+        h_tried = solver.h_abs
+        try:
+            message = solver.step()
+            singular = False
+        except RuntimeError:  # SuperLU: the Newton matrix I - c J is singular (a degenerate state)
+            singular = True
+        if not singular and solver.status == "failed":
             run.fail(f"bdf step failed ({message})", steps, time, [], y, rec, (steps, rejected, run.n_evals),
                      BDF_NAME, gauge)
-        y_new = solver.y.reshape(shape).copy()
-        _, bad = run.evaluate(y_new, solver.t)
-        if bad.size:
+        if not singular:
+            y_new = solver.y.reshape(shape).copy()
+            _, bad = run.evaluate(y_new, solver.t)
+        if singular or bad.size:
+            # retry from the last accepted state with a quarter of the step
             rejected += 1
-            h = 0.25 * (solver.t - t_prev)
+            h = 0.25 * (h_tried if singular else solver.t - t_prev)
+            if not singular:
+                run.dyn.update_geometry(y)
             if h < 1e-13 * max(1.0, abs(t_prev)) or rejected > 100 + 10 * steps:
                 run.fail("bdf step size underflow: the state cannot be advanced with a valid mesh", steps, time,
-                         bad, y, rec, (steps, rejected, run.n_evals), BDF_NAME, gauge)
-            solver = stepper(y, t_prev, h)
+                         [] if singular else bad, y, rec, (steps, rejected, run.n_evals), BDF_NAME, gauge)
+            solver = stepper(y, time, h)
             continue
         steps += 1
         dense = None
