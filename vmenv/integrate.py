@@ -447,9 +447,9 @@ def _initial_step(dyn, y, t, scale, k1):
     return min(100 * h0, h1)
 
 
-def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
-    """dopri5 in Python: the reference path of the compiled loop, and the path of scenes it
-    does not cover (a sphere, a border velocity given as a general function)."""
+def _dopri5_start(run, rec, verts, time, save_times, dt, rtol, atol, gauge):
+    """Checked initial state, its velocity, the error scale, the first frame saved (index of
+    the next frame to save) and the first trial step."""
     y = np.array(verts, dtype=np.float64)
     scale = atol + rtol * run.ell
     k1, bad = run.evaluate(y, time)
@@ -460,6 +460,13 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
         rec.save(y, run.dyn)  # before the step-size probe moves the dynamics' state
         k = 1
     h = dt if dt is not None else _initial_step(run.dyn, y, time, scale, k1)
+    return y, k1, scale, k, h
+
+
+def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
+    """dopri5 in Python: the reference path of the compiled loop, and the path of scenes it
+    does not cover (a sphere, a border velocity given as a general function)."""
+    y, k1, scale, k, h = _dopri5_start(run, rec, verts, time, save_times, dt, rtol, atol, gauge)
     steps = rejected = 0
     err_prev = 1e-4
     h_min_rel = 1e-13
@@ -556,16 +563,7 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
     """dopri5 with the step loop compiled; T1s, rescues, saves and failures stay here.
 
     The steps are those of :func:`_adaptive` (tests compare the two paths)."""
-    y = np.array(verts, dtype=np.float64)
-    scale = atol + rtol * run.ell
-    k1, bad = run.evaluate(y, time)
-    if bad.size:
-        run.fail("the initial state is invalid", 0, time, bad, y, rec, (0, 0, run.n_evals), "dopri5", gauge)
-    k = 0
-    if save_times[0] <= time + 1e-12:
-        rec.save(y, run.dyn)
-        k = 1
-    h = dt if dt is not None else _initial_step(run.dyn, y, time, scale, k1)
+    y, k1, scale, k, h = _dopri5_start(run, rec, verts, time, save_times, dt, rtol, atol, gauge)
     st = np.array([time, h, 1e-4, h, 0.0])
     cnt = np.zeros(3, dtype=np.int64)
     threshold = run.t1_threshold if run.t1 else 0.0
