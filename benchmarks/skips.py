@@ -35,10 +35,20 @@ def run(quick=False, out_dir=None):
     out = np.empty_like(x)
     forces = median_time(lambda: d.raw_forces(x, out))
     res = {"n_cells": n, "forces_s": forces}
+    # T1 search on a noisy honeycomb of the same size: a raw Voronoi tissue without T1s can
+    # pinch a cell within these few steps (euler then stops with SimulationError)
+    side = 2 * max(1, round(np.sqrt(n) / 2))
+    hexa = vmenv.generate.hexagonal(side, side, noise=0.1, seed=5, p0=3.7)
     k = 20
-    on = median_time(_steps(t, k, t1=True), repeats=5) / k
-    off = median_time(_steps(t, k, t1=False), repeats=5) / k
-    res["t1_search"] = {"on_s_per_step": on, "off_s_per_step": off, "saving": 1 - off / on}
+    on = median_time(_steps(hexa, k, t1=True), repeats=5) / k
+    off = median_time(_steps(hexa, k, t1=False), repeats=5) / k
+    run_on = vmenv.integrate(hexa, 0.5, rtol=1e-6, t1=True)
+    run_off = vmenv.integrate(hexa, 0.5, rtol=1e-6, t1=False)
+    on_c = median_time(lambda: vmenv.integrate(hexa, 0.5, rtol=1e-6, t1=True), repeats=5) / run_on.n_force_evals
+    off_c = median_time(lambda: vmenv.integrate(hexa, 0.5, rtol=1e-6, t1=False), repeats=5) / run_off.n_force_evals
+    res["t1_search"] = {"euler_on_s_per_step": on, "euler_off_s_per_step": off, "euler_saving": 1 - off / on,
+                        "dopri5_on_s_per_eval": on_c, "dopri5_off_s_per_eval": off_c,
+                        "dopri5_saving": 1 - off_c / on_c}
     res["stress_tensor"] = {"cost_s": median_time(lambda: obs.stress_tensor(t), repeats=5),
                             "forces_s": forces,
                             "note": "computed only when asked for; forces never build it"}

@@ -154,3 +154,12 @@ def test_affine_flow_rejects_bad_input():
         vmenv.AffineFlow([[1.0, 0.0]])
     with pytest.raises(ValueError, match="v0"):
         vmenv.AffineFlow(np.eye(2), v0=[np.nan, 0.0])
+
+
+def test_a_sphere_runs_the_python_loop():
+    from vmenv.sphere import spherical_voronoi
+
+    s = spherical_voronoi(40, 2.0, seed=1)
+    assert not _compiled_covers(s.dynamics())
+    tr = vmenv.integrate(s, 0.2, rtol=1e-6)
+    assert np.allclose(np.linalg.norm(tr.vertices[-1], axis=1), 2.0, rtol=1e-10)

@@ -520,9 +520,10 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
 def _compiled_covers(dyn):
     """The compiled dopri5 loop evaluates planar Dynamics whose border velocity is constant or
     an :class:`vmenv.tissue.AffineFlow`."""
+    if type(dyn) is not Dynamics:  # e.g. a sphere's dynamics
+        return False
     field = dyn.velocity_field
-    return type(dyn) is Dynamics and not (dyn.border == "driven" and callable(field)
-                                          and not isinstance(field, AffineFlow))
+    return not (dyn.border == "driven" and callable(field) and not isinstance(field, AffineFlow))
 
 
 class _Compiled:
