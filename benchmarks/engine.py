@@ -6,7 +6,8 @@ A full step is what an explicit step costs the engine: forces (velocity), the mo
 validity check (flags from the force pass, full test of flagged cells) and the T1 search.
 ``dopri5_ns_per_vertex_per_eval`` is what ``integrate`` (compiled dopri5 loop, T1s on) costs
 per force evaluation and vertex over a whole run: the forces, the stages, the error norm, the
-checks and the returns to Python for T1s and saves.
+checks and the returns to Python for T1s and saves; ``euler_step_ns_per_vertex`` is one
+whole euler step of ``integrate`` (compiled loop), both on a noisy honeycomb of that size.
 """
 
 from __future__ import annotations
@@ -69,10 +70,29 @@ def measure(n):
     full = median_time(step)
     # a noisy honeycomb of the same size: raw Voronoi tissues can pinch a cell within t ~ 0.1
     side = 2 * max(1, round(math.sqrt(n) / 2))
-    run = dopri5_per_eval(vmenv.generate.hexagonal(side, side, noise=0.1, seed=n, p0=3.7))
+    hexa = vmenv.generate.hexagonal(side, side, noise=0.1, seed=n, p0=3.7)
+    run = dopri5_per_eval(hexa)
+    euler = euler_per_step(hexa)
     return {"n_cells": n, "n_vertices": nv, "forces_ns_per_vertex": 1e9 * forces / nv,
             "full_step_ns_per_vertex": 1e9 * full / nv, "reference_ns_per_vertex": 1e9 * ref / nv,
-            "reference_over_forces": ref / forces, "dopri5_ns_per_vertex_per_eval": 1e9 * run / nv}
+            "reference_over_forces": ref / forces, "dopri5_ns_per_vertex_per_eval": 1e9 * run / hexa.n_vertices,
+            "euler_step_ns_per_vertex": 1e9 * euler / hexa.n_vertices}
+
+
+def euler_per_step(t, n_steps=200, dt=1e-3, repeats=5):
+    """Median over runs of wall time / steps of integrate(t, method="euler") (compiled loop):
+    the full explicit step as integrate takes it."""
+    import time
+
+    import vmenv
+
+    vmenv.integrate(t, 10 * dt, method="euler", dt=dt)
+    per = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        tr = vmenv.integrate(t, n_steps * dt, method="euler", dt=dt)
+        per.append((time.perf_counter() - t0) / tr.n_steps)
+    return float(np.median(per))
 
 
 def dopri5_per_eval(t, t_end=0.2, repeats=5):
@@ -125,7 +145,8 @@ def run(quick=False, out_dir=None):
         r = measure(n)
         rows.append(r)
         print(f"  engine N={n:5d}: forces {r['forces_ns_per_vertex']:6.1f} ns/v, full step "
-              f"{r['full_step_ns_per_vertex']:6.1f} ns/v, integrate (dopri5) "
+              f"{r['full_step_ns_per_vertex']:6.1f} ns/v, integrate euler step {r['euler_step_ns_per_vertex']:6.1f} ns/v, "
+              f"integrate (dopri5) "
               f"{r['dopri5_ns_per_vertex_per_eval']:6.1f} ns/v per evaluation, reference "
               f"{r['reference_ns_per_vertex']:6.1f} ns/v ({r['reference_over_forces']:.2f}x forces)", flush=True)
     comp = compile_times()
@@ -136,6 +157,7 @@ def run(quick=False, out_dir=None):
         fig, ax = plt.subplots(figsize=(5, 3.5))
         nc = [r["n_cells"] for r in rows]
         for key, label in (("forces_ns_per_vertex", "forces"), ("full_step_ns_per_vertex", "full step"),
+                           ("euler_step_ns_per_vertex", "integrate euler step (compiled)"),
                            ("dopri5_ns_per_vertex_per_eval", "integrate (dopri5), per evaluation"),
                            ("reference_ns_per_vertex", "reference path")):
             ax.plot(nc, [r[key] for r in rows], "o-", label=label)

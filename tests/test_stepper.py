@@ -163,3 +163,31 @@ def test_a_sphere_runs_the_python_loop():
     assert not _compiled_covers(s.dynamics())
     tr = vmenv.integrate(s, 0.2, rtol=1e-6)
     assert np.allclose(np.linalg.norm(tr.vertices[-1], axis=1), 2.0, rtol=1e-10)
+
+
+@pytest.mark.parametrize("method, dt", [("euler", 2e-3), ("rk4", 1e-2)])
+@pytest.mark.parametrize("kind", ["periodic", "driven_constant"])
+def test_compiled_fixed_step_loops_match_the_python_loop(method, dt, kind):
+    t = scene(kind)
+    a, b = both(t, 1.0, method=method, dt=dt, save_every=0.25)
+    assert not isinstance(a, Exception)
+    assert_same_run(a, b, tol=1e-12)
+
+
+def test_compiled_fixed_step_loop_applies_t1s_like_the_python_loop():
+    t = generate.periodic_voronoi(40, seed=6, lloyd=1, p0=3.7)
+    a, b = both(t, 1.0, method="rk4", dt=5e-3, t1_threshold=0.05, save_every=0.5)
+    assert a.n_t1 > 0
+    assert_same_run(a, b, tol=1e-10)
+
+
+@pytest.mark.parametrize("method", ["euler", "rk4"])
+def test_a_fixed_step_that_breaks_the_mesh_fails_the_same_way_compiled(method):
+    """dt far above the stability limit: both loops stop at the same step, naming the same
+    cells, with the same last valid state."""
+    t = stiff_tissue()
+    a, b = both(t, 5.0, method=method, dt=0.5, t1=False)
+    assert isinstance(a, vmenv.SimulationError) and isinstance(b, vmenv.SimulationError)
+    assert (a.step, a.cells) == (b.step, b.cells) and "reduce dt" in str(a)
+    np.testing.assert_array_equal(a.last_valid.vertices, b.last_valid.vertices)
+    assert_valid_mesh(a.last_valid)

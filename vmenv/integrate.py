@@ -5,8 +5,8 @@ Methods (see ``benchmarks/`` for the work-precision measurements behind the defa
 ==========  ========  ================================================================
 method      order     notes
 ==========  ========  ================================================================
-euler       1         fixed step ``dt``
-rk4         4         fixed step ``dt``
+euler       1         fixed step ``dt`` (compiled loop where dopri5's is)
+rk4         4         fixed step ``dt`` (compiled loop where dopri5's is)
 dopri5      5(4)      adaptive Dormand-Prince, FSAL, PI step control; the default; its step
                       loop is compiled (vmenv.kernels.stepper) for planar tissues whose border
                       velocity is an array or an AffineFlow, 4-10x faster than the Python loop
@@ -178,7 +178,7 @@ class _Run:
     def evaluate(self, verts, time):
         """Velocity at verts and the cells that make verts invalid (empty when valid)."""
         k = self.dyn.velocity(verts, time)
-        bad = self.dyn.bad_cells()
+        bad = self.dyn.bad_cells(self.check_simple)
         if bad.size == 0 and not np.all(np.isfinite(k)):
             bad = np.array([-1])
         return k, bad
@@ -317,9 +317,10 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     progress : show a tqdm progress bar.
     on_save : optional callable ``on_save(k, time, tissue)`` called as soon as frame ``k`` is
         saved (e.g. :class:`vmenv.io.TrajectoryWriter`, so an interrupted run keeps its frames).
-    compiled : dopri5 only: run the step loop compiled (:mod:`vmenv.kernels.stepper`) where
-        the scene allows (planar tissue; border velocity an array or an AffineFlow); False runs the
-        Python loop, the reference the compiled one is tested against.  Same steps either way.
+    compiled : dopri5, rk4 and euler: run the step loop compiled (:mod:`vmenv.kernels.stepper`)
+        where the scene allows (planar tissue; border velocity an array or an AffineFlow); False
+        runs the Python loop, the reference the compiled one is tested against.  Same steps
+        either way.
 
     Returns
     -------
@@ -341,7 +342,8 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     bar = _progress(progress, t_end - t_start)
     try:
         if method in FIXED_STEP:
-            counts, verts = _fixed_steps(run, rec, t.vertices, t_start, save_times, dt, method, max_steps, bar, gauge)
+            loop = _fixed_compiled if compiled and _compiled_covers(run.dyn) else _fixed_steps
+            counts, verts = loop(run, rec, t.vertices, t_start, save_times, dt, method, max_steps, bar, gauge)
         elif method == "rosenbrock":
             from .stiff import rosenbrock_steps
 
@@ -369,6 +371,8 @@ def _progress(enabled, total):
 
 
 def _fixed_steps(run, rec, verts, time, save_times, dt, method, max_steps, bar, gauge):
+    """euler / rk4 in Python: the reference path of :func:`_fixed_compiled`, and the path of
+    scenes the compiled loop does not cover."""
     step = 0
     y = np.array(verts, dtype=np.float64)
     k1, bad = run.evaluate(y, time)
@@ -560,6 +564,28 @@ class _Compiled:
         return self.mesh, self.params, self.scratch, self.cons, self.vb, self.grad, float(self.dyn.gamma)
 
 
+def _compiled_start(run, y, time, k1):
+    """The compiled loop's arrays for the state y (velocity k1) of run's current dynamics."""
+    kern = _Compiled(run, y, time)
+    kern.ks[0] = k1
+    return kern
+
+
+def _compiled_restart(run, y_new, time):
+    """After a T1: the new state as a fresh array, and the loop's arrays for the new dynamics."""
+    y = np.array(y_new, dtype=np.float64)
+    k1, _ = run.evaluate(y, time)
+    return y, _compiled_start(run, y, time, k1)
+
+
+def _after_kernel(run, evals):
+    """Bring the dynamics up to date with what the compiled loop did to its scratch arrays."""
+    dyn = run.dyn
+    dyn.n_evals += int(evals)
+    dyn.n_flagged = int(np.count_nonzero(dyn.flags))  # the flags of the last state tried
+    return dyn
+
+
 def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
     """dopri5 with the step loop compiled; T1s, rescues, saves and failures stay here.
 
@@ -569,35 +595,24 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
     cnt = np.zeros(3, dtype=np.int64)
     threshold = run.t1_threshold if run.t1 else 0.0
     rescue_ratio = RESCUE_STEP_RATIO if run.t1 else 0.0
-    kern = _Compiled(run, y, time)
-    kern.ks[0] = k1
+    kern = _compiled_start(run, y, time, k1)
 
     def counts():
         return int(cnt[0]), int(cnt[1]), run.n_evals
-
-    def restart(y_new):
-        nonlocal kern
-        y_new = np.array(y_new, dtype=np.float64)
-        k1, _ = run.evaluate(y_new, st[0])
-        kern = _Compiled(run, y_new, st[0])
-        kern.ks[0] = k1
-        return y_new
 
     for target in save_times[k:]:
         while st[0] < target:
             t_before, evals_before = st[0], cnt[2]
             status = stepper.dopri5(y, kern.ks, kern.ys, float(target), st, cnt, scale, max_steps,
                                     bool(run.check_simple), threshold, kern.skip, rescue_ratio, *kern.args())
-            dyn = run.dyn
-            dyn.n_evals += int(cnt[2] - evals_before)
-            dyn.n_flagged = int(np.count_nonzero(dyn.flags))  # the flags of the last state tried
+            dyn = _after_kernel(run, cnt[2] - evals_before)
             if bar is not None:
                 bar.update(st[0] - t_before)
             time = float(st[0])
             if status == stepper.T1_DUE:
                 y_t1, changed = run.maybe_t1(y, time, rec)
                 if changed:
-                    y = restart(y_t1)
+                    y, kern = _compiled_restart(run, y_t1, time)
                 else:
                     kern.update_skip(run)
             bad = dyn.bad_cells(run.check_simple) if status in (stepper.RESCUE, stepper.UNDERFLOW) else None
@@ -605,7 +620,7 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
                 # crawling into a mesh barrier (a pinched cell): try the T1 it needs
                 y_r, changed = run.rescue_t1(y, bad, time, rec)
                 if changed:
-                    y = restart(y_r)
+                    y, kern = _compiled_restart(run, y_r, time)
                     st[1] = st[3]
                 elif stepper.underflow(st[1], time, cnt[0], cnt[1]):
                     status = stepper.UNDERFLOW
@@ -616,6 +631,52 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
                 run.fail("max_steps exceeded", int(cnt[0]), time, [], y, rec, counts(), "dopri5", gauge)
         rec.save(y, run.dyn)
     return counts(), y
+
+
+def _fixed_compiled(run, rec, verts, time, save_times, dt, method, max_steps, bar, gauge):
+    """euler / rk4 with the step loop compiled: the steps of :func:`_fixed_steps`."""
+    y = np.array(verts, dtype=np.float64)
+    k1, bad = run.evaluate(y, time)
+    if bad.size:
+        run.fail("the initial state is invalid", 0, time, bad, y, rec, (0, 0, run.n_evals), method, gauge)
+    k = 0
+    if save_times[0] <= time + 1e-12:
+        rec.save(y, run.dyn)
+        k = 1
+    st = np.array([time, 0.0, 0.0, 0.0, 0.0])
+    cnt = np.zeros(3, dtype=np.int64)
+    threshold = run.t1_threshold if run.t1 else 0.0
+    kern = _compiled_start(run, y, time, k1)
+    for target in save_times[k:]:
+        n = max(1, int(math.ceil((target - st[0]) / dt - 1e-9)))
+        h = (target - st[0]) / n
+        while n > 0:
+            t_before, evals_before = st[0], cnt[2]
+            status, done = stepper.fixed(y, kern.ks, kern.ys, n, h, method == "rk4", st, cnt, max_steps,
+                                         bool(run.check_simple), threshold, kern.skip, *kern.args())
+            n -= done
+            dyn = _after_kernel(run, cnt[2] - evals_before)
+            if bar is not None:
+                bar.update(st[0] - t_before)
+            time = float(st[0])
+            counts = (int(cnt[0]), 0, run.n_evals)
+            if status == stepper.T1_DUE:
+                y_t1, changed = run.maybe_t1(y, time, rec)
+                if changed:
+                    y, kern = _compiled_restart(run, y_t1, time)
+                else:
+                    kern.update_skip(run)
+            elif status == stepper.INVALID_STEP:
+                bad = dyn.bad_cells(run.check_simple)
+                dyn.update_geometry(y)
+                run.fail(f"{method} step of size {h:.3g} gave an invalid mesh (non-finite, inverted or "
+                         "self-intersecting cells); reduce dt or use method='dopri5'",
+                         counts[0], time, bad, y, rec, counts, method, gauge)
+            elif status == stepper.MAX_STEPS:
+                run.fail("max_steps exceeded", counts[0], time, [], y, rec, counts, method, gauge)
+        st[0] = target
+        rec.save(y, run.dyn)
+    return (int(cnt[0]), 0, run.n_evals), y
 
 
 @dataclass

@@ -1,4 +1,5 @@
-"""Layer 1: the adaptive Dormand-Prince loop of ``integrate(method="dopri5")``, compiled.
+"""Layer 1: the step loops of ``integrate``, compiled: adaptive Dormand-Prince (dopri5) and
+the fixed-step euler and rk4 (:func:`fixed`).
 
 The Python loop in :mod:`vmenv.integrate` pays ~25 us of interpreter work per force
 evaluation, which on a tissue of a few hundred vertices is 5-10x the kernel itself.  This
@@ -30,7 +31,7 @@ from numba import njit
 
 from .mesh import INVALID, bad_cells, evaluate
 
-REACHED, T1_DUE, RESCUE, UNDERFLOW, MAX_STEPS = 0, 1, 2, 3, 4
+REACHED, T1_DUE, RESCUE, UNDERFLOW, MAX_STEPS, INVALID_STEP = 0, 1, 2, 3, 4, 5
 H_MIN_REL = 1e-13
 
 # Dormand-Prince 5(4), the one copy (vmenv.integrate's Python loop reads these too)
@@ -181,3 +182,69 @@ def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_thre
     st[2] = err_prev
     st[3] = h_good
     return status
+
+
+@njit(cache=True, error_model="numpy")
+def fixed(y, ks, ys, n_left, h, rk4, st, cnt, max_steps, check_simple, t1_threshold, skip,
+          mesh, params, scratch, cons, vb, grad, gamma):
+    """Up to n_left fixed steps of size h (euler, or rk4 if rk4) from (st[0], y); ks[0] must
+    hold dr/dt at y.  The same operations in the same order as vmenv.integrate's _euler and
+    _rk4, so both paths give the same numbers.
+
+    Returns (status, steps taken): REACHED, T1_DUE (after the step that left a due short
+    edge), INVALID_STEP (the step's end state is invalid; y is left at the last valid state,
+    the scratch at the invalid one) or MAX_STEPS.
+    """
+    ptr = mesh[3]
+    he_edge = mesh[4]
+    he_sign = mesh[5]
+    ev = scratch[0]
+    flags = scratch[3]
+    nv = y.shape[0]
+    k1 = ks[0]
+    done = 0
+    while done < n_left:
+        if cnt[0] >= max_steps:
+            return MAX_STEPS, done
+        t = st[0]
+        if rk4:
+            hh = 0.5 * h
+            for i in range(nv):
+                ys[i, 0] = y[i, 0] + hh * k1[i, 0]
+                ys[i, 1] = y[i, 1] + hh * k1[i, 1]
+            _velocity(ys, ks[1], mesh, params, scratch, cons, vb, grad, gamma)
+            for i in range(nv):
+                ys[i, 0] = y[i, 0] + hh * ks[1, i, 0]
+                ys[i, 1] = y[i, 1] + hh * ks[1, i, 1]
+            _velocity(ys, ks[2], mesh, params, scratch, cons, vb, grad, gamma)
+            for i in range(nv):
+                ys[i, 0] = y[i, 0] + h * ks[2, i, 0]
+                ys[i, 1] = y[i, 1] + h * ks[2, i, 1]
+            _velocity(ys, ks[3], mesh, params, scratch, cons, vb, grad, gamma)
+            h6 = h / 6.0
+            for i in range(nv):
+                for d in range(2):
+                    ys[i, d] = y[i, d] + h6 * (((k1[i, d] + 2.0 * ks[1, i, d]) + 2.0 * ks[2, i, d]) + ks[3, i, d])
+            cnt[2] += 3
+        else:
+            for i in range(nv):
+                ys[i, 0] = y[i, 0] + h * k1[i, 0]
+                ys[i, 1] = y[i, 1] + h * k1[i, 1]
+        nflag = _velocity(ys, ks[4], mesh, params, scratch, cons, vb, grad, gamma)
+        cnt[2] += 1
+        finite = True
+        for i in range(nv):
+            finite = finite and math.isfinite(ks[4, i, 0]) and math.isfinite(ks[4, i, 1])
+        if _n_bad(nflag, check_simple, ptr, he_edge, he_sign, ev, flags) > 0 or not finite:
+            return INVALID_STEP, done
+        for i in range(nv):
+            y[i, 0] = ys[i, 0]
+            y[i, 1] = ys[i, 1]
+            k1[i, 0] = ks[4, i, 0]
+            k1[i, 1] = ks[4, i, 1]
+        st[0] = t + h
+        cnt[0] += 1
+        done += 1
+        if t1_threshold > 0.0 and _t1_due(ev, t1_threshold, skip):
+            return T1_DUE, done
+    return REACHED, done
