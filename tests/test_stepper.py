@@ -191,3 +191,23 @@ def test_a_fixed_step_that_breaks_the_mesh_fails_the_same_way_compiled(method):
     assert (a.step, a.cells) == (b.step, b.cells) and "reduce dt" in str(a)
     np.testing.assert_array_equal(a.last_valid.vertices, b.last_valid.vertices)
     assert_valid_mesh(a.last_valid)
+
+
+def test_unchecked_inner_stage_evaluation_matches_the_checked_one(periodic_tissue, free_tissue):
+    """The inner Runge-Kutta stages skip the validity flags: forces, areas and perimeters must
+    be those of the full evaluation, and the flags must be left alone."""
+    from vmenv.kernels import mesh as km
+
+    for t in (periodic_tissue, free_tissue.replace(line_tension=0.4)):
+        d = t.dynamics()
+        x = np.array(t.vertices)
+        f = d.raw_forces(x).copy()
+        area, perim = d.area.copy(), d.perim.copy()
+        d.flags[:] = 7
+        out = np.empty_like(x)
+        km.evaluate_unchecked(x, d.edges, d.shifts, d.edge_cells, d.ptr, d.he_edge, d.he_sign, d.ka, d.a0, d.kl,
+                              d.l0, d.ext, d.use_ext, d.zpg, d.ev, d.area, d.perim, d.hp, d.tc, out)
+        np.testing.assert_allclose(out, f, rtol=0, atol=1e-13 * np.abs(f).max())
+        np.testing.assert_allclose(d.area, area, rtol=1e-14)
+        np.testing.assert_allclose(d.perim, perim, rtol=1e-14)
+        assert np.all(d.flags == 7)

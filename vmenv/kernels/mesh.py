@@ -106,6 +106,28 @@ def cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def cell_sizes(ptr, he_edge, he_sign, ev, area, perim):
+    """Areas and perimeters only: cell_pass without its validity flags (5 of 16 ns/vertex),
+    for evaluations whose state is never accepted (the inner stages of a Runge-Kutta step)."""
+    for c in range(ptr.shape[0] - 1):
+        a2 = 0.0
+        p = 0.0
+        px = 0.0
+        py = 0.0
+        for h in range(ptr[c], ptr[c + 1]):
+            e = he_edge[h]
+            s = he_sign[h]
+            dx = s * ev[e, 0]
+            dy = s * ev[e, 1]
+            a2 += px * dy - py * dx
+            px += dx
+            py += dy
+            p += ev[e, 2]
+        area[c] = 0.5 * a2
+        perim[c] = p
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def cell_stresses(ka, a0, kl, l0, area, perim, zpg, hp, tc):
     """Half pressures hp = P_c/2 and perimeter tensions tc = K_L (L - L0) of every cell.
 
@@ -161,6 +183,16 @@ def evaluate(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl
     cell_stresses(ka, a0, kl, l0, area, perim, zpg, hp, tc)
     edge_forces(edges, edge_cells, ev, hp, tc, ext, use_ext, out)
     return nflag
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def evaluate_unchecked(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
+                       ev, area, perim, hp, tc, out):
+    """evaluate without validity flags (flags are left as they were)."""
+    edge_vectors(verts, edges, shifts, ev)
+    cell_sizes(ptr, he_edge, he_sign, ev, area, perim)
+    cell_stresses(ka, a0, kl, l0, area, perim, zpg, hp, tc)
+    edge_forces(edges, edge_cells, ev, hp, tc, ext, use_ext, out)
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")

@@ -29,7 +29,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .mesh import INVALID, bad_cells, evaluate
+from .mesh import INVALID, bad_cells, evaluate, evaluate_unchecked
 
 REACHED, T1_DUE, RESCUE, UNDERFLOW, MAX_STEPS, INVALID_STEP = 0, 1, 2, 3, 4, 5
 H_MIN_REL = 1e-13
@@ -47,15 +47,21 @@ E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525
 
 
 @njit(cache=True, error_model="numpy")
-def _velocity(ys, out, mesh, params, scratch, cons, vb, grad, gamma):
-    """dr/dt at ys into out (Dynamics.velocity); returns the number of flagged cells.
+def _velocity(ys, out, mesh, params, scratch, cons, vb, grad, gamma, checked=True):
+    """dr/dt at ys into out (Dynamics.velocity); returns the number of flagged cells (0 when
+    not checked: an inner stage, whose state is never accepted, skips the validity flags).
 
     Border vertex b moves at ``vb[b] + grad r_b`` (a constant or an affine velocity field)."""
     edges, shifts, edge_cells, ptr, he_edge, he_sign = mesh
     ka, a0, kl, l0, ext, use_ext, zpg = params
     ev, area, perim, flags, hp, tc = scratch
-    nflag = evaluate(ys, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
-                     ev, area, perim, flags, hp, tc, out)
+    nflag = 0
+    if checked:
+        nflag = evaluate(ys, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
+                         ev, area, perim, flags, hp, tc, out)
+    else:
+        evaluate_unchecked(ys, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
+                           ev, area, perim, hp, tc, out)
     for b in range(cons.shape[0]):
         i = cons[b]
         x = ys[i, 0]
@@ -134,7 +140,7 @@ def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_thre
                     for i in range(nv):
                         ys[i, 0] += ha * ks[j, i, 0]
                         ys[i, 1] += ha * ks[j, i, 1]
-            nflag = _velocity(ys, ks[s], mesh, params, scratch, cons, vb, grad, gamma)
+            nflag = _velocity(ys, ks[s], mesh, params, scratch, cons, vb, grad, gamma, s == 6)
         cnt[2] += 6
         acc = 0.0
         finite = True
@@ -212,15 +218,15 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, max_steps, check_simple, t1_thresh
             for i in range(nv):
                 ys[i, 0] = y[i, 0] + hh * k1[i, 0]
                 ys[i, 1] = y[i, 1] + hh * k1[i, 1]
-            _velocity(ys, ks[1], mesh, params, scratch, cons, vb, grad, gamma)
+            _velocity(ys, ks[1], mesh, params, scratch, cons, vb, grad, gamma, False)
             for i in range(nv):
                 ys[i, 0] = y[i, 0] + hh * ks[1, i, 0]
                 ys[i, 1] = y[i, 1] + hh * ks[1, i, 1]
-            _velocity(ys, ks[2], mesh, params, scratch, cons, vb, grad, gamma)
+            _velocity(ys, ks[2], mesh, params, scratch, cons, vb, grad, gamma, False)
             for i in range(nv):
                 ys[i, 0] = y[i, 0] + h * ks[2, i, 0]
                 ys[i, 1] = y[i, 1] + h * ks[2, i, 1]
-            _velocity(ys, ks[3], mesh, params, scratch, cons, vb, grad, gamma)
+            _velocity(ys, ks[3], mesh, params, scratch, cons, vb, grad, gamma, False)
             h6 = h / 6.0
             for i in range(nv):
                 for d in range(2):
