@@ -183,6 +183,18 @@ class _Run:
             bad = np.array([-1])
         return k, bad
 
+    def start(self, verts, time, save_times, recorder, method, gauge):
+        """(state as a fresh array, its velocity, index of the next frame to save): fails if
+        the initial state is invalid, and saves the first frame when it is at the start."""
+        y = np.array(verts, dtype=np.float64)
+        k1, bad = self.evaluate(y, time)
+        if bad.size:
+            self.fail("the initial state is invalid", 0, time, bad, y, recorder, (0, 0, self.n_evals), method, gauge)
+        if save_times[0] <= time + 1e-12:
+            recorder.save(y, self.dyn)  # before any step-size probe moves the dynamics' state
+            return y, k1, 1
+        return y, k1, 0
+
     def project(self, y):
         """y put back on the dynamics' constraint manifold (e.g. a sphere), if it has one."""
         p = getattr(self.dyn, "project", None)
@@ -374,14 +386,7 @@ def _fixed_steps(run, rec, verts, time, save_times, dt, method, max_steps, bar, 
     """euler / rk4 in Python: the reference path of :func:`_fixed_compiled`, and the path of
     scenes the compiled loop does not cover."""
     step = 0
-    y = np.array(verts, dtype=np.float64)
-    k1, bad = run.evaluate(y, time)
-    if bad.size:
-        run.fail("the initial state is invalid", 0, time, bad, y, rec, (0, 0, run.n_evals), method, gauge)
-    k = 0
-    if save_times[0] <= time + 1e-12:
-        rec.save(y, run.dyn)
-        k = 1
+    y, k1, k = run.start(verts, time, save_times, rec, method, gauge)
     advance = _rk4 if method == "rk4" else _euler
     for target in save_times[k:]:
         n = max(1, int(math.ceil((target - time) / dt - 1e-9)))
@@ -454,15 +459,8 @@ def _initial_step(dyn, y, t, scale, k1):
 def _dopri5_start(run, rec, verts, time, save_times, dt, rtol, atol, gauge):
     """Checked initial state, its velocity, the error scale, the first frame saved (index of
     the next frame to save) and the first trial step."""
-    y = np.array(verts, dtype=np.float64)
+    y, k1, k = run.start(verts, time, save_times, rec, "dopri5", gauge)
     scale = atol + rtol * run.ell
-    k1, bad = run.evaluate(y, time)
-    if bad.size:
-        run.fail("the initial state is invalid", 0, time, bad, y, rec, (0, 0, run.n_evals), "dopri5", gauge)
-    k = 0
-    if save_times[0] <= time + 1e-12:
-        rec.save(y, run.dyn)  # before the step-size probe moves the dynamics' state
-        k = 1
     h = dt if dt is not None else _initial_step(run.dyn, y, time, scale, k1)
     return y, k1, scale, k, h
 
@@ -578,12 +576,25 @@ def _compiled_restart(run, y_new, time):
     return y, _compiled_start(run, y, time, k1)
 
 
-def _after_kernel(run, evals):
-    """Bring the dynamics up to date with what the compiled loop did to its scratch arrays."""
+def _after_kernel(run, evals, bar, advanced):
+    """Bring the dynamics up to date with what the compiled loop did to its scratch arrays
+    (and the progress bar with the time it advanced)."""
     dyn = run.dyn
     dyn.n_evals += int(evals)
     dyn.n_flagged = int(np.count_nonzero(dyn.flags))  # the flags of the last state tried
+    if bar is not None:
+        bar.update(advanced)
     return dyn
+
+
+def _due_t1s(run, y, time, rec, kern):
+    """The compiled loop stopped on a short edge: apply the T1s due, or learn that the edge
+    cannot T1 in this topology.  Returns the state and the loop's arrays to go on with."""
+    y_t1, changed = run.maybe_t1(y, time, rec)
+    if changed:
+        return _compiled_restart(run, y_t1, time)
+    kern.update_skip(run)
+    return y, kern
 
 
 def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
@@ -605,16 +616,10 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
             t_before, evals_before = st[0], cnt[2]
             status = stepper.dopri5(y, kern.ks, kern.ys, float(target), st, cnt, scale, max_steps,
                                     bool(run.check_simple), threshold, kern.skip, rescue_ratio, *kern.args())
-            dyn = _after_kernel(run, cnt[2] - evals_before)
-            if bar is not None:
-                bar.update(st[0] - t_before)
+            dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before)
             time = float(st[0])
             if status == stepper.T1_DUE:
-                y_t1, changed = run.maybe_t1(y, time, rec)
-                if changed:
-                    y, kern = _compiled_restart(run, y_t1, time)
-                else:
-                    kern.update_skip(run)
+                y, kern = _due_t1s(run, y, time, rec, kern)
             bad = dyn.bad_cells(run.check_simple) if status in (stepper.RESCUE, stepper.UNDERFLOW) else None
             if status == stepper.RESCUE:
                 # crawling into a mesh barrier (a pinched cell): try the T1 it needs
@@ -635,14 +640,7 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
 
 def _fixed_compiled(run, rec, verts, time, save_times, dt, method, max_steps, bar, gauge):
     """euler / rk4 with the step loop compiled: the steps of :func:`_fixed_steps`."""
-    y = np.array(verts, dtype=np.float64)
-    k1, bad = run.evaluate(y, time)
-    if bad.size:
-        run.fail("the initial state is invalid", 0, time, bad, y, rec, (0, 0, run.n_evals), method, gauge)
-    k = 0
-    if save_times[0] <= time + 1e-12:
-        rec.save(y, run.dyn)
-        k = 1
+    y, k1, k = run.start(verts, time, save_times, rec, method, gauge)
     st = np.array([time, 0.0, 0.0, 0.0, 0.0])
     cnt = np.zeros(3, dtype=np.int64)
     threshold = run.t1_threshold if run.t1 else 0.0
@@ -655,17 +653,11 @@ def _fixed_compiled(run, rec, verts, time, save_times, dt, method, max_steps, ba
             status, done = stepper.fixed(y, kern.ks, kern.ys, n, h, method == "rk4", st, cnt, max_steps,
                                          bool(run.check_simple), threshold, kern.skip, *kern.args())
             n -= done
-            dyn = _after_kernel(run, cnt[2] - evals_before)
-            if bar is not None:
-                bar.update(st[0] - t_before)
+            dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before)
             time = float(st[0])
             counts = (int(cnt[0]), 0, run.n_evals)
             if status == stepper.T1_DUE:
-                y_t1, changed = run.maybe_t1(y, time, rec)
-                if changed:
-                    y, kern = _compiled_restart(run, y_t1, time)
-                else:
-                    kern.update_skip(run)
+                y, kern = _due_t1s(run, y, time, rec, kern)
             elif status == stepper.INVALID_STEP:
                 bad = dyn.bad_cells(run.check_simple)
                 dyn.update_geometry(y)

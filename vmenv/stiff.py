@@ -115,18 +115,11 @@ def rosenbrock_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_step
     Returns ((n_steps, n_rejected, n_force_evals), final vertices).  ``run`` is the
     integrator's shared state (:class:`vmenv.integrate._Run`), ``rec`` its recorder.
     """
-    y = np.array(verts, dtype=np.float64)
+    y, f0, k = run.start(verts, time, save_times, rec, NAME, gauge)
     scale = atol + rtol * run.ell
-    f0, bad = run.evaluate(y, time)
-    if bad.size:
-        run.fail("the initial state is invalid", 0, time, bad, y, rec, (0, 0, run.n_evals), NAME, gauge)
     lin = _Linear(reuse=reuse_lu)
     h = dt if dt is not None else _first_step(f0, scale, save_times[-1] - time)
     steps = rejected = 0
-    k = 0
-    if save_times[0] <= time + 1e-12:
-        rec.save(y, run.dyn)
-        k = 1
     h_min_rel = 1e-13
     for target in save_times[k:]:
         while time < target:
@@ -193,15 +186,8 @@ def bdf_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
     from scipy.integrate import BDF
 
     shape = np.shape(verts)
-    y = np.array(verts, dtype=np.float64)
+    y, _, k = run.start(verts, time, save_times, rec, BDF_NAME, gauge)
     scale = atol + rtol * run.ell
-    _, bad = run.evaluate(y, time)
-    if bad.size:
-        run.fail("the initial state is invalid", 0, time, bad, y, rec, (0, 0, run.n_evals), BDF_NAME, gauge)
-    k = 0
-    if save_times[0] <= time + 1e-12:
-        rec.save(y, run.dyn)
-        k = 1
     t_end = float(save_times[-1])
     steps = rejected = 0
 

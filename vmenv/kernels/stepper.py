@@ -77,12 +77,13 @@ def _velocity(ys, out, mesh, params, scratch, cons, vb, grad, gamma, checked=Tru
 
 
 @njit(cache=True, error_model="numpy")
-def _n_bad(nflag, check_simple, ptr, he_edge, he_sign, ev, flags):
+def _n_bad(nflag, check_simple, mesh, scratch):
     """How many cells make the state last evaluated invalid (Dynamics.bad_cells)."""
     if nflag == 0:
         return 0
+    flags = scratch[3]
     if check_simple:
-        return bad_cells(ptr, he_edge, he_sign, ev, flags).shape[0]
+        return bad_cells(mesh[3], mesh[4], mesh[5], scratch[0], flags).shape[0]
     n = 0
     for c in range(flags.shape[0]):
         n += flags[c] == INVALID
@@ -111,11 +112,7 @@ def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_thre
     Returns REACHED (st[0] == t_target), T1_DUE, RESCUE, UNDERFLOW or MAX_STEPS; y, ks[0],
     st and cnt are updated in place.
     """
-    ptr = mesh[3]
-    he_edge = mesh[4]
-    he_sign = mesh[5]
     ev = scratch[0]
-    flags = scratch[3]
     nv = y.shape[0]
     n_coord = 2 * nv
     t = st[0]
@@ -154,7 +151,7 @@ def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_thre
                 acc += q * q
                 finite = finite and math.isfinite(ks[6, i, d])
         en = math.sqrt(acc / n_coord) if n_coord else 0.0
-        n_bad = _n_bad(nflag, check_simple, ptr, he_edge, he_sign, ev, flags)
+        n_bad = _n_bad(nflag, check_simple, mesh, scratch)
         st[4] = en
         if math.isfinite(en) and en <= 1.0 and n_bad == 0 and finite:
             t = t_target if last else t + h_try
@@ -201,11 +198,7 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, max_steps, check_simple, t1_thresh
     edge), INVALID_STEP (the step's end state is invalid; y is left at the last valid state,
     the scratch at the invalid one) or MAX_STEPS.
     """
-    ptr = mesh[3]
-    he_edge = mesh[4]
-    he_sign = mesh[5]
     ev = scratch[0]
-    flags = scratch[3]
     nv = y.shape[0]
     k1 = ks[0]
     done = 0
@@ -241,7 +234,7 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, max_steps, check_simple, t1_thresh
         finite = True
         for i in range(nv):
             finite = finite and math.isfinite(ks[4, i, 0]) and math.isfinite(ks[4, i, 1])
-        if _n_bad(nflag, check_simple, ptr, he_edge, he_sign, ev, flags) > 0 or not finite:
+        if _n_bad(nflag, check_simple, mesh, scratch) > 0 or not finite:
             return INVALID_STEP, done
         for i in range(nv):
             y[i, 0] = ys[i, 0]
