@@ -520,8 +520,8 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
 
 
 def _compiled_covers(dyn):
-    """The compiled dopri5 loop evaluates planar Dynamics whose border velocity is constant or
-    an :class:`vmenv.tissue.AffineFlow`."""
+    """The compiled loops evaluate planar Dynamics whose border velocity is constant or an
+    :class:`vmenv.tissue.AffineFlow`."""
     if type(dyn) is not Dynamics:  # e.g. a sphere's dynamics
         return False
     field = dyn.velocity_field
@@ -529,8 +529,8 @@ def _compiled_covers(dyn):
 
 
 class _Compiled:
-    """The arrays the compiled dopri5 loop (:mod:`vmenv.kernels.stepper`) works on, rebuilt
-    when a T1 changes the dynamics."""
+    """The arrays the compiled loops (:mod:`vmenv.kernels.stepper`) work on, rebuilt when a
+    T1 changes the dynamics."""
 
     def __init__(self, run, y, time):
         dyn = run.dyn
