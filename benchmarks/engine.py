@@ -80,34 +80,30 @@ def measure(n):
 
 
 def euler_per_step(t, n_steps=200, dt=1e-3, repeats=5):
-    """Median over runs of wall time / steps of integrate(t, method="euler") (compiled loop):
-    the full explicit step as integrate takes it."""
-    import time
-
-    import vmenv
-
-    vmenv.integrate(t, 10 * dt, method="euler", dt=dt)
-    per = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        tr = vmenv.integrate(t, n_steps * dt, method="euler", dt=dt)
-        per.append((time.perf_counter() - t0) / tr.n_steps)
-    return float(np.median(per))
+    """Wall time per step of integrate(t, method="euler") (compiled loop): the full explicit
+    step as integrate takes it."""
+    return _integrate_cost(t, n_steps * dt, "n_steps", repeats, method="euler", dt=dt)
 
 
 def dopri5_per_eval(t, t_end=0.2, repeats=5):
-    """Median over runs of wall time / force evaluations of integrate(t, t_end) (dopri5)."""
+    """Wall time per force evaluation of integrate(t, t_end) (dopri5)."""
+    return _integrate_cost(t, t_end, "n_force_evals", repeats, rtol=1e-6)
+
+
+def _integrate_cost(t, t_end, per, repeats, **kw):
+    """Median over runs of wall time / trajectory.<per> of integrate(t, t_end, **kw), after one
+    short warm-up run (the compiled loop loaded)."""
     import time
 
     import vmenv
 
-    vmenv.integrate(t, 0.01, rtol=1e-6)  # compiled loop loaded
-    per = []
+    vmenv.integrate(t, 0.05 * t_end, **kw)
+    costs = []
     for _ in range(repeats):
         t0 = time.perf_counter()
-        tr = vmenv.integrate(t, t_end, rtol=1e-6)
-        per.append((time.perf_counter() - t0) / tr.n_force_evals)
-    return float(np.median(per))
+        tr = vmenv.integrate(t, t_end, **kw)
+        costs.append((time.perf_counter() - t0) / getattr(tr, per))
+    return float(np.median(costs))
 
 
 _COMPILE = r"""

@@ -192,11 +192,14 @@ def bdf_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
     steps = rejected = 0
 
     def stepper(y0, t0, first_step):
+        """scipy's BDF from (t0, y0) on the current dynamics; the first step is capped by what
+        is left of the run (scipy refuses one past t_end, e.g. after a T1 close to it)."""
         dyn = run.dyn
         jac = HessianBuilder(dyn)
+        h0 = None if first_step is None else min(first_step, t_end - t0)
         return BDF(lambda t, x: dyn.velocity(x.reshape(shape), t).ravel(), t0, y0.ravel(), t_end,
                    rtol=SCIPY_MIN_RTOL, atol=scale, jac=lambda t, x: jac.velocity_jacobian(x.reshape(shape)),
-                   first_step=first_step)
+                   first_step=h0)
 
     solver = stepper(y, time, dt) if time < t_end else None
     while k < save_times.size:
@@ -243,6 +246,6 @@ def bdf_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
         if k < save_times.size:
             run.dyn.update_geometry(y)
             y, changed = run.maybe_t1(y, time, rec)
-            if changed:  # restart on the new topology, the step no longer than what is left
-                solver = stepper(y, time, min(solver.step_size, t_end - time))
+            if changed:  # restart on the new topology
+                solver = stepper(y, time, solver.step_size)
     return (steps, rejected, run.n_evals), y
