@@ -15,7 +15,6 @@ if [[ $# -gt 0 && "$1" != -* ]]; then
 fi
 
 export MPLBACKEND="${MPLBACKEND:-Agg}"
-export NUMBA_CACHE_DIR="${NUMBA_CACHE_DIR:-$ROOT/.numba-cache}"
 export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}" OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"  # see test.sh
 
 if [[ -f calibration/cli.py ]]; then

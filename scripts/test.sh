@@ -9,7 +9,6 @@ cd "$ROOT"
 bash scripts/setup.sh
 
 export MPLBACKEND=Agg
-export NUMBA_CACHE_DIR="$ROOT/.numba-cache"   # compiled kernels cached between runs
 # one BLAS thread: on 2 cores OpenBLAS threads fight numba and each other (an SVD ran 200x slower)
 export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}" OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"
 
