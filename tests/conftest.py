@@ -45,6 +45,24 @@ def central_difference_forces(t, h=1e-6):
     return g
 
 
+EPS = np.finfo(float).eps
+
+
+def step_time_resolution(n_steps, rtol):
+    """Relative resolution of an adaptive run's clock when two paths round differently.
+
+    The error estimate is a difference of two solutions that agree to about rtol, so its
+    relative round-off is eps / rtol; each accepted step size inherits that, and event
+    times are sums of up to n_steps of them."""
+    return max(n_steps, 1) * EPS / rtol
+
+
+def global_error_bound(rtol, tissue):
+    """What two runs, each within 3 rtol sqrt(<A>) of the exact solution (the accuracy that
+    tests/test_stepper.py asserts for dopri5), may differ by."""
+    return 2 * 3 * rtol * np.sqrt(np.mean(tissue.areas()))
+
+
 def euler_characteristic(t):
     return t.n_vertices - t.n_edges + t.n_cells
 
@@ -56,4 +74,4 @@ def assert_valid_mesh(t):
     assert np.all(np.isfinite(t.vertices))
 
 
-__all__ = ["randomise", "central_difference_forces", "euler_characteristic", "assert_valid_mesh", "vmenv"]
+__all__ = ["randomise", "step_time_resolution", "global_error_bound", "EPS", "central_difference_forces", "euler_characteristic", "assert_valid_mesh", "vmenv"]

@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from conftest import global_error_bound
 
 import vmenv
 from vmenv import gauge, generate, integrate
@@ -159,11 +160,16 @@ def test_zpg_run_equals_fixed_target_run():
     b = integrate(t, t_end, rtol=1e-10, save_every=20.0, gauge="zpg")
     assert a.n_steps >= 1000
     assert [e.vertices for e in a.t1_events] == [e.vertices for e in b.t1_events]
-    assert np.max(np.abs(a.vertices - b.vertices)) < 1e-10
+    # the two runs round differently (the ZPG targets move), so their adaptive steps may part:
+    # positions agree within the integrator's accuracy, and the ZPG targets, which follow the
+    # areas, within what that moves an area by (perimeter x displacement)
+    dx = global_error_bound(1e-10, t)
+    assert np.max(np.abs(a.vertices - b.vertices)) <= dx
     assert np.max(np.abs(b.mean_pressure)) < 1e-12
     # the fixed-target run has a non-zero, time-dependent mean pressure, the ZPG one follows the rule
     assert np.ptp(a.mean_pressure) > 1e-4
-    assert np.allclose(b.A0, gauge.zpg_target_history(a), atol=1e-12)
+    da0 = np.mean(t.K_A * t.perimeters()) * dx / t.K_A
+    assert np.all(np.abs(b.A0 - gauge.zpg_target_history(a)) <= da0 + 1e-13)
     for k in (0, len(b.times) - 1):
         assert abs(np.mean(obs.pressure(b.tissue_at(k)))) < 1e-12
 
@@ -172,6 +178,6 @@ def test_zpg_run_fixed_border():
     t = heterogeneous(30, seed=6, border="fixed")
     a = integrate(t, 20.0, rtol=1e-9, save_every=5.0)
     b = integrate(t, 20.0, rtol=1e-9, save_every=5.0, gauge="zpg")
-    assert np.max(np.abs(a.vertices - b.vertices)) < 1e-10
+    assert np.max(np.abs(a.vertices - b.vertices)) <= global_error_bound(1e-9, t)
     assert np.max(np.abs(b.mean_pressure)) < 1e-12
     assert np.max(np.abs(a.vertices[-1] - a.vertices[0])) > 1e-3  # the bulk did move

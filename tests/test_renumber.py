@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from conftest import randomise
+from conftest import global_error_bound, randomise
 
 import vmenv
 from vmenv import generate
@@ -66,4 +66,6 @@ def test_a_renumbered_tissue_runs_the_same_trajectory():
     vmap = vertex_map(t, r)
     a = vmenv.integrate(t, 0.5, rtol=1e-9, t1=False)
     b = vmenv.integrate(r, 0.5, rtol=1e-9, t1=False)
-    np.testing.assert_allclose(b.vertices[-1][vmap], a.vertices[-1], atol=1e-7)
+    # the two orders round differently, so the adaptive steps differ: each run is within the
+    # integrator's accuracy of the exact solution, not within round-off of the other
+    np.testing.assert_allclose(b.vertices[-1][vmap], a.vertices[-1], rtol=0, atol=global_error_bound(1e-9, t))

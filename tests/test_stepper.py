@@ -5,7 +5,7 @@ identical and positions agree to round-off (fastmath may reassociate sums)."""
 
 import numpy as np
 import pytest
-from conftest import assert_valid_mesh, randomise
+from conftest import EPS, assert_valid_mesh, randomise, step_time_resolution
 
 import vmenv
 from vmenv import generate
@@ -22,10 +22,13 @@ def both(t, t_end, **kw):
     return out
 
 
-def assert_same_run(a, b, tol=1e-10):
+def assert_same_run(a, b, tol=1e-10, rtol=None):
     """Both runs finished with the same steps, or both stopped at the same place and cells
     (the step count of a crawl into a pinching cell, steps shrunk 1e4-fold and rescue T1s
-    tried, depends on round-off)."""
+    tried, depends on round-off).
+
+    Event times are step ends: for an adaptive run (``rtol`` given) they agree to the
+    clock's resolution `step_time_resolution`; fixed steps are the same sums of dt."""
     assert type(a) is type(b)
     if isinstance(a, vmenv.SimulationError):
         assert a.cells == b.cells and a.time == pytest.approx(b.time, rel=1e-6)
@@ -35,11 +38,15 @@ def assert_same_run(a, b, tol=1e-10):
     assert (a.n_steps, a.n_rejected, a.n_force_evals, a.n_t1) == (b.n_steps, b.n_rejected, b.n_force_evals,
                                                                    b.n_t1)
     assert [e.vertices for e in a.t1_events] == [e.vertices for e in b.t1_events]
-    np.testing.assert_allclose([e.time for e in a.t1_events], [e.time for e in b.t1_events], rtol=1e-9)
+    clock = 4 * EPS if rtol is None else step_time_resolution(a.n_steps, rtol)
+    np.testing.assert_allclose([e.time for e in a.t1_events], [e.time for e in b.t1_events], rtol=clock)
     np.testing.assert_array_equal(a.times, b.times)
     scale = np.sqrt(np.mean(a.tissue.areas()))
     assert np.max(np.abs(a.vertices - b.vertices)) <= tol * scale
-    np.testing.assert_allclose(a.mean_pressure, b.mean_pressure, rtol=1e-9, atol=1e-12)
+    # a pressure is K_A times an area; areas move with the positions (<= tol scale per vertex)
+    k_a = np.max(a.tissue.K_A)
+    p_tol = k_a * 4 * tol * scale * np.max(np.sqrt(a.tissue.areas())) + 1e-12
+    np.testing.assert_allclose(a.mean_pressure, b.mean_pressure, rtol=0, atol=p_tol)
 
 
 def stiff_tissue():
@@ -70,13 +77,13 @@ def test_compiled_loop_takes_the_python_loops_steps(kind):
     assert _compiled_covers(t.dynamics())
     a, b = both(t, 1.0, rtol=1e-7, save_every=0.25, t1=kind != "free")
     assert not isinstance(a, Exception)
-    assert_same_run(a, b)
+    assert_same_run(a, b, rtol=1e-7)
 
 
 def test_compiled_loop_in_the_zero_pressure_gauge_matches():
     t = stiff_tissue()
     a, b = both(t, 2.0, rtol=1e-6, gauge="zpg", save_at=[0.5, 2.0], t1=False)
-    assert_same_run(a, b)
+    assert_same_run(a, b, rtol=1e-6)
     np.testing.assert_allclose(a.A0, b.A0, rtol=1e-10)
     assert np.max(np.abs(a.mean_pressure)) < 1e-12
 
@@ -85,7 +92,7 @@ def test_compiled_loop_applies_the_same_t1s():
     t = generate.periodic_voronoi(40, seed=6, lloyd=1, p0=3.7)
     a, b = both(t, 2.0, rtol=1e-5, t1_threshold=0.05, save_every=0.5)
     assert a.n_t1 > 0
-    assert_same_run(a, b, tol=1e-8)
+    assert_same_run(a, b, tol=1e-8, rtol=1e-5)
     assert len(a.topologies) == len(b.topologies)
     assert_valid_mesh(a.tissue)
 
@@ -95,7 +102,7 @@ def test_compiled_loop_fails_like_the_python_loop():
     same step with a valid last state (or both finish)."""
     t = generate.periodic_voronoi(40, seed=6, lloyd=1, p0=3.9)
     a, b = both(t, 2.0, rtol=1e-5, t1_threshold=0.05)
-    assert_same_run(a, b, tol=1e-8)
+    assert_same_run(a, b, tol=1e-8, rtol=1e-5)
 
 
 def test_max_steps_is_enforced_by_the_compiled_loop():
@@ -118,7 +125,7 @@ def test_a_border_velocity_function_falls_back_to_the_python_loop(free_tissue):
     t = free_tissue.replace(border="driven", border_velocity=lambda r, time: 0.05 * r)
     assert not _compiled_covers(t.dynamics())
     a, b = both(t, 0.5, rtol=1e-6, t1=False)
-    assert_same_run(a, b, tol=0.0)
+    assert_same_run(a, b, tol=0.0, rtol=1e-6)
 
 
 def test_a_step_that_inverts_cells_is_rejected_by_the_compiled_loop():
@@ -128,7 +135,7 @@ def test_a_step_that_inverts_cells_is_rejected_by_the_compiled_loop():
     tr = vmenv.integrate(t, 1.0, dt=50.0, rtol=1e-4, t1=False)
     ref = vmenv.integrate(t, 1.0, dt=50.0, rtol=1e-4, t1=False, compiled=False)
     assert tr.n_rejected > 0
-    assert_same_run(tr, ref)
+    assert_same_run(tr, ref, rtol=1e-4)
     assert np.all(np.isfinite(tr.vertices))
     assert_valid_mesh(tr.tissue)
 
@@ -143,7 +150,7 @@ def test_an_affine_border_flow_runs_compiled_with_the_python_loops_steps():
     assert _compiled_covers(ta.dynamics()) and not _compiled_covers(tl.dynamics())
     a = vmenv.integrate(ta, 1.0, rtol=1e-7, save_every=0.5)
     b = vmenv.integrate(tl, 1.0, rtol=1e-7, save_every=0.5)
-    assert_same_run(a, b)
+    assert_same_run(a, b, rtol=1e-7)
     bv = t.topology.border_vertices
     expected = t.vertices[bv] * np.exp([0.05, -0.05])  # dx/dt = G x, G diagonal
     np.testing.assert_allclose(a.vertices[-1][bv], expected, rtol=1e-6)
