@@ -90,3 +90,23 @@ def test_getting_started_matches_the_readme():
     assert commands == ["bash scripts/demo.sh", "bash scripts/test.sh"]
     for c in commands:
         assert f"```bash\n{c}\n```" in page
+
+
+def _python_blocks(md):
+    return re.findall(r"```python\n(.*?)```", md.read_text(), re.DOTALL)
+
+
+def test_the_dask_howto_script_runs_cleanly(tmp_path):
+    """The how-to's script, as a user saves and runs it: exit 0, and nothing on stderr about
+    a nanny that failed to start, lost tasks or a traceback (a smaller sweep, same code)."""
+    pytest.importorskip("distributed")
+    scripts = [b for b in _python_blocks(DOCS / "howto" / "dask.md") if 'if __name__ == "__main__":' in b]
+    assert len(scripts) == 1, "the dask how-to should hold one complete script"
+    script = scripts[0].replace("periodic_voronoi(100,", "periodic_voronoi(25,").replace(
+        "np.linspace(3.5, 4.0, 11)", "np.linspace(3.5, 4.0, 3)")
+    (tmp_path / "sweep.py").write_text(script)
+    proc = subprocess.run([sys.executable, "sweep.py"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr[-4000:]
+    for bad in ("lost", "Nanny failed", "Traceback"):
+        assert bad.lower() not in proc.stderr.lower(), proc.stderr[-4000:]
+    assert proc.stdout.strip().startswith("["), proc.stdout
