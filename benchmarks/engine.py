@@ -1,6 +1,7 @@
 """Issue 2's speed figures: ns per vertex of forces() and of one full step at N = 100, 400,
-1600, 6400 periodic Voronoi cells, single-threaded; first-call compile time; the plain
-reference path (:func:`vmenv.kernels.reference.add_cell_forces`) in the same run, as a ratio.
+1600, 6400 periodic Voronoi cells, single-threaded; the plain
+reference path (:func:`vmenv.kernels.reference.add_cell_forces`) in the same run, as a ratio;
+the cold start (first import, env step and integrate, from an empty and from a filled cache).
 
 A full step is what an explicit step costs the engine: forces (velocity), the move, the
 validity check (flags from the force pass, full test of flagged cells) and the T1 search.
@@ -106,32 +107,45 @@ def _integrate_cost(t, t_end, per, repeats, **kw):
     return float(np.median(costs))
 
 
-_COMPILE = r"""
-import time
+_COLD_START = r"""
+import json, time
 t0 = time.perf_counter()
 import vmenv
-t = vmenv.generate.hexagonal(4, 4)
 t1 = time.perf_counter()
-d = t.dynamics()
-d.raw_forces(t.vertices)
+import gymnasium as gym
+env = gym.make("vmenv/ShapeTarget-v0")
+env.reset(seed=0)
+env.step(env.action_space.sample())
 t2 = time.perf_counter()
-print(t1 - t0, t2 - t1)
+t = vmenv.generate.hexagonal(6, 6, noise=0.1, seed=1)
+vmenv.integrate(t, 0.1)
+t3 = time.perf_counter()
+print(json.dumps({"import_s": t1 - t0, "first_env_step_s": t2 - t1, "first_integrate_s": t3 - t2,
+                  "total_s": t3 - t0}))
 """
 
 
 def compile_times():
-    """First-call time of the forces in a fresh process: from an empty numba cache (compile)
-    and from the on-disk cache (cache=True load)."""
+    """Cold start as a new user meets it, in a fresh process: the first ``import vmenv``, the
+    first environment make + reset + step, the first ``integrate``. Once from an empty numba
+    cache (everything compiles) and once from the cache that run filled (cache=True load)."""
+    import json
+
     res = {}
     with tempfile.TemporaryDirectory() as cache:
-        for label, env_cache in (("cold_compile_s", cache), ("cached_load_s", cache)):
-            env = dict(os.environ, NUMBA_CACHE_DIR=env_cache)
-            r = subprocess.run([sys.executable, "-c", _COMPILE], capture_output=True, text=True, env=env, timeout=900)
-            if r.returncode != 0:
-                res[label] = None
-                continue
-            res[label] = float(r.stdout.split()[1])
+        for label in ("cold", "cached"):
+            env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+            r = subprocess.run([sys.executable, "-c", _COLD_START], capture_output=True, text=True, env=env,
+                               timeout=900)
+            res[label] = json.loads(r.stdout.strip().splitlines()[-1]) if r.returncode == 0 else None
     return res
+
+
+def _format_start(label, r):
+    if r is None:
+        return f"{label}: failed"
+    return (f"{label}: {r['total_s']:.1f} s (import {r['import_s']:.1f}, first env step "
+            f"{r['first_env_step_s']:.1f}, first integrate {r['first_integrate_s']:.1f})")
 
 
 def run(quick=False, out_dir=None):
@@ -146,7 +160,7 @@ def run(quick=False, out_dir=None):
               f"{r['dopri5_ns_per_vertex_per_eval']:6.1f} ns/v per evaluation, reference "
               f"{r['reference_ns_per_vertex']:6.1f} ns/v ({r['reference_over_forces']:.2f}x forces)", flush=True)
     comp = compile_times()
-    print(f"  engine first call: cold compile {comp.get('cold_compile_s')} s, cached {comp.get('cached_load_s')} s")
+    print(f"  engine cold start: {_format_start('empty cache', comp['cold'])}; {_format_start('cached', comp['cached'])}")
     res = {"sizes": rows, "compile": comp, "threads": 1}
     if out_dir is not None:
         plt = figure()
