@@ -4,6 +4,7 @@ import json
 import re
 import subprocess
 import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -152,3 +153,88 @@ def test_every_subcommand_is_registered_with_help(name, capsys):
     with pytest.raises(SystemExit) as exc:
         cli.main([name, "--help"])
     assert exc.value.code == 0 and name in capsys.readouterr().out
+
+
+def test_help_schema_prints_every_table_and_key_without_a_scene(capsys):
+    from vmenv import cli_run
+
+    with pytest.raises(SystemExit) as exc:
+        cli.main(["run", "--help-schema"])
+    out = capsys.readouterr().out
+    assert exc.value.code == 0
+    for table, (_, keys) in cli_run.TABLES.items():
+        assert f"[{table}]" in out
+        for key in keys:
+            assert re.search(rf"^  {key} ", out, re.MULTILINE), key
+    assert re.search(r"t_end .* required", out) and '"dopri5"' in out
+    assert cli_run.SCHEMA["integrate"]["t1"] is bool  # the checking table comes from the same one
+    with pytest.raises(SystemExit):
+        cli.main(["run", "--help"])
+    assert "--help-schema" in capsys.readouterr().out
+
+
+def test_schema_defaults_are_the_engines():
+    """Defaults the scene table states for integrate/relax keys are those of the functions."""
+    import inspect
+
+    from vmenv import cli_run
+    from vmenv.integrate import integrate, relax
+
+    for table, fn, keys in (("integrate", integrate, ("method", "rtol", "atol", "t1")), ("relax", relax, ("ftol",))):
+        sig = inspect.signature(fn).parameters
+        for key in keys:
+            assert sig[key].default == cli_run.TABLES[table][1][key][1], (table, key)
+
+
+def test_t_end_option_overrides_the_scene(tmp_path, capsys):
+    (tmp_path / "s.toml").write_text(SCENE)
+    rc, _, _ = run_cli(["run", tmp_path / "s.toml", "--out", tmp_path / "o", "--quiet", "--t-end", "0.5"], capsys)
+    assert rc == 0
+    np.testing.assert_allclose(io.load_trajectory(tmp_path / "o" / "trajectory.nc").times, [0, 0.25, 0.5])
+    rc, _, err = run_cli(["run", tmp_path / "s.toml", "--out", tmp_path / "o", "--t-end", "-1"], capsys)
+    assert rc == 2 and "--t-end" in err
+
+
+SCENES = sorted((Path(__file__).resolve().parents[1] / "examples" / "scenes").glob("*.toml"))
+
+
+def test_example_scenes_are_shipped():
+    assert len(SCENES) >= 2
+
+
+@pytest.mark.parametrize("scene", SCENES, ids=[p.stem for p in SCENES])
+def test_example_scene_runs_and_its_frames_change(scene, tmp_path):
+    """Each shipped scene runs from a fresh process (a short t_end) and moves visibly: some
+    vertex travels more than 0.05 cell lengths between the first and the last frame."""
+    proc = subprocess.run([sys.executable, "-m", "vmenv", "run", str(scene), "--out", str(tmp_path), "--quiet",
+                           "--t-end", "3"], capture_output=True, text=True, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    traj = io.load_trajectory(tmp_path / "trajectory.nc")
+    first = io.load_tissue(tmp_path / "trajectory.nc", frame=0)
+    assert traj.times[-1] == pytest.approx(3.0) and len(traj.times) >= 3
+    d = np.asarray(traj.vertices[-1]) - np.asarray(traj.vertices[0])
+    if first.box is not None:
+        box = np.asarray(first.box, dtype=float)
+        d -= box * np.round(d / box)  # nearest periodic image
+    assert np.linalg.norm(d, axis=1).max() > 0.05 * np.sqrt(np.mean(first.areas()))
+
+
+@pytest.mark.parametrize("argv, code", [
+    (["observables", "{t}", "--json"], cli.EXIT_BROKEN_PIPE),
+    (["observables", "{t}"], cli.EXIT_BROKEN_PIPE),
+    (["run", "--help-schema"], cli.EXIT_BROKEN_PIPE),
+    (["--help"], 0),  # argparse ignores a failed write of its help text
+])
+def test_a_reader_that_stops_early_ends_the_command_quietly(tmp_path, argv, code):
+    """`vmenv ... | head`: the pipe closes before the command writes; no BrokenPipeError,
+    exit code 141 as for a program killed by SIGPIPE."""
+    from vmenv import generate
+
+    io.save_tissue(tmp_path / "t.npz", generate.periodic_voronoi(16, seed=1, lloyd=1))
+    proc = subprocess.Popen([sys.executable, "-m", "vmenv"] + [a.format(t=tmp_path / "t.npz") for a in argv],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE)
+    proc.stdout.close()  # the reader is gone before anything is written
+    err = proc.stderr.read().decode()
+    rc = proc.wait(timeout=120)
+    assert "Traceback" not in err and "BrokenPipe" not in err and "Exception ignored" not in err, err
+    assert rc == code

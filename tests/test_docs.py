@@ -110,3 +110,22 @@ def test_the_dask_howto_script_runs_cleanly(tmp_path):
     for bad in ("lost", "Nanny failed", "Traceback"):
         assert bad.lower() not in proc.stderr.lower(), proc.stderr[-4000:]
     assert proc.stdout.strip().startswith("["), proc.stdout
+
+
+def test_cli_page_shows_every_option_the_schema_and_the_example_scenes(site):
+    """docs/cli.md's generated parts: every subcommand's options (vmenv degeneracy too), the
+    scene schema from the table the code checks against, and the shipped scenes."""
+    import html as html_lib
+
+    from vmenv import cli, cli_run
+
+    page = html_lib.unescape(_html(site, DOCS / "cli.md"))
+    assert "Generated text unavailable" not in page
+    for name in cli.SUBCOMMANDS:
+        assert f"usage: vmenv {name}" in page, name
+    for option in ("--rigidity-cells", "--no-shear", "--help-schema", "--t-end", "--json", "--fps"):
+        assert option in page, option
+    for table, (_, keys) in cli_run.TABLES.items():
+        assert f"[{table}]" in page and all(k in page for k in keys), table
+    for scene in sorted((ROOT / "examples" / "scenes").glob("*.toml")):
+        assert scene.name in page, scene.name

@@ -3,13 +3,16 @@
 Each subcommand lives in its own module and is imported only when it runs, so the CLI
 stays fast to start.  A subcommand module provides ``add_arguments(parser)`` and
 ``run(args) -> int``.  User mistakes (bad files, bad values) are reported as one line on
-stderr with exit code 2, never as a traceback.
+stderr with exit code 2, never as a traceback.  Output piped to a reader that stops early
+(``vmenv observables t.npz --json | head``) ends the command quietly with exit code 141,
+as a program killed by SIGPIPE does.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 # name -> (module, one-line help)
@@ -36,7 +39,27 @@ def build_parser():
     return parser
 
 
+EXIT_BROKEN_PIPE = 141  # 128 + SIGPIPE, what a shell reports for a writer killed by a closed pipe
+
+
 def main(argv=None) -> int:
+    try:
+        try:
+            return _main(argv)
+        finally:
+            sys.stdout.flush()  # a closed pipe shows here (also after --help), not at the interpreter's exit
+    except BrokenPipeError:
+        # the reader went away: send what is left to /dev/null so the exit flush stays quiet
+        try:
+            devnull = os.open(os.devnull, os.O_WRONLY)
+            os.dup2(devnull, sys.stdout.fileno())
+            os.close(devnull)
+        except (OSError, ValueError):  # stdout without a file descriptor (captured output)
+            pass
+        return EXIT_BROKEN_PIPE
+
+
+def _main(argv) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     try:

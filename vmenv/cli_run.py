@@ -2,59 +2,16 @@
 
 Writes ``DIR/trajectory.nc`` (frames appended while the run goes, see
 :class:`vmenv.io.TrajectoryWriter`), ``DIR/final.npz`` (the last tissue) and a copy of the
-scene.  The schema (every table and key optional unless marked)::
-
-    [tissue]                     # where the cells come from
-    generator = "periodic_voronoi"   # "periodic_voronoi" | "voronoi_patch" | "hexagonal" | "file" | "mask"
-    n_cells = 100                # voronoi generators
-    nx = 6                       # hexagonal
-    ny = 6                       # hexagonal
-    seed = 1
-    lloyd = 2                    # voronoi generators
-    mean_area = 1.0
-    file = "tissue.npz"          # generator = "file": a saved tissue or trajectory (.nc)
-    mask = "labels.npy"          # generator = "mask": an integer label image (.npy)
-    pixel_size = 1.0             # generator = "mask"
-
-    [types]                      # optional cell types
-    n_types = 2
-    fractions = [0.7, 0.3]
-    seed = 1
-
-    [parameters]                 # a number, or one number per cell type
-    K_A = [1.0, 4.0]
-    A0 = [1.1, 0.8]
-    K_L = 1.0
-    p0 = 3.6                     # target shape index: L0 = p0 * sqrt(|A0|) (or give L0)
-    gamma = 1.0
-
-    [border]                     # non-periodic tissues
-    kind = "free"                # "free" | "fixed" | "driven"
-    line_tension = 0.0
-    velocity = [0.0, 0.0]        # "driven": one velocity for all border vertices, or
-    strain_rate = [[0.1, 0.0], [0.0, -0.1]]   # v = E r at the start positions
-
-    [relax]                      # optional FIRE minimisation before the run
-    ftol = 1e-6
-    max_iter = 20000
-
-    [integrate]
-    t_end = 10.0                 # required
-    save_every = 1.0
-    method = "dopri5"            # "dopri5" | "rk4" | "euler"
-    dt = 0.01                    # required for rk4 / euler
-    rtol = 1e-6
-    gauge = "none"               # "none" | "zpg"
-    t1 = true
-
-    [output]
-    units = { length = "um", time = "min", energy = "nN um" }
+scene.  `vmenv run --help-schema` prints the schema (every table and key, its type, default
+and meaning) from :data:`TABLES`, the table the scene is checked against; the scenes in
+``examples/scenes/`` are starting points to copy.
 
 Relative paths in the file are relative to the scene file.
 """
 
 from __future__ import annotations
 
+import argparse
 import re
 import shutil
 import tomllib
@@ -64,19 +21,75 @@ import numpy as np
 
 from .cli import UserError
 
-# table -> key -> accepted Python types
-SCHEMA = {
-    "tissue": {"generator": str, "n_cells": int, "nx": int, "ny": int, "seed": int, "lloyd": int,
-               "mean_area": (int, float), "file": str, "mask": str, "pixel_size": (int, float), "frame": int},
-    "types": {"n_types": int, "fractions": list, "seed": int},
-    "parameters": {"K_A": (int, float, list), "A0": (int, float, list), "K_L": (int, float, list),
-                   "L0": (int, float, list), "p0": (int, float, list), "gamma": (int, float)},
-    "border": {"kind": str, "line_tension": (int, float), "velocity": list, "strain_rate": list},
-    "relax": {"ftol": (int, float), "max_iter": int},
-    "integrate": {"t_end": (int, float), "save_every": (int, float), "method": str, "dt": (int, float),
-                  "rtol": (int, float), "atol": (int, float), "gauge": str, "t1": bool},
-    "output": {"units": dict},
+class _Required:
+    def __repr__(self):
+        return "required"
+
+
+REQUIRED = _Required()  # a key without a default: the scene must give it
+_NOT_SET = None  # the key's absence has the meaning its text says
+_FROM_SCHEMA = object()
+
+# table -> (what the table is for, {key: (accepted Python types, default, meaning)}).
+# Scenes are checked against it, Scene.get falls back to its defaults and
+# `vmenv run --help-schema` prints it: the one description of the scene file.
+TABLES = {
+    "tissue": ("where the cells come from", {
+        "generator": (str, "periodic_voronoi", '"periodic_voronoi" | "voronoi_patch" (a free patch) | "hexagonal" '
+                      '| "file" | "mask"'),
+        "n_cells": (int, 100, "number of cells (voronoi generators)"),
+        "nx": (int, 6, "cells per row (hexagonal)"),
+        "ny": (int, 6, "rows of cells (hexagonal)"),
+        "seed": (int, 1, "random seed of the generator"),
+        "lloyd": (int, 2, "Lloyd iterations making the Voronoi cells more regular (voronoi generators)"),
+        "mean_area": ((int, float), 1.0, "mean cell area (the cell area for hexagonal)"),
+        "file": (str, _NOT_SET, 'generator = "file": a saved tissue (.npz) or trajectory (.nc)'),
+        "frame": (int, -1, 'generator = "file": frame of a trajectory (-1: the last)'),
+        "mask": (str, _NOT_SET, 'generator = "mask": an integer label image (.npy)'),
+        "pixel_size": ((int, float), 1.0, 'generator = "mask": length of one pixel'),
+    }),
+    "types": ("optional: random cell types (needed for per-type parameter lists)", {
+        "n_types": (int, 2, "number of cell types"),
+        "fractions": (list, _NOT_SET, "proportion of each type (not set: equal)"),
+        "seed": (int, 1, "random seed of the assignment"),
+    }),
+    "parameters": ("a number, or a list with one number per cell type (not set: the generator's or the file's)", {
+        "K_A": ((int, float, list), _NOT_SET, "area stiffness (generators: 1)"),
+        "A0": ((int, float, list), _NOT_SET, "target area (generators: mean_area)"),
+        "K_L": ((int, float, list), _NOT_SET, "perimeter stiffness (generators: 1)"),
+        "L0": ((int, float, list), _NOT_SET, "target perimeter (give L0 or p0; A0 alone sets L0 = 3.6 sqrt(|A0|))"),
+        "p0": ((int, float, list), _NOT_SET, "target shape index: L0 = p0 sqrt(|A0|) (generators: 3.6; "
+               "about 3.81 and above is fluid)"),
+        "gamma": ((int, float), _NOT_SET, "friction: dr/dt = F / gamma (generators: 1)"),
+    }),
+    "border": ("finite tissues only (voronoi_patch, hexagonal with kind != periodic, file, mask)", {
+        "kind": (str, _NOT_SET, '"free" | "fixed" | "driven" (not set: the tissue\'s own; free for voronoi_patch)'),
+        "line_tension": ((int, float), _NOT_SET, "tension of the border edges (not set: the tissue's own, 0 "
+                         "for generated ones)"),
+        "velocity": (list, _NOT_SET, 'kind = "driven": [vx, vy], one velocity for every border vertex'),
+        "strain_rate": (list, _NOT_SET, 'kind = "driven": [[exx, exy], [eyx, eyy]], the velocity E (r - <r>) '
+                        "at the start positions (give velocity or strain_rate)"),
+    }),
+    "relax": ("optional: FIRE energy minimisation before the run (the table's presence turns it on)", {
+        "ftol": ((int, float), 1e-6, "stop when max |F| < ftol"),
+        "max_iter": (int, 20000, "at most this many iterations"),
+    }),
+    "integrate": ("the run (required, with t_end)", {
+        "t_end": ((int, float), REQUIRED, "end time (`vmenv run --t-end` overrides it)"),
+        "save_every": ((int, float), _NOT_SET, "time between saved frames (not set: the start and the end only)"),
+        "method": (str, "dopri5", '"dopri5" (adaptive) | "rk4" | "euler" (fixed step dt)'),
+        "dt": ((int, float), _NOT_SET, "step size: required for rk4 and euler; dopri5's first trial step"),
+        "rtol": ((int, float), 1e-6, "dopri5 local error bound per coordinate: atol + rtol sqrt(<A>)"),
+        "atol": ((int, float), 0.0, "dopri5 absolute part of that bound"),
+        "gauge": (str, "none", '"none" | "zpg" (target areas follow the zero-average-pressure gauge)'),
+        "t1": (bool, True, "apply T1 transitions (neighbour exchanges)"),
+    }),
+    "output": ("metadata written into the trajectory", {
+        "units": (dict, _NOT_SET, 'names of the units, e.g. { length = "um", time = "min", energy = "nN um" }'),
+    }),
 }
+# table -> key -> accepted Python types
+SCHEMA = {table: {key: spec[0] for key, spec in keys.items()} for table, (_, keys) in TABLES.items()}
 _TYPE_NAMES = {int: "an integer", float: "a number", str: "a string", list: "a list", dict: "a table",
                bool: "true or false"}
 
@@ -88,6 +101,43 @@ def _type_names(types):
 
 
 GENERATORS = ("periodic_voronoi", "voronoi_patch", "hexagonal", "file", "mask")
+
+
+def _toml(value):
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, str):
+        return f'"{value}"'
+    return repr(value)
+
+
+def schema_text() -> str:
+    """The scene-file schema, one line per key (printed by ``vmenv run --help-schema``)."""
+    lines = ["Scene file (TOML) of `vmenv run`: every table and key is optional unless marked required.",
+             "Relative paths are relative to the scene file. Examples to copy: examples/scenes/.", ""]
+    rows = {table: [(key, _type_names(types if isinstance(types, tuple) else (types,)),
+                     "required" if default is REQUIRED else "not set" if default is None else f"= {_toml(default)}",
+                     meaning) for key, (types, default, meaning) in keys.items()] for table, (_, keys) in TABLES.items()}
+    widths = [max(len(r[i]) for rs in rows.values() for r in rs) for i in range(3)]
+    lines.append("  ".join(f"{h:<{w}}" for h, w in zip(("  key", "type", "default"), (widths[0] + 2, *widths[1:])))
+                 + "  meaning")
+    for table, (what, _) in TABLES.items():
+        lines.append(f"[{table}]  {what}")
+        for row in rows[table]:
+            lines.append("  " + "  ".join(f"{c:<{w}}" for c, w in zip(row[:3], widths)) + "  " + row[3])
+        lines.append("")
+    return "\n".join(lines)
+
+
+class _SchemaAction(argparse.Action):
+    """``--help-schema``: print the schema and exit (no scene file needed, like --help)."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS, **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(schema_text())
+        parser.exit()
 
 
 class Scene:
@@ -143,7 +193,11 @@ class Scene:
                 if not isinstance(v, types) or (isinstance(v, bool) and bool not in types):
                     raise self.error(table, key, f"must be {_type_names(types)}, got {v!r}")
 
-    def get(self, table, key, default=None):
+    def get(self, table, key, default=_FROM_SCHEMA):
+        """The value of ``key`` in ``[table]``; if absent, ``default`` or else the schema's default."""
+        if default is _FROM_SCHEMA:
+            default = TABLES[table][1][key][1]
+            default = None if default is REQUIRED else default
         return self.data.get(table, {}).get(key, default)
 
     def resolve(self, name):
@@ -152,8 +206,12 @@ class Scene:
 
 
 def add_arguments(p):
-    p.add_argument("scene", help="scene file (TOML); see `vmenv run --help-schema`")
+    p.add_argument("scene", help="scene file (TOML): see --help-schema, and examples/scenes/ to copy from")
+    p.add_argument("--help-schema", action=_SchemaAction,
+                   help="print every table and key of a scene file (type, default, meaning) and exit")
     p.add_argument("--out", default="run-out", help="output folder (default: run-out)")
+    p.add_argument("--t-end", type=float, default=None, metavar="T",
+                   help="end time, overriding the scene's integrate.t_end")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
@@ -161,29 +219,29 @@ def build_tissue(scene: Scene):
     """The initial tissue of a scene (generator, types, parameters, border)."""
     from . import generate
 
-    gen = scene.get("tissue", "generator", "periodic_voronoi")
+    gen = scene.get("tissue", "generator")
     if gen not in GENERATORS:
         raise scene.error("tissue", "generator", f"unknown generator {gen!r}; expected one of {list(GENERATORS)}")
-    seed = scene.get("tissue", "seed", 1)
+    seed = scene.get("tissue", "seed")
     try:
         if gen == "periodic_voronoi":
-            t = generate.periodic_voronoi(scene.get("tissue", "n_cells", 100), seed=seed,
-                                          lloyd=scene.get("tissue", "lloyd", 2),
-                                          mean_area=scene.get("tissue", "mean_area", 1.0))
+            t = generate.periodic_voronoi(scene.get("tissue", "n_cells"), seed=seed,
+                                          lloyd=scene.get("tissue", "lloyd"),
+                                          mean_area=scene.get("tissue", "mean_area"))
         elif gen == "voronoi_patch":
-            t = generate.voronoi_patch(scene.get("tissue", "n_cells", 100), seed=seed,
-                                       lloyd=scene.get("tissue", "lloyd", 2),
-                                       mean_area=scene.get("tissue", "mean_area", 1.0))
+            t = generate.voronoi_patch(scene.get("tissue", "n_cells"), seed=seed,
+                                       lloyd=scene.get("tissue", "lloyd"),
+                                       mean_area=scene.get("tissue", "mean_area"))
         elif gen == "hexagonal":
-            t = generate.hexagonal(scene.get("tissue", "nx", 6), scene.get("tissue", "ny", 6),
-                                   area=scene.get("tissue", "mean_area", 1.0),
+            t = generate.hexagonal(scene.get("tissue", "nx"), scene.get("tissue", "ny"),
+                                   area=scene.get("tissue", "mean_area"),
                                    periodic=scene.get("border", "kind", "periodic") == "periodic")
         elif gen == "file":
             t = _from_file(scene)
         else:
             t = _from_mask(scene)
     except (ValueError, FileNotFoundError) as exc:
-        raise scene.error("tissue", "generator" if scene.get("tissue", "generator") else None, str(exc)) from None
+        raise scene.error("tissue", "generator" if "generator" in scene.data.get("tissue", {}) else None, str(exc)) from None
     t = _apply_types(scene, t)
     t = _apply_parameters(scene, t)
     return _apply_border(scene, t)
@@ -198,7 +256,7 @@ def _from_file(scene):
     path = scene.resolve(name)
     if not path.exists():
         raise scene.error("tissue", "file", f"{path}: no such file")
-    return load_tissue(path, frame=scene.get("tissue", "frame", -1))
+    return load_tissue(path, frame=scene.get("tissue", "frame"))
 
 
 def _from_mask(scene):
@@ -214,7 +272,7 @@ def _from_mask(scene):
         mask = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
         raise scene.error("tissue", "mask", f"{path}: not a .npy array ({exc})") from None
-    return from_mask(mask, pixel_size=scene.get("tissue", "pixel_size", 1.0))
+    return from_mask(mask, pixel_size=scene.get("tissue", "pixel_size"))
 
 
 def _apply_types(scene, t):
@@ -222,10 +280,10 @@ def _apply_types(scene, t):
 
     if "types" not in scene.data:
         return t
-    n_types = scene.get("types", "n_types", 2)
+    n_types = scene.get("types", "n_types")
     fractions = scene.get("types", "fractions")
     try:
-        types = generate.assign_types(t.n_cells, n_types, seed=scene.get("types", "seed", 1), fractions=fractions)
+        types = generate.assign_types(t.n_cells, n_types, seed=scene.get("types", "seed"), fractions=fractions)
     except ValueError as exc:
         raise scene.error("types", "fractions" if fractions is not None else "n_types", str(exc)) from None
     return t.replace(cell_types=types)
@@ -308,16 +366,19 @@ def _border_velocity(scene, t):
     return (r - r.mean(axis=0)) @ e.T
 
 
-def integrate_options(scene: Scene):
-    """Keyword arguments of :func:`vmenv.integrate` from the [integrate] table."""
+def integrate_options(scene: Scene, t_end=None):
+    """Keyword arguments of :func:`vmenv.integrate` from the [integrate] table (``t_end``, if
+    given, overrides integrate.t_end)."""
     from .integrate import METHODS
 
-    if scene.get("integrate", "t_end") is None:
+    if t_end is None and scene.get("integrate", "t_end") is None:
         raise scene.error("integrate", None, "integrate.t_end is required")
-    opts = {"t_end": float(scene.get("integrate", "t_end"))}
+    opts = {"t_end": float(scene.get("integrate", "t_end") if t_end is None else t_end)}
     if opts["t_end"] <= 0:
+        if t_end is not None:
+            raise UserError(f"--t-end must be > 0, got {t_end:g}")
         raise scene.error("integrate", "t_end", f"must be > 0, got {opts['t_end']}")
-    method = scene.get("integrate", "method", "dopri5")
+    method = scene.get("integrate", "method")
     if method not in METHODS:
         raise scene.error("integrate", "method", f"unknown method {method!r}; expected one of {list(METHODS)}")
     opts["method"] = method
@@ -329,11 +390,11 @@ def integrate_options(scene: Scene):
             if not v > 0 and not (key == "atol" and v == 0):
                 raise scene.error("integrate", key, f"must be > 0, got {v}")
             opts[key] = float(v)
-    gauge = scene.get("integrate", "gauge", "none")
+    gauge = scene.get("integrate", "gauge")
     if gauge not in ("none", "zpg"):
         raise scene.error("integrate", "gauge", f'must be "none" or "zpg", got {gauge!r}')
     opts["gauge"] = None if gauge == "none" else gauge
-    opts["t1"] = bool(scene.get("integrate", "t1", True))
+    opts["t1"] = bool(scene.get("integrate", "t1"))
     return opts
 
 
@@ -344,13 +405,13 @@ def run(args) -> int:
 
     scene = Scene(args.scene)
     tissue = build_tissue(scene)
-    opts = integrate_options(scene)
+    opts = integrate_options(scene, t_end=getattr(args, "t_end", None))
     units = scene.get("output", "units")
     if units is not None and not set(units) <= {"length", "time", "energy"}:
         raise scene.error("output", "units", f"keys must be among length, time, energy; got {sorted(units)}")
     if "relax" in scene.data:
-        tissue = relax(tissue, ftol=float(scene.get("relax", "ftol", 1e-6)),
-                       max_iter=int(scene.get("relax", "max_iter", 20000)))
+        tissue = relax(tissue, ftol=float(scene.get("relax", "ftol")),
+                       max_iter=int(scene.get("relax", "max_iter")))
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(scene.path, out / "scene.toml")
