@@ -1,7 +1,8 @@
 """``python -m benchmarks [--quick] [--out DIR] [--peers] [--only NAME ...] [--soak N]``.
 
-Writes one PNG per figure and ``results.json`` with every number into DIR
-(default ``benchmarks/results``).
+Writes one PNG per figure and ``results.json`` with every number into DIR (default
+``bench-out/`` at the repository root, untracked; ``--out benchmarks/results`` only to
+refresh the committed reference figures).
 """
 
 from __future__ import annotations
@@ -11,6 +12,8 @@ import json
 import platform
 import time
 from pathlib import Path
+
+from . import common
 
 PIECES = ("engine", "work_precision", "scaling", "peers", "skips", "soak")
 
@@ -34,7 +37,7 @@ def _jsonable(x):
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
     p.add_argument("--quick", action="store_true", help="small sizes and sweeps (a few minutes)")
-    p.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    p.add_argument("--out", type=Path, default=common.DEFAULT_OUT, help=common.OUT_HELP)
     p.add_argument("--peers", action="store_true", help="create benchmarks/.venv-tyssue if missing and measure tyssue")
     p.add_argument("--only", nargs="+", choices=PIECES, help="run only these pieces")
     p.add_argument("--soak", type=int, default=None, help="scenes in the soak piece (default 1000, --quick 100; "

@@ -1,11 +1,21 @@
-"""Shared helpers: timing by medians of repeats, JSON-safe numbers, figure saving."""
+"""Shared helpers: timing by medians of repeats, JSON-safe numbers, figure saving, output folders."""
 
 from __future__ import annotations
 
 import math
 import time
+from pathlib import Path
 
 import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+# where `python -m benchmarks` and `python -m benchmarks.soak` write unless told: untracked
+# (.gitignore), so a run never dirties the checkout
+DEFAULT_OUT = ROOT / "bench-out"
+# the committed reference figures and numbers (benchmarks/README.md): written only on request
+REFERENCE_OUT = ROOT / "benchmarks" / "results"
+OUT_HELP = (f"output folder (default: {DEFAULT_OUT.relative_to(ROOT)}/ at the repository root, untracked; "
+            f"--out {REFERENCE_OUT.relative_to(ROOT)} refreshes the committed reference results)")
 
 
 def median_time(fn, *, repeats=7, min_time=0.02, max_inner=100_000):

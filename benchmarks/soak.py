@@ -15,6 +15,8 @@ from pathlib import Path
 
 from vmenv.stress import FAILURES, count, make_scene, run_scene
 
+from . import common
+
 
 def run(n=10_000, seed0=0, progress=True, checkpoint=None):
     """Run scenes seed0 .. seed0+n-1; with checkpoint (a path) the partial result is written
@@ -55,7 +57,7 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--n", type=int, default=10_000)
     p.add_argument("--seed0", type=int, default=0)
-    p.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    p.add_argument("--out", type=Path, default=common.DEFAULT_OUT, help=common.OUT_HELP)
     a = p.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     path = a.out / f"soak_{a.seed0}.json"

@@ -52,3 +52,22 @@ def test_peers_skip_with_a_message_without_their_venv(tmp_path, monkeypatch):
     monkeypatch.setattr(peers, "VENV", tmp_path / "absent")
     r = peers.run(quick=True, install=False)
     assert "skipped" in r and "tyssue" in r["skipped"]
+
+
+def test_default_output_is_untracked_and_outside_the_reference_results(tmp_path, monkeypatch):
+    """Without --out the benchmarks write to bench-out/ (gitignored), never into the committed
+    benchmarks/results/."""
+    import shutil
+    import subprocess
+
+    from benchmarks import common
+
+    assert common.DEFAULT_OUT != common.REFERENCE_OUT
+    assert common.REFERENCE_OUT not in common.DEFAULT_OUT.parents
+    if shutil.which("git") and (common.ROOT / ".git").exists():
+        ignored = subprocess.run(["git", "check-ignore", "-q", str(common.DEFAULT_OUT / "results.json")],
+                                 cwd=common.ROOT)
+        assert ignored.returncode == 0, f"{common.DEFAULT_OUT} is not gitignored"
+    monkeypatch.setattr(common, "DEFAULT_OUT", tmp_path / "default")
+    main(["--quick", "--only", "soak", "--soak", "2"])
+    assert (tmp_path / "default" / "results.json").is_file()
