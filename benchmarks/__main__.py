@@ -8,7 +8,6 @@ refresh the committed reference figures).
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 from pathlib import Path
@@ -16,22 +15,6 @@ from pathlib import Path
 from . import common
 
 PIECES = ("engine", "work_precision", "scaling", "peers", "skips", "soak")
-
-
-def _jsonable(x):
-    import math
-
-    import numpy as np
-
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
 
 
 def main(argv=None):
@@ -78,7 +61,9 @@ def main(argv=None):
         res.setdefault("wall_s", {})[name] = time.perf_counter() - t
     res["total_wall_s"] = time.perf_counter() - t0
     path = a.out / "results.json"
-    path.write_text(json.dumps(_jsonable(res), indent=1))
+    from vmenv.jsonio import write_json
+
+    write_json(path, res, indent=1)
     print(f"wrote {path}")
     return res
 

@@ -13,6 +13,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
+from vmenv.jsonio import write_json
 from vmenv.stress import FAILURES, count, make_scene, run_scene
 
 from . import common
@@ -28,7 +29,7 @@ def run(n=10_000, seed0=0, progress=True, checkpoint=None):
         if progress and (k + 1) % 200 == 0:
             print(f"  soak {k + 1}/{n}: {count(outcomes)}", flush=True)
         if checkpoint is not None and (k + 1) % 200 == 0:
-            Path(checkpoint).write_text(json.dumps(_summary(outcomes, n, seed0, t0), indent=1))
+            write_json(checkpoint, _summary(outcomes, n, seed0, t0), indent=1)
     return _summary(outcomes, n, seed0, t0)
 
 
@@ -62,7 +63,7 @@ def main(argv=None):
     a.out.mkdir(parents=True, exist_ok=True)
     path = a.out / f"soak_{a.seed0}.json"
     res = run(a.n, a.seed0, checkpoint=path)
-    path.write_text(json.dumps(res, indent=1))
+    write_json(path, res, indent=1)
     print(json.dumps({k: res[k] for k in ("n_scenes", "counts", "wall_s")}, indent=1))
 
 

@@ -11,17 +11,29 @@ after the types switch on their own K_A and A0):
 (d) ABC-SMC on gauge-invariant summaries in ``(log K_A, B)``: the same ridge and collapse.
 
 Writes figures, arviz summary tables, netCDF posteriors, the HDF5 chains and
-``report.json`` into ``--out``.
+``report.json`` into ``--out`` (default ``demo-out/``; ``vmenv demo`` writes to
+``vmenv-demo-out/``), printing one line per stage as it goes.
+
+``report.json`` is standard JSON (:func:`vmenv.jsonio.write_json`, written atomically):
+non-finite numbers are written as ``null``; so ``abc.epsilons[0]``, the threshold of
+ABC's prior generation (infinite: every particle is accepted), is ``null``.  Proposals the
+engine could not simulate count as -inf; ``forward_model_failures`` records, for each run,
+how many evaluations that was (counted in this process from the flags every evaluation
+returns, so a pool's workers are all included), and stderr gets one line per run saying so.
+Likewise ``coordinate_systems.<run>.chain_length`` records emcee's "chain shorter than 50
+autocorrelation times" check, reported once per run instead of emcee's warning per call.
 """
 
 from __future__ import annotations
 
-import json
+import sys
 import time
 from pathlib import Path
 
 import emcee
 import numpy as np
+
+from vmenv.jsonio import write_json
 
 from . import abc as abcmod
 from . import data, diagnostics as diag, likelihood, mcmc, params, regauge
@@ -124,6 +136,43 @@ def _identifiable_vars(par):
         else list(par.names)
 
 
+RUN_LABELS = {"gauge_fixed": "gauge-fixed", "logkb": "log K-B", "raw": "raw"}
+N_STAGES = 8
+
+
+def _stage(k, text, t_start):
+    print(f"{k}/{N_STAGES} {text}... [{time.perf_counter() - t_start:.0f} s]", flush=True)
+
+
+def _note(text):
+    """One line on stderr: what a run's failures or short chains mean (instead of a warning
+    per evaluation or per ensemble)."""
+    print(f"vmcal demo: {text}", file=sys.stderr, flush=True)
+
+
+def _engine_cache_is_warm():
+    """Does numba's on-disk cache hold the compiled dopri5 loop (the first kernel the demo
+    needs) for the current source?  False when it is cold or cannot be read."""
+    try:
+        from vmenv.kernels import stepper
+
+        return bool(stepper.dopri5._cache._cache_file._load_index())
+    except Exception:  # numba internals: if they change, say "compiling" rather than fail
+        return False
+
+
+def _failure_note(label, n_failed, n_total, what="likelihood evaluations", fate="counted as -inf"):
+    return (f"{label} run: {n_failed:,} of {n_total:,} {what} ({100 * n_failed / max(n_total, 1):.2g}%) hit a "
+            f"forward-model failure and {fate}: proposals the engine could not simulate (the mesh became "
+            "invalid or the step size underflowed)")
+
+
+def _chain_note(chk):
+    return (f"its chain of {chk['n_steps']} steps after burn-in is only {chk['steps_per_tau']:.0f} x its longest "
+            f"autocorrelation time ({chk['tau_max']:.1f} steps; emcee wants {chk['tol']} x for a reliable tau), so "
+            "its ESS is approximate")
+
+
 def run_demo(out, *, quick=False, seed=0, workers=1, progress=True):
     """Run the demonstration; returns the report dict (also written to out/report.json)."""
     import matplotlib
@@ -136,6 +185,9 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True):
     out.mkdir(parents=True, exist_ok=True)
     budget = QUICK_BUDGET if quick else FULL_BUDGET
     cfg = dict(data.QUICK if quick else data.DEFAULT)
+    if not _engine_cache_is_warm():
+        print("compiling the engine's kernels (first run only, ~15 s; cached for the next runs)...", flush=True)
+    _stage(1, f"synthetic data ({cfg['n_cells']} cells, {len(cfg['times'])} frames)", t_start)
     ds = data.synthetic_dataset(**cfg)
     data.save_dataset(ds, out / "data.npz")
     like, pars, priors, posts = build_problem(ds, budget["rtol"])
@@ -148,17 +200,28 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True):
         pool = mp.get_context("fork").Pool(workers)
     report = {"config": {"quick": quick, "seed": seed, "workers": workers, "data": cfg, "budget": budget,
                          "n_vertices": ds.tissue0.n_vertices}}
+    failures = report["forward_model_failures"] = {
+        "meaning": "evaluations whose forward run failed (the engine could not simulate the proposal: invalid "
+                   "mesh or step-size underflow); each counted as log-likelihood -inf (emcee: a rejected "
+                   "proposal; ABC: a rejected particle), over every worker"}
     try:
         # starting points: MAP + Laplace in gauge-fixed coordinates (from the prior centre)
+        _stage(2, "starting point: MAP and Laplace approximation in gauge-fixed coordinates", t_start)
         t0 = time.perf_counter()
         x0 = np.array([np.mean(LOGK_RANGE)] * ds.n_groups + [0.0] * (ds.n_groups - 1))
-        x_map = find_map(posts["gauge_fixed"], x0)
-        cov = laplace_cov(posts["gauge_fixed"], x_map)
+        post_map = posts["gauge_fixed"].silenced()  # serial: its own counters are the totals
+        x_map = find_map(post_map, x0)
+        cov = laplace_cov(post_map, x_map)
         report["map"] = {"theta": x_map.tolist(), "sd_laplace": np.sqrt(np.diag(cov)).tolist(),
                          "seconds": time.perf_counter() - t0}
+        failures["map"] = {"n_evaluations": post_map.n_calls, "n_failed": post_map.n_failed}
+        if post_map.n_failed:
+            _note(_failure_note("MAP search", post_map.n_failed, post_map.n_calls, "posterior evaluations"))
         runs, dts = {}, {}
         for k, key in enumerate(("gauge_fixed", "logkb", "raw")):
             n_ens, n_walk, n_steps, burn = budget["gf" if key == "gauge_fixed" else key]
+            _stage(3 + k, f"emcee, {RUN_LABELS[key]} coordinates ({n_ens} ensembles x {n_walk} walkers x "
+                          f"{n_steps} steps)", t_start)
             init = gf_initial(x_map, cov, n_ens, n_walk, seed + 10 + k)
             if key != "gauge_fixed":
                 init = ridge_initial(pars[key], gf, init, seed + 20 + k)
@@ -172,11 +235,28 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True):
                          (emcee.moves.DEMove(), 0.2)]
             report.setdefault("moves", {})[key] = [f"{type(m).__name__}:{w}" for m, w in moves]
             runs[key] = mcmc.run_ensembles(posts[key], init, n_steps, seed=seed + k, backend=h5, pool=pool,
-                                           progress=progress, moves=moves, names=pars[key].names)
+                                           progress=progress, moves=moves, names=pars[key].names,
+                                           label=RUN_LABELS[key], warn_failures=False)
+            failures[key] = {"n_evaluations": runs[key].n_evaluations, "n_failed": runs[key].n_failed}
             dts[key] = diag.to_datatree(runs[key], pars[key], burn=burn)
             diag.save_netcdf(dts[key], out / f"posterior_{key}.nc")
+        _stage(6, "diagnostics (R-hat, ESS, the ridge and its collapse), tables and figures", t_start)
         report.update(_mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt))
+        for key, run in runs.items():
+            notes = [run.failure_summary(RUN_LABELS[key])] if run.n_failed else []
+            chk = report["coordinate_systems"][key]["chain_length"]
+            if chk["shorter_than_tol_tau"]:
+                notes.append(_chain_note(chk) if notes else f"{RUN_LABELS[key]} run: {_chain_note(chk)}")
+            if notes:
+                _note("; ".join(notes))
+        n_part, n_gen = budget["abc"]
+        _stage(7, f"ABC-SMC on gauge-invariant summaries ({n_part} particles, {n_gen} generations)", t_start)
         report.update(_abc_report(ds, pars, budget, seed, pool, progress, out, plt, like))
+        failures["abc"] = {"n_evaluations": report["abc"]["n_sims"], "n_failed": report["abc"]["n_failed"]}
+        if report["abc"]["n_failed"]:
+            _note(_failure_note("ABC", report["abc"]["n_failed"], report["abc"]["n_sims"], "simulations",
+                                "counted as rejected (distance inf)"))
+        _stage(8, "synthetic likelihood and likelihood slices", t_start)
         report["synthetic_likelihood"] = _sl_report(ds, budget, seed)
         report["likelihood_slices"] = _slices(posts["logkb"], runs["logkb"], budget, out, plt)
     finally:
@@ -184,7 +264,7 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True):
             pool.close()
             pool.join()
     report["runtime_s"] = time.perf_counter() - t_start
-    (out / "report.json").write_text(json.dumps(_jsonable(report), indent=2))
+    write_json(out / "report.json", report)
     _print_report(report, out)
     return report
 
@@ -198,13 +278,16 @@ def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt):
     ess_ps = {}
     for key, run in runs.items():
         _, ess_az = _ess_per_s(dts[key], _identifiable_vars(pars[key]), run.runtime_s)
-        ess, tau = diag.ess_tau(run, pars[key], burn=burn[key])
+        ess, tau, tau_ens = diag.ess_tau(run, pars[key], burn=burn[key], per_ensemble=True)
         eps = float(ess.min() / run.runtime_s)
         rh, _ = diag.convergence(dts[key])
         ess_ps[key] = {"ess_per_s_min": eps, "ess_tau": dict(zip(pars[key].identifiable_names, ess.tolist())),
                        "tau_steps": tau.tolist(), "ess_bulk_arviz": ess_az, "runtime_s": run.runtime_s,
                        "rhat": rh, "acceptance": run.acceptance.tolist(),
-                       "n_evals": int(run.chains.shape[0] * run.chains.shape[1] * run.chains.shape[2])}
+                       "n_evals": int(run.chains.shape[0] * run.chains.shape[1] * run.chains.shape[2]),
+                       "n_failed": run.n_failed,
+                       "chain_length": diag.chain_length_check(_check_taus(run, key, tau_ens, burn[key]),
+                                                               run.n_steps - burn[key])}
         table = diag.summary_table(dts[key])
         (out / f"summary_{key}.txt").write_text(table.to_string())
         table.to_csv(out / f"summary_{key}.csv")
@@ -246,6 +329,16 @@ def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt):
     }
     _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, steps, growth, out, plt)
     return rep
+
+
+def _check_taus(run, key, tau_identifiable, burn):
+    """The autocorrelation times emcee's 50-tau rule applies to, per ensemble as emcee
+    checks them: those of the identifiable quantities (the ESS above) and, without gauge
+    fixing, of the sampled parameters too (the gauge direction mixes slowest)."""
+    if key == "gauge_fixed":
+        return tau_identifiable
+    with np.errstate(invalid="ignore", divide="ignore"):  # a walker that never moved: nan, skipped
+        return np.concatenate([np.ravel(tau_identifiable), np.ravel(run.autocorr_time(burn))])
 
 
 def _in_joint_region(samples, truth, level):
@@ -352,18 +445,6 @@ def _slices(post, run, budget, out, plt):
             **{k: v.tolist() for k, v in sl.items()}}
 
 
-def _jsonable(x):
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, np.ndarray):
-        return x.tolist()
-    if isinstance(x, (np.floating, np.integer, np.bool_)):
-        return x.item()
-    return x
-
-
 def _print_report(r, out):
     eps = r["ess_per_second"]
     print(f"vmcal demo ({'quick' if r['config']['quick'] else 'full'}): {r['runtime_s']:.1f} s")
@@ -377,7 +458,8 @@ def _print_report(r, out):
 
 
 def add_arguments(p):
-    p.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
+    p.add_argument("--out", default="demo-out",
+                   help="output folder (default: demo-out; vmenv demo writes to vmenv-demo-out)")
     p.add_argument("--quick", action="store_true", help="small budget (for tests)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=None,

@@ -20,7 +20,8 @@ from __future__ import annotations
 import numpy as np
 
 __all__ = ["to_datatree", "save_netcdf", "convergence", "summary_table", "orbit_spread", "spread_growth",
-           "prior_width_ratio", "likelihood_slices", "ess_per_second", "ess_tau", "total_spread", "interval_contains", "pair_plot",
+           "prior_width_ratio", "likelihood_slices", "ess_per_second", "ess_tau", "chain_length_check", "total_spread",
+           "interval_contains", "pair_plot",
            "ridge_plot", "trace_plot"]
 
 
@@ -138,26 +139,44 @@ def ess_per_second(dt, var_names, runtime_s):
     return min(ess.values()) / runtime_s, ess
 
 
-def ess_tau(run, param, *, burn=0):
+def ess_tau(run, param, *, burn=0, per_ensemble=False):
     """ESS of the identifiable quantities ``(logK_g, dB_g)`` the emcee way:
     ``n_ensembles * n_walkers * n_steps / tau`` with ``tau`` the integrated autocorrelation
     time (walker-averaged, per ensemble, then averaged).
 
     arviz's ESS of step-major flattened ensemble draws overestimates badly when walkers are
     stuck (consecutive draws are different walkers); this estimate does not.
-    Returns ``(ess (k,), tau (k,))``.
+    Returns ``(ess (k,), tau (k,))``, and with ``per_ensemble`` also emcee's tau of each
+    ensemble ``(n_ens, k)`` as estimated (nan for a walker that never moved).
     """
     import emcee
 
     c = run.chains[:, burn:]
     inv = param.many(param.identifiable, c)  # (n_ens, n_steps, n_walk, k)
     with np.errstate(invalid="ignore", divide="ignore"):
-        taus = np.array([emcee.autocorr.integrated_time(e, quiet=True) for e in inv])
+        # tol=0: no "chain shorter than 50 tau" check here; chain_length_check reports it once
+        taus = np.array([emcee.autocorr.integrated_time(e, tol=0) for e in inv])
+    per_ens = taus
     # a walker that never moves has an undefined (nan) tau: count it as one draw per walker
     taus = np.where(np.isfinite(taus), taus, c.shape[1])
     tau = np.minimum(np.mean(taus, axis=0), c.shape[1])
     n = c.shape[0] * c.shape[1] * c.shape[2]
-    return n / tau, tau
+    return (n / tau, tau, per_ens) if per_ensemble else (n / tau, tau)
+
+
+def chain_length_check(tau, n_steps, *, tol=50):
+    """emcee's rule of thumb for a reliable autocorrelation-time estimate, ``n_steps >= tol *
+    tau`` (what ``emcee.autocorr.integrated_time`` warns about, once per call), as one dict:
+    ``n_steps``, ``tol``, ``tau_max`` (largest finite tau), ``steps_per_tau`` (``n_steps /
+    tau_max``), ``n_short`` of ``n_quantities`` taus with ``tol * tau > n_steps`` and
+    ``shorter_than_tol_tau``."""
+    tau = np.asarray(tau, dtype=float).ravel()
+    fin = tau[np.isfinite(tau)]
+    tau_max = float(fin.max()) if fin.size else float("nan")
+    short = int(np.sum(tol * fin > n_steps))
+    return {"n_steps": int(n_steps), "tol": tol, "tau_max": tau_max,
+            "steps_per_tau": float(n_steps / tau_max) if fin.size else float("nan"),
+            "n_short": short, "n_quantities": int(tau.size), "shorter_than_tol_tau": short > 0}
 
 
 def interval_contains(samples, truth, prob=0.95):

@@ -12,11 +12,14 @@
   has standard deviation about 1 or below.
 * :class:`Posterior`: prior + likelihood in a parameterisation, picklable for pools.  A
   failed forward run (:class:`vmenv.SimulationError`) is a -inf log-likelihood, counted and
-  warned about, never a silent NaN.
+  warned about, never a silent NaN.  Samplers that collect the failure flag of every
+  evaluation (:func:`calibration.mcmc.run_ensembles`) use :meth:`Posterior.silenced` and
+  report the total once per run instead of one warning per failure.
 """
 
 from __future__ import annotations
 
+import copy
 import math
 import warnings
 
@@ -151,18 +154,35 @@ class Posterior:
     """Log posterior ``log p(theta) + log L(theta)`` in a parameterisation.
 
     ``posterior.log_prob(theta)`` returns a float; calling the object returns
-    ``(log_prob, failed)`` so emcee records forward-model failures as a blob (this survives
-    process pools, where a counter in the worker would be lost).
+    ``(log_prob, failed)``: emcee passes ``failed`` on as a blob, and
+    :func:`calibration.mcmc.run_ensembles` counts the flags of every evaluation as the
+    results come back to the calling process (this survives process pools, where a counter
+    in the worker would be lost).
+
+    Each failure warns (:class:`ForwardModelWarning`) unless ``warn=False``; ``n_failed``
+    and ``n_calls`` count the evaluations made in this process only (a pool's workers
+    count their own copies), so totals over a parallel run come from the returned flags.
     """
 
-    def __init__(self, param, prior, loglike):
+    def __init__(self, param, prior, loglike, *, warn=True):
         if prior.param is not param:
             raise ValueError("the prior was built for a different parameterisation object")
         self.param = param
         self.prior = prior
         self.loglike = loglike
+        self.warn = bool(warn)
         self.n_failed = 0
         self.n_calls = 0
+
+    def silenced(self):
+        """A copy (same parameterisation, prior and likelihood; its own counters) that does
+        not warn per failure: for callers that count the returned failure flags and report
+        them themselves."""
+        p = copy.copy(self)
+        p.warn = False
+        p.n_failed = 0
+        p.n_calls = 0
+        return p
 
     @property
     def ndim(self):
@@ -178,14 +198,17 @@ class Posterior:
             ll = self.loglike(K, A0)
         except vmenv.SimulationError as exc:
             self.n_failed += 1
-            warnings.warn(f"forward model failed at theta={np.round(theta, 4).tolist()} ({exc}); "
-                          f"log-likelihood set to -inf ({self.n_failed} failures so far)",
-                          ForwardModelWarning, stacklevel=2)
+            if self.warn:
+                warnings.warn(f"forward model failed at theta={np.round(theta, 4).tolist()} ({exc}); "
+                              f"log-likelihood set to -inf ({self.n_failed} failures so far in this process)",
+                              ForwardModelWarning, stacklevel=3)
             return -np.inf, 1.0
         if not np.isfinite(ll):
             self.n_failed += 1
-            warnings.warn(f"non-finite log-likelihood at theta={np.round(theta, 4).tolist()}; set to -inf "
-                          f"({self.n_failed} failures so far)", ForwardModelWarning, stacklevel=2)
+            if self.warn:
+                warnings.warn(f"non-finite log-likelihood at theta={np.round(theta, 4).tolist()}; set to -inf "
+                              f"({self.n_failed} failures so far in this process)", ForwardModelWarning,
+                              stacklevel=3)
             return -np.inf, 1.0
         return lp + ll, 0.0
 

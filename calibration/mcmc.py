@@ -19,6 +19,7 @@ import emcee
 import h5py
 import numpy as np
 
+from .likelihood import ForwardModelWarning, Posterior
 from .parallel import as_pool
 
 __all__ = ["EmceeRun", "run_ensembles", "initial_ball", "initial_from_prior", "load_run", "GaussianIndependenceMove"]
@@ -53,9 +54,13 @@ class EmceeRun:
     """Chains of ``n_ens`` ensembles.
 
     chains : (n_ens, n_steps, n_walkers, ndim) ; log_prob : (n_ens, n_steps, n_walkers) ;
-    failed : (n_ens, n_steps, n_walkers) forward-model failures (blob) ; acceptance :
-    (n_ens,) mean acceptance fraction ; runtime_s : wall time spent sampling in this call ;
-    names : parameter names.
+    failed : (n_ens, n_steps, n_walkers) the failure blob of each walker's current state
+    (a failed proposal has log-probability -inf and is never accepted, so this stays 0:
+    the failures are ``n_failed``) ; acceptance : (n_ens,) mean acceptance fraction ;
+    runtime_s : wall time spent sampling in this call ; names : parameter names ;
+    n_evaluations, n_failed : log-probability evaluations made by the steps of this call
+    (one per walker per step, wherever a pool ran them) and how many of them returned the
+    failure flag (a forward run that failed; counted as -inf).
     """
 
     chains: np.ndarray
@@ -65,10 +70,19 @@ class EmceeRun:
     runtime_s: float
     names: list
     seed: int | None = None
+    n_evaluations: int = 0
+    n_failed: int = 0
 
     @property
     def n_ensembles(self):
         return self.chains.shape[0]
+
+    def failure_summary(self, label="emcee"):
+        """One line saying how many evaluations failed and what that means."""
+        n, total = self.n_failed, self.n_evaluations
+        return (f"{label} run: {n:,} of {total:,} likelihood evaluations ({100 * n / max(total, 1):.2g}%) hit a "
+                f"forward-model failure and counted as -inf: proposals the engine could not simulate "
+                f"(the mesh became invalid or the step size underflowed), so they were rejected")
 
     @property
     def n_steps(self):
@@ -85,8 +99,10 @@ class EmceeRun:
         return s.reshape(-1, s.shape[-1])
 
     def autocorr_time(self, burn=0):
-        """emcee's integrated autocorrelation time per ensemble and parameter (quiet)."""
-        return np.array([emcee.autocorr.integrated_time(c[burn:], quiet=True) for c in self.chains])
+        """emcee's integrated autocorrelation time per ensemble and parameter, without its
+        "chain is shorter than 50 tau" check (``tol=0``): compare with ``n_steps - burn``
+        yourself, e.g. :func:`calibration.diagnostics.chain_length_check`."""
+        return np.array([emcee.autocorr.integrated_time(c[burn:], tol=0) for c in self.chains])
 
 
 def initial_ball(center, scale, n_ensembles, n_walkers, seed):
@@ -138,7 +154,7 @@ def _ensemble_seeds(seed, n):
 
 
 def run_ensembles(log_prob_fn, initial, n_steps, *, seed, backend=None, pool=None, progress=True, moves=None,
-                  names=None):
+                  names=None, label=None, warn_failures=True):
     """Run ``n_ens`` independent emcee ensembles for ``n_steps`` steps each.
 
     Parameters
@@ -155,6 +171,13 @@ def run_ensembles(log_prob_fn, initial, n_steps, *, seed, backend=None, pool=Non
     pool : None, a multiprocessing Pool / Executor, or a dask.distributed Client.
     progress : show a tqdm progress bar per ensemble.
     moves : emcee moves (default: the stretch move).
+    label : name of the run in the progress bars and the failure summary.
+    warn_failures : after the run, one :class:`~calibration.likelihood.ForwardModelWarning`
+        with :meth:`EmceeRun.failure_summary` if any evaluation failed (False: the caller
+        reports ``run.n_failed`` itself).  Failures are counted from the flags the
+        evaluations return, so the total covers every worker of a pool; a
+        :class:`~calibration.likelihood.Posterior` is run :meth:`silenced
+        <calibration.likelihood.Posterior.silenced>`, without its warning per failure.
 
     Returns
     -------
@@ -168,6 +191,8 @@ def run_ensembles(log_prob_fn, initial, n_steps, *, seed, backend=None, pool=Non
     """
     x = _check(initial, n_steps, names)
     n_ens, n_walk, ndim = x.shape
+    if isinstance(log_prob_fn, Posterior):
+        log_prob_fn = log_prob_fn.silenced()
     n_steps = int(n_steps)
     seeds = _ensemble_seeds(seed, n_ens)
     path = None if backend is None else Path(backend)
@@ -180,7 +205,7 @@ def run_ensembles(log_prob_fn, initial, n_steps, *, seed, backend=None, pool=Non
             starts.append(_initial_state(log_prob_fn, x[k], rstate, k))
         else:
             starts.append(None)
-    mapper = as_pool(pool)
+    mapper = _CountingMap(as_pool(pool))
     t0 = time.perf_counter()
     for k in range(n_ens):
         be = backends[k]
@@ -188,19 +213,38 @@ def run_ensembles(log_prob_fn, initial, n_steps, *, seed, backend=None, pool=Non
         if remaining <= 0:
             continue
         sampler = emcee.EnsembleSampler(n_walk, ndim, log_prob_fn, pool=mapper, moves=moves, backend=be)
+        bar = {"desc": f"{label + ': ' if label else ''}ensemble {k + 1}/{n_ens}"}
         if starts[k] is None:
-            sampler.run_mcmc(None, remaining, progress=progress, progress_kwargs={"desc": f"ensemble {k}"})
+            sampler.run_mcmc(None, remaining, progress=progress, progress_kwargs=bar)
         else:
             be.reset(n_walk, ndim)
             _tag(path, k, seeds[k])
-            sampler.run_mcmc(starts[k], remaining, progress=progress, progress_kwargs={"desc": f"ensemble {k}"})
+            sampler.run_mcmc(starts[k], remaining, progress=progress, progress_kwargs=bar)
     runtime = time.perf_counter() - t0
     run = _collect(backends, n_steps, names or [f"x{i}" for i in range(ndim)], runtime, seed)
-    n_failed = int(np.sum(run.failed))
-    if n_failed:
-        warnings.warn(f"{n_failed} forward-model failures (log-likelihood -inf) in "
-                      f"{run.failed.size} samples", RuntimeWarning, stacklevel=2)
+    run.n_evaluations, run.n_failed = mapper.n_evaluations, mapper.n_failed
+    if warn_failures and run.n_failed:
+        warnings.warn(run.failure_summary(label or "emcee"), ForwardModelWarning, stacklevel=2)
     return run
+
+
+class _CountingMap:
+    """The pool's ``map`` (or the built-in one), counting here, in the calling process, the
+    evaluations and the failure flags they return ``(log_prob, failed)``: a counter inside
+    the log-probability function would count in each worker alone, and emcee keeps the blob
+    of accepted states only."""
+
+    def __init__(self, pool):
+        self.pool = pool
+        self.n_evaluations = 0
+        self.n_failed = 0
+
+    def map(self, fn, items):
+        out = list(map(fn, items) if self.pool is None else self.pool.map(fn, items))
+        self.n_evaluations += len(out)
+        self.n_failed += sum(1 for r in out
+                             if isinstance(r, (tuple, list)) and len(r) > 1 and np.ndim(r[1]) == 0 and r[1])
+        return out
 
 
 def _backend(path, k, n_walk, ndim, seed):

@@ -1,10 +1,14 @@
 """The demonstration on a small budget (`vmcal demo --quick`): with gauge fixing R-hat < 1.01
 over 4 ensembles and the truth inside the 95% intervals; without it, the ridge (>= 20x) and
 its collapse (>= 20x); figures, tables, netCDF and report.json written; the notebook runs on
-the saved run.  The full demo is checked under the `slow` marker."""
+the saved run; stderr holds no warning blocks, only one summary line per run, and report.json
+is strict JSON recording the forward-model failures.  The full demo is checked under the
+`slow` marker."""
 
 import json
 import os
+import subprocess
+import sys
 
 import numpy as np
 import pytest
@@ -12,15 +16,67 @@ import pytest
 from calibration import cli
 
 
-def _run(out, quick):
-    assert cli.main(["demo", "--out", str(out), "--no-progress"] + (["--quick"] if quick else [])) == 0
-    return json.loads((out / "report.json").read_text())
+def _strict(constant):
+    raise ValueError(f"non-standard JSON constant {constant!r}")
+
+
+def _demo(out, quick):
+    """``vmcal demo`` in a subprocess (its stderr as a newcomer sees it); returns (report, stderr)."""
+    cmd = [sys.executable, "-m", "calibration.cli", "demo", "--out", str(out), "--no-progress"]
+    p = subprocess.run(cmd + (["--quick"] if quick else []), capture_output=True, text=True, timeout=1800)
+    assert p.returncode == 0, p.stderr[-3000:]
+    return json.loads((out / "report.json").read_text(), parse_constant=_strict), p.stderr
 
 
 @pytest.fixture(scope="module")
-def quick(tmp_path_factory):
+def quick_run(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
-    return out, _run(out, True)
+    report, stderr = _demo(out, True)
+    return out, report, stderr
+
+
+@pytest.fixture(scope="module")
+def quick(quick_run):
+    return quick_run[:2]
+
+
+def _check_quiet_stderr(stderr, report):
+    """No warning blocks: every stderr line is a one-line summary of a run, at most one per run."""
+    lines = [ln for ln in stderr.splitlines() if ln.strip()]
+    assert "failures so far" not in stderr
+    assert "chain is shorter than" not in stderr.lower()
+    assert "Warning" not in stderr, stderr[:3000]
+    assert all(ln.startswith("vmcal demo: ") for ln in lines), lines
+    runs = [ln.split(" run: ")[0].removeprefix("vmcal demo: ") for ln in lines]
+    assert len(runs) == len(set(runs)) and set(runs) <= {"MAP search", "gauge-fixed", "log K-B", "raw", "ABC"}, runs
+    # each failure line says what the number means, and matches the counts in report.json
+    f = report["forward_model_failures"]
+    for key, label in (("map", "MAP search"), ("gauge_fixed", "gauge-fixed"), ("logkb", "log K-B"), ("raw", "raw"),
+                       ("abc", "ABC")):
+        n, total = f[key]["n_failed"], f[key]["n_evaluations"]
+        assert 0 <= n <= total and total > 0
+        mine = [ln for ln in lines if ln.startswith(f"vmcal demo: {label} run: ")]
+        if n:
+            assert len(mine) == 1 and f"{n:,} of {total:,}" in mine[0] and "could not simulate" in mine[0]
+        chk = report["coordinate_systems"].get(key, {}).get("chain_length")
+        if chk is not None and chk["shorter_than_tol_tau"]:
+            assert len(mine) == 1 and "autocorrelation time" in mine[0]
+
+
+def test_quick_demo_stderr_is_summary_lines_and_report_is_strict_json(quick_run):
+    out, r, stderr = quick_run
+    _check_quiet_stderr(stderr, r)
+    text = (out / "report.json").read_text()
+    assert "Infinity" not in text and "NaN" not in text
+    json.loads(text, parse_constant=_strict)
+    # ABC's prior generation has an infinite threshold: written as null, as documented
+    assert r["abc"]["epsilons"][0] is None
+    # the emcee counts cover every evaluation of every walker and step
+    for key in ("gauge_fixed", "logkb", "raw"):
+        assert r["forward_model_failures"][key]["n_evaluations"] == r["coordinate_systems"][key]["n_evals"]
+    assert r["forward_model_failures"]["abc"] == {"n_evaluations": r["abc"]["n_sims"],
+                                                  "n_failed": r["abc"]["n_failed"]}
+    assert not list(out.glob(".*.tmp"))  # the atomic write left no temporary file
 
 
 def _check_claims(r):
@@ -89,7 +145,25 @@ def test_bad_cli_arguments_error_before_work(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_full_demo_claims(tmp_path):
-    r = _run(tmp_path, False)
+    r, stderr = _demo(tmp_path, False)
     print({k: r[k] for k in ("ridge_spread_ratio", "collapse_ratio", "rhat_max", "ess_min", "runtime_s",
                              "ess_per_second")})
     _check_claims(r)
+    _check_quiet_stderr(stderr, r)
+
+
+def test_engine_and_calibration_demos_write_to_different_default_folders():
+    import argparse
+    from pathlib import Path
+
+    from calibration import demo as calibration_demo
+    from vmenv import demo as engine_demo
+
+    outs = []
+    for mod in (engine_demo, calibration_demo):
+        p = argparse.ArgumentParser()
+        mod.add_arguments(p)
+        outs.append(p.get_default("out"))
+    assert outs[0] != outs[1]
+    ignored = (Path(__file__).parents[1] / ".gitignore").read_text().split()
+    assert all(f"{o}/" in ignored for o in outs)

@@ -141,3 +141,57 @@ def test_forward_failure_is_counted_minus_inf_with_warning(problem):
     p2 = likelihood.Posterior(gf, post.prior, Broken())
     with pytest.warns(likelihood.ForwardModelWarning, match="1 failures"):
         assert p2(ds.truth_identifiable()) == (-np.inf, 1.0)
+
+
+class FailsBeyond:
+    """A cheap picklable log-likelihood (Gaussian in log K_A) whose 'forward run' fails where
+    log K_A of cell 0 exceeds ``bound``, as the engine's does for extreme parameters."""
+
+    def __init__(self, centre, bound):
+        self.centre, self.bound = centre, bound
+
+    def __call__(self, K, A0):
+        import vmenv
+
+        if np.log(K[0]) > self.bound:
+            raise vmenv.SimulationError("the mesh became invalid")
+        return -0.5 * float(np.sum((np.log(K) - self.centre) ** 2) / 0.3 ** 2)
+
+
+def test_failures_are_counted_across_pool_workers_and_reported_once(problem):
+    import multiprocessing as mp
+
+    ds, post = problem
+    gf = post.param
+    truth = ds.truth_identifiable()
+    K0, _ = gf.cell_parameters(truth)
+    centre = np.log(K0)
+    fails = likelihood.Posterior(gf, post.prior, FailsBeyond(centre, float(centre[0]) + 0.1))
+    init = mcmc.initial_ball(truth - np.array([0.3, 0.0, 0.0]), 0.02, 2, 6, seed=1)
+
+    class Counted:
+        """Serial reference: counts the failure flags in this process."""
+
+        def __init__(self, f):
+            self.f, self.n = f, 0
+
+        def __call__(self, th):
+            lp, failed = self.f(th)
+            self.n += int(failed)
+            return lp, failed
+
+    ref = Counted(fails.silenced())
+    serial_ref = mcmc.run_ensembles(ref, init, 30, seed=3, progress=False, warn_failures=False)
+    assert serial_ref.n_failed == ref.n > 0  # (the initial walkers, evaluated outside the map, do not fail)
+    assert serial_ref.n_evaluations == 2 * 30 * 6
+    with mp.get_context("fork").Pool(2) as pool, warnings.catch_warnings(record=True) as w:
+        warnings.simplefilter("always")
+        run = mcmc.run_ensembles(fails, init, 30, seed=3, pool=pool, progress=False, label="test")
+    assert np.array_equal(run.chains, serial_ref.chains)
+    assert run.n_failed == serial_ref.n_failed  # every worker's failures reach the caller
+    fw = [x for x in w if issubclass(x.category, likelihood.ForwardModelWarning)]
+    assert len(fw) == 1, [str(x.message) for x in fw]  # once per run, not once per failure
+    msg = str(fw[0].message)
+    assert "\n" not in msg and msg.startswith("test run: ") and f"{run.n_failed:,} of 360 " in msg
+    assert "failures so far" not in msg
+    assert fails.n_failed == 0  # the caller's posterior is not the (per-process) counter

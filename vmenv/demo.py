@@ -9,15 +9,17 @@ and after) and ``summary.json`` / a printed summary to the output folder.
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 
 import numpy as np
 
+from .jsonio import write_json
+
 
 def add_arguments(p):
-    p.add_argument("--out", default="demo-out", help="output folder (default: demo-out)")
+    p.add_argument("--out", default="vmenv-demo-out",
+                   help="output folder (default: vmenv-demo-out; vmcal demo writes to demo-out)")
     p.add_argument("--cells", type=int, default=200, help="number of cells (default: 200)")
     p.add_argument("--t-end", type=float, default=50.0, help="integration time (default: 50)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default: 1)")
@@ -83,7 +85,7 @@ def run(args) -> int:
             str(k): float(np.mean(dp[final.cell_types == k])) for k in np.unique(final.cell_types)},
         "energy_final": float(__import__("vmenv").energy(final)),
     }
-    (out / "summary.json").write_text(json.dumps(summary, indent=2))
+    write_json(out / "summary.json", summary)
     print(f"vmenv demo: {final.n_cells} cells; relaxed in {relaxed.n_iter} FIRE iterations "
           f"({summary['relax']['t1']} T1s), ran t={args.t_end:g} in {traj.n_steps} steps "
           f"({traj.n_rejected} rejected, {traj.n_t1} T1s), q = {summary['shape_index_q']:.4f}")

@@ -21,6 +21,8 @@ from pathlib import Path
 
 import numpy as np
 
+from .jsonio import write_json
+
 DEFAULT_P0 = (3.55, 3.65, 3.75, 3.85, 3.95, 4.05)
 
 
@@ -245,7 +247,7 @@ def run(args) -> int:
                                                      not args.no_shear)
         figure_rigidity(scans, out / "rigidity.png")
     result["sphere"] = sphere_section()
-    (out / "degeneracy.json").write_text(json.dumps(result, indent=2, default=_jsonable))
+    write_json(out / "degeneracy.json", result, default=_jsonable)
     ns = result["null_space"]["heterogeneous_periodic"]
     print(f"vmenv degeneracy: {ns['n_null']} null direction(s) of {ns['n_parameters']} parameters, "
           f"null/next = {ns['null_over_next']:.2e}, gauge-orbit overlap = "
