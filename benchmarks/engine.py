@@ -35,7 +35,7 @@ def _tissue(n):
 def measure(n):
     import vmenv
     from vmenv.kernels import reference as kref
-    from vmenv.topology import short_edges
+    from vmenv.tissue.surgery import short_edges
 
     t = _tissue(n)
     d = t.dynamics()

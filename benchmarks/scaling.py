@@ -28,7 +28,7 @@ def _tissue(n):
 
 
 def step_and_memory(t):
-    from vmenv.topology import short_edges
+    from vmenv.tissue.surgery import short_edges
 
     tracemalloc.start()
     d = t.dynamics()

@@ -13,7 +13,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from vmenv.stress import FAILURES, count, make_scene, run_scene
+from benchmarks.stress import FAILURES, count, make_scene, run_scene
 
 
 def run(n=10_000, seed0=0, progress=True, checkpoint=None):

@@ -6,7 +6,7 @@ from conftest import assert_valid_mesh, euler_characteristic
 
 import vmenv
 from vmenv import generate
-from vmenv.topology import apply_t1
+from vmenv.tissue.surgery import apply_t1
 
 
 def forced_t1_storm(t, rng, n_events, *, relax_time=0.05):

@@ -9,7 +9,7 @@ from conftest import assert_valid_mesh, randomise
 
 import vmenv
 from vmenv import generate
-from vmenv.integrate import _compiled_covers
+from vmenv.dynamics.integrate import _compiled_covers
 
 
 def both(t, t_end, **kw):

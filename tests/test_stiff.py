@@ -5,7 +5,7 @@ import pytest
 
 import vmenv
 from vmenv import generate
-from vmenv.stiff import _Linear, rosenbrock_step
+from vmenv.dynamics.stiff import _Linear, rosenbrock_step
 
 
 def _stiff_tissue(nx=5, seed=0):
@@ -125,7 +125,7 @@ def test_bdf_treats_a_singular_newton_matrix_as_a_failed_step():
     """Stress scene 1745 (K_A over 4 decades, no T1s): its state degenerates and SuperLU
     raised 'Factor is exactly singular' from inside scipy's BDF step.  It must end like every
     other method: a clean SimulationError with a valid last state."""
-    from vmenv.stress import make_scene
+    from benchmarks.stress import make_scene
 
     sc = make_scene(1745)
     assert sc.method == "bdf"

@@ -3,7 +3,7 @@
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from vmenv.stress import FAILURES, KINDS, make_scene, run_scene
+from benchmarks.stress import FAILURES, KINDS, make_scene, run_scene
 
 
 @settings(max_examples=25, deadline=None)

@@ -1,20 +1,43 @@
 """vmenv: a fast heterogeneous 2D vertex-model engine (numba) and Gymnasium environments.
 
-Layers, lowest first: ``vmenv.kernels`` (numba), the tissue model (:class:`Tissue`,
-:mod:`vmenv.generate`, :mod:`vmenv.observables`, :mod:`vmenv.gauge`), drivers
-(:func:`integrate`, :func:`relax`), faces (environments, CLI).
+The code is laid out by layer, lowest first; a layer imports only the layers below it
+(``tests/test_architecture.py`` checks it):
+
+1. ``vmenv.kernels``: numba kernels, arrays in and arrays out.
+2. ``vmenv.tissue``: the :class:`Tissue` (planar) and :class:`SphereTissue`, their topology
+   tables, T1 and other surgery, the generators.
+3. ``vmenv.geometry``: the right-hand side of the dynamics of each geometry (planar, sphere)
+   behind one interface with declared capabilities.
+4. ``vmenv.physics``: energy and forces, observables, the gauge, the Hessian.
+5. ``vmenv.dynamics``: :func:`integrate`, the stiff methods, :func:`relax`.
+6. ``vmenv.analysis`` (degeneracy, rigidity) and ``vmenv.data`` (I/O, segmentation, rendering).
+7. faces: ``vmenv.envs`` (Gymnasium) and ``vmenv.cli`` (every command).
+
+This module is the public surface: the names below, and the flat module names
+``vmenv.generate``, ``vmenv.observables``, ``vmenv.gauge``, ``vmenv.io``, ``vmenv.sphere``, ...
+(see :mod:`vmenv._compat`).  Importing vmenv does not import Gymnasium; the ``vmenv/``
+environment ids are registered as soon as Gymnasium is imported (:mod:`vmenv._gym`).
 """
 
-from . import gauge, generate, observables
-from . import envs  # registers the vmenv/ Gymnasium environments
+from . import _compat, _gym
+from .dynamics.integrate import RelaxResult, Trajectory, integrate, relax
 from .errors import SimulationError, VmenvError
-from .integrate import RelaxResult, Trajectory, integrate, relax
-from .model import energy, forces
-from .sphere import SphereTissue
-from .tissue import AffineFlow, Tissue
-from .topology import T1Event
+from .geometry.planar import energy, forces
+from .physics import gauge, observables
+from .tissue import generate
+from .tissue.sphere import SphereTissue
+from .tissue.surgery import T1Event
+from .tissue.tissue import AffineFlow, Tissue
 
 __version__ = "0.1.0"
+
+_compat.install()
+_gym.register_when_imported()
+
+
+def __getattr__(name):
+    return _compat.package_getattr(name)
+
 
 __all__ = [
     "Tissue", "AffineFlow", "SphereTissue", "energy", "forces", "integrate", "relax", "Trajectory", "RelaxResult", "T1Event",

@@ -16,8 +16,8 @@ import numpy as np
 
 from ..errors import SimulationError
 from ..kernels import batch as kb
-from ..tissue import edge_shifts
-from ..topology import apply_t1
+from ..tissue.tissue import edge_shifts
+from ..tissue.surgery import apply_t1
 from .actions import ActionMap
 from .observations import ObservationLayout
 from .scene import Scene
@@ -212,7 +212,7 @@ class EnvCore:
             self.obs = np.zeros((self.n, len(self.layout)))
 
     def check_tissue(self, tissue):
-        from ..tissue import Tissue
+        from ..tissue.tissue import Tissue
 
         if not isinstance(tissue, Tissue):
             raise ValueError(f"options['tissue'] must be a vmenv.Tissue, got {type(tissue).__name__}")

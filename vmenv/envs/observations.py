@@ -91,7 +91,7 @@ class ObservationLayout:
 
 def cell_features(tissue):
     """Per-cell invariant features (Nc, 5): q_c, A_c / <A>, dP_c, elongation_c, sides."""
-    from .. import observables as obs
+    from ..physics import observables as obs
 
     a = tissue.areas()
     return np.stack([obs.cell_shape_index(tissue), a / a.mean(), obs.relative_pressure(tissue),

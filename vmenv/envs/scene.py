@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .. import generate
+from ..tissue import generate
 from ..kernels import batch as kb
 
 GEOMETRIES = ("periodic", "free", "fixed")
@@ -165,7 +165,7 @@ class Scene:
         uniform parameters, so that episodes do not start on the near-zero edges of a raw
         tessellation.  A draw that cannot be relaxed is replaced by the next one."""
         from ..errors import SimulationError
-        from ..integrate import integrate
+        from ..dynamics.integrate import integrate
 
         last = None
         for attempt in range(_LAYOUT_ATTEMPTS):

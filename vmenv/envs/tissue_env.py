@@ -157,8 +157,8 @@ class TissueEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from .. import observables
-        from ..render import to_rgb_array
+        from ..physics import observables
+        from ..data.render import to_rgb_array
 
         t = self.tissue
         values = observables.relative_pressure(t) if self.render_values == "pressure" else observables.cell_shape_index(t)

@@ -124,8 +124,8 @@ class TissueVectorEnv(VectorEnv):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from .. import observables
-        from ..render import to_rgb_array
+        from ..physics import observables
+        from ..data.render import to_rgb_array
 
         frames = []
         for b in range(self.num_envs):

@@ -13,7 +13,7 @@ import json
 
 import numpy as np
 
-from .cli import UserError
+from . import UserError
 
 
 def add_arguments(p):
@@ -34,7 +34,7 @@ def _summary(value):
 
 def observables_in_gauges(t):
     """{name: (raw summary, ZPG summary, gauge_invariant)} for the tissue ``t``."""
-    from . import gauge, observables as obs
+    from ..physics import gauge, observables as obs
 
     z = gauge.zpg(t)
     rows = {}
@@ -57,7 +57,7 @@ def _fmt(s):
 
 
 def run(args) -> int:
-    from . import io
+    from ..data import io
 
     path = args.file
     try:

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .tissue import Tissue
+from ..tissue.tissue import Tissue
 
 
 def cell_polygons(t: Tissue):

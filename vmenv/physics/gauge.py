@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import zpg_target_areas
-from .tissue import Tissue
+from ..geometry.planar import zpg_target_areas
+from ..tissue.tissue import Tissue
 
 
 def gauge_pressure(t: Tissue) -> float:

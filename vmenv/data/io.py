@@ -50,7 +50,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .tissue import AffineFlow, Tissue, build_topology
+from ..tissue.tissue import AffineFlow, Tissue, build_topology
 
 TISSUE_FORMAT = "vmenv-tissue"
 TRAJECTORY_FORMAT = "vmenv-trajectory"
@@ -230,8 +230,8 @@ def _static_variables(t: Tissue):
 
 
 def _global_attrs(t: Tissue, *, gauge, method, units, attrs):
-    from . import __version__
-    from .gauge import gauge_pressure
+    from .. import __version__
+    from ..physics.gauge import gauge_pressure
 
     u = dict(DEFAULT_UNITS)
     u.update(units or {})
@@ -594,8 +594,8 @@ def load_trajectory(path):
         ``tissue`` is the last frame; ``topologies``, ``A0`` (gauge "zpg"), ``mean_pressure``
         and the T1 events are restored; counters of an interrupted run are -1.
     """
-    from .integrate import Trajectory
-    from .topology import T1Event
+    from ..dynamics.integrate import Trajectory
+    from ..tissue.surgery import T1Event
 
     ds = open_trajectory(path)
     try:
@@ -649,7 +649,7 @@ def _vtk_geometry(t: Tissue):
 
 
 def _default_cell_data(t: Tissue):
-    from . import observables as obs
+    from ..physics import observables as obs
 
     data = {"area": obs.areas(t), "perimeter": obs.perimeters(t), "pressure": obs.pressure(t),
             "relative_pressure": obs.relative_pressure(t), "shape_index": obs.cell_shape_index(t)}

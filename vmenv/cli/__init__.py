@@ -14,11 +14,11 @@ import sys
 
 # name -> (module, one-line help)
 SUBCOMMANDS = {
-    "demo": ("vmenv.demo", "relax and run a heterogeneous periodic tissue; write a picture and a summary"),
-    "degeneracy": ("vmenv.report", "the parameter degeneracy (gauge pressure) results: JSON and figures"),
-    "run": ("vmenv.cli_run", "run a scene file (TOML) and write the trajectory (netCDF)"),
-    "render": ("vmenv.cli_render", "render a saved trajectory to PNG frames (and a GIF)"),
-    "observables": ("vmenv.cli_observables", "print a tissue's observables in the raw and ZPG gauges"),
+    "demo": ("vmenv.cli.demo", "relax and run a heterogeneous periodic tissue; write a picture and a summary"),
+    "degeneracy": ("vmenv.cli.report", "the parameter degeneracy (gauge pressure) results: JSON and figures"),
+    "run": ("vmenv.cli.run", "run a scene file (TOML) and write the trajectory (netCDF)"),
+    "render": ("vmenv.cli.render", "render a saved trajectory to PNG frames (and a GIF)"),
+    "observables": ("vmenv.cli.observables", "print a tissue's observables in the raw and ZPG gauges"),
 }
 
 

@@ -40,7 +40,7 @@ def add_arguments(p):
 
 def heterogeneous_periodic(n_cells, seed):
     """Relaxed-ish random heterogeneous periodic tissue (all four parameters vary per cell)."""
-    from . import generate
+    from ..tissue import generate
 
     rng = np.random.default_rng(seed)
     t = generate.periodic_voronoi(n_cells, seed=rng, lloyd=3)
@@ -51,7 +51,7 @@ def heterogeneous_periodic(n_cells, seed):
 
 def heterogeneous_patch(n_cells, seed, border="free"):
     """Random heterogeneous free Voronoi patch; border="fixed" holds its border."""
-    from . import generate
+    from ..tissue import generate
 
     rng = np.random.default_rng(seed)
     t = generate.voronoi_patch(n_cells, seed=rng, lloyd=3)
@@ -64,8 +64,8 @@ def heterogeneous_patch(n_cells, seed, border="free"):
 # -- computations -----------------------------------------------------------------------------
 
 def null_space_section(t):
-    from . import degeneracy as dg
-    from . import generate
+    from ..analysis import degeneracy as dg
+    from ..tissue import generate
 
     rep = dg.find(t)
     hexa = generate.hexagonal(6, 6).replace(A0=0.8)
@@ -81,8 +81,8 @@ def null_space_section(t):
 
 
 def transformation_section(periodic, free, fixed, P0=0.5):
-    from . import degeneracy as dg
-    from . import gauge
+    from ..analysis import degeneracy as dg
+    from ..physics import gauge
 
     def orbit(u):
         return gauge.transform(u, P0)
@@ -98,7 +98,7 @@ def transformation_section(periodic, free, fixed, P0=0.5):
 
 
 def sigma_section(periodic, a=0.1):
-    from . import degeneracy as dg
+    from ..analysis import degeneracy as dg
 
     sigmas = np.linspace(0.0, 0.4, 9)
     s, ch, slope = dg.sigma_k_sweep(periodic.replace(K_A=1.0), sigmas, a)
@@ -109,7 +109,7 @@ def sigma_section(periodic, a=0.1):
 
 
 def zpg_section(t, min_steps=1000):
-    from .integrate import integrate
+    from ..dynamics.integrate import integrate
 
     t_end, rtol = 10.0, 1e-9
     while True:
@@ -128,7 +128,7 @@ def zpg_section(t, min_steps=1000):
 
 
 def rigidity_section(p0, n_cells, seed, shear):
-    from . import rigidity
+    from ..analysis import rigidity
 
     scans = rigidity.scan_both_gauges(p0, n_cells=n_cells, seed=seed, shear=shear, progress=True)
     return scans, {k: v.summary() for k, v in scans.items()}
@@ -138,7 +138,7 @@ def sphere_section():
     """Tissue on a sphere: the gauge force change of the local planar approximation against
     R (slope ~ -1, tangential part ~ -2) and its absence with quasi-spherical forces or
     Girard areas (:func:`vmenv.sphere.gauge_scaling`)."""
-    from .sphere import gauge_scaling
+    from ..tissue.sphere import gauge_scaling
 
     return json.loads(json.dumps(gauge_scaling(), default=_jsonable))
 
@@ -157,8 +157,9 @@ def figure_force_difference(free, fixed, path, P0=0.5):
     import matplotlib.pyplot as plt
     from matplotlib.colors import LogNorm
 
-    from . import degeneracy as dg
-    from . import gauge, render
+    from ..analysis import degeneracy as dg
+    from ..physics import gauge
+    from ..data import render
 
     fig, axes = plt.subplots(1, 2, figsize=(11, 5))
     floor = 1e-17

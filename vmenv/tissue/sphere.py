@@ -30,12 +30,12 @@ import math
 
 import numpy as np
 
-from .kernels import mesh as km
-from .kernels import sphere as ks
-from .model import zpg_target_areas
+from ..kernels import mesh as km
+from ..kernels import sphere as ks
+from ..geometry.planar import zpg_target_areas
 from .tissue import (DEFAULT_K_L, DEFAULT_L0, CellTissueBase, Topology, _as_cell_table, _as_parameter, _as_types, _readonly,
                      build_topology)
-from .topology import apply_t1 as _apply_t1_topology
+from .surgery import apply_t1 as _apply_t1_topology
 
 AREAS = ("planar", "girard")
 PRESSURE_FORCES = ("gradient", "quasi_spherical")

@@ -682,7 +682,7 @@ def _make_tissue(vertices, cells, box, A0, p0, K_A, K_L):
     K_L = _check_cell_parameter("K_L", K_L, n_cells)
     L0 = p0 * np.sqrt(A0)
     # Imported here so the geometry functions work without vmenv.tissue.
-    from vmenv.tissue import Tissue
+    from .tissue import Tissue
 
     kwargs = dict(box=box, K_A=K_A, A0=A0, K_L=K_L, L0=L0)
     if box is None:

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import UserError
+from . import UserError
 
 COLOURS = ("relative_pressure", "pressure", "area", "shape_index", "type", "none")
 
@@ -28,7 +28,7 @@ def add_arguments(p):
 
 def cell_values(t, colour):
     """The per-cell values drawn for ``colour`` (None for plain cells)."""
-    from . import observables as obs
+    from ..physics import observables as obs
 
     if colour == "none":
         return None
@@ -58,7 +58,7 @@ def run(args) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from . import io, render
+    from ..data import io, render
 
     if args.every < 1:
         raise UserError(f"--every must be >= 1, got {args.every}")
@@ -97,7 +97,7 @@ def run(args) -> int:
 
 
 def _extent(tissues):
-    from .render import cell_polygons
+    from ..data.render import cell_polygons
 
     pts = np.vstack([np.vstack(cell_polygons(t)) for t in tissues])
     lo, hi = pts.min(axis=0) - 0.2, pts.max(axis=0) + 0.2

@@ -17,8 +17,8 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .kernels import hessian as kh
-from .kernels import mesh as km
+from ..kernels import hessian as kh
+from ..kernels import mesh as km
 
 
 class HessianBuilder:

@@ -40,10 +40,10 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from . import generate
-from .errors import SimulationError
-from .integrate import integrate
-from .tissue import AffineFlow, Tissue
+from vmenv.tissue import generate
+from vmenv.errors import SimulationError
+from vmenv.dynamics.integrate import integrate
+from vmenv.tissue.tissue import AffineFlow, Tissue
 
 KINDS = ("stiff", "tiny_cells", "short_edges", "t1_storm", "large_dt", "aspect", "nan_param", "driven")
 OUTCOMES = ("completed", "clean_error", "rejected_input", "inaccurate", "outgrew_box", "nan_escape", "invalid_mesh",

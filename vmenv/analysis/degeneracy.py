@@ -31,7 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .tissue import PARAMETERS, Tissue
+from ..tissue.tissue import PARAMETERS, Tissue
 
 METHODS = ("analytic", "fd", "complex")
 
@@ -82,7 +82,7 @@ def uniform_direction(t: Tissue, name: str) -> np.ndarray:
 
 def engine_force_function(t: Tissue, *, constrained: bool = True):
     """The engine's force field as a function ``F(vertices, theta)`` on ``t``'s topology."""
-    from .model import forces
+    from ..geometry.planar import forces
 
     def force_fn(vertices, theta):
         changes = {k: np.asarray(v, dtype=np.float64) for k, v in split_parameters(theta, t.n_cells).items()}
@@ -558,7 +558,7 @@ class TransformationTest:
 
 def force_difference(t: Tissue, transform, *, constrained: bool = True):
     """(F(transform(t)) - F(t), F(t)), both (Nv, 2), with the engine's force field."""
-    from .model import forces
+    from ..geometry.planar import forces
 
     f0 = forces(t, constrained=constrained)
     t2 = transform(t)
@@ -633,7 +633,7 @@ def line_tension_compensation(t: Tissue, P0: float) -> dict:
     ``uncompensated`` (rms force difference with and without dT), their ratio
     ``relative_residual``, ``n_equations``, ``n_unknowns`` and ``rank``.
     """
-    from . import gauge
+    from ..physics import gauge
 
     if t.border not in ("free",):
         raise ValueError(f"line tension compensation is for free borders, got border={t.border!r}")
@@ -659,7 +659,7 @@ def loss_along(t: Tissue, move, values, *, t_end: float, n_frames: int = 5, rtol
     sum of squares).  Along an exact symmetry it is zero; along a partial one (a free
     border) it is a shallow bowl with its minimum at ``s = 0``.
     """
-    from .integrate import integrate
+    from ..dynamics.integrate import integrate
 
     save_at = np.linspace(0.0, t_end, n_frames + 1)
     ref = integrate(t, t_end, rtol=rtol, save_at=save_at, t1=t1)
@@ -674,7 +674,7 @@ def loss_along(t: Tissue, move, values, *, t_end: float, n_frames: int = 5, rtol
 def compare_runs(t: Tissue, transform, t_end: float, **integrate_options) -> float:
     """max over saved frames and vertices of |r'(t) - r(t)| / sqrt(<A>) between the runs of
     ``t`` and ``transform(t)`` (the finite-transformation test by re-running)."""
-    from .integrate import integrate
+    from ..dynamics.integrate import integrate
 
     r1 = integrate(t, t_end, **integrate_options)
     r2 = integrate(transform(t), t_end, **integrate_options)

@@ -62,7 +62,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import UserError
+from . import UserError
 
 # table -> key -> accepted Python types
 SCHEMA = {
@@ -159,7 +159,7 @@ def add_arguments(p):
 
 def build_tissue(scene: Scene):
     """The initial tissue of a scene (generator, types, parameters, border)."""
-    from . import generate
+    from ..tissue import generate
 
     gen = scene.get("tissue", "generator", "periodic_voronoi")
     if gen not in GENERATORS:
@@ -190,7 +190,7 @@ def build_tissue(scene: Scene):
 
 
 def _from_file(scene):
-    from .io import load_tissue
+    from ..data.io import load_tissue
 
     name = scene.get("tissue", "file")
     if name is None:
@@ -202,7 +202,7 @@ def _from_file(scene):
 
 
 def _from_mask(scene):
-    from .segmentation import from_mask
+    from ..data.segmentation import from_mask
 
     name = scene.get("tissue", "mask")
     if name is None:
@@ -218,7 +218,7 @@ def _from_mask(scene):
 
 
 def _apply_types(scene, t):
-    from . import generate
+    from ..tissue import generate
 
     if "types" not in scene.data:
         return t
@@ -310,7 +310,7 @@ def _border_velocity(scene, t):
 
 def integrate_options(scene: Scene):
     """Keyword arguments of :func:`vmenv.integrate` from the [integrate] table."""
-    from .integrate import METHODS
+    from ..dynamics.integrate import METHODS
 
     if scene.get("integrate", "t_end") is None:
         raise scene.error("integrate", None, "integrate.t_end is required")
@@ -338,9 +338,10 @@ def integrate_options(scene: Scene):
 
 
 def run(args) -> int:
-    from . import io, relax
-    from .errors import SimulationError
-    from .integrate import integrate
+    from ..data import io
+    from ..dynamics.integrate import relax
+    from ..errors import SimulationError
+    from ..dynamics.integrate import integrate
 
     scene = Scene(args.scene)
     tissue = build_tissue(scene)

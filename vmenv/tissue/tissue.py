@@ -12,8 +12,8 @@ from typing import Callable
 
 import numpy as np
 
-from .kernels import mesh as km
-from .kernels import reference as kref
+from ..kernels import mesh as km
+from ..kernels import reference as kref
 
 BORDERS = ("periodic", "free", "fixed", "driven")
 PARAMETERS = ("K_A", "A0", "K_L", "L0")
@@ -577,7 +577,7 @@ class Tissue(CellTissueBase):
 
     def dynamics(self, *, zpg=False):
         """The right-hand side of this tissue's ODE (:class:`vmenv.model.Dynamics`)."""
-        from .model import Dynamics
+        from ..geometry.planar import Dynamics
 
         return Dynamics(self, zpg=zpg)
 

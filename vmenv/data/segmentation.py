@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .tissue import Tissue
+from ..tissue.tissue import Tissue
 
 BACKGROUND = 0
 

@@ -25,7 +25,7 @@ def add_arguments(p):
 
 def build_default_tissue(n_cells=200, seed=1):
     """Two cell types: stiff small cells (K_A=4, A0=0.8) among soft ones (K_A=1, A0=1.1)."""
-    from . import generate
+    from ..tissue import generate
 
     t = generate.periodic_voronoi(n_cells, seed=seed, lloyd=3)
     types = generate.assign_types(n_cells, 2, seed=seed, fractions=(0.7, 0.3))
@@ -41,7 +41,9 @@ def run(args) -> int:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from . import gauge, integrate, observables as obs, relax, render
+    from ..physics import gauge, observables as obs
+    from ..dynamics.integrate import integrate, relax
+    from ..data import render
 
     if args.cells < 12:
         raise ValueError(f"--cells must be at least 12, got {args.cells}")

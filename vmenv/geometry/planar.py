@@ -10,9 +10,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from .kernels import mesh as km
-from .tissue import Tissue
-from .topology import apply_t1
+from ..kernels import mesh as km
+from ..tissue.tissue import Tissue
+from ..tissue.surgery import apply_t1
 
 
 class Dynamics:

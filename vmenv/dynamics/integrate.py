@@ -41,11 +41,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import SimulationError
-from .kernels import stepper
-from .model import Dynamics
-from .tissue import AffineFlow, Tissue
-from .topology import T1Event, short_edges
+from ..errors import SimulationError
+from ..kernels import stepper
+from ..geometry.planar import Dynamics
+from ..tissue.tissue import AffineFlow, Tissue
+from ..tissue.surgery import T1Event, short_edges
 
 METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.stiff
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length

@@ -66,7 +66,7 @@ class RigidityScan:
 
 def homogeneous_tissue(p0: float, *, n_cells: int = 48, seed: int = 0, a0_factor: float = 1.0, lloyd: int = 2):
     """Periodic Voronoi tissue of unit mean area, K_A = K_L = 1, A0 = a0_factor, L0 = p0 sqrt(A0)."""
-    from . import generate
+    from ..tissue import generate
 
     if not (math.isfinite(p0) and p0 > 0):
         raise ValueError(f"p0 must be finite and > 0, got {p0}")
@@ -89,7 +89,7 @@ def relax_robust(t, *, ftol: float = 1e-7, thresholds=(0.1, 0.15, 0.2), max_iter
     the forces, which do not see the gauge, decide.  The last attempt is returned when none
     is ok.
     """
-    from .integrate import relax
+    from ..dynamics.integrate import relax
 
     ell = math.sqrt(float(np.mean(t.areas())))
     res = None
@@ -113,7 +113,7 @@ def shear_modulus(t, *, strain: float = 0.01, ftol: float = 1e-7):
     relaxed without T1s (the linear response of the network; T1s would let it flow
     plastically).  ``t`` must be relaxed.  Energies in the ZPG; the shear preserves the total
     area, so the result is the same in every gauge.  Returns (G, converged)."""
-    from .observables import zpg_energy
+    from ..physics.observables import zpg_energy
 
     if not 0 < abs(strain) < 0.2:
         raise ValueError(f"strain must be small and non-zero, got {strain}")
@@ -171,7 +171,7 @@ def scan(p0_values, *, n_cells: int = 48, seed: int = 0, a0_factor: float = 1.0,
     a0_factor : the gauge, A0 = a0_factor * A_total/Nc (1: the usual one; 0.25: the
         paper's A_total/(4 Nc), where the transition moves to 2 x 3.81).
     """
-    from .observables import shape_index, zpg_energy
+    from ..physics.observables import shape_index, zpg_energy
 
     p0_values = np.asarray(p0_values, dtype=np.float64)
     if p0_values.ndim != 1 or p0_values.size == 0:
