@@ -1,8 +1,8 @@
-"""The long numerical stress test: run seeded hard scenes (:mod:`vmenv.stress`) and count
+"""The long numerical stress test: run seeded hard scenes (:mod:`benchmarks.stress`) and count
 outcomes.  ``python -m benchmarks.soak --n 10000 [--seed0 0] [--out DIR]``.
 
 NaN escapes, invalid meshes and unexpected exceptions must be 0; every such scene is listed
-with its seed (``vmenv.stress.make_scene(seed)`` rebuilds it).
+with its seed (``benchmarks.stress.make_scene(seed)`` rebuilds it).
 """
 
 from __future__ import annotations

@@ -9,7 +9,7 @@ import pytest
 
 import vmenv
 from vmenv import generate, io
-from vmenv.geometry.planar import zpg_target_areas
+from vmenv.gauge import zpg_target_areas
 
 
 def _hetero(t, seed=0):

@@ -9,7 +9,7 @@ from conftest import assert_valid_mesh, randomise
 
 import vmenv
 from vmenv import generate
-from vmenv.dynamics.integrate import _compiled_covers
+from vmenv.dynamics.integrate import compiled_covers
 
 
 def both(t, t_end, **kw):
@@ -67,7 +67,7 @@ def scene(kind):
 @pytest.mark.parametrize("kind", ["periodic", "free", "fixed", "driven_constant", "line_tension", "gamma"])
 def test_compiled_loop_takes_the_python_loops_steps(kind):
     t = scene(kind)
-    assert _compiled_covers(t.dynamics())
+    assert compiled_covers(t.dynamics())
     a, b = both(t, 1.0, rtol=1e-7, save_every=0.25, t1=kind != "free")
     assert not isinstance(a, Exception)
     assert_same_run(a, b)
@@ -116,7 +116,7 @@ def test_the_compiled_loop_reaches_the_requested_accuracy():
 
 def test_a_border_velocity_function_falls_back_to_the_python_loop(free_tissue):
     t = free_tissue.replace(border="driven", border_velocity=lambda r, time: 0.05 * r)
-    assert not _compiled_covers(t.dynamics())
+    assert not compiled_covers(t.dynamics())
     a, b = both(t, 0.5, rtol=1e-6, t1=False)
     assert_same_run(a, b, tol=0.0)
 
@@ -140,7 +140,7 @@ def test_an_affine_border_flow_runs_compiled_with_the_python_loops_steps():
     flow = vmenv.AffineFlow([[0.05, 0.0], [0.0, -0.05]])
     ta = t.replace(border="driven", border_velocity=flow)
     tl = t.replace(border="driven", border_velocity=lambda r, time: np.stack([0.05 * r[:, 0], -0.05 * r[:, 1]], 1))
-    assert _compiled_covers(ta.dynamics()) and not _compiled_covers(tl.dynamics())
+    assert compiled_covers(ta.dynamics()) and not compiled_covers(tl.dynamics())
     a = vmenv.integrate(ta, 1.0, rtol=1e-7, save_every=0.5)
     b = vmenv.integrate(tl, 1.0, rtol=1e-7, save_every=0.5)
     assert_same_run(a, b)
@@ -160,7 +160,7 @@ def test_a_sphere_runs_the_python_loop():
     from vmenv.sphere import spherical_voronoi
 
     s = spherical_voronoi(40, 2.0, seed=1)
-    assert not _compiled_covers(s.dynamics())
+    assert not compiled_covers(s.dynamics())
     tr = vmenv.integrate(s, 0.2, rtol=1e-6)
     assert np.allclose(np.linalg.norm(tr.vertices[-1], axis=1), 2.0, rtol=1e-10)
 

@@ -22,14 +22,14 @@ environment ids are registered as soon as Gymnasium is imported (:mod:`vmenv._gy
 from . import _compat, _gym
 from .dynamics.integrate import RelaxResult, Trajectory, integrate, relax
 from .errors import SimulationError, VmenvError
-from .geometry.planar import energy, forces
+from .physics.energy import energy, forces
 from .physics import gauge, observables
 from .tissue import generate
 from .tissue.sphere import SphereTissue
 from .tissue.surgery import T1Event
 from .tissue.tissue import AffineFlow, Tissue
 
-__version__ = "0.1.0"
+from ._version import __version__  # noqa: E402
 
 _compat.install()
 _gym.register_when_imported()

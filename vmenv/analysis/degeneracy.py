@@ -82,7 +82,7 @@ def uniform_direction(t: Tissue, name: str) -> np.ndarray:
 
 def engine_force_function(t: Tissue, *, constrained: bool = True):
     """The engine's force field as a function ``F(vertices, theta)`` on ``t``'s topology."""
-    from ..geometry.planar import forces
+    from ..physics.energy import forces
 
     def force_fn(vertices, theta):
         changes = {k: np.asarray(v, dtype=np.float64) for k, v in split_parameters(theta, t.n_cells).items()}
@@ -558,7 +558,7 @@ class TransformationTest:
 
 def force_difference(t: Tissue, transform, *, constrained: bool = True):
     """(F(transform(t)) - F(t), F(t)), both (Nv, 2), with the engine's force field."""
-    from ..geometry.planar import forces
+    from ..physics.energy import forces
 
     f0 = forces(t, constrained=constrained)
     t2 = transform(t)

@@ -230,7 +230,7 @@ def _static_variables(t: Tissue):
 
 
 def _global_attrs(t: Tissue, *, gauge, method, units, attrs):
-    from .. import __version__
+    from .._version import __version__
     from ..physics.gauge import gauge_pressure
 
     u = dict(DEFAULT_UNITS)

@@ -43,7 +43,6 @@ import numpy as np
 
 from ..errors import SimulationError
 from ..kernels import stepper
-from ..geometry.planar import Dynamics
 from ..tissue.tissue import AffineFlow, Tissue
 from ..tissue.surgery import T1Event, short_edges
 
@@ -158,7 +157,7 @@ class _Run:
         self.tissue = tissue
         self.zpg = gauge == "zpg"
         self.dyn = tissue.dynamics(zpg=self.zpg)
-        self.t1 = bool(t1)
+        self.t1 = bool(t1) and self.dyn.supports_t1  # a geometry without neighbour exchange runs without
         ell = math.sqrt(abs(float(np.mean(tissue.areas()))))
         self.ell = ell
         self.t1_threshold = 0.02 * ell if t1_threshold is None else float(t1_threshold)
@@ -197,8 +196,7 @@ class _Run:
 
     def project(self, y):
         """y put back on the dynamics' constraint manifold (e.g. a sphere), if it has one."""
-        p = getattr(self.dyn, "project", None)
-        return y if p is None else p(y)
+        return self.dyn.project(y)
 
     def tissue_now(self, verts):
         return self.dyn.tissue_at(verts)
@@ -354,19 +352,23 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     bar = _progress(progress, t_end - t_start)
     try:
         if method in FIXED_STEP:
-            loop = _fixed_compiled if compiled and _compiled_covers(run.dyn) else _fixed_steps
+            loop = _fixed_compiled if compiled and compiled_covers(run.dyn) else _fixed_steps
             counts, verts = loop(run, rec, t.vertices, t_start, save_times, dt, method, max_steps, bar, gauge)
         elif method == "rosenbrock":
             from .stiff import rosenbrock_steps
+
+            run.dyn.require("has_hessian", "integrate(method='rosenbrock')")
 
             counts, verts = rosenbrock_steps(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps,
                                              bar, gauge)
         elif method == "bdf":
             from .stiff import bdf_steps
 
+            run.dyn.require("has_hessian", "integrate(method='bdf')")
+
             counts, verts = bdf_steps(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
         else:
-            loop = _adaptive_compiled if compiled and _compiled_covers(run.dyn) else _adaptive
+            loop = _adaptive_compiled if compiled and compiled_covers(run.dyn) else _adaptive
             counts, verts = loop(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
     finally:
         if bar is not None:
@@ -519,10 +521,11 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
     return (steps, rejected, run.n_evals), y
 
 
-def _compiled_covers(dyn):
-    """The compiled loops evaluate planar Dynamics whose border velocity is constant or an
+def compiled_covers(dyn) -> bool:
+    """Whether the compiled loops (:mod:`vmenv.kernels.stepper`) can run this dynamics: a
+    geometry that supports them, with a border velocity constant or an
     :class:`vmenv.tissue.AffineFlow`."""
-    if type(dyn) is not Dynamics:  # e.g. a sphere's dynamics
+    if not dyn.supports_compiled_loop:
         return False
     field = dyn.velocity_field
     return not (dyn.border == "driven" and callable(field) and not isinstance(field, AffineFlow))

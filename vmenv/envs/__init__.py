@@ -1,6 +1,6 @@
 """Layer 4: Gymnasium environments on a heterogeneous vertex-model tissue.
 
-Registered on ``import vmenv`` (each with a native batched ``vector_entry_point``):
+Registered as soon as both vmenv and Gymnasium are imported (:mod:`vmenv._gym`) (each with a native batched ``vector_entry_point``):
 
 =========================  =======================================  =================
 id                         task                                     max_episode_steps
@@ -19,26 +19,10 @@ Agents act on K_A and A0 in coordinates that commute with the gauge
 
 from __future__ import annotations
 
-from gymnasium.envs.registration import register, registry
-
+from .._gym import ENVS, register_envs
 from .scene import Plan, Scene
 from .tissue_env import MatchingEnv, PatternEnv, ShapeTargetEnv, TissueEnv
 
-ENVS = {
-    "vmenv/ShapeTarget-v0": ("ShapeTargetEnv", "ShapeTargetVectorEnv", 200),
-    "vmenv/Pattern-v0": ("PatternEnv", "PatternVectorEnv", 200),
-    "vmenv/Matching-v0": ("MatchingEnv", "MatchingVectorEnv", 50),
-}
-
-
-def _register():
-    for env_id, (single, vector, steps) in ENVS.items():
-        if env_id in registry:
-            continue
-        register(id=env_id, entry_point=f"vmenv.envs.tissue_env:{single}",
-                 vector_entry_point=f"vmenv.envs.vector:{vector}", max_episode_steps=steps)
-
-
-_register()
+register_envs()  # already done if vmenv was imported before gymnasium; idempotent
 
 __all__ = ["Scene", "Plan", "TissueEnv", "ShapeTargetEnv", "PatternEnv", "MatchingEnv", "ENVS"]

@@ -4,3 +4,9 @@
 
 May import: ``vmenv.tissue``, ``vmenv.kernels``, ``vmenv.errors``.
 """
+
+from .base import DynamicsBase, Geometry, zpg_target_areas
+from .planar import Dynamics
+from .sphere import SphereDynamics
+
+__all__ = ["Geometry", "DynamicsBase", "Dynamics", "SphereDynamics", "zpg_target_areas"]

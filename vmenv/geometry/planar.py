@@ -1,9 +1,9 @@
-"""Layer 2: energy and forces of a tissue, and the right-hand side of its dynamics.
+"""Layer 3: the planar geometry: the right-hand side of a (flat, periodic or bordered)
+:class:`vmenv.tissue.Tissue`'s dynamics.
 
-``forces(t)`` is the force field that drives the overdamped dynamics ``dr/dt = F/gamma``:
+``forces(verts)`` is the force field that drives the overdamped dynamics ``dr/dt = F/gamma``:
 ``-dE/dr`` on free vertices, and ``gamma * v_B`` on border vertices of a fixed (v_B = 0) or
-driven tissue (paper, section "Finite tissues").  ``forces(t, constrained=False)`` is the
-plain ``-dE/dr`` everywhere.
+driven tissue (paper, section "Finite tissues"); ``raw_forces`` is the plain ``-dE/dr``.
 """
 
 from __future__ import annotations
@@ -11,11 +11,12 @@ from __future__ import annotations
 import numpy as np
 
 from ..kernels import mesh as km
-from ..tissue.tissue import Tissue
 from ..tissue.surgery import apply_t1
+from ..tissue.tissue import Tissue, register_geometry
+from .base import DynamicsBase
 
 
-class Dynamics:
+class Dynamics(DynamicsBase):
     """The right-hand side of one tissue's ODE, with its arrays unpacked and scratch space
     allocated once.
 
@@ -25,23 +26,22 @@ class Dynamics:
     (:meth:`bad_cells`), so validating a state costs nothing extra on top of its forces.
     """
 
+    name = "planar"
+    has_hessian = True
+    supports_compiled_loop = True
+    supports_t1 = True
+
     def __init__(self, tissue: Tissue, *, zpg=False):
-        topo = tissue.topology
-        self.tissue = tissue
-        self.topo = topo
+        super().__init__(tissue, zpg=zpg)
+        topo = self.topo
         self.edges = topo.edges
         self.edge_cells = topo.edge_cells
         self.ptr = topo.ptr
         self.he_edge = topo.he_edge
         self.he_sign = topo.he_sign
         self.shifts = tissue.edge_shifts
-        self.box = tissue._box
+        self.box = tissue.box_lengths
         self.periodic = tissue.periodic
-        self.ka = tissue.K_A
-        self.a0 = tissue.A0
-        self.kl = tissue.K_L
-        self.l0 = tissue.L0
-        self.gamma = tissue.gamma
         self.use_ext = tissue.has_line_tension
         self.ext = np.zeros(topo.edges.shape[0])
         if self.use_ext:
@@ -49,25 +49,6 @@ class Dynamics:
         self.border = tissue.border
         self.constrained = topo.border_vertices if tissue.border in ("fixed", "driven") else None
         self.velocity_field = tissue.border_velocity
-        self.zpg = zpg
-        self.n_evals = 0
-        ne, nc = topo.edges.shape[0], topo.n_cells
-        self.ev = np.empty((ne, 4))
-        self.area = np.empty(nc)
-        self.perim = np.empty(nc)
-        self.flags = np.empty(nc, dtype=np.int8)
-        self.hp = np.empty(nc)
-        self.tc = np.empty(nc)
-        self.n_flagged = 0
-
-    def target_areas(self, verts=None):
-        """Target areas in use: fixed, or following the zero-average-pressure gauge at the
-        state last evaluated (or at verts)."""
-        if not self.zpg:
-            return self.a0
-        if verts is not None:
-            self.update_geometry(verts)
-        return zpg_target_areas(self.ka, self.a0, self.area)
 
     def update_geometry(self, verts):
         self.n_flagged = km.geometry(verts, self.edges, self.shifts, self.ptr, self.he_edge, self.he_sign,
@@ -119,12 +100,6 @@ class Dynamics:
             out[self.constrained] = self.gamma * self.border_velocity(verts, time)
         return out
 
-    def velocity(self, verts, time=0.0, out=None):
-        out = self.forces(verts, time, out)
-        if self.gamma != 1.0:
-            out *= 1.0 / self.gamma
-        return out
-
     def energy(self, verts):
         self.update_geometry(verts)
         return km.energy_from(self.area, self.perim, self.ka, self.target_areas(), self.kl, self.l0, self.ev,
@@ -137,38 +112,5 @@ class Dynamics:
             return verts, None, []
         return new_verts, Dynamics(self.tissue.with_topology(topo, new_verts), zpg=self.zpg), events
 
-    def tissue_at(self, verts):
-        """The tissue at verts (this topology), target areas as used by the dynamics."""
-        t = self.tissue.with_topology(self.topo, verts)
-        if self.zpg:
-            self.update_geometry(verts)
-            t = t.replace(A0=self.target_areas())
-        return t
 
-    def mean_pressure(self):
-        """<P_c> at the state last evaluated, in the gauge of the run."""
-        return float(np.mean(-self.ka * (self.area - self.target_areas())))
-
-
-def zpg_target_areas(ka, a0_ini, areas):
-    """Paper eq. (timeDependentTargetArea): A0c = A0c_ini + (<K_A A> - <K_A A0_ini>) / K_Ac."""
-    return a0_ini + (np.mean(ka * areas) - np.mean(ka * a0_ini)) / ka
-
-
-def energy(t) -> float:
-    """Total energy: sum_c K_A/2 (A-A0)^2 + K_L/2 (L-L0)^2, plus border line tension."""
-    return float(t.dynamics().energy(t.vertices))
-
-
-def forces(t, *, time: float = 0.0, constrained: bool = True, **options) -> np.ndarray:
-    """Forces on the vertices, shape (Nv, 2) (or (Nv, 3) for a tissue on a sphere).
-
-    constrained=True (default): the force field of the dynamics, -dE/dr on free vertices and
-    gamma * v_B(r, time) on fixed or driven border vertices.  constrained=False: -dE/dr.
-    Other keyword options are passed to the tissue's own force model (e.g. ``tangent=`` for
-    a SphereTissue).
-    """
-    if options:
-        return t.forces(time=time, constrained=constrained, **options)
-    d = t.dynamics()
-    return d.forces(t.vertices, time) if constrained else d.raw_forces(t.vertices)
+register_geometry(Tissue, Dynamics)

@@ -26,6 +26,9 @@ Forces:
   ``R tan(l/2R) d`` of each adjacent geodesic edge); with ``w = l`` (geodesic length) it is
   the paper's quasi-spherical pressure force (eq. FP-sphere).  Either way the pressures enter
   only as differences across edges, so the gauge symmetry holds to round-off.
+
+As in :mod:`vmenv.kernels.mesh`, ``error_model="numpy"`` makes 1/0 an inf: a zero-length edge
+reaches the validity flags (its cells INVALID) instead of raising ZeroDivisionError.
 """
 
 from __future__ import annotations
@@ -40,7 +43,7 @@ from .mesh import INVALID, NONCONVEX, OK, polygon_is_simple
 W_GEODESIC, W_GIRARD = 0, 1
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _unit(verts, i):
     x = verts[i, 0]
     y = verts[i, 1]
@@ -49,7 +52,7 @@ def _unit(verts, i):
     return x / n, y / n, z / n, n
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def edge_lengths(verts, radius, edges, planar, ev):
     """ev[e] = (chord, geodesic length, length used by the model, 1 / that length).
 
@@ -77,7 +80,7 @@ def edge_lengths(verts, radius, edges, planar, ev):
         ev[e, 3] = 1.0 / ln if ln > 0.0 else math.inf
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _cell_frame(verts, idx, h0, h1):
     """Cell centre R_c (mean of the vertices), |R_c| and an orthonormal frame (e1, e2, n)
     with e1 x e2 = n = R_c / |R_c|."""
@@ -114,7 +117,7 @@ def _cell_frame(verts, idx, h0, h1):
     return cx, cy, cz, rc, nx, ny, nz, ex, ey, ez, fx, fy, fz
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _vector_area(verts, idx, h0, h1, cx, cy, cz):
     """S_c = 1/2 sum_k (r_k - R_c) x (r_k+1 - R_c) (origin at the centre for accuracy)."""
     sx = 0.0
@@ -135,7 +138,7 @@ def _vector_area(verts, idx, h0, h1, cx, cy, cz):
     return 0.5 * sx, 0.5 * sy, 0.5 * sz
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _girard_area(verts, idx, h0, h1, nx, ny, nz, radius):
     """R^2 * sum of signed solid angles of the triangles (n, u_k, u_k+1)."""
     omega = 0.0
@@ -157,7 +160,7 @@ def _girard_area(verts, idx, h0, h1, nx, ny, nz, radius):
     return radius * radius * omega
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def cell_pass(verts, radius, ptr, idx, he_edge, ev, planar, area, perim, flags):
     """Areas, perimeters and validity flags of every cell; returns the number flagged.
 
@@ -239,14 +242,14 @@ def cell_pass(verts, radius, ptr, idx, he_edge, ev, planar, area, perim, flags):
     return nflag
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def geometry(verts, radius, edges, ptr, idx, he_edge, planar, ev, area, perim, flags):
     """Edge lengths, areas, perimeters and flags; returns the number of flagged cells."""
     edge_lengths(verts, radius, edges, planar, ev)
     return cell_pass(verts, radius, ptr, idx, he_edge, ev, planar, area, perim, flags)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def bad_cells(verts, ptr, idx, flags):
     """Cells that are INVALID, or NONCONVEX with a self-intersecting gnomonic projection."""
     nc = ptr.shape[0] - 1
@@ -278,7 +281,7 @@ def bad_cells(verts, ptr, idx, flags):
     return out[:nbad]
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def planar_gradient(verts, ptr, idx, edges, edge_cells, ev, hp, tc, out):
     """out = -dE/dr of the local-planar-approximation energy, full 3D (not projected).
 
@@ -323,7 +326,7 @@ def planar_gradient(verts, ptr, idx, edges, edge_cells, ev, hp, tc, out):
             out[j, k] -= d
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def _tangent_towards(verts, i, j):
     """Unit geodesic tangent at r_i towards r_j, and the unit radial u_i.
 
@@ -341,7 +344,7 @@ def _tangent_towards(verts, i, j):
     return dx / n, dy / n, dz / n, ux, uy, uz
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def edge_forces(verts, radius, edges, edge_cells, ev, hp, tc, weight, exact_scale, out):
     """out = sum over edges of ``(P_l - P_r)/2 * w * t x u + T t`` at both ends.
 
@@ -385,7 +388,7 @@ def edge_forces(verts, radius, edges, edge_cells, ev, hp, tc, weight, exact_scal
             out[a, 2] += s * (sgn * pw * nz + t * tz)
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def tangent_project(verts, f):
     """f -= (f . u) u at every vertex, u = r/|r| (in place)."""
     for i in range(verts.shape[0]):
@@ -396,7 +399,7 @@ def tangent_project(verts, f):
         f[i, 2] -= d * uz
 
 
-@njit(cache=True)
+@njit(cache=True, error_model="numpy")
 def to_sphere(verts, radius, out):
     """out = R r / |r| (vertices put back on the sphere)."""
     for i in range(verts.shape[0]):

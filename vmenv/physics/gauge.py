@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..geometry.planar import zpg_target_areas
+from ..geometry.base import zpg_target_areas
 from ..tissue.tissue import Tissue
 
 

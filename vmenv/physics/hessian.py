@@ -25,6 +25,7 @@ class HessianBuilder:
     """Hessian of one :class:`vmenv.model.Dynamics` (one topology) at any vertex state."""
 
     def __init__(self, dyn):
+        dyn.require("has_hessian", "the Hessian")
         self.dyn = dyn
         topo = dyn.topo
         self.ext_edges = (np.ascontiguousarray(topo.border_edge_ids, dtype=np.int64) if dyn.use_ext

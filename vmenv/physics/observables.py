@@ -111,7 +111,7 @@ def shape_index(t: Tissue) -> float:
 def energy(t: Tissue) -> float:
     """Total energy.  Not gauge invariant: the transformation changes E by a function of the
     total area, which is constant in a periodic box, so forces are unchanged but E is not."""
-    from ..geometry.planar import energy as _energy
+    from .energy import energy as _energy
 
     return _energy(t)
 
@@ -203,7 +203,7 @@ def zpg_energy(t: Tissue) -> float:
     ZPG targets are the same whatever gauge the tissue starts in.  For a homogeneous
     periodic tissue it is the usual residual energy with A0 = A_total/Nc.
     """
-    from ..geometry.planar import energy as _energy
-    from ..geometry.planar import zpg_target_areas
+    from .energy import energy as _energy
+    from ..geometry.base import zpg_target_areas
 
     return _energy(t.replace(A0=zpg_target_areas(t.K_A, t.A0, t.areas())))

@@ -17,8 +17,8 @@ The gauge symmetry ``A0c -> A0c + P0/K_Ac`` is exact with Girard areas and gradi
 pressure differences enter); the planar approximation breaks it by ``~ (3 P0/2)(D/R)``
 (:func:`gauge_scaling` measures it).
 
-:meth:`SphereTissue.dynamics` returns a :class:`SphereDynamics` with the interface of
-:class:`vmenv.model.Dynamics`, so :func:`vmenv.integrate` and :func:`vmenv.relax` run on it:
+:meth:`SphereTissue.dynamics` returns a :class:`vmenv.geometry.sphere.SphereDynamics`, the
+sphere's :class:`vmenv.geometry.base.Geometry`, so :func:`vmenv.integrate` and :func:`vmenv.relax` run on it:
 it evaluates forces at the positions put back on the sphere, projects them on the tangent
 plane (so ``d|r|/dt = 0`` exactly) and offers ``project(y)``, which the drivers call after
 every accepted step to keep the vertices on the sphere to round-off.
@@ -32,16 +32,14 @@ import numpy as np
 
 from ..kernels import mesh as km
 from ..kernels import sphere as ks
-from ..geometry.planar import zpg_target_areas
 from .tissue import (DEFAULT_K_L, DEFAULT_L0, CellTissueBase, Topology, _as_cell_table, _as_parameter, _as_types, _readonly,
                      build_topology)
-from .surgery import apply_t1 as _apply_t1_topology
 
 AREAS = ("planar", "girard")
 PRESSURE_FORCES = ("gradient", "quasi_spherical")
 RADIUS_RTOL = 1e-8  # vertices further than this (relative) from the sphere are rejected
 
-__all__ = ["SphereTissue", "SphereDynamics", "spherical_voronoi", "draw_sphere", "gauge_scaling",
+__all__ = ["SphereTissue", "spherical_voronoi", "draw_sphere", "gauge_scaling",
            "euler_characteristic", "AREAS", "PRESSURE_FORCES"]
 
 
@@ -80,14 +78,6 @@ def euler_characteristic(t) -> int:
     """V - E + F of the tissue's mesh (2 for a valid tiling of the sphere)."""
     topo = t.topology
     return int(t.n_vertices - topo.edges.shape[0] + topo.n_cells)
-
-
-def on_sphere(verts, radius):
-    """R r/|r|: vertices put back on the sphere."""
-    v = np.ascontiguousarray(verts, dtype=np.float64)
-    out = np.empty_like(v)
-    ks.to_sphere(v, float(radius), out)
-    return out
 
 
 class SphereTissue(CellTissueBase):
@@ -253,10 +243,10 @@ class SphereTissue(CellTissueBase):
     def energy(self, vertices=None) -> float:
         """Total energy at vertices (default: the tissue's), evaluated as given (not put back
         on the sphere), so that its 3D gradient is the full force."""
-        d = SphereDynamics(self)
+        d = self.dynamics()
         v = self._v if vertices is None else np.ascontiguousarray(vertices, dtype=np.float64)
-        d._evaluate_geometry(v)
-        return d._energy_now()
+        d.evaluate_geometry_at(v)
+        return d.energy_evaluated()
 
     def forces(self, time=0.0, constrained=True, tangent=True, vertices=None):
         """Forces on the vertices, shape (Nv, 3).
@@ -269,9 +259,9 @@ class SphereTissue(CellTissueBase):
         constrained vertices.
         """
         del time, constrained
-        d = SphereDynamics(self)
+        d = self.dynamics()
         v = self._v if vertices is None else np.ascontiguousarray(vertices, dtype=np.float64)
-        out = d._full_forces(v)
+        out = d.full_forces(v)
         if tangent:
             ks.tangent_project(v, out)
         return out
@@ -297,180 +287,9 @@ class SphereTissue(CellTissueBase):
         """A copy on a new topology (after T1 transitions); parameters stay per cell."""
         return SphereTissue(vertices, None, _topology=topology, _validate=False, **self._kwargs())
 
-    def dynamics(self, *, zpg=False) -> "SphereDynamics":
-        """The right-hand side of this tissue's ODE (:class:`SphereDynamics`)."""
-        return SphereDynamics(self, zpg=zpg)
-
     def __repr__(self):
         return (f"SphereTissue(n_cells={self.n_cells}, n_vertices={self.n_vertices}, radius={self._radius:.4g}, "
                 f"area={self._area!r}, pressure_force={self._pressure_force!r})")
-
-
-class SphereDynamics:
-    """The right-hand side of a :class:`SphereTissue`'s ODE, with the interface of
-    :class:`vmenv.model.Dynamics`.
-
-    Every evaluation first puts the positions back on the sphere (``R y/|y|``) and projects
-    the forces on the tangent plane there, so the ODE is defined on all of R^3 minus the
-    origin, depends on directions only, and conserves ``|y|``; an integrator then drifts off
-    the sphere only by its local error, which ``project`` removes after each step.
-    """
-
-    constrained = None
-
-    def __init__(self, tissue: SphereTissue, *, zpg=False):
-        topo = tissue.topology
-        self.tissue = tissue
-        self.topo = topo
-        self.radius = tissue.radius
-        self.planar = tissue.area_method == "planar"
-        self.quasi = tissue.pressure_force == "quasi_spherical"
-        self.ka = tissue.K_A
-        self.a0 = tissue.A0
-        self.kl = tissue.K_L
-        self.l0 = tissue.L0
-        self.gamma = tissue.gamma
-        self.zpg = zpg
-        self.n_evals = 0
-        ne, nc = topo.edges.shape[0], topo.n_cells
-        self.ev = np.empty((ne, 4))  # column 2: model edge lengths (used for T1 detection)
-        self.area = np.empty(nc)
-        self.perim = np.empty(nc)
-        self.flags = np.empty(nc, dtype=np.int8)
-        self.hp = np.empty(nc)
-        self.tc = np.empty(nc)
-        self.pos = np.empty((tissue.n_vertices, 3))
-        self._evaluated = None
-        self.n_flagged = 0
-
-    # -- geometry -------------------------------------------------------------------------------
-    def project(self, y):
-        """y put back on the sphere, R y/|y| (called by the drivers after each step)."""
-        out = np.empty_like(y)
-        ks.to_sphere(np.ascontiguousarray(y, dtype=np.float64), self.radius, out)
-        return out
-
-    def _evaluate_geometry(self, v):
-        t = self.topo
-        self.n_flagged = ks.geometry(v, self.radius, t.edges, t.ptr, t.idx, t.he_edge, self.planar, self.ev,
-                                     self.area, self.perim, self.flags)
-        self._evaluated = v
-        return self.n_flagged
-
-    def _to_pos(self, verts):
-        ks.to_sphere(np.ascontiguousarray(verts, dtype=np.float64), self.radius, self.pos)
-        return self.pos
-
-    def update_geometry(self, verts):
-        return self._evaluate_geometry(self._to_pos(verts))
-
-    def bad_cells(self, check_simple=True):
-        """Invalid (clockwise, degenerate, non-finite) cells at the state last evaluated and,
-        with check_simple, self-intersecting ones."""
-        if self.n_flagged == 0:
-            return np.zeros(0, dtype=np.int64)
-        if not check_simple:
-            return np.flatnonzero(self.flags == km.INVALID)
-        return ks.bad_cells(self._evaluated, self.topo.ptr, self.topo.idx, self.flags)
-
-    def target_areas(self, verts=None):
-        """Target areas in use: fixed, or following the zero-average-pressure gauge."""
-        if not self.zpg:
-            return self.a0
-        if verts is not None:
-            self.update_geometry(verts)
-        return zpg_target_areas(self.ka, self.a0, self.area)
-
-    def mean_pressure(self):
-        """<P_c> at the state last evaluated, in the gauge of the run."""
-        return float(np.mean(-self.ka * (self.area - self.target_areas())))
-
-    # -- forces -----------------------------------------------------------------------------------
-    def _full_forces(self, v, out=None):
-        """Forces at v as given (geometry evaluated at v), before tangent projection."""
-        if out is None:
-            out = np.empty((v.shape[0], 3))
-        t = self.topo
-        self._evaluate_geometry(v)
-        km.cell_stresses(self.ka, self.a0, self.kl, self.l0, self.area, self.perim, self.zpg, self.hp, self.tc)
-        if self.quasi:
-            ks.edge_forces(v, self.radius, t.edges, t.edge_cells, self.ev, self.hp, self.tc, ks.W_GEODESIC, False, out)
-        elif self.planar:
-            ks.planar_gradient(v, t.ptr, t.idx, t.edges, t.edge_cells, self.ev, self.hp, self.tc, out)
-        else:
-            ks.edge_forces(v, self.radius, t.edges, t.edge_cells, self.ev, self.hp, self.tc, ks.W_GIRARD, True, out)
-        self.n_evals += 1
-        return out
-
-    def raw_forces(self, verts, out=None):
-        """Tangential -dE/dr (or quasi-spherical force) at verts put back on the sphere."""
-        v = self._to_pos(verts)
-        out = self._full_forces(v, out)
-        ks.tangent_project(v, out)
-        return out
-
-    def forces(self, verts, time=0.0, out=None):
-        return self.raw_forces(verts, out)
-
-    def velocity(self, verts, time=0.0, out=None):
-        out = self.forces(verts, time, out)
-        if self.gamma != 1.0:
-            out *= 1.0 / self.gamma
-        return out
-
-    def _energy_now(self):
-        return float(km.energy_from(self.area, self.perim, self.ka, self.target_areas(), self.kl, self.l0, self.ev,
-                                    np.zeros(0), False))
-
-    def energy(self, verts):
-        self.update_geometry(verts)
-        return self._energy_now()
-
-    # -- topology ---------------------------------------------------------------------------------
-    def apply_t1(self, verts, edge_ids, new_length, time):
-        """T1s on the candidate edges; returns (verts, new SphereDynamics or None, events).
-
-        The cell-list surgery is :func:`vmenv.topology.apply_t1`'s (run on placeholder plane
-        positions, whose result is discarded); the geometry is done here: each edge is turned
-        by 90 degrees in the tangent plane at its midpoint, given length new_length and put
-        back on the sphere.
-        """
-        nv = self.tissue.n_vertices
-        placeholder = np.column_stack([np.arange(nv, dtype=np.float64), np.zeros(nv)])
-        _, topo, events = _apply_t1_topology(placeholder, self.topo, np.zeros(2), False, edge_ids, 1.0, time)
-        if topo is None:
-            return verts, None, []
-        new_verts = self._to_pos(verts).copy()
-        for ev in events:
-            i, j = ev.vertices
-            _rotate_on_sphere(new_verts, i, j, new_length, self.radius)
-        dyn = SphereDynamics(self.tissue.with_topology(topo, new_verts), zpg=self.zpg)
-        return new_verts, dyn, events
-
-    def tissue_at(self, verts):
-        """The tissue at verts (this topology), target areas as used by the dynamics."""
-        v = self.project(verts)
-        t = self.tissue.with_topology(self.topo, v)
-        if self.zpg:
-            self.update_geometry(v)
-            t = t.replace(A0=self.target_areas())
-        return t
-
-
-def _rotate_on_sphere(verts, i, j, new_length, radius):
-    """Turn edge (i, j) by 90 degrees about the normal at its midpoint; i goes to the left
-    of i->j seen from outside (the side of cell c1, as in the planar rule)."""
-    mid = 0.5 * (verts[i] + verts[j])
-    n = mid / np.linalg.norm(mid)
-    d = verts[j] - verts[i]
-    d = d - np.dot(d, n) * n
-    u = d / np.linalg.norm(d)
-    perp = np.cross(n, u)
-    m = radius * n
-    a = m + 0.5 * new_length * perp
-    b = m - 0.5 * new_length * perp
-    verts[i] = radius * a / np.linalg.norm(a)
-    verts[j] = radius * b / np.linalg.norm(b)
 
 
 # -- generator --------------------------------------------------------------------------------------

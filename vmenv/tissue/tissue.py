@@ -13,7 +13,6 @@ from typing import Callable
 import numpy as np
 
 from ..kernels import mesh as km
-from ..kernels import reference as kref
 
 BORDERS = ("periodic", "free", "fixed", "driven")
 PARAMETERS = ("K_A", "A0", "K_L", "L0")
@@ -229,6 +228,17 @@ def _as_parameter(name, value, n_cells, *, positive=False, nonnegative=False):
     return _readonly(a)
 
 
+# tissue type -> the dynamics of its geometry; filled by vmenv.geometry (a higher layer), so
+# that a tissue can hand out its dynamics without this layer importing the geometries
+_GEOMETRIES: dict[type, type] = {}
+
+
+def register_geometry(tissue_type: type, dynamics_type: type):
+    """Declare ``dynamics_type`` (a :class:`vmenv.geometry.base.Geometry`) the dynamics of
+    tissues of ``tissue_type``."""
+    _GEOMETRIES[tissue_type] = dynamics_type
+
+
 class CellTissueBase:
     """Read-only accessors shared by every tissue geometry (planar, sphere): the cell table,
     its topology and the per-cell parameters, stored as ``_v``, ``_topo``, ``_params``,
@@ -298,6 +308,15 @@ class CellTissueBase:
     def parameters(self):
         """Dict of the per-cell parameter arrays (copies)."""
         return {k: v.copy() for k, v in self._params.items()}
+
+    def dynamics(self, *, zpg=False):
+        """The right-hand side of this tissue's ODE: the dynamics of its geometry
+        (:class:`vmenv.geometry.planar.Dynamics`, :class:`vmenv.geometry.sphere.SphereDynamics`),
+        target areas following the zero-average-pressure gauge with ``zpg``."""
+        for cls in type(self).__mro__:
+            if cls in _GEOMETRIES:
+                return _GEOMETRIES[cls](self, zpg=zpg)
+        raise TypeError(f"no geometry is registered for {type(self).__name__}")
 
 
 class Tissue(CellTissueBase):
@@ -457,6 +476,12 @@ class Tissue(CellTissueBase):
         return None if not self._periodic else self._box.copy()
 
     @property
+    def box_lengths(self):
+        """(Lx, Ly) of the periodic box, zeros without one: the read-only array the kernels
+        and :func:`vmenv.tissue.surgery.apply_t1` take."""
+        return self._box
+
+    @property
     def periodic(self) -> bool:
         return self._periodic
 
@@ -574,12 +599,6 @@ class Tissue(CellTissueBase):
         sizes = np.diff(topo.ptr)
         rel = before - np.repeat(before[start], sizes, axis=0)
         return self._v[topo.idx[start]] + np.add.reduceat(rel, start, axis=0) / sizes[:, None]
-
-    def dynamics(self, *, zpg=False):
-        """The right-hand side of this tissue's ODE (:class:`vmenv.model.Dynamics`)."""
-        from ..geometry.planar import Dynamics
-
-        return Dynamics(self, zpg=zpg)
 
     def validate(self):
         """Re-run the mesh checks (CCW, simple, tiling); raises ValueError naming the cell."""
