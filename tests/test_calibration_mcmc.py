@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from calibration import data, likelihood, mcmc, params
-from calibration.demo import build_problem
+from calibration.problem import build_problem
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from calibration import abc, data, mcmc, params
-from calibration.demo import build_problem
+from calibration.problem import build_problem
 from calibration.forward import invariant_summaries
 
 distributed = pytest.importorskip("dask.distributed")

@@ -1,4 +1,4 @@
-"""Layer 3: a parameter-degeneracy finder for vertex models (and any force model).
+"""Layer 6: a parameter-degeneracy finder for vertex models (and any force model).
 
 The paper's method (section "Parameter space degeneracy"): transform all parameters at
 once, ``theta -> theta + q``, and look for the ``q`` that leave every force unchanged.  To

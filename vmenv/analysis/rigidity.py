@@ -1,4 +1,4 @@
-"""Layer 3: the rigidity transition of disordered homogeneous tissues, in a chosen gauge.
+"""Layer 6: the rigidity transition of disordered homogeneous tissues, in a chosen gauge.
 
 Paper, section "Fixing the gauge pressure": with ``A0 = A_total/Nc`` the transition of the
 energy-minimised disordered tissue sits at ``p0* = L0/sqrt(A0) ~ 3.81``; choosing

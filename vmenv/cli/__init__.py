@@ -1,4 +1,4 @@
-"""Layer 4: the ``vmenv`` command line (also ``python -m vmenv``).
+"""Layer 7: the ``vmenv`` command line (also ``python -m vmenv``).
 
 Each subcommand lives in its own module and is imported only when it runs, so the CLI
 stays fast to start.  A subcommand module provides ``add_arguments(parser)`` and

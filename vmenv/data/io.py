@@ -1,4 +1,4 @@
-"""Layer 3: tissues and trajectories on disk.
+"""Layer 6: tissues and trajectories on disk.
 
 Three formats, each for its own reader:
 

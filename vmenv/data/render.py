@@ -1,4 +1,4 @@
-"""Layer 3: pictures of a tissue (matplotlib, imported only when drawing)."""
+"""Layer 6: pictures of a tissue (matplotlib, imported only when drawing)."""
 
 from __future__ import annotations
 

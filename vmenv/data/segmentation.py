@@ -1,4 +1,4 @@
-"""Layer 3: tissues from data — labelled segmentation masks and tracked vertex/cell tables.
+"""Layer 6: tissues from data — labelled segmentation masks and tracked vertex/cell tables.
 
 Masks
 -----

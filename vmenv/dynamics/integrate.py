@@ -1,4 +1,4 @@
-"""Layer 3: drivers. Overdamped dynamics ``dr/dt = F/gamma`` and FIRE energy minimisation.
+"""Layer 5: drivers. Overdamped dynamics ``dr/dt = F/gamma`` and FIRE energy minimisation.
 
 Methods (see ``benchmarks/`` for the work-precision measurements behind the defaults):
 
@@ -10,10 +10,10 @@ rk4         4         fixed step ``dt`` (compiled loop where dopri5's is)
 dopri5      5(4)      adaptive Dormand-Prince, FSAL, PI step control; the default; its step
                       loop is compiled (vmenv.kernels.stepper) for planar tissues whose border
                       velocity is an array or an AffineFlow, 4-10x faster than the Python loop
-rosenbrock  2(3)      linearly implicit W-method on the sparse Hessian (vmenv.stiff), for stiff
+rosenbrock  2(3)      linearly implicit W-method on the sparse Hessian (vmenv.dynamics.stiff), for stiff
                       tissues (K_A over decades, long horizons, moderate accuracy)
 bdf         1-5       scipy's variable-order BDF stepper with the sparse analytic Jacobian
-                      (vmenv.stiff), for stiff tissues at tight tolerances
+                      (vmenv.dynamics.stiff), for stiff tissues at tight tolerances
 ==========  ========  ================================================================
 
 Error control of ``dopri5``: the local error of every vertex coordinate is kept below
@@ -46,7 +46,7 @@ from ..kernels import stepper
 from ..tissue.tissue import AffineFlow, Tissue
 from ..tissue.surgery import T1Event, short_edges
 
-METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.stiff
+METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.dynamics.stiff
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
 ENERGY_NOISE = 1e-14  # relative round-off of E: near the minimum E cannot resolve |F|^2 dt
 SIMPLE_CHECK_EVERY = 50  # FIRE keeps the last fully valid (simple) state this often
@@ -312,10 +312,13 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
 
     Parameters
     ----------
-    method : "dopri5" (adaptive, default), "rk4" or "euler" (fixed step ``dt``).
+    method : "dopri5" (adaptive explicit Runge-Kutta, default), "rk4" or "euler" (fixed step
+        ``dt``), or the stiff ones of :mod:`vmenv.dynamics.stiff`: "rosenbrock" (adaptive
+        W-method on the sparse Hessian) and "bdf" (scipy's BDF with the sparse Jacobian); these
+        two need a geometry with a Hessian (ValueError otherwise, e.g. on a sphere).
     dt : fixed step size; for dopri5 the first trial step (estimated if None).
     rtol, atol : dopri5 local error bound per coordinate, ``atol + rtol * sqrt(<A>)``.
-    t1 : apply T1 transitions after each accepted step (see :mod:`vmenv.topology`).
+    t1 : apply T1 transitions after each accepted step (see :mod:`vmenv.tissue.surgery`).
     t1_threshold, t1_length : T1 edge-length threshold (default ``0.02 sqrt(<A>)``) and
         the new edge length (default twice the threshold).
     save_every, save_at : save frames every ``save_every`` or at the times ``save_at``; steps

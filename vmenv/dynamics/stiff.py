@@ -1,4 +1,4 @@
-"""Layer 3: a linearly implicit (Rosenbrock-type) integrator for stiff tissues.
+"""Layer 5: a linearly implicit (Rosenbrock-type) integrator for stiff tissues.
 
 A tissue whose K_A spans decades is stiff: the stiffest cells set the explicit stability
 limit ``h < ~3 gamma / (K_A,max |grad A|^2)`` while the dynamics of interest runs on the

@@ -1,4 +1,4 @@
-"""Layer 4: Gymnasium environments on a heterogeneous vertex-model tissue.
+"""Layer 7: Gymnasium environments on a heterogeneous vertex-model tissue.
 
 Registered as soon as both vmenv and Gymnasium are imported (:mod:`vmenv._gym`) (each with a native batched ``vector_entry_point``):
 

@@ -2,7 +2,7 @@
 
 :class:`TissueBatch` holds B tissues with tables of the same sizes as stacked arrays and
 advances them with one call of :func:`vmenv.kernels.batch.advance_batch` per control step;
-T1s (rare) are applied in Python with :func:`vmenv.topology.apply_t1` and the kernel resumes
+T1s (rare) are applied in Python with :func:`vmenv.tissue.surgery.apply_t1` and the kernel resumes
 the remaining substeps.  :class:`EnvCore` adds the action mapping, the task and the
 observation layout.  The single environment is an EnvCore with B = 1, the vector
 environment one with B = num_envs: the same code, so they agree step for step.

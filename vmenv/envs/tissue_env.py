@@ -1,4 +1,4 @@
-"""Layer 4: single Gymnasium environments acting on a vertex-model tissue through K_A and A0."""
+"""Layer 7: single Gymnasium environments acting on a vertex-model tissue through K_A and A0."""
 
 from __future__ import annotations
 

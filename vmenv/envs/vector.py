@@ -1,4 +1,4 @@
-"""Layer 4: native batched VectorEnv (one numba call per control step for all tissues).
+"""Layer 7: native batched VectorEnv (one numba call per control step for all tissues).
 
 Sub-environment i seeded with ``seed + i`` is the single environment seeded with
 ``seed + i``, step for step (same core, same kernel); reset episodes restart on the next

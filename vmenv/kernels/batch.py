@@ -8,7 +8,7 @@ of cells: Nv = 2 Nc, Ne = 3 Nc always, and a T1 keeps every size), so a batched
 environment pays one dispatch per control step for all its tissues.
 
 The per-state work reuses :mod:`vmenv.kernels.mesh` (``evaluate``, ``bad_cells``) from inside
-numba.  A T1 is not applied here: topology rebuilding stays in :mod:`vmenv.topology`.  When
+numba.  A T1 is not applied here: topology rebuilding stays in :mod:`vmenv.tissue.surgery`.  When
 an eligible short edge appears the kernel stops that tissue with ``T1_DUE`` after the substep
 that made it short (the same moment :func:`vmenv.integrate` applies T1s), the caller applies
 the T1 and calls again for the remaining substeps.
@@ -82,7 +82,7 @@ def _first_bad(nflag, ptr, he_edge, he_sign, ev, flags):
 def t1_due(edges, edge_cells, ptr, ev, t1_ok, threshold):
     """True when an edge shorter than threshold could take a T1: a bulk edge between two
     three-fold, non-border vertices whose cells have at least four sides each (the rule of
-    :func:`vmenv.topology.apply_t1`)."""
+    :func:`vmenv.tissue.surgery.apply_t1`)."""
     for e in range(edges.shape[0]):
         if ev[e, 2] < threshold:
             cl = edge_cells[e, 0]

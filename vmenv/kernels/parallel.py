@@ -12,7 +12,7 @@ Sums run in a different order, so results agree with the single-threaded kernel 
 round-off, not bit for bit.
 
 The default path of the engine stays single-threaded; this module is opt-in
-(:class:`ParallelForces`, on one :class:`vmenv.model.Dynamics`).
+(:class:`ParallelForces`, on one :class:`vmenv.geometry.planar.Dynamics`).
 """
 
 from __future__ import annotations
@@ -137,7 +137,7 @@ def vertex_edge_table(edges, n_vertices):
 
 
 class ParallelForces:
-    """Threaded -dE/dr of one :class:`vmenv.model.Dynamics` (its arrays and scratch reused).
+    """Threaded -dE/dr of one :class:`vmenv.geometry.planar.Dynamics` (its arrays and scratch reused).
 
     ``n_threads`` sets numba's thread count for each call (None: numba's default); the
     dynamics' ``n_flagged`` and geometry are updated as by ``Dynamics.raw_forces``.

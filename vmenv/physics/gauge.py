@@ -1,4 +1,4 @@
-"""Layer 2: the gauge pressure and the symmetry A0c -> A0c + P0/K_Ac (paper, section
+"""Layer 4: the gauge pressure and the symmetry A0c -> A0c + P0/K_Ac (paper, section
 "Managing the degeneracy").
 
 ``P_g = <K_Ac A0c>`` is invisible to the dynamics of periodic, fixed and driven tissues:

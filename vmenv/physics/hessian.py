@@ -1,5 +1,5 @@
-"""Layer 2: the sparse analytic Hessian of the energy and what it serves: the Jacobian of
-the stiff integrator (:mod:`vmenv.stiff`) and rigidity (shear modulus, soft modes).
+"""Layer 4: the sparse analytic Hessian of the energy and what it serves: the Jacobian of
+the stiff integrator (:mod:`vmenv.dynamics.stiff`) and rigidity (shear modulus, soft modes).
 
 Degrees of freedom are ordered ``(x_0, y_0, x_1, y_1, ...)``, i.e. ``verts.ravel()``.
 The Hessian couples only vertices of the same cell (and the two ends of a border edge under
@@ -22,7 +22,7 @@ from ..kernels import mesh as km
 
 
 class HessianBuilder:
-    """Hessian of one :class:`vmenv.model.Dynamics` (one topology) at any vertex state."""
+    """Hessian of one :class:`vmenv.geometry.planar.Dynamics` (one topology) at any vertex state."""
 
     def __init__(self, dyn):
         dyn.require("has_hessian", "the Hessian")

@@ -1,4 +1,4 @@
-"""Layer 2: observables of a tissue, each declaring whether it is gauge invariant.
+"""Layer 4: observables of a tissue, each declaring whether it is gauge invariant.
 
 Gauge (paper, section "Gauge pressure"): the transformation ``A0c -> A0c + P0/K_Ac`` leaves
 every bulk force unchanged and shifts every pressure by ``P0``.  An observable is *gauge
