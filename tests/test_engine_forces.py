@@ -67,7 +67,7 @@ def test_optimised_kernels_match_reference_path(kind, periodic_tissue, free_tiss
     if kind == "line_tension":
         t = t.replace(line_tension=rng.uniform(0.1, 1.0, t.border_segments.shape[0]))
     topo = t.topology
-    args = (t.vertices, topo.ptr, topo.idx, t._box, t.periodic)
+    args = (t.vertices, topo.ptr, topo.idx, t.box_lengths, t.periodic)
     a_ref, p_ref = kref.areas_perimeters(*args)
     np.testing.assert_allclose(t.areas(), a_ref, rtol=1e-12, atol=1e-14)
     np.testing.assert_allclose(t.perimeters(), p_ref, rtol=1e-12)
@@ -75,8 +75,8 @@ def test_optimised_kernels_match_reference_path(kind, periodic_tissue, free_tiss
     kref.add_cell_forces(*args, t.K_A, t.A0, t.K_L, t.L0, f_ref)
     e_ref = kref.energy(*args, t.K_A, t.A0, t.K_L, t.L0)
     if kind == "line_tension":
-        kref.add_line_tension_forces(t.vertices, topo.border_segments, t.line_tension, t._box, t.periodic, f_ref)
-        e_ref += kref.line_tension_energy(t.vertices, topo.border_segments, t.line_tension, t._box, t.periodic)
+        kref.add_line_tension_forces(t.vertices, topo.border_segments, t.line_tension, t.box_lengths, t.periodic, f_ref)
+        e_ref += kref.line_tension_energy(t.vertices, topo.border_segments, t.line_tension, t.box_lengths, t.periodic)
     np.testing.assert_allclose(vmenv.forces(t), f_ref, rtol=1e-10, atol=1e-12)
     assert vmenv.energy(t) == pytest.approx(e_ref, rel=1e-12)
 

@@ -17,7 +17,7 @@ def forced_t1_storm(t, rng, n_events, *, relax_time=0.05):
         d = t.dynamics()
         d.update_geometry(t.vertices)
         cand = rng.permutation(t.n_edges)[:12]
-        verts, topo, ev = apply_t1(t.vertices, t.topology, t._box, t.periodic, cand, 0.08)
+        verts, topo, ev = apply_t1(t.vertices, t.topology, t.box_lengths, t.periodic, cand, 0.08)
         if topo is None:
             continue
         events += len(ev)
@@ -61,7 +61,7 @@ def test_t1_rule_geometry_and_counts():
     e = int(np.argsort(ev[:, 2])[0])
     i, j = t.edges[e]
     sides = np.diff(t.topology.ptr)
-    verts, topo, events = apply_t1(t.vertices, t.topology, t._box, True, np.array([e]), 0.1)
+    verts, topo, events = apply_t1(t.vertices, t.topology, t.box_lengths, True, np.array([e]), 0.1)
     assert len(events) == 1
     (event,) = events
     new = t.with_topology(topo, verts)
@@ -94,7 +94,7 @@ def test_t1_never_leaves_a_cell_with_fewer_than_three_sides():
     c = 14
     while np.diff(t.topology.ptr)[c] > 3:
         for e in cell_edge_ids(t, c):
-            v, topo, ev = apply_t1(t.vertices, t.topology, t._box, True, np.array([e]), 0.05)
+            v, topo, ev = apply_t1(t.vertices, t.topology, t.box_lengths, True, np.array([e]), 0.05)
             if topo is not None:
                 assert c in ev[0].lost
                 t = t.with_topology(topo, v)
@@ -104,7 +104,7 @@ def test_t1_never_leaves_a_cell_with_fewer_than_three_sides():
     assert np.diff(t.topology.ptr)[c] == 3
     t.validate()
     for e in cell_edge_ids(t, c):
-        _, topo, ev = apply_t1(t.vertices, t.topology, t._box, True, np.array([e]), 0.05)
+        _, topo, ev = apply_t1(t.vertices, t.topology, t.box_lengths, True, np.array([e]), 0.05)
         assert topo is None and ev == []
 
 

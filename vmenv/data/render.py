@@ -19,7 +19,7 @@ def cell_polygons(t: Tissue):
         h0, h1 = topo.ptr[c], topo.ptr[c + 1]
         start = v[topo.idx[h0]]
         if t.periodic:
-            start = start - t._box * np.floor(start / t._box)
+            start = start - t.box_lengths * np.floor(start / t.box_lengths)
         steps = np.cumsum(d[h0:h1 - 1], axis=0)
         polys.append(np.vstack([start, start + steps]))
     return polys
