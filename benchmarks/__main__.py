@@ -61,7 +61,7 @@ def main(argv=None):
         res.setdefault("wall_s", {})[name] = time.perf_counter() - t
     res["total_wall_s"] = time.perf_counter() - t0
     path = a.out / "results.json"
-    from vmenv.jsonio import write_json
+    from vmenv.data.jsonio import write_json
 
     write_json(path, res, indent=1)
     print(f"wrote {path}")

@@ -45,7 +45,7 @@ def _resolve(name: str) -> bool:
 
 
 def _schema():
-    from vmenv import cli_run
+    from vmenv.cli import run as cli_run
 
     return f"```text\n{cli_run.schema_text().rstrip()}\n```\n"
 

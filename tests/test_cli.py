@@ -156,7 +156,7 @@ def test_every_subcommand_is_registered_with_help(name, capsys):
 
 
 def test_help_schema_prints_every_table_and_key_without_a_scene(capsys):
-    from vmenv import cli_run
+    from vmenv.cli import run as cli_run
 
     with pytest.raises(SystemExit) as exc:
         cli.main(["run", "--help-schema"])
@@ -177,8 +177,8 @@ def test_schema_defaults_are_the_engines():
     """Defaults the scene table states for integrate/relax keys are those of the functions."""
     import inspect
 
-    from vmenv import cli_run
-    from vmenv.integrate import integrate, relax
+    from vmenv.cli import run as cli_run
+    from vmenv import integrate, relax
 
     for table, fn, keys in (("integrate", integrate, ("method", "rtol", "atol", "t1")), ("relax", relax, ("ftol",))):
         sig = inspect.signature(fn).parameters

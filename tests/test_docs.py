@@ -117,7 +117,8 @@ def test_cli_page_shows_every_option_the_schema_and_the_example_scenes(site):
     scene schema from the table the code checks against, and the shipped scenes."""
     import html as html_lib
 
-    from vmenv import cli, cli_run
+    from vmenv import cli
+    from vmenv.cli import run as cli_run
 
     page = html_lib.unescape(_html(site, DOCS / "cli.md"))
     assert "Generated text unavailable" not in page

@@ -6,7 +6,7 @@ import os
 import numpy as np
 import pytest
 
-from vmenv.jsonio import dumps, jsonable, write_json
+from vmenv.data.jsonio import dumps, jsonable, write_json
 
 
 def _strict(constant):

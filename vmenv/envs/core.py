@@ -2,7 +2,7 @@
 
 :class:`TissueBatch` holds B tissues with tables of the same sizes as stacked arrays and
 advances them with one call of :func:`vmenv.kernels.batch.advance_batch` per control step;
-T1s (rare) are applied in Python with :func:`vmenv.topology.apply_t1` and the kernel resumes
+T1s (rare) are applied in Python with :func:`vmenv.tissue.surgery.apply_t1` and the kernel resumes
 the remaining substeps.  :class:`EnvCore` adds the action mapping, the task and the
 observation layout.  The single environment is an EnvCore with B = 1, the vector
 environment one with B = num_envs: the same code, so they agree step for step.
@@ -16,8 +16,8 @@ import numpy as np
 
 from ..errors import SimulationError
 from ..kernels import batch as kb
-from ..tissue import edge_shifts
-from ..topology import apply_t1
+from ..tissue.tissue import edge_shifts
+from ..tissue.surgery import apply_t1
 from .actions import ActionMap
 from .observations import ObservationLayout
 from .scene import Scene
@@ -212,7 +212,7 @@ class EnvCore:
             self.obs = np.zeros((self.n, len(self.layout)))
 
     def check_tissue(self, tissue):
-        from ..tissue import Tissue
+        from ..tissue.tissue import Tissue
 
         if not isinstance(tissue, Tissue):
             raise ValueError(f"options['tissue'] must be a vmenv.Tissue, got {type(tissue).__name__}")

@@ -1,4 +1,4 @@
-"""Layer 4: native batched VectorEnv (one numba call per control step for all tissues).
+"""Layer 7: native batched VectorEnv (one numba call per control step for all tissues).
 
 Sub-environment i seeded with ``seed + i`` is the single environment seeded with
 ``seed + i``, step for step (same core, same kernel); reset episodes restart on the next
@@ -124,8 +124,8 @@ class TissueVectorEnv(VectorEnv):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from .. import observables
-        from ..render import to_rgb_array
+        from ..physics import observables
+        from ..data.render import to_rgb_array
 
         frames = []
         for b in range(self.num_envs):

@@ -1,4 +1,4 @@
-"""Layer 3: drivers. Overdamped dynamics ``dr/dt = F/gamma`` and FIRE energy minimisation.
+"""Layer 5: drivers. Overdamped dynamics ``dr/dt = F/gamma`` and FIRE energy minimisation.
 
 Methods (see ``benchmarks/`` for the work-precision measurements behind the defaults):
 
@@ -10,10 +10,10 @@ rk4         4         fixed step ``dt`` (compiled loop where dopri5's is)
 dopri5      5(4)      adaptive Dormand-Prince, FSAL, PI step control; the default; its step
                       loop is compiled (vmenv.kernels.stepper) for planar tissues whose border
                       velocity is an array or an AffineFlow, 4-10x faster than the Python loop
-rosenbrock  2(3)      linearly implicit W-method on the sparse Hessian (vmenv.stiff), for stiff
+rosenbrock  2(3)      linearly implicit W-method on the sparse Hessian (vmenv.dynamics.stiff), for stiff
                       tissues (K_A over decades, long horizons, moderate accuracy)
 bdf         1-5       scipy's variable-order BDF stepper with the sparse analytic Jacobian
-                      (vmenv.stiff), for stiff tissues at tight tolerances
+                      (vmenv.dynamics.stiff), for stiff tissues at tight tolerances
 ==========  ========  ================================================================
 
 Error control of ``dopri5``: the local error of every vertex coordinate is kept below
@@ -41,13 +41,12 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from .errors import SimulationError
-from .kernels import stepper
-from .model import Dynamics
-from .tissue import AffineFlow, Tissue
-from .topology import T1Event, short_edges
+from ..errors import SimulationError
+from ..kernels import stepper
+from ..tissue.tissue import AffineFlow, Tissue
+from ..tissue.surgery import T1Event, short_edges
 
-METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.stiff
+METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.dynamics.stiff
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
 ENERGY_NOISE = 1e-14  # relative round-off of E: near the minimum E cannot resolve |F|^2 dt
 SIMPLE_CHECK_EVERY = 50  # FIRE keeps the last fully valid (simple) state this often
@@ -158,7 +157,7 @@ class _Run:
         self.tissue = tissue
         self.zpg = gauge == "zpg"
         self.dyn = tissue.dynamics(zpg=self.zpg)
-        self.t1 = bool(t1)
+        self.t1 = bool(t1) and self.dyn.supports_t1  # a geometry without neighbour exchange runs without
         ell = math.sqrt(abs(float(np.mean(tissue.areas()))))
         self.ell = ell
         self.t1_threshold = 0.02 * ell if t1_threshold is None else float(t1_threshold)
@@ -197,8 +196,7 @@ class _Run:
 
     def project(self, y):
         """y put back on the dynamics' constraint manifold (e.g. a sphere), if it has one."""
-        p = getattr(self.dyn, "project", None)
-        return y if p is None else p(y)
+        return self.dyn.project(y)
 
     def tissue_now(self, verts):
         return self.dyn.tissue_at(verts)
@@ -314,10 +312,13 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
 
     Parameters
     ----------
-    method : "dopri5" (adaptive, default), "rk4" or "euler" (fixed step ``dt``).
+    method : "dopri5" (adaptive explicit Runge-Kutta, default), "rk4" or "euler" (fixed step
+        ``dt``), or the stiff ones of :mod:`vmenv.dynamics.stiff`: "rosenbrock" (adaptive
+        W-method on the sparse Hessian) and "bdf" (scipy's BDF with the sparse Jacobian); these
+        two need a geometry with a Hessian (ValueError otherwise, e.g. on a sphere).
     dt : fixed step size; for dopri5 the first trial step (estimated if None).
     rtol, atol : dopri5 local error bound per coordinate, ``atol + rtol * sqrt(<A>)``.
-    t1 : apply T1 transitions after each accepted step (see :mod:`vmenv.topology`).
+    t1 : apply T1 transitions after each accepted step (see :mod:`vmenv.tissue.surgery`).
     t1_threshold, t1_length : T1 edge-length threshold (default ``0.02 sqrt(<A>)``) and
         the new edge length (default twice the threshold).
     save_every, save_at : save frames every ``save_every`` or at the times ``save_at``; steps
@@ -354,19 +355,23 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     bar = _progress(progress, t_end - t_start)
     try:
         if method in FIXED_STEP:
-            loop = _fixed_compiled if compiled and _compiled_covers(run.dyn) else _fixed_steps
+            loop = _fixed_compiled if compiled and compiled_covers(run.dyn) else _fixed_steps
             counts, verts = loop(run, rec, t.vertices, t_start, save_times, dt, method, max_steps, bar, gauge)
         elif method == "rosenbrock":
             from .stiff import rosenbrock_steps
+
+            run.dyn.require("has_hessian", "integrate(method='rosenbrock')")
 
             counts, verts = rosenbrock_steps(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps,
                                              bar, gauge)
         elif method == "bdf":
             from .stiff import bdf_steps
 
+            run.dyn.require("has_hessian", "integrate(method='bdf')")
+
             counts, verts = bdf_steps(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
         else:
-            loop = _adaptive_compiled if compiled and _compiled_covers(run.dyn) else _adaptive
+            loop = _adaptive_compiled if compiled and compiled_covers(run.dyn) else _adaptive
             counts, verts = loop(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
     finally:
         if bar is not None:
@@ -519,10 +524,11 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
     return (steps, rejected, run.n_evals), y
 
 
-def _compiled_covers(dyn):
-    """The compiled loops evaluate planar Dynamics whose border velocity is constant or an
+def compiled_covers(dyn) -> bool:
+    """Whether the compiled loops (:mod:`vmenv.kernels.stepper`) can run this dynamics: a
+    geometry that supports them, with a border velocity constant or an
     :class:`vmenv.tissue.AffineFlow`."""
-    if type(dyn) is not Dynamics:  # e.g. a sphere's dynamics
+    if not dyn.supports_compiled_loop:
         return False
     field = dyn.velocity_field
     return not (dyn.border == "driven" and callable(field) and not isinstance(field, AffineFlow))

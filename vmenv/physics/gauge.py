@@ -1,4 +1,4 @@
-"""Layer 2: the gauge pressure and the symmetry A0c -> A0c + P0/K_Ac (paper, section
+"""Layer 4: the gauge pressure and the symmetry A0c -> A0c + P0/K_Ac (paper, section
 "Managing the degeneracy").
 
 ``P_g = <K_Ac A0c>`` is invisible to the dynamics of periodic, fixed and driven tissues:
@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .model import zpg_target_areas
-from .tissue import Tissue
+from ..geometry.base import zpg_target_areas
+from ..tissue.tissue import Tissue
 
 
 def gauge_pressure(t: Tissue) -> float:

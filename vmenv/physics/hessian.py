@@ -1,5 +1,5 @@
-"""Layer 2: the sparse analytic Hessian of the energy and what it serves: the Jacobian of
-the stiff integrator (:mod:`vmenv.stiff`) and rigidity (shear modulus, soft modes).
+"""Layer 4: the sparse analytic Hessian of the energy and what it serves: the Jacobian of
+the stiff integrator (:mod:`vmenv.dynamics.stiff`) and rigidity (shear modulus, soft modes).
 
 Degrees of freedom are ordered ``(x_0, y_0, x_1, y_1, ...)``, i.e. ``verts.ravel()``.
 The Hessian couples only vertices of the same cell (and the two ends of a border edge under
@@ -17,14 +17,15 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
-from .kernels import hessian as kh
-from .kernels import mesh as km
+from ..kernels import hessian as kh
+from ..kernels import mesh as km
 
 
 class HessianBuilder:
-    """Hessian of one :class:`vmenv.model.Dynamics` (one topology) at any vertex state."""
+    """Hessian of one :class:`vmenv.geometry.planar.Dynamics` (one topology) at any vertex state."""
 
     def __init__(self, dyn):
+        dyn.require("has_hessian", "the Hessian")
         self.dyn = dyn
         topo = dyn.topo
         self.ext_edges = (np.ascontiguousarray(topo.border_edge_ids, dtype=np.int64) if dyn.use_ext

@@ -1,4 +1,4 @@
-"""Layer 3: tissues from data — labelled segmentation masks and tracked vertex/cell tables.
+"""Layer 6: tissues from data — labelled segmentation masks and tracked vertex/cell tables.
 
 Masks
 -----
@@ -38,7 +38,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .tissue import Tissue
+from ..tissue.tissue import Tissue
 
 BACKGROUND = 0
 

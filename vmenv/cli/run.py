@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .cli import UserError
+from . import UserError
 
 class _Required:
     def __repr__(self):
@@ -217,7 +217,7 @@ def add_arguments(p):
 
 def build_tissue(scene: Scene):
     """The initial tissue of a scene (generator, types, parameters, border)."""
-    from . import generate
+    from ..tissue import generate
 
     gen = scene.get("tissue", "generator")
     if gen not in GENERATORS:
@@ -248,7 +248,7 @@ def build_tissue(scene: Scene):
 
 
 def _from_file(scene):
-    from .io import load_tissue
+    from ..data.io import load_tissue
 
     name = scene.get("tissue", "file")
     if name is None:
@@ -260,7 +260,7 @@ def _from_file(scene):
 
 
 def _from_mask(scene):
-    from .segmentation import from_mask
+    from ..data.segmentation import from_mask
 
     name = scene.get("tissue", "mask")
     if name is None:
@@ -276,7 +276,7 @@ def _from_mask(scene):
 
 
 def _apply_types(scene, t):
-    from . import generate
+    from ..tissue import generate
 
     if "types" not in scene.data:
         return t
@@ -369,7 +369,7 @@ def _border_velocity(scene, t):
 def integrate_options(scene: Scene, t_end=None):
     """Keyword arguments of :func:`vmenv.integrate` from the [integrate] table (``t_end``, if
     given, overrides integrate.t_end)."""
-    from .integrate import METHODS
+    from ..dynamics.integrate import METHODS
 
     if t_end is None and scene.get("integrate", "t_end") is None:
         raise scene.error("integrate", None, "integrate.t_end is required")
@@ -399,9 +399,10 @@ def integrate_options(scene: Scene, t_end=None):
 
 
 def run(args) -> int:
-    from . import io, relax
-    from .errors import SimulationError
-    from .integrate import integrate
+    from ..data import io
+    from ..dynamics.integrate import relax
+    from ..errors import SimulationError
+    from ..dynamics.integrate import integrate
 
     scene = Scene(args.scene)
     tissue = build_tissue(scene)

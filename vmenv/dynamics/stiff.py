@@ -1,4 +1,4 @@
-"""Layer 3: a linearly implicit (Rosenbrock-type) integrator for stiff tissues.
+"""Layer 5: a linearly implicit (Rosenbrock-type) integrator for stiff tissues.
 
 A tissue whose K_A spans decades is stiff: the stiffest cells set the explicit stability
 limit ``h < ~3 gamma / (K_A,max |grad A|^2)`` while the dynamics of interest runs on the
@@ -29,7 +29,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
-from .hessian import HessianBuilder
+from ..physics.hessian import HessianBuilder
 
 D = 1.0 / (2.0 + math.sqrt(2.0))
 E32 = 6.0 + math.sqrt(2.0)
