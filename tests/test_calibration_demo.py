@@ -157,7 +157,7 @@ def test_engine_and_calibration_demos_write_to_different_default_folders():
     from pathlib import Path
 
     from calibration import demo as calibration_demo
-    from vmenv import demo as engine_demo
+    from vmenv.cli import demo as engine_demo
 
     outs = []
     for mod in (engine_demo, calibration_demo):
