@@ -38,10 +38,12 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
 from ..errors import SimulationError
+from ..kernels import step_control as ctl
 from ..kernels import stepper
 from ..tissue.tissue import AffineFlow, Tissue
 from ..tissue.surgery import T1Event, short_edges
@@ -52,6 +54,18 @@ ENERGY_NOISE = 1e-14  # relative round-off of E: near the minimum E cannot resol
 SIMPLE_CHECK_EVERY = 50  # FIRE keeps the last fully valid (simple) state this often
 STALL_WINDOW = 200  # FIRE iterations over which the energy must fall by 1e-9 relative or max |F| halve
 RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
+
+
+class StepOptions(NamedTuple):
+    """What every step loop is given besides the state: the method, the step or first trial
+    step ``dt``, the tolerances, the step budget and the gauge (for the error messages)."""
+
+    method: str
+    dt: float | None
+    rtol: float
+    atol: float
+    max_steps: int
+    gauge: str | None
 FIXED_STEP = ("euler", "rk4")
 
 
@@ -353,26 +367,21 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     rec = _Recorder(save_times, t, run.zpg)
     rec.on_save = on_save
     bar = _progress(progress, t_end - t_start)
+    opts = StepOptions(method, dt, rtol, atol, max_steps, gauge)
     try:
         if method in FIXED_STEP:
             loop = _fixed_compiled if compiled and compiled_covers(run.dyn) else _fixed_steps
-            counts, verts = loop(run, rec, t.vertices, t_start, save_times, dt, method, max_steps, bar, gauge)
         elif method == "rosenbrock":
-            from .stiff import rosenbrock_steps
+            from .stiff import rosenbrock_steps as loop
 
             run.dyn.require("has_hessian", "integrate(method='rosenbrock')")
-
-            counts, verts = rosenbrock_steps(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps,
-                                             bar, gauge)
         elif method == "bdf":
-            from .stiff import bdf_steps
+            from .stiff import bdf_steps as loop
 
             run.dyn.require("has_hessian", "integrate(method='bdf')")
-
-            counts, verts = bdf_steps(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
         else:
             loop = _adaptive_compiled if compiled and compiled_covers(run.dyn) else _adaptive
-            counts, verts = loop(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
+        counts, verts = loop(run, rec, t.vertices, t_start, save_times, opts, bar)
     finally:
         if bar is not None:
             bar.close()
@@ -387,9 +396,10 @@ def _progress(enabled, total):
     return tqdm(total=float(total), unit="t", desc="integrate", bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} [{elapsed}<{remaining}]")
 
 
-def _fixed_steps(run, rec, verts, time, save_times, dt, method, max_steps, bar, gauge):
+def _fixed_steps(run, rec, verts, time, save_times, opts, bar):
     """euler / rk4 in Python: the reference path of :func:`_fixed_compiled`, and the path of
     scenes the compiled loop does not cover."""
+    method, dt, max_steps, gauge = opts.method, opts.dt, opts.max_steps, opts.gauge
     step = 0
     y, k1, k = run.start(verts, time, save_times, rec, method, gauge)
     advance = _rk4 if method == "rk4" else _euler
@@ -461,22 +471,22 @@ def _initial_step(dyn, y, t, scale, k1):
     return min(100 * h0, h1)
 
 
-def _dopri5_start(run, rec, verts, time, save_times, dt, rtol, atol, gauge):
+def _dopri5_start(run, rec, verts, time, save_times, opts):
     """Checked initial state, its velocity, the error scale, the first frame saved (index of
     the next frame to save) and the first trial step."""
-    y, k1, k = run.start(verts, time, save_times, rec, "dopri5", gauge)
-    scale = atol + rtol * run.ell
-    h = dt if dt is not None else _initial_step(run.dyn, y, time, scale, k1)
+    y, k1, k = run.start(verts, time, save_times, rec, "dopri5", opts.gauge)
+    scale = opts.atol + opts.rtol * run.ell
+    h = opts.dt if opts.dt is not None else _initial_step(run.dyn, y, time, scale, k1)
     return y, k1, scale, k, h
 
 
-def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
+def _adaptive(run, rec, verts, time, save_times, opts, bar):
     """dopri5 in Python: the reference path of the compiled loop, and the path of scenes it
     does not cover (a sphere, a border velocity given as a general function)."""
-    y, k1, scale, k, h = _dopri5_start(run, rec, verts, time, save_times, dt, rtol, atol, gauge)
+    y, k1, scale, k, h = _dopri5_start(run, rec, verts, time, save_times, opts)
+    max_steps, gauge = opts.max_steps, opts.gauge
     steps = rejected = 0
-    err_prev = 1e-4
-    h_min_rel = 1e-13
+    err_prev = ctl.ERR_PREV_FLOOR
     h_good = h
     for target in save_times[k:]:
         while time < target:
@@ -495,11 +505,9 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
                 k1 = k_new
                 steps += 1
                 h_good = max(0.98 * h_good, h_try)
-                # PI controller (Hairer & Wanner II, IV.2)
-                fac = 0.9 * max(en, 1e-10) ** (-0.7 / 5) * err_prev ** (0.4 / 5)
-                h_next = h_try * min(5.0, max(0.2, fac))
+                h_next = h_try * ctl.step_factor(en, err_prev, ctl.DOPRI5_ALPHA, ctl.DOPRI5_BETA)
                 h = h_next if not last else max(h, h_next)
-                err_prev = max(en, 1e-4)
+                err_prev = ctl.err_memory(en)
                 y, changed = run.maybe_t1(y, time, rec)
                 if changed:
                     k1, _ = run.evaluate(y, time)
@@ -514,9 +522,8 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
                         k1, _ = run.evaluate(y, time)
                         h = h_good
                         continue
-                shrink = 0.25 if not (math.isfinite(en) and en > 1.0) else max(0.1, 0.9 * en ** (-1 / 5))
-                h = h_try * shrink
-                if h < h_min_rel * max(1.0, abs(time)) or rejected > 100 + 10 * steps:
+                h = h_try * ctl.reject_factor(en, ctl.DOPRI5_ORDER)
+                if ctl.underflow(h, time, steps, rejected):
                     run.fail("dopri5 step size underflow: the state cannot be advanced with a valid mesh",
                              steps, time, bad, y, rec, (steps, rejected, run.n_evals),
                              "dopri5", gauge)
@@ -564,8 +571,15 @@ class _Compiled:
         if topo is self.dyn.topo and edges.size:
             self.skip[edges] = True
 
-    def args(self):
+    def scene(self):
+        """What the compiled force pass reads (the loops' ``scene`` tuple)."""
         return self.mesh, self.params, self.scratch, self.cons, self.vb, self.grad, float(self.dyn.gamma)
+
+    def ctrl(self, run, scale, max_steps, rescue_ratio):
+        """The loops' ``ctrl`` tuple: (scale, max_steps, check_simple, t1_threshold, skip,
+        rescue_ratio)."""
+        threshold = run.t1_threshold if run.t1 else 0.0
+        return float(scale), int(max_steps), bool(run.check_simple), float(threshold), self.skip, float(rescue_ratio)
 
 
 def _compiled_start(run, y, time, k1):
@@ -603,14 +617,14 @@ def _due_t1s(run, y, time, rec, kern):
     return y, kern
 
 
-def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
+def _adaptive_compiled(run, rec, verts, time, save_times, opts, bar):
     """dopri5 with the step loop compiled; T1s, rescues, saves and failures stay here.
 
     The steps are those of :func:`_adaptive` (tests compare the two paths)."""
-    y, k1, scale, k, h = _dopri5_start(run, rec, verts, time, save_times, dt, rtol, atol, gauge)
-    st = np.array([time, h, 1e-4, h, 0.0])
+    y, k1, scale, k, h = _dopri5_start(run, rec, verts, time, save_times, opts)
+    max_steps, gauge = opts.max_steps, opts.gauge
+    st = np.array([time, h, ctl.ERR_PREV_FLOOR, h, 0.0])
     cnt = np.zeros(3, dtype=np.int64)
-    threshold = run.t1_threshold if run.t1 else 0.0
     rescue_ratio = RESCUE_STEP_RATIO if run.t1 else 0.0
     kern = _compiled_start(run, y, time, k1)
 
@@ -620,8 +634,8 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
     for target in save_times[k:]:
         while st[0] < target:
             t_before, evals_before = st[0], cnt[2]
-            status = stepper.dopri5(y, kern.ks, kern.ys, float(target), st, cnt, scale, max_steps,
-                                    bool(run.check_simple), threshold, kern.skip, rescue_ratio, *kern.args())
+            status = stepper.dopri5(y, kern.ks, kern.ys, float(target), st, cnt,
+                                    kern.ctrl(run, scale, max_steps, rescue_ratio), kern.scene())
             dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before)
             time = float(st[0])
             if status == stepper.T1_DUE:
@@ -633,7 +647,7 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
                 if changed:
                     y, kern = _compiled_restart(run, y_r, time)
                     st[1] = st[3]
-                elif stepper.underflow(st[1], time, cnt[0], cnt[1]):
+                elif ctl.underflow(st[1], time, cnt[0], cnt[1]):
                     status = stepper.UNDERFLOW
             if status == stepper.UNDERFLOW:
                 run.fail("dopri5 step size underflow: the state cannot be advanced with a valid mesh",
@@ -644,20 +658,20 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
     return counts(), y
 
 
-def _fixed_compiled(run, rec, verts, time, save_times, dt, method, max_steps, bar, gauge):
+def _fixed_compiled(run, rec, verts, time, save_times, opts, bar):
     """euler / rk4 with the step loop compiled: the steps of :func:`_fixed_steps`."""
+    method, dt, max_steps, gauge = opts.method, opts.dt, opts.max_steps, opts.gauge
     y, k1, k = run.start(verts, time, save_times, rec, method, gauge)
     st = np.array([time, 0.0, 0.0, 0.0, 0.0])
     cnt = np.zeros(3, dtype=np.int64)
-    threshold = run.t1_threshold if run.t1 else 0.0
     kern = _compiled_start(run, y, time, k1)
     for target in save_times[k:]:
         n = max(1, int(math.ceil((target - st[0]) / dt - 1e-9)))
         h = (target - st[0]) / n
         while n > 0:
             t_before, evals_before = st[0], cnt[2]
-            status, done = stepper.fixed(y, kern.ks, kern.ys, n, h, method == "rk4", st, cnt, max_steps,
-                                         bool(run.check_simple), threshold, kern.skip, *kern.args())
+            status, done = stepper.fixed(y, kern.ks, kern.ys, n, h, method == "rk4", st, cnt,
+                                         kern.ctrl(run, 0.0, max_steps, 0.0), kern.scene())
             n -= done
             dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before)
             time = float(st[0])

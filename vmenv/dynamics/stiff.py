@@ -29,12 +29,14 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
+from ..kernels import step_control as ctl
 from ..physics.hessian import HessianBuilder
 
 D = 1.0 / (2.0 + math.sqrt(2.0))
 E32 = 6.0 + math.sqrt(2.0)
 NAME = "rosenbrock"
 REUSE_GROWTH = 2.0  # reuse W while the controller would allow up to this many times its h
+ORDER = 3  # of the error estimate, O(h^3): the step controller's exponent is 1 / ORDER
 
 
 class _Linear:
@@ -109,18 +111,19 @@ def _first_step(f0, scale, span):
     return min(h, max(span, 1e-12))
 
 
-def rosenbrock_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge, reuse_lu=True):
+def rosenbrock_steps(run, rec, verts, time, save_times, opts, bar, reuse_lu=True):
     """The adaptive loop of ``method="rosenbrock"``: the same contract as ``dopri5``'s.
 
     Returns ((n_steps, n_rejected, n_force_evals), final vertices).  ``run`` is the
-    integrator's shared state (:class:`vmenv.integrate._Run`), ``rec`` its recorder.
+    integrator's shared state (:class:`vmenv.integrate._Run`), ``rec`` its recorder, ``opts``
+    its :class:`vmenv.dynamics.integrate.StepOptions`.
     """
+    max_steps, gauge = opts.max_steps, opts.gauge
     y, f0, k = run.start(verts, time, save_times, rec, NAME, gauge)
-    scale = atol + rtol * run.ell
+    scale = opts.atol + opts.rtol * run.ell
     lin = _Linear(reuse=reuse_lu)
-    h = dt if dt is not None else _first_step(f0, scale, save_times[-1] - time)
+    h = opts.dt if opts.dt is not None else _first_step(f0, scale, save_times[-1] - time)
     steps = rejected = 0
-    h_min_rel = 1e-13
     for target in save_times[k:]:
         while time < target:
             if steps + rejected >= max_steps:
@@ -141,9 +144,8 @@ def rosenbrock_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_step
                 y = y_new
                 f0 = f_new
                 steps += 1
-                # error estimate is O(h^3)
-                fac = 0.9 * max(en, 1e-10) ** (-1.0 / 3.0)
-                h_next = h_try * min(5.0, max(0.2, fac))
+                # error estimate is O(h^3): the I controller (no PI memory)
+                h_next = h_try * ctl.step_factor(en, 1.0, 1.0 / ORDER, 0.0)
                 h = h_next if not last else max(h, h_next)
                 y, changed = run.maybe_t1(y, time, rec)
                 if changed:
@@ -155,9 +157,8 @@ def rosenbrock_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_step
                 rejected += 1
                 if not lin.fresh:  # the rejection may be W's stale Jacobian: rebuild it at y
                     run.dyn.update_geometry(y)
-                shrink = 0.25 if not (math.isfinite(en) and en > 1.0) else max(0.1, 0.9 * en ** (-1.0 / 3.0))
-                h = h_try * shrink
-                if h < h_min_rel * max(1.0, abs(time)) or rejected > 100 + 10 * steps:
+                h = h_try * ctl.reject_factor(en, ORDER)
+                if ctl.underflow(h, time, steps, rejected):
                     run.fail(f"{NAME} step size underflow: the state cannot be advanced with a valid mesh",
                              steps, time, bad, y, rec, (steps, rejected, run.n_evals), NAME, gauge)
         rec.save(y, run.dyn)
@@ -170,7 +171,7 @@ BDF_NAME = "bdf"
 SCIPY_MIN_RTOL = 100 * np.finfo(float).eps  # scipy's floor; the real bound is the atol below
 
 
-def bdf_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
+def bdf_steps(run, rec, verts, time, save_times, opts, bar):
     """The loop of ``method="bdf"``: scipy's variable-order (1-5) BDF stepper
     (:class:`scipy.integrate.BDF`, as in ``solve_ivp``) driven one step at a time with the
     sparse analytic Jacobian ``-H / gamma``, so that every step gets the engine's validity
@@ -185,9 +186,10 @@ def bdf_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
     """
     from scipy.integrate import BDF
 
+    max_steps, gauge = opts.max_steps, opts.gauge
     shape = np.shape(verts)
     y, _, k = run.start(verts, time, save_times, rec, BDF_NAME, gauge)
-    scale = atol + rtol * run.ell
+    scale = opts.atol + opts.rtol * run.ell
     t_end = float(save_times[-1])
     steps = rejected = 0
 
@@ -201,7 +203,7 @@ def bdf_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
                    rtol=SCIPY_MIN_RTOL, atol=scale, jac=lambda t, x: jac.velocity_jacobian(x.reshape(shape)),
                    first_step=h0)
 
-    solver = stepper(y, time, dt) if time < t_end else None
+    solver = stepper(y, time, opts.dt) if time < t_end else None
     while k < save_times.size:
         if steps + rejected >= max_steps:
             run.fail("max_steps exceeded", steps, time, [], y, rec, (steps, rejected, run.n_evals), BDF_NAME, gauge)
@@ -221,10 +223,10 @@ def bdf_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
         if singular or bad.size:
             # retry from the last accepted state with a quarter of the step
             rejected += 1
-            h = 0.25 * (h_tried if singular else solver.t - t_prev)
+            h = ctl.SHRINK_INVALID * (h_tried if singular else solver.t - t_prev)
             if not singular:
                 run.dyn.update_geometry(y)
-            if h < 1e-13 * max(1.0, abs(t_prev)) or rejected > 100 + 10 * steps:
+            if ctl.underflow(h, t_prev, steps, rejected):
                 run.fail("bdf step size underflow: the state cannot be advanced with a valid mesh", steps, time,
                          [] if singular else bad, y, rec, (steps, rejected, run.n_evals), BDF_NAME, gauge)
             solver = stepper(y, time, h)

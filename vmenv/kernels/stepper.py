@@ -12,11 +12,15 @@ failure.  What it leaves to its caller:
   not marked in ``skip`` (edges known not to allow a T1): the caller applies the T1s;
 - it stops after a step rejected on an invalid mesh once the step has shrunk
   ``rescue_ratio``-fold (0 disables): the caller may try a rescue T1, then checks
-  :func:`underflow` itself;
+  :func:`~vmenv.kernels.step_control.underflow` itself;
 - the scratch arrays (``ev, area, perim, flags, hp, tc``) end evaluated at the last state
   tried: the accepted ``y`` on REACHED and T1_DUE, the rejected trial otherwise.
 
 State in and out: ``st = [t, h, err_prev, h_good, en]`` and ``cnt = [steps, rejected, evals]``.
+The arguments come grouped: ``ctrl = (scale, max_steps, check_simple, t1_threshold, skip,
+rescue_ratio)`` (the controls; :func:`fixed` ignores ``scale`` and ``rescue_ratio``) and
+``scene = (mesh, params, scratch, cons, vb, grad, gamma)`` (what the force pass reads).  The
+step-size decisions are :mod:`vmenv.kernels.step_control`'s, as in the Python loops.
 
 No fastmath here (the force kernel it calls keeps its own): an approximate ``pow`` in the
 step controller moved a step-size-underflow decision by one step against the Python loop.
@@ -30,9 +34,9 @@ import numpy as np
 from numba import njit
 
 from .mesh import INVALID, bad_cells, evaluate, evaluate_unchecked
+from .step_control import DOPRI5_ALPHA, DOPRI5_BETA, DOPRI5_ORDER, err_memory, reject_factor, step_factor, underflow
 
 REACHED, T1_DUE, RESCUE, UNDERFLOW, MAX_STEPS, INVALID_STEP = 0, 1, 2, 3, 4, 5
-H_MIN_REL = 1e-13
 
 # Dormand-Prince 5(4), the one copy (vmenv.integrate's Python loop reads these too)
 C = np.array([0.0, 1 / 5, 3 / 10, 4 / 5, 8 / 9, 1.0, 1.0])
@@ -47,11 +51,12 @@ E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525
 
 
 @njit(cache=True, error_model="numpy")
-def _velocity(ys, out, mesh, params, scratch, cons, vb, grad, gamma, checked=True):
+def _velocity(ys, out, scene, checked=True):
     """dr/dt at ys into out (Dynamics.velocity); returns the number of flagged cells (0 when
     not checked: an inner stage, whose state is never accepted, skips the validity flags).
 
     Border vertex b moves at ``vb[b] + grad r_b`` (a constant or an affine velocity field)."""
+    mesh, params, scratch, cons, vb, grad, gamma = scene
     edges, shifts, edge_cells, ptr, he_edge, he_sign = mesh
     ka, a0, kl, l0, ext, use_ext, zpg = params
     ev, area, perim, flags, hp, tc = scratch
@@ -90,12 +95,6 @@ def _n_bad(nflag, check_simple, mesh, scratch):
     return n
 
 
-@njit(cache=True)
-def underflow(h, t, steps, rejected):
-    """The step cannot get any shorter, or rejections swamp the accepted steps."""
-    return h < H_MIN_REL * max(1.0, abs(t)) or rejected > 100 + 10 * steps
-
-
 @njit(cache=True, error_model="numpy")
 def _t1_due(ev, threshold, skip):
     for e in range(ev.shape[0]):
@@ -105,13 +104,14 @@ def _t1_due(ev, threshold, skip):
 
 
 @njit(cache=True, error_model="numpy")
-def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_threshold, skip, rescue_ratio,
-           mesh, params, scratch, cons, vb, grad, gamma):
+def dopri5(y, ks, ys, t_target, st, cnt, ctrl, scene):
     """Adaptive steps from (st[0], y) towards t_target; ks[0] must hold dr/dt at y.
 
     Returns REACHED (st[0] == t_target), T1_DUE, RESCUE, UNDERFLOW or MAX_STEPS; y, ks[0],
     st and cnt are updated in place.
     """
+    scale, max_steps, check_simple, t1_threshold, skip, rescue_ratio = ctrl
+    mesh, scratch = scene[0], scene[2]
     ev = scratch[0]
     nv = y.shape[0]
     n_coord = 2 * nv
@@ -137,7 +137,7 @@ def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_thre
                     for i in range(nv):
                         ys[i, 0] += ha * ks[j, i, 0]
                         ys[i, 1] += ha * ks[j, i, 1]
-            nflag = _velocity(ys, ks[s], mesh, params, scratch, cons, vb, grad, gamma, s == 6)
+            nflag = _velocity(ys, ks[s], scene, s == 6)
         cnt[2] += 6
         acc = 0.0
         finite = True
@@ -162,18 +162,15 @@ def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_thre
                 ks[0, i, 1] = ks[6, i, 1]
             cnt[0] += 1
             h_good = max(0.98 * h_good, h_try)
-            # PI controller (Hairer & Wanner II, IV.2)
-            fac = 0.9 * max(en, 1e-10) ** (-0.7 / 5) * err_prev ** (0.4 / 5)
-            h_next = h_try * min(5.0, max(0.2, fac))
+            h_next = h_try * step_factor(en, err_prev, DOPRI5_ALPHA, DOPRI5_BETA)
             h = h_next if not last else max(h, h_next)
-            err_prev = max(en, 1e-4)
+            err_prev = err_memory(en)
             if t1_threshold > 0.0 and _t1_due(ev, t1_threshold, skip):
                 status = T1_DUE
                 break
         else:
             cnt[1] += 1
-            shrink = 0.25 if not (math.isfinite(en) and en > 1.0) else max(0.1, 0.9 * en ** (-1 / 5))
-            h = h_try * shrink
+            h = h_try * reject_factor(en, DOPRI5_ORDER)
             if n_bad > 0 and h_try < rescue_ratio * h_good:
                 status = RESCUE  # the caller may try a rescue T1 before going on with the shorter h
                 break
@@ -188,8 +185,7 @@ def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_thre
 
 
 @njit(cache=True, error_model="numpy")
-def fixed(y, ks, ys, n_left, h, rk4, st, cnt, max_steps, check_simple, t1_threshold, skip,
-          mesh, params, scratch, cons, vb, grad, gamma):
+def fixed(y, ks, ys, n_left, h, rk4, st, cnt, ctrl, scene):
     """Up to n_left fixed steps of size h (euler, or rk4 if rk4) from (st[0], y); ks[0] must
     hold dr/dt at y.  The same operations in the same order as vmenv.integrate's _euler and
     _rk4, so both paths give the same numbers.
@@ -198,6 +194,8 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, max_steps, check_simple, t1_thresh
     edge), INVALID_STEP (the step's end state is invalid; y is left at the last valid state,
     the scratch at the invalid one) or MAX_STEPS.
     """
+    max_steps, check_simple, t1_threshold, skip = ctrl[1], ctrl[2], ctrl[3], ctrl[4]
+    mesh, scratch = scene[0], scene[2]
     ev = scratch[0]
     nv = y.shape[0]
     k1 = ks[0]
@@ -211,15 +209,15 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, max_steps, check_simple, t1_thresh
             for i in range(nv):
                 ys[i, 0] = y[i, 0] + hh * k1[i, 0]
                 ys[i, 1] = y[i, 1] + hh * k1[i, 1]
-            _velocity(ys, ks[1], mesh, params, scratch, cons, vb, grad, gamma, False)
+            _velocity(ys, ks[1], scene, False)
             for i in range(nv):
                 ys[i, 0] = y[i, 0] + hh * ks[1, i, 0]
                 ys[i, 1] = y[i, 1] + hh * ks[1, i, 1]
-            _velocity(ys, ks[2], mesh, params, scratch, cons, vb, grad, gamma, False)
+            _velocity(ys, ks[2], scene, False)
             for i in range(nv):
                 ys[i, 0] = y[i, 0] + h * ks[2, i, 0]
                 ys[i, 1] = y[i, 1] + h * ks[2, i, 1]
-            _velocity(ys, ks[3], mesh, params, scratch, cons, vb, grad, gamma, False)
+            _velocity(ys, ks[3], scene, False)
             h6 = h / 6.0
             for i in range(nv):
                 for d in range(2):
@@ -229,7 +227,7 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, max_steps, check_simple, t1_thresh
             for i in range(nv):
                 ys[i, 0] = y[i, 0] + h * k1[i, 0]
                 ys[i, 1] = y[i, 1] + h * k1[i, 1]
-        nflag = _velocity(ys, ks[4], mesh, params, scratch, cons, vb, grad, gamma)
+        nflag = _velocity(ys, ks[4], scene)
         cnt[2] += 1
         finite = True
         for i in range(nv):
