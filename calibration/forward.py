@@ -34,11 +34,11 @@ class RelaxationModel:
         relative to the cell size.
     t1 : bool
         Allow T1 transitions (default False: a smooth likelihood).
-    gauge : None or "zpg"
+    gauge : "raw", "zpg" or a gauge pressure P_g
         Passed to :func:`vmenv.integrate` (changes nothing in the positions).
     """
 
-    def __init__(self, tissue0, times, *, rtol=1e-5, t1=False, gauge=None):
+    def __init__(self, tissue0, times, *, rtol=1e-5, t1=False, gauge="raw"):
         times = np.asarray(times, dtype=float).ravel()
         if times.size == 0 or not np.all(np.isfinite(times)) or times[0] <= 0 or np.any(np.diff(times) <= 0):
             raise ValueError(f"times must be finite, positive and increasing, got {times.tolist()}")
@@ -48,7 +48,7 @@ class RelaxationModel:
         self.times = times
         self.rtol = float(rtol)
         self.t1 = bool(t1)
-        self.gauge = gauge
+        self.gauge = vmenv.gauge.as_gauge(gauge)
         self.n_evals = 0
 
     @property

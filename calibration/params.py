@@ -1,14 +1,14 @@
 """Parameterisations of the area terms (K_A, A0) and explicit, proper priors.
 
-The gauge symmetry ``A0c -> A0c + P0/K_Ac`` (paper eq. vm_simetryHeterogeneous) leaves the
-dynamics unchanged.  Written in ``B_c = K_Ac A0c`` it is a common shift ``B -> B + P0``, so
+The gauge symmetry ``A0c -> A0c + dP/K_Ac`` (paper eq. vm_simetryHeterogeneous) leaves the
+dynamics unchanged.  Written in ``B_c = K_Ac A0c`` it is a common shift ``B -> B + dP``, so
 in the coordinates ``(log K_A, B)`` the orbit is a straight line.  Three parameterisations:
 
 =============  ==========================================  ===================================
 class          coordinates (per group g)                    gauge orbit
 =============  ==========================================  ===================================
-RawParams      ``K_A_g, A0_g``                              curve ``A0_g + P0 / K_A_g``
-LogKB          ``logK_g, B_g``                              straight line ``B_g + P0``
+RawParams      ``K_A_g, A0_g``                              curve ``A0_g + dP / K_A_g``
+LogKB          ``logK_g, B_g``                              straight line ``B_g + dP``
 GaugeFixed     ``logK_g, dB_g`` (g >= 1, ``dB_g = B_g-B_0``)  none: ``P_g`` fixed (or ZPG)
 =============  ==========================================  ===================================
 
@@ -31,6 +31,7 @@ refuses improper components (:class:`Flat`) with an error that says so.
 from __future__ import annotations
 
 import math
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -281,7 +282,7 @@ class RawParams(Parameterisation):
 
 class LogKB(Parameterisation):
     """``theta = (logK_0..logK_{G-1}, B_0..B_{G-1})`` with ``B_g = K_A_g A0_g``; the gauge
-    orbit is the straight line ``B -> B + P0 (1, ..., 1)``."""
+    orbit is the straight line ``B -> B + dP (1, ..., 1)``."""
 
     kind = "logkb"
 
@@ -303,6 +304,22 @@ class LogKB(Parameterisation):
         return d / np.linalg.norm(d)
 
 
+def _as_gauge(gauge, P_fix):
+    """The gauge in vmenv's one vocabulary; the old ``P_fix=`` keyword warns."""
+    from vmenv.gauge import as_gauge
+
+    if P_fix is not None and not (isinstance(gauge, str) and gauge == "fixed"):
+        warnings.warn("P_fix= is deprecated; give the gauge pressure as gauge=P_g", DeprecationWarning, stacklevel=4)
+        gauge = P_fix
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        new = as_gauge(gauge, P_fix=P_fix)
+    if isinstance(gauge, str) and gauge == "fixed":
+        warnings.warn("gauge='fixed' with P_fix is deprecated; give the gauge pressure as gauge=P_g",
+                      DeprecationWarning, stacklevel=4)
+    return new
+
+
 class GaugeFixed(Parameterisation):
     """``theta = (logK_0..logK_{G-1}, dB_1..dB_{G-1})``, ``dB_g = B_g - B_0``, with the gauge
     fixed so the orbit is gone.
@@ -310,12 +327,12 @@ class GaugeFixed(Parameterisation):
     Parameters
     ----------
     groups : (Nc,) int
-    gauge : "fixed" or "zpg"
-        "fixed": ``P_g = <K_A A0> = P_fix`` (paper eq. targetAreaFGP).  "zpg": the
-        zero-average-pressure gauge at the reference geometry, ``P_g = <K_Ac A_c>`` with
-        ``A_c = ref_areas`` (paper eq. timeDependentTargetArea at ``t = 0``).
-    P_fix : float
-        Gauge pressure for ``gauge="fixed"``.
+    gauge : float or "zpg"
+        The gauge, named as everywhere in vmenv (:func:`vmenv.gauge.as_gauge`): a number is
+        the fixed gauge pressure ``P_g = <K_A A0>`` (paper eq. targetAreaFGP; default 0).
+        "zpg": the zero-average-pressure gauge at the reference geometry, ``P_g = <K_Ac A_c>``
+        with ``A_c = ref_areas`` (paper eq. timeDependentTargetArea at ``t = 0``).  The old
+        spelling ``gauge="fixed", P_fix=...`` still works one release (DeprecationWarning).
     ref_areas : (Nc,) array
         Cell areas of the reference frame for ``gauge="zpg"``.
     """
@@ -323,14 +340,12 @@ class GaugeFixed(Parameterisation):
     kind = "gauge_fixed"
     gauge_fixed = True
 
-    def __init__(self, groups, *, gauge="fixed", P_fix=0.0, ref_areas=None):
+    def __init__(self, groups, *, gauge=0.0, P_fix=None, ref_areas=None):
         super().__init__(groups)
-        if gauge not in ("fixed", "zpg"):
-            raise ValueError(f"gauge must be 'fixed' or 'zpg', got {gauge!r}")
+        gauge = _as_gauge(gauge, P_fix)
+        if gauge == "raw":
+            raise ValueError("gauge must be 'zpg' or a gauge pressure P_g (a number), got 'raw'")
         self.gauge = gauge
-        self.P_fix = float(P_fix)
-        if not math.isfinite(self.P_fix):
-            raise ValueError(f"P_fix must be finite, got {P_fix}")
         if gauge == "zpg":
             if ref_areas is None:
                 raise ValueError("gauge='zpg' needs ref_areas (the cell areas of the reference frame)")
@@ -341,10 +356,21 @@ class GaugeFixed(Parameterisation):
             self._area_weights = np.bincount(self.groups, weights=a) / a.size
         self.names = [f"logK_{g}" for g in range(self.n_groups)] + [f"dB_{g}" for g in range(1, self.n_groups)]
 
+    @property
+    def P_g(self):
+        """The fixed gauge pressure (0.0 in the ZPG, where it depends on the stiffnesses)."""
+        return 0.0 if self.gauge == "zpg" else self.gauge
+
+    @property
+    def P_fix(self):
+        """Deprecated name of :attr:`P_g`."""
+        warnings.warn("GaugeFixed.P_fix is deprecated; use GaugeFixed.P_g", DeprecationWarning, stacklevel=2)
+        return self.P_g
+
     def target_gauge_pressure(self, u):
         """The gauge pressure this parameterisation imposes, for stiffnesses exp(u)."""
-        if self.gauge == "fixed":
-            return self.P_fix
+        if self.gauge != "zpg":
+            return self.gauge
         return float(self._area_weights @ np.exp(u))
 
     def to_logkb(self, theta):
@@ -364,7 +390,7 @@ class GaugeFixed(Parameterisation):
 
     def describe(self):
         d = super().describe()
-        d.update(gauge=self.gauge, P_fix=self.P_fix)
+        d.update(gauge=self.gauge, P_g=self.P_g)
         return d
 
 
@@ -412,7 +438,7 @@ class Prior:
                 if along:
                     raise ValueError(
                         f"prior for {name} is improper; without gauge fixing the likelihood is exactly flat "
-                        "along the gauge orbit A0 -> A0 + P0/K_A (B -> B + P0), so an improper prior there "
+                        "along the gauge orbit A0 -> A0 + dP/K_A (B -> B + dP), so an improper prior there "
                         "gives an improper posterior. Use a bounded prior (e.g. Uniform) on the target areas "
                         "or B, or sample in GaugeFixed coordinates.")
                 raise ValueError(f"prior for {name} is improper ({comp!r}); every prior must be proper")

@@ -1,8 +1,8 @@
 """Map samples to a common gauge (paper eq. guagePressure_transformation).
 
 Every sample ``(K_A_g, A0_g)`` is moved along its own orbit, ``A0_g -> A0_g +
-(P' - P_g) / K_A_g``, to the gauge pressure ``P'``: a fixed value (``gauge="fixed"``) or the
-zero-average-pressure value ``<K_Ac A_c>`` at reference areas (``gauge="zpg"``).  The
+(P' - P_g) / K_A_g``, to the gauge pressure ``P'``: a fixed value (``gauge=P'``, a number) or
+the zero-average-pressure value ``<K_Ac A_c>`` at reference areas (``gauge="zpg"``).  The
 dynamics of each sample is unchanged, so runs made in different gauges become comparable
 and the flat ridge collapses to its gauge-invariant content.
 """
@@ -16,7 +16,7 @@ from .params import GaugeFixed, Parameterisation
 __all__ = ["regauge_samples", "to_gauge_fixed", "orbit_coordinates"]
 
 
-def to_gauge_fixed(param: Parameterisation, samples, *, gauge="fixed", P_fix=0.0, ref_areas=None):
+def to_gauge_fixed(param: Parameterisation, samples, *, gauge=0.0, P_fix=None, ref_areas=None):
     """Samples ``(..., ndim)`` in ``param`` -> the same points in GaugeFixed coordinates
     ``(logK_g, dB_g)``; returns ``(target_param, samples_gf)``."""
     target = GaugeFixed(param.groups, gauge=gauge, P_fix=P_fix, ref_areas=ref_areas)
@@ -25,9 +25,10 @@ def to_gauge_fixed(param: Parameterisation, samples, *, gauge="fixed", P_fix=0.0
     return target, out
 
 
-def regauge_samples(param: Parameterisation, samples, *, gauge="fixed", P_fix=0.0, ref_areas=None):
-    """Samples ``(..., ndim)`` moved to the gauge pressure ``P_fix`` (or ZPG), expressed in
-    the same coordinates ``param`` (e.g. raw (K_A, A0) stays raw)."""
+def regauge_samples(param: Parameterisation, samples, *, gauge=0.0, P_fix=None, ref_areas=None):
+    """Samples ``(..., ndim)`` moved to the gauge ``gauge`` (a gauge pressure P_g, or "zpg"),
+    expressed in the same coordinates ``param`` (e.g. raw (K_A, A0) stays raw).  ``P_fix=``
+    is the deprecated name of a numeric ``gauge``."""
     target, gf = to_gauge_fixed(param, samples, gauge=gauge, P_fix=P_fix, ref_areas=ref_areas)
     return param.many(lambda th: param.from_logkb(*target.to_logkb(th)), gf)
 

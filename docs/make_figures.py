@@ -28,7 +28,7 @@ def gauge_figure(path):
     t = generate.periodic_voronoi(n, seed=4, lloyd=3)
     types = generate.assign_types(n, 2, seed=4, fractions=(0.7, 0.3))
     t = t.replace(K_A=np.where(types == 1, 4.0, 1.0), A0=np.where(types == 1, 0.8, 1.1), cell_types=types)
-    t = vmenv.relax(t, ftol=1e-8)
+    t = vmenv.relax(t, ftol=1e-8).tissue
     P0 = 0.5
     s = gauge.transform(t, P0)
     df = np.max(np.abs(vmenv.forces(s) - vmenv.forces(t)))

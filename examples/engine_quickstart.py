@@ -33,7 +33,7 @@ def build(n_cells, seed=1):
 def main(out):
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    t = vmenv.relax(build(N_CELLS), ftol=1e-6)
+    t = vmenv.relax(build(N_CELLS), ftol=1e-6).tissue
     with io.TrajectoryWriter(out / "trajectory.nc", t, gauge="zpg") as writer:
         traj = vmenv.integrate(t, T_END, save_every=T_END / 5, gauge="zpg", on_save=writer)
         writer.finish(traj)

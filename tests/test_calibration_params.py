@@ -36,11 +36,11 @@ def test_jacobian_raw_logkb_is_one_by_finite_differences():
 
 def test_gauge_fixed_slice_has_the_requested_gauge_pressure_and_contrasts():
     areas = np.linspace(0.8, 1.2, GROUPS.size)
-    for gf in (params.GaugeFixed(GROUPS, P_fix=1.7), params.GaugeFixed(GROUPS, gauge="zpg", ref_areas=areas)):
+    for gf in (params.GaugeFixed(GROUPS, gauge=1.7), params.GaugeFixed(GROUPS, gauge="zpg", ref_areas=areas)):
         th = np.array([0.1, -0.3, 0.5, 0.4, -1.2])
         K, A0 = gf.cell_parameters(th)
         pg = np.mean(K * A0)
-        target = 1.7 if gf.gauge == "fixed" else np.mean(K * areas)
+        target = 1.7 if gf.gauge != "zpg" else np.mean(K * areas)
         assert pg == pytest.approx(target, abs=1e-12)
         B = K * A0
         assert B[GROUPS == 1][0] - B[GROUPS == 0][0] == pytest.approx(0.4)
@@ -50,11 +50,11 @@ def test_gauge_fixed_slice_has_the_requested_gauge_pressure_and_contrasts():
 
 def test_regauge_keeps_invariants_and_dynamics():
     t = vmenv.generate.periodic_voronoi(12, seed=4, lloyd=5)
-    t = vmenv.relax(t, ftol=1e-8)
+    t = vmenv.relax(t, ftol=1e-8).tissue
     groups = vmenv.generate.assign_types(12, 2, seed=4)
     lk = params.LogKB(groups)
     th = np.array([0.0, 1.0, 0.9, 3.5])
-    moved = regauge.regauge_samples(lk, th[None], P_fix=-0.7)[0]
+    moved = regauge.regauge_samples(lk, th[None], gauge=-0.7)[0]
     assert lk.gauge_pressure(moved) == pytest.approx(-0.7)
     assert np.allclose(lk.identifiable(moved), lk.identifiable(th))
     # independent check: the engine's trajectories are the same along the orbit

@@ -106,7 +106,7 @@ def test_demo_runs(tmp_path, capsys):
     (("p0 = 3.6", "q0 = 3.6"), "q0", r"parameters.q0: unknown key"),
     (("K_A = [1.0, 3.0]", "K_A = [1.0, 3.0, 2.0]"), "K_A", r"parameters.K_A: needs 2 numbers"),
     (("K_A = [1.0, 3.0]", "K_A = [-1.0, 3.0]"), "K_A", r"parameters.K_A: parameter K_A of cell \d+ is -1"),
-    (('gauge = "zpg"', 'gauge = "zpq"'), "gauge", r'integrate.gauge: must be "none" or "zpg"'),
+    (('gauge = "zpg"', 'gauge = "zpq"'), "gauge", r'integrate.gauge: must be "raw", "zpg" or a gauge pressure'),
     (('generator = "periodic_voronoi"', 'generator = "file"\nfile = "nope.npz"'), "file",
      r"tissue.file: .*no such file"),
 ])

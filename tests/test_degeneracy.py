@@ -170,7 +170,7 @@ def test_line_tension_cannot_restore_symmetry():
 
 def test_fit_loss_along_orbit_shallow_with_minimum_free_border():
     # a rough relaxation removes the Voronoi patch's tiny edges, which make the ODE stiff
-    t = vmenv.relax(heterogeneous(60, seed=8, border="free"), ftol=1e-2)
+    t = vmenv.relax(heterogeneous(60, seed=8, border="free"), ftol=1e-2).tissue
     s = np.array([-0.2, -0.1, 0.0, 0.1, 0.2])
     run = dict(t_end=0.5, n_frames=2)
     loss = dg.loss_along(t, lambda u, x: gauge.transform(u, x), s, **run)

@@ -60,7 +60,7 @@ def test_save_times_are_exact_and_frames_are_consistent(smooth_start):
     assert tr.vertices.shape == (5, smooth_start.n_vertices, 2)
     np.testing.assert_array_equal(tr.vertices[0], smooth_start.vertices)
     np.testing.assert_array_equal(tr.vertices[-1], tr.tissue.vertices)
-    np.testing.assert_array_equal(tr.tissue_at(2).vertices, tr.vertices[2])
+    np.testing.assert_array_equal(tr.frame(2).vertices, tr.vertices[2])
     assert tr.n_force_evals >= 6 * tr.n_steps
     for method in ("euler", "rk4"):
         trf = vmenv.integrate(smooth_start, 1.0, method=method, dt=0.07, save_at=[0.0, 0.5, 1.0])
@@ -69,7 +69,7 @@ def test_save_times_are_exact_and_frames_are_consistent(smooth_start):
 
 def test_relax_never_raises_the_energy_and_converges(rng):
     t = randomise(generate.hexagonal(6, 6, noise=0.2, seed=5), rng, p0=(3.4, 3.6))
-    r = vmenv.relax(t, ftol=1e-8, t1=False, full_output=True)
+    r = vmenv.relax(t, ftol=1e-8, t1=False)
     assert r.converged and r.max_force < 1e-8
     assert np.all(np.diff(r.energies) <= 1e-12 * abs(r.energies[0]))
     assert r.energies[-1] < r.energies[0]
@@ -80,7 +80,7 @@ def test_relax_never_raises_the_energy_and_converges(rng):
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_relax_with_t1_reaches_a_valid_minimum_in_a_solid(seed):
     t = generate.periodic_voronoi(60, seed=seed, lloyd=3, p0=3.5)
-    r = vmenv.relax(t, ftol=1e-6, full_output=True)
+    r = vmenv.relax(t, ftol=1e-6)
     assert r.converged
     assert r.energies[-1] < r.energies[0]
     assert_valid_mesh(r.tissue)
@@ -93,7 +93,7 @@ def test_relax_of_a_fluid_tissue_goes_down_and_stays_valid(seed):
     just short of ftol: then converged is False, honestly)."""
     t = generate.periodic_voronoi(60, seed=seed, lloyd=3, p0=3.9)
     f0 = np.max(np.abs(vmenv.forces(t)))
-    r = vmenv.relax(t, ftol=1e-6, full_output=True)
+    r = vmenv.relax(t, ftol=1e-6)
     assert_valid_mesh(r.tissue)
     assert r.energies[-1] < 1e-2 * r.energies[0]
     assert r.max_force < 1e-2 * f0
@@ -103,7 +103,7 @@ def test_relax_of_a_fluid_tissue_goes_down_and_stays_valid(seed):
 def test_relax_holds_fixed_border(free_tissue):
     t = free_tissue.replace(border="fixed")
     r = vmenv.relax(t, ftol=1e-6, t1=False)
-    np.testing.assert_array_equal(r.vertices[t.border_vertices], t.vertices[t.border_vertices])
+    np.testing.assert_array_equal(r.tissue.vertices[t.border_vertices], t.vertices[t.border_vertices])
 
 
 def test_driven_border_moves_with_imposed_velocity(rng):

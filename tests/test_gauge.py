@@ -62,10 +62,10 @@ def test_transform_shifts_pressures_and_gauge_pressure(periodic):
     for target in (-1.0, 0.0, 2.5):
         assert gauge.gauge_pressure(gauge.regauge(t2, target)) == pytest.approx(target, abs=1e-13)
         assert np.allclose(gauge.regauge(t2, target).A0, gauge.regauge(periodic, target).A0, atol=1e-13)
-    # eq. targetAreaFGP: A0c = A0c_ini + (P_fix - <K_A A0_ini>)/K_Ac, written out
-    P_fix = 1.3
-    expected = periodic.A0 + (P_fix - np.mean(periodic.K_A * periodic.A0)) / periodic.K_A
-    assert np.allclose(gauge.fixed(periodic, P_fix).A0, expected, atol=1e-14)
+    # eq. targetAreaFGP: A0c = A0c_ini + (P_g - <K_A A0_ini>)/K_Ac, written out
+    P_g = 1.3
+    expected = periodic.A0 + (P_g - np.mean(periodic.K_A * periodic.A0)) / periodic.K_A
+    assert np.allclose(gauge.fixed(periodic, P_g).A0, expected, atol=1e-14)
 
 
 def test_zpg_gives_zero_mean_pressure_from_any_gauge(periodic):
@@ -165,7 +165,7 @@ def test_zpg_run_equals_fixed_target_run():
     assert np.ptp(a.mean_pressure) > 1e-4
     assert np.allclose(b.A0, gauge.zpg_target_history(a), atol=1e-12)
     for k in (0, len(b.times) - 1):
-        assert abs(np.mean(obs.pressure(b.tissue_at(k)))) < 1e-12
+        assert abs(np.mean(obs.pressure(b.frame(k)))) < 1e-12
 
 
 def test_zpg_run_fixed_border():

@@ -92,7 +92,7 @@ def test_trajectory_round_trip_with_t1_and_zpg(periodic, tmp_path):
     assert back.gauge == "zpg" and back.n_steps == traj.n_steps and back.n_t1 == traj.n_t1
     assert traj.n_t1 > 0  # the run changes topology, which the file must follow
     for k in range(len(traj.times)):
-        a, b = traj.tissue_at(k), back.tissue_at(k)
+        a, b = traj.frame(k), back.frame(k)
         assert np.array_equal(a.topology.idx, b.topology.idx) and np.array_equal(a.topology.ptr, b.topology.ptr)
         assert np.array_equal(vmenv.forces(a), vmenv.forces(b))
     with io.open_trajectory(path) as ds:
@@ -110,7 +110,7 @@ def test_writer_frames_match_the_run(periodic, tmp_path):
     back = io.load_trajectory(tmp_path / "w.nc")
     assert np.array_equal(back.vertices, traj.vertices)
     for k in range(len(back.times)):
-        t = back.tissue_at(k)
+        t = back.frame(k)
         assert np.array_equal(t.A0, zpg_target_areas(periodic.K_A, periodic.A0, t.areas()))
         assert abs(np.mean(-t.K_A * (t.areas() - t.A0))) < 1e-12
 
@@ -169,5 +169,5 @@ def test_an_affine_border_flow_round_trips_through_npz_and_netcdf(patch, tmp_pat
     _same_tissue(t, back)
     traj = vmenv.integrate(t, 0.5, save_every=0.25)
     tr_back = io.load_trajectory(io.save_trajectory(tmp_path / "run.nc", traj, initial=t))
-    b = tr_back.tissue_at(-1).border_velocity
+    b = tr_back.frame(-1).border_velocity
     assert isinstance(b, vmenv.AffineFlow) and np.array_equal(b.G, flow.G) and np.array_equal(b.v0, flow.v0)

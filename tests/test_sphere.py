@@ -299,7 +299,7 @@ def test_dynamics_keep_vertices_on_sphere_with_t1s(model, method):
     assert tr.n_t1 > 0
     assert euler_characteristic(tr.tissue) == 2
     tr.tissue.validate()  # counter-clockwise, simple, tiles the sphere once
-    assert np.allclose(tr.tissue_at(-1).vertices, tr.tissue.vertices)
+    assert np.allclose(tr.frame(-1).vertices, tr.tissue.vertices)
     # the energy went down (gradient model)
     if model["pressure_force"] == "gradient":
         assert vmenv.energy(tr.tissue) < vmenv.energy(t)
@@ -307,7 +307,7 @@ def test_dynamics_keep_vertices_on_sphere_with_t1s(model, method):
 
 def test_relax_on_sphere():
     t = mild(spherical_voronoi(40, 2.0, seed=8, lloyd=2, p0=3.5))
-    res = vmenv.relax(t, ftol=1e-6, full_output=True)
+    res = vmenv.relax(t, ftol=1e-6)
     assert res.converged
     assert np.max(np.abs(vmenv.forces(res.tissue))) < 1e-6
     assert np.max(np.abs(np.linalg.norm(res.tissue.vertices, axis=1) - 2.0)) <= 1e-13

@@ -35,3 +35,25 @@ class SimulationError(VmenvError, RuntimeError):
         self.cells = list(cells)
         self.last_valid = last_valid
         self.trajectory = trajectory
+
+
+def warn_deprecated(old: str, new: str, *, stacklevel: int = 3) -> None:
+    """The DeprecationWarning of a name kept one release: ``old`` is now ``new``."""
+    import warnings
+
+    warnings.warn(f"{old} is deprecated; use {new}", DeprecationWarning, stacklevel=stacklevel)
+
+
+def deprecated_alias(func, old: str, new: str):
+    """``func`` under its old name ``old``: the same call, with a DeprecationWarning naming
+    ``new``."""
+    import functools
+
+    @functools.wraps(func)
+    def alias(*args, **kwargs):
+        warn_deprecated(old, new)
+        return func(*args, **kwargs)
+
+    alias.__name__ = alias.__qualname__ = old.rsplit(".", 1)[-1].split("(")[0]
+    alias.__doc__ = f"Deprecated alias of :func:`{new}` (kept one release)."
+    return alias

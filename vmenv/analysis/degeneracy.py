@@ -8,7 +8,7 @@ order, see :func:`parameter_vector`), takes its SVD and reports
 
 - exact null directions (singular values at round-off relative to the largest),
 - near-null ("sloppy") directions,
-- the overlap of both with named candidates such as the gauge orbit ``q_A = P0 / K_A``.
+- the overlap of both with named candidates such as the gauge orbit ``q_A = dP / K_A``.
 
 A first-order null direction need not be a finite symmetry, so
 :func:`finite_transformation_test` applies a finite transformation and measures the force
@@ -418,8 +418,8 @@ def _frames(source):
     """Tissues of a Tissue, a Trajectory or a sequence of Tissues."""
     if isinstance(source, Tissue):
         return [source]
-    if hasattr(source, "tissue_at") and hasattr(source, "times"):
-        return [source.tissue_at(k) for k in range(len(source.times))]
+    if hasattr(source, "frame") and hasattr(source, "times"):
+        return [source.frame(k) for k in range(len(source.times))]
     frames = list(source)
     if not frames:
         raise ValueError("no frames to analyse")
@@ -623,9 +623,9 @@ def sigma_k_sweep(t: Tissue, sigmas, a: float, *, seed=0):
 
 # -- finite tissues ------------------------------------------------------------------------------
 
-def line_tension_compensation(t: Tissue, P0: float) -> dict:
+def line_tension_compensation(t: Tissue, dP: float) -> dict:
     """Least-squares search for border line-tension changes dT_ext that cancel the force
-    difference of the gauge transformation P0 on a free tissue (paper eq.
+    difference of the gauge transformation by dP on a free tissue (paper eq.
     ForceDifferenceOpenTissue_tensionBorder).
 
     2(N_b - 1) independent equations for N_b unknowns: generally over-determined, so the
@@ -637,7 +637,7 @@ def line_tension_compensation(t: Tissue, P0: float) -> dict:
 
     if t.border not in ("free",):
         raise ValueError(f"line tension compensation is for free borders, got border={t.border!r}")
-    df, _ = force_difference(t, lambda u: gauge.transform(u, P0), constrained=False)
+    df, _ = force_difference(t, lambda u: gauge.transform(u, dP), constrained=False)
     JT = line_tension_jacobian(t)
     b = t.topology.border_vertices
     rows = np.sort(np.concatenate([2 * b, 2 * b + 1]))

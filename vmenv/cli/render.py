@@ -67,7 +67,7 @@ def run(args) -> int:
     with io.open_trajectory(args.trajectory) as ds:
         ds = ds.load()
     ks = list(range(0, ds.sizes["time"], args.every))
-    tissues = [io.tissue_at(ds, k) for k in ks]
+    tissues = [io.read_frame(ds, k) for k in ks]
     times = ds["time"].values[ks]
     values = [cell_values(t, args.color) for t in tissues]
     centred = args.color in ("relative_pressure", "pressure")

@@ -44,7 +44,7 @@ scene.  The schema (every table and key optional unless marked)::
     method = "dopri5"            # "dopri5" | "rk4" | "euler"
     dt = 0.01                    # required for rk4 / euler
     rtol = 1e-6
-    gauge = "none"               # "none" | "zpg"
+    gauge = "raw"                # "raw" | "zpg" | a number (fixed gauge pressure P_g)
     t1 = true
 
     [output]
@@ -58,6 +58,7 @@ from __future__ import annotations
 import re
 import shutil
 import tomllib
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -329,10 +330,13 @@ def integrate_options(scene: Scene):
             if not v > 0 and not (key == "atol" and v == 0):
                 raise scene.error("integrate", key, f"must be > 0, got {v}")
             opts[key] = float(v)
-    gauge = scene.get("integrate", "gauge", "none")
-    if gauge not in ("none", "zpg"):
-        raise scene.error("integrate", "gauge", f'must be "none" or "zpg", got {gauge!r}')
-    opts["gauge"] = None if gauge == "none" else gauge
+    gauge = scene.get("integrate", "gauge", "raw")
+    if gauge == "none":
+        warnings.warn('integrate.gauge = "none" is deprecated; write "raw"', DeprecationWarning, stacklevel=2)
+        gauge = "raw"
+    if isinstance(gauge, bool) or not (gauge in ("raw", "zpg") or isinstance(gauge, (int, float))):
+        raise scene.error("integrate", "gauge", f'must be "raw", "zpg" or a gauge pressure P_g (a number), got {gauge!r}')
+    opts["gauge"] = gauge if isinstance(gauge, str) else float(gauge)
     opts["t1"] = bool(scene.get("integrate", "t1", True))
     return opts
 
@@ -351,12 +355,16 @@ def run(args) -> int:
         raise scene.error("output", "units", f"keys must be among length, time, energy; got {sorted(units)}")
     if "relax" in scene.data:
         tissue = relax(tissue, ftol=float(scene.get("relax", "ftol", 1e-6)),
-                       max_iter=int(scene.get("relax", "max_iter", 20000)))
+                       max_iter=int(scene.get("relax", "max_iter", 20000))).tissue
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(scene.path, out / "scene.toml")
     path = out / "trajectory.nc"
     t_end = opts.pop("t_end")
+    if not isinstance(opts["gauge"], str):  # a fixed gauge: the file stores the targets of gauge pressure P_g
+        from ..physics.gauge import regauge
+
+        tissue = regauge(tissue, opts["gauge"])
     writer = io.TrajectoryWriter(path, tissue, gauge=opts["gauge"], method=opts["method"], units=units,
                                  attrs={"scene": scene.text, "scene_file": str(scene.path)})
     try:

@@ -37,7 +37,8 @@ variable               dimensions                  meaning
 =====================  ==========================  ============================================
 
 Global attributes: ``border``, ``periodic``, ``box`` ([Lx, Ly] or empty), ``gamma``,
-``gauge`` ("none" or "zpg"), ``gauge_pressure`` (``<K_A A0>`` of the stored parameters),
+``gauge`` ("raw", "zpg" or the number P_g of a fixed gauge; files written before 0.x say
+"none" for "raw"), ``gauge_pressure`` (``<K_A A0>`` of the stored parameters),
 ``method``, ``units_length`` / ``units_time`` / ``units_energy``, ``complete`` (1 once the
 run finished), the run counters, and anything passed as ``attrs``.
 """
@@ -50,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..errors import deprecated_alias
 from ..tissue.tissue import AffineFlow, Tissue, build_topology
 
 TISSUE_FORMAT = "vmenv-tissue"
@@ -198,7 +200,7 @@ def load_tissue(path, *, frame: int = -1) -> Tissue:
     if path.suffix == ".nc":
         ds = open_trajectory(path)
         try:
-            return tissue_at(ds, frame)
+            return read_frame(ds, frame)
         finally:
             ds.close()
     try:
@@ -239,7 +241,7 @@ def _global_attrs(t: Tissue, *, gauge, method, units, attrs):
         "format": TRAJECTORY_FORMAT, "format_version": FORMAT_VERSION, "vmenv_version": __version__,
         "border": t.border, "periodic": int(t.periodic),
         "box": np.zeros(0) if t.box is None else np.asarray(t.box, dtype=np.float64),
-        "gamma": float(t.gamma), "gauge": gauge or "none", "gauge_pressure": gauge_pressure(t),
+        "gamma": float(t.gamma), "gauge": gauge, "gauge_pressure": gauge_pressure(t),
         "method": method or "unknown", "complete": 0,
         "units_length": u["length"], "units_time": u["time"], "units_energy": u["energy"],
     }
@@ -269,9 +271,9 @@ class TrajectoryWriter:
         The ``.nc`` file to create (overwritten).
     tissue : Tissue
         The initial tissue: it fixes the parameters, the border and the sizes.
-    gauge : None or "zpg"
-        The gauge of the run (``integrate(gauge=...)``); with "zpg" the target areas of each
-        frame are stored in ``target_area``.
+    gauge : "raw", "zpg" or a float P_g
+        The gauge of the run (``integrate(gauge=...)``, default "raw"); with "zpg" the target
+        areas of each frame are stored in ``target_area``.
     method : str, optional
         Integration method, recorded as an attribute.
     units : dict, optional
@@ -286,12 +288,13 @@ class TrajectoryWriter:
     ...     w.finish(traj)
     """
 
-    def __init__(self, path, tissue: Tissue, *, gauge=None, method=None, units=None, attrs=None):
+    def __init__(self, path, tissue: Tissue, *, gauge="raw", method=None, units=None, attrs=None):
         import h5netcdf
 
+        from ..physics.gauge import as_gauge
+
         _check_plain_tissue(tissue, "TrajectoryWriter")
-        if gauge not in (None, "none", "zpg"):
-            raise ValueError(f"gauge must be None or 'zpg', got {gauge!r}")
+        gauge = as_gauge(gauge)
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self.zpg = gauge == "zpg"
@@ -468,7 +471,7 @@ def save_trajectory(path, trajectory, *, initial=None, units=None, attrs=None) -
     w = TrajectoryWriter(path, ref, gauge=trajectory.gauge, method=trajectory.method, units=units, attrs=attrs)
     try:
         for k in range(len(trajectory.times)):
-            w.append(trajectory.times[k], trajectory.tissue_at(k), mean_pressure=trajectory.mean_pressure[k])
+            w.append(trajectory.times[k], trajectory.frame(k), mean_pressure=trajectory.mean_pressure[k])
         w.finish(trajectory)
     finally:
         w.close()
@@ -552,7 +555,7 @@ def _tissue_kwargs(ds):
     return kw
 
 
-def tissue_at(ds, k: int = -1) -> Tissue:
+def read_frame(ds, k: int = -1) -> Tissue:
     """The tissue of frame ``k`` of a trajectory Dataset (from :func:`open_trajectory`).
 
     Parameters
@@ -581,6 +584,9 @@ def tissue_at(ds, k: int = -1) -> Tissue:
     return Tissue(verts, cells, **kw)
 
 
+tissue_at = deprecated_alias(read_frame, "vmenv.io.tissue_at", "vmenv.io.read_frame")
+
+
 def load_trajectory(path):
     """Read a trajectory file back into a :class:`vmenv.Trajectory`.
 
@@ -604,7 +610,7 @@ def load_trajectory(path):
         ds.close()
     n = ds.sizes["time"]
     nv = ds.sizes["vertex"]
-    first = tissue_at(ds, 0)
+    first = read_frame(ds, 0)
     topologies = []
     for j in range(ds.sizes["topology"]):
         start = int(ds["topology_start"].values[j])
@@ -618,9 +624,10 @@ def load_trajectory(path):
             events.append(T1Event(float(ds["t1_time"].values[i]), tuple(int(x) for x in ds["t1_vertices"].values[i]),
                                   tuple(int(x) for x in ds["t1_lost"].values[i]),
                                   tuple(int(x) for x in ds["t1_gained"].values[i])))
-    gauge = None if ds.attrs.get("gauge", "none") == "none" else str(ds.attrs["gauge"])
+    gauge = ds.attrs.get("gauge", "raw")
+    gauge = ("raw" if gauge == "none" else str(gauge)) if isinstance(gauge, str) else float(gauge)
     a0 = np.asarray(ds["target_area"].values, dtype=np.float64) if "target_area" in ds else None
-    last = tissue_at(ds, n - 1)
+    last = read_frame(ds, n - 1)
     return Trajectory(
         times=np.asarray(ds["time"].values, dtype=np.float64), vertices=np.asarray(ds["vertices"].values, dtype=np.float64),
         tissue=last, t1_events=events, n_steps=int(ds.attrs.get("n_steps", -1)),
@@ -745,10 +752,10 @@ def _frames(source):
     if isinstance(source, (str, os.PathLike)):
         with open_trajectory(source) as ds:
             ds = ds.load()
-        return [(float(ds["time"].values[k]), tissue_at(ds, k)) for k in range(ds.sizes["time"])]
-    if hasattr(source, "tissue_at") and hasattr(source, "times"):
-        return [(float(source.times[k]), source.tissue_at(k)) for k in range(len(source.times))]
-    return [(float(source["time"].values[k]), tissue_at(source, k)) for k in range(source.sizes["time"])]
+        return [(float(ds["time"].values[k]), read_frame(ds, k)) for k in range(ds.sizes["time"])]
+    if hasattr(source, "frame") and hasattr(source, "times"):
+        return [(float(source.times[k]), source.frame(k)) for k in range(len(source.times))]
+    return [(float(source["time"].values[k]), read_frame(source, k)) for k in range(source.sizes["time"])]
 
 
 def read_vtp(path):
@@ -791,6 +798,6 @@ def polygon_area(points) -> float:
 
 __all__ = [
     "save_tissue", "load_tissue", "tissue_arrays", "tissue_from_arrays", "TrajectoryWriter", "save_trajectory",
-    "open_trajectory", "load_trajectory", "to_dataset", "tissue_at", "write_vtp", "write_vtp_series", "read_vtp",
+    "open_trajectory", "load_trajectory", "to_dataset", "read_frame", "tissue_at", "write_vtp", "write_vtp_series", "read_vtp",
     "polygon_area",
 ]

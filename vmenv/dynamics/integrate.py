@@ -42,8 +42,9 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..errors import SimulationError
+from ..errors import SimulationError, warn_deprecated
 from ..kernels import step_control as ctl
+from ..physics import gauge as _gauge
 from ..kernels import stepper
 from ..tissue.tissue import AffineFlow, Tissue
 from ..tissue.surgery import T1Event, short_edges
@@ -65,7 +66,7 @@ class StepOptions(NamedTuple):
     rtol: float
     atol: float
     max_steps: int
-    gauge: str | None
+    gauge: str | float
 FIXED_STEP = ("euler", "rk4")
 
 
@@ -88,7 +89,7 @@ class Trajectory:
     n_rejected: int
     n_force_evals: int
     method: str
-    gauge: str | None
+    gauge: str | float  # "raw", "zpg" or the gauge pressure P_g of a fixed gauge
     mean_pressure: np.ndarray
     A0: np.ndarray | None = None
     topologies: list = field(default_factory=list)  # (first frame index, Topology)
@@ -98,6 +99,11 @@ class Trajectory:
         return len(self.t1_events)
 
     def tissue_at(self, k: int) -> Tissue:
+        """Deprecated name of :meth:`frame`."""
+        warn_deprecated("Trajectory.tissue_at(k)", "Trajectory.frame(k)")
+        return self.frame(k)
+
+    def frame(self, k: int) -> Tissue:
         """The tissue of saved frame k (with the topology in force at that frame)."""
         k = int(range(len(self.times))[k])
         topo = self.topologies[0][1]
@@ -130,7 +136,7 @@ class _Recorder:
             self.A0[k] = dyn.target_areas()
         self.count += 1
         if self.on_save is not None:
-            self.on_save(k, float(self.times[k]), dyn.tissue_at(verts))
+            self.on_save(k, float(self.times[k]), dyn.tissue_with(verts))
 
     def new_topology(self, topo):
         self.topologies.append((self.count, topo))
@@ -166,8 +172,8 @@ class _Run:
     """State shared by the steppers: current tissue, dynamics, T1 handling, validation."""
 
     def __init__(self, tissue, *, t1, t1_threshold, t1_length, gauge, check_simple):
-        if gauge not in (None, "zpg"):
-            raise ValueError(f"gauge must be None or 'zpg', got {gauge!r}")
+        if not (gauge in ("raw", "zpg") or isinstance(gauge, float)):
+            raise ValueError(f"gauge must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
         self.tissue = tissue
         self.zpg = gauge == "zpg"
         self.dyn = tissue.dynamics(zpg=self.zpg)
@@ -213,7 +219,7 @@ class _Run:
         return self.dyn.project(y)
 
     def tissue_now(self, verts):
-        return self.dyn.tissue_at(verts)
+        return self.dyn.tissue_with(verts)
 
     def maybe_t1(self, verts, time, recorder):
         """Apply due T1s; returns (verts, changed)."""
@@ -319,7 +325,7 @@ class _Run:
 def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | None = None,
               rtol: float = 1e-6, atol: float = 0.0, t1: bool = True, t1_threshold: float | None = None,
               t1_length: float | None = None, save_every: float | None = None, save_at=None,
-              t_start: float = 0.0, gauge: str | None = None, check_simple: bool = True,
+              t_start: float = 0.0, gauge: str | float = "raw", check_simple: bool = True,
               max_steps: int = 10_000_000, progress: bool = False, on_save=None,
               compiled: bool = True) -> Trajectory:
     """Integrate ``dr/dt = F/gamma`` from ``t_start`` to ``t_end``.
@@ -337,9 +343,11 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
         the new edge length (default twice the threshold).
     save_every, save_at : save frames every ``save_every`` or at the times ``save_at``; steps
         are shortened to land on them, so frames are at exact times.  Default: start and end.
-    gauge : None, or "zpg" to let the target areas follow the zero-average-pressure gauge
-        (paper eq. timeDependentTargetArea): ``<P_c> = 0`` at all times, vertex trajectory
-        unchanged for periodic, fixed and driven borders.
+    gauge : "raw" (the target areas as given, the default), "zpg" to let the target areas
+        follow the zero-average-pressure gauge (paper eq. timeDependentTargetArea): ``<P_c> = 0``
+        at all times, or a number ``P_g``: the fixed gauge of that gauge pressure (the run starts
+        from :func:`vmenv.gauge.regauge`'s target areas).  Vertex trajectory unchanged for
+        periodic, fixed and driven borders.  (``None`` is the deprecated spelling of "raw".)
     check_simple : also reject steps that make a cell self-intersecting (default True).
     progress : show a tqdm progress bar.
     on_save : optional callable ``on_save(k, time, tissue)`` called as soon as frame ``k`` is
@@ -361,6 +369,9 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
         raise ValueError(f"method {method!r} needs a step dt > 0")
     if not (rtol >= 0 and atol >= 0 and rtol + atol > 0):
         raise ValueError("rtol and atol must be >= 0 and not both 0")
+    gauge = _gauge.as_gauge(gauge)
+    if not isinstance(gauge, str):
+        t = _gauge.regauge(t, gauge)
     run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=gauge,
                check_simple=check_simple)
     save_times = _save_times(t_start, t_end, save_every, save_at)
@@ -693,6 +704,15 @@ def _fixed_compiled(run, rec, verts, time, save_times, opts, bar):
 
 @dataclass
 class RelaxResult:
+    """What :func:`relax` returns: the relaxed ``tissue``, whether max |F| < ftol
+    (``converged``), the iterations, the final max |F|, the energy at each iteration and
+    the T1s applied.
+
+    For one release an attribute of the Tissue read on the result (``relax(t).vertices``,
+    from when ``relax`` returned the Tissue) is forwarded to ``.tissue`` with a
+    DeprecationWarning.
+    """
+
     tissue: Tissue
     converged: bool
     n_iter: int
@@ -700,10 +720,20 @@ class RelaxResult:
     energies: np.ndarray
     t1_events: list
 
+    def __getattr__(self, name):
+        if name.startswith("__") or name == "tissue":
+            raise AttributeError(name)
+        value = getattr(self.tissue, name)
+        import warnings
+
+        warnings.warn(f"relax() returns a RelaxResult: read .tissue.{name}, not .{name}", DeprecationWarning,
+                      stacklevel=2)
+        return value
+
 
 def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100_000, dt: float | None = None,
-          t1_threshold: float | None = None, t1_length: float | None = None, full_output: bool = False,
-          progress: bool = False):
+          t1_threshold: float | None = None, t1_length: float | None = None, full_output: bool | None = None,
+          progress: bool = False) -> RelaxResult:
     """Minimise the energy with FIRE (Bitzek et al. 2006) until max |F| < ftol.
 
     The energy never rises under a FIRE step (beyond its round-off, 1e-14 relative): a step
@@ -715,12 +745,17 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
     by about ``T_k * t1_threshold``, and ``RelaxResult.t1_events`` lists them.  When progress
     stalls against a cell about to pinch, a rescue T1 (as in :func:`integrate`) is tried;
     when no valid downhill step is left it stops with ``converged=False``.  Fixed and driven
-    border vertices are held in place.  Returns the relaxed Tissue, or a
-    :class:`RelaxResult` with ``full_output=True``.
+    border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed Tissue
+    is its ``.tissue``); ``full_output`` is deprecated and ignored (it chose between the two).
     """
+    if full_output is not None:
+        import warnings
+
+        warnings.warn("relax(full_output=...) is deprecated: relax always returns a RelaxResult (the Tissue is "
+                      "its .tissue)", DeprecationWarning, stacklevel=2)
     if not ftol > 0:
         raise ValueError(f"ftol must be > 0, got {ftol}")
-    run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=None, check_simple=True)
+    run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge="raw", check_simple=True)
     x = np.array(t.vertices, dtype=np.float64)
     held = run.dyn.constrained if run.dyn.constrained is not None else np.zeros(0, dtype=np.int64)
 
@@ -816,8 +851,6 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
         run.dyn = dyn_ok
         del run.events[n_ev:]
         run.fail("relax ended on a self-intersecting mesh; the last valid state is attached", it, 0.0,
-                 bad, x_ok, None, (it, 0, run.n_evals), "fire", None)
+                 bad, x_ok, None, (it, 0, run.n_evals), "fire", "raw")
     relaxed = run.tissue_now(x)
-    if not full_output:
-        return relaxed
     return RelaxResult(relaxed, fmax < ftol, it, fmax, np.array(energies), list(run.events))

@@ -1,10 +1,10 @@
 """Actions on K_A and A0 that commute with the gauge.
 
 Coordinates: ``kappa_c = log K_Ac`` and ``B_c = K_Ac A0c``.  The gauge transformation
-``A0c -> A0c + P0 / K_Ac`` is the common shift ``B_c -> B_c + P0`` at fixed kappa, so a move
+``A0c -> A0c + dP / K_Ac`` is the common shift ``B_c -> B_c + dP`` at fixed kappa, so a move
 that changes kappa at fixed B and adds to B commutes with it: two gauge-equivalent tissues
 stay gauge-equivalent under the same action.  (A multiplicative change of A0 would not:
-``lambda (A0 + P0/K) != lambda A0 + P0/K``.)
+``lambda (A0 + dP/K) != lambda A0 + dP/K``.)
 
 An action ``a in [-1, 1]^(2k)`` holds k channels ``u`` for kappa and k channels ``v`` for B,
 one per target (global: 1; group: one per cell group; cell: one per cell):

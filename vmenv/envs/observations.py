@@ -3,7 +3,7 @@
 Units: lengths in units of the model's length (mean cell area is 1 in the default scenes),
 pressures and stresses in units of K_A x area (the model's pressure unit), time in units
 of gamma / (K_A area).  Every entry is invariant under the gauge transformation
-``A0c -> A0c + P0 / K_Ac``: no P_c, no sigma_c with P_c, no p0 = L0 / sqrt(A0).
+``A0c -> A0c + dP / K_Ac``: no P_c, no sigma_c with P_c, no p0 = L0 / sqrt(A0).
 
 =====  ==============  =====================================================  ==========  =========  =====
 group  name            meaning                                                unit        bounds     scale

@@ -22,7 +22,7 @@ _COMMON_DOC = """
     | 0..k-1   | change of log K_A of the target, at fixed B | -1  | 1   | ``kappa_step`` per step    |
     | k..2k-1  | additive change of B of the target          | -1  | 1   | ``B_step * b_scale`` per step |
 
-    Both moves commute with the gauge ``A0c -> A0c + P0/K_Ac`` (see :mod:`vmenv.envs.actions`);
+    Both moves commute with the gauge ``A0c -> A0c + dP/K_Ac`` (see :mod:`vmenv.envs.actions`);
     ``gauge_fixed=True`` removes the common shift of B (pure gauge: it changes nothing) and
     ``info["pure_gauge_fraction"]`` reports its share of every action.
 

@@ -51,7 +51,7 @@ class Geometry(Protocol):
 
     def apply_t1(self, verts, edge_ids, new_length, time): ...
 
-    def tissue_at(self, verts): ...
+    def tissue_with(self, verts): ...
 
 
 def zpg_target_areas(ka, a0_ini, areas):
@@ -118,7 +118,15 @@ class DynamicsBase:
         return out
 
     def tissue_at(self, verts):
-        """The tissue at verts (this topology), target areas as used by the dynamics."""
+        """Deprecated name of :meth:`tissue_with`."""
+        from ..errors import warn_deprecated
+
+        warn_deprecated("Dynamics.tissue_at(verts)", "Dynamics.tissue_with(verts)")
+        return self.tissue_with(verts)
+
+    def tissue_with(self, verts):
+        """The tissue with the vertices verts (this topology), target areas as used by the
+        dynamics."""
         v = self.project(verts)
         t = self.tissue.with_topology(self.topo, v)
         if self.zpg:

@@ -1,5 +1,11 @@
-"""Layer 4: the gauge pressure and the symmetry A0c -> A0c + P0/K_Ac (paper, section
+"""Layer 4: the gauge pressure and the symmetry A0c -> A0c + dP/K_Ac (paper, section
 "Managing the degeneracy").
+
+A gauge is named one way everywhere (``integrate``, these functions, the ``vmenv run`` scene,
+calibration): ``"raw"`` (the target areas as given), ``"zpg"`` (the zero-average-pressure
+gauge) or a number, the gauge pressure ``P_g`` of a fixed gauge (:func:`as_gauge` checks a
+spelling and maps the deprecated ones: ``None`` / ``"none"`` for "raw", ``"fixed"`` with
+``P_fix`` for a number).
 
 ``P_g = <K_Ac A0c>`` is invisible to the dynamics of periodic, fixed and driven tissues:
 every function here changes target areas only along the gauge orbit, so positions,
@@ -9,10 +15,39 @@ tensor and ``p0 = L0/sqrt(A0)`` shift.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 
 from ..geometry.base import zpg_target_areas
 from ..tissue.tissue import Tissue
+
+
+def as_gauge(gauge, *, P_fix=None, where="gauge", old_spellings=True):
+    """The gauge ``"raw"``, ``"zpg"`` or a finite float P_g that ``gauge`` names.
+
+    With ``old_spellings`` (where they were accepted: ``integrate``, the trajectory writer,
+    calibration) the old spellings stay one release, with a DeprecationWarning: ``None`` and
+    ``"none"`` for "raw", ``"fixed"`` (with ``P_fix``, default 0) for the number ``P_fix``.  A
+    ValueError names ``where`` for anything else.
+    """
+    if old_spellings and (gauge is None or (isinstance(gauge, str) and gauge == "none")):
+        warnings.warn(f"{where}={gauge!r} is deprecated; use {where}='raw'", DeprecationWarning, stacklevel=3)
+        return "raw"
+    if old_spellings and isinstance(gauge, str) and gauge == "fixed":
+        warnings.warn(f"{where}='fixed' with P_fix is deprecated; give the gauge pressure itself, {where}=P_g",
+                      DeprecationWarning, stacklevel=3)
+        gauge = 0.0 if P_fix is None else P_fix
+    if isinstance(gauge, str):
+        if gauge in ("raw", "zpg"):
+            return gauge
+        raise ValueError(f"{where} must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
+    if isinstance(gauge, bool) or not np.isscalar(gauge):
+        raise ValueError(f"{where} must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
+    P_g = float(gauge)
+    if not np.isfinite(P_g):
+        raise ValueError(f"gauge pressure P_g must be finite, got {P_g}")
+    return P_g
 
 
 def gauge_pressure(t: Tissue) -> float:
@@ -20,12 +55,21 @@ def gauge_pressure(t: Tissue) -> float:
     return float(np.mean(t.K_A * t.A0))
 
 
-def transform(t: Tissue, P0: float) -> Tissue:
-    """The symmetry transformation A0c -> A0c + P0 / K_Ac (eq. vm_simetryHeterogeneous)."""
-    P0 = float(P0)
-    if not np.isfinite(P0):
-        raise ValueError(f"P0 must be finite, got {P0}")
-    return t.replace(A0=t.A0 + P0 / t.K_A)
+def transform(t: Tissue, dP: float | None = None, *, P0: float | None = None) -> Tissue:
+    """The symmetry transformation A0c -> A0c + dP / K_Ac (eq. vm_simetryHeterogeneous): every
+    pressure, and the gauge pressure, shifts by ``dP``.  (``P0=`` is the deprecated name of
+    ``dP``.)"""
+    if P0 is not None:
+        if dP is not None:
+            raise TypeError("transform() got both dP and its deprecated name P0")
+        warnings.warn("transform(t, P0=...) is deprecated; the shift is called dP", DeprecationWarning, stacklevel=2)
+        dP = P0
+    if dP is None:
+        raise TypeError("transform() missing the shift dP")
+    dP = float(dP)
+    if not np.isfinite(dP):
+        raise ValueError(f"dP must be finite, got {dP}")
+    return t.replace(A0=t.A0 + dP / t.K_A)
 
 
 def regauge(t: Tissue, P_g: float) -> Tissue:
@@ -60,18 +104,12 @@ def in_gauge(t: Tissue, gauge="raw") -> Tissue:
         configuration (:func:`zpg`); a number: the fixed gauge with that gauge pressure
         (:func:`regauge`).
     """
-    if isinstance(gauge, str):
-        if gauge == "raw":
-            return t
-        if gauge == "zpg":
-            return zpg(t)
-        raise ValueError(f"gauge must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
-    if isinstance(gauge, bool) or not np.isscalar(gauge):
-        raise ValueError(f"gauge must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
-    P_g = float(gauge)
-    if not np.isfinite(P_g):
-        raise ValueError(f"gauge pressure P_g must be finite, got {P_g}")
-    return regauge(t, P_g)
+    gauge = as_gauge(gauge, old_spellings=False)
+    if gauge == "raw":
+        return t
+    if gauge == "zpg":
+        return zpg(t)
+    return regauge(t, gauge)
 
 
 def pressure(t: Tissue, gauge="raw") -> np.ndarray:
@@ -111,6 +149,6 @@ def zpg_target_history(traj) -> np.ndarray:
         return traj.A0.copy()
     out = np.empty((len(traj.times), traj.tissue.n_cells))
     for k in range(len(traj.times)):
-        frame = traj.tissue_at(k)
+        frame = traj.frame(k)
         out[k] = zpg_target_areas(frame.K_A, frame.A0, frame.areas())
     return out

@@ -1,7 +1,7 @@
 """Layer 4: observables of a tissue, each declaring whether it is gauge invariant.
 
-Gauge (paper, section "Gauge pressure"): the transformation ``A0c -> A0c + P0/K_Ac`` leaves
-every bulk force unchanged and shifts every pressure by ``P0``.  An observable is *gauge
+Gauge (paper, section "Gauge pressure"): the transformation ``A0c -> A0c + dP/K_Ac`` leaves
+every bulk force unchanged and shifts every pressure by ``dP``.  An observable is *gauge
 invariant* when it does not change under it; ``GAUGE_INVARIANT`` records the declaration
 of each function here and the tests check every entry by re-gauging.
 """
@@ -39,7 +39,7 @@ def perimeters(t: Tissue) -> np.ndarray:
 
 @_declare(False)
 def pressure(t: Tissue) -> np.ndarray:
-    """Cell pressures P_c = -K_Ac (A_c - A0c) (gauge dependent: shifts by P0)."""
+    """Cell pressures P_c = -K_Ac (A_c - A0c) (gauge dependent: shifts by dP)."""
     return -t.K_A * (t.areas() - t.A0)
 
 

@@ -12,9 +12,9 @@ parameters.  Two choices, per tissue:
     ``"gradient"``: ``-dE/dr`` of the chosen energy; ``"quasi_spherical"``: the paper's
     ``F^P_ij = 1/2 (P^l - P^r) l_ij t x r`` with tensions along the geodesic tangent.
 
-The gauge symmetry ``A0c -> A0c + P0/K_Ac`` is exact with Girard areas and gradient forces
+The gauge symmetry ``A0c -> A0c + dP/K_Ac`` is exact with Girard areas and gradient forces
 (the exact areas around a vertex sum to a constant) and with quasi-spherical forces (only
-pressure differences enter); the planar approximation breaks it by ``~ (3 P0/2)(D/R)``
+pressure differences enter); the planar approximation breaks it by ``~ (3 dP/2)(D/R)``
 (:func:`gauge_scaling` measures it).
 
 :meth:`SphereTissue.dynamics` returns a :class:`vmenv.geometry.sphere.SphereDynamics`, the
@@ -415,10 +415,10 @@ def draw_sphere(t: SphereTissue, values=None, *, ax=None, cmap="coolwarm", cente
 
 
 # -- the gauge-symmetry measurement ---------------------------------------------------------------
-def _gauge_change(t, P0):
-    """Forces before and after A0 -> A0 + P0/K_A (full 3D and tangential change)."""
+def _gauge_change(t, dP):
+    """Forces before and after A0 -> A0 + dP/K_A (full 3D and tangential change)."""
     f = t.forces(tangent=False)
-    t2 = t.replace(A0=t.A0 + P0 / t.K_A)
+    t2 = t.replace(A0=t.A0 + dP / t.K_A)
     df = t2.forces(tangent=False) - f
     u = t.normals()
     df_t = df - np.sum(df * u, axis=1)[:, None] * u
@@ -431,8 +431,8 @@ def _slope(x, y):
     return float(np.polyfit(np.log(x), np.log(y), 1)[0])
 
 
-def gauge_scaling(radii=None, *, cell_area=1.0, P0=1.0, seed=0, lloyd=2, K_A=(1.0, 2.0), p0=3.6) -> dict:
-    """Measure how each sphere model breaks the gauge symmetry ``A0 -> A0 + P0/K_A``.
+def gauge_scaling(radii=None, *, cell_area=1.0, dP=1.0, seed=0, lloyd=2, K_A=(1.0, 2.0), p0=3.6, P0=None) -> dict:
+    """Measure how each sphere model breaks the gauge symmetry ``A0 -> A0 + dP/K_A`` (``P0=`` is the deprecated name of ``dP``).
 
     At fixed cell size (mean area ``cell_area``) on spheres of the given radii (default a
     decade, D/R from about 0.5 to 0.05), with K_A drawn at random among the values given
@@ -440,7 +440,7 @@ def gauge_scaling(radii=None, *, cell_area=1.0, P0=1.0, seed=0, lloyd=2, K_A=(1.
 
     - planar approximation with gradient forces: RMS over vertices of the full 3D ``|dF|``
       and of its tangential part, their log-log slopes against R, and the paper's estimate
-      ``(3 P0/2)(D/R) l`` (``D = 2 sqrt(<A>/pi)`` the cell diameter, ``l`` the mean edge
+      ``(3 dP/2)(D/R) l`` (``D = 2 sqrt(<A>/pi)`` the cell diameter, ``l`` the mean edge
       length, the force scale of the paper's sum over the three cells at a vertex);
     - quasi-spherical forces (planar and Girard areas) and Girard areas with gradient forces:
       ``max |dF| / max |F|``, which should be round-off.
@@ -451,8 +451,13 @@ def gauge_scaling(radii=None, *, cell_area=1.0, P0=1.0, seed=0, lloyd=2, K_A=(1.
     ``dF_tangent``, ``estimate``, ``magnitude_ratio`` = dF_full/estimate,
     ``rel_quasi_spherical_planar``, ``rel_quasi_spherical_girard``, ``rel_girard_gradient``)
     and the scalars ``slope_full``, ``slope_tangent``, ``slope_tangent_vs_D_over_R``,
-    ``cell_diameter``, ``P0``.
+    ``cell_diameter``, ``P0`` (the shift dP used).
     """
+    if P0 is not None:
+        import warnings
+
+        warnings.warn("gauge_scaling(P0=...) is deprecated; the shift is called dP", DeprecationWarning, stacklevel=2)
+        dP = P0
     if radii is None:
         d = 2.0 * math.sqrt(cell_area / math.pi)
         radii = d / np.geomspace(0.5, 0.05, 5)
@@ -470,19 +475,19 @@ def gauge_scaling(radii=None, *, cell_area=1.0, P0=1.0, seed=0, lloyd=2, K_A=(1.
         a = t.areas()
         D = 2.0 * math.sqrt(float(np.mean(a)) / math.pi)
         ell = float(np.mean(t.geometry()[0][:, 0]))
-        _, df, df_t = _gauge_change(t, P0)
+        _, df, df_t = _gauge_change(t, dP)
         rows["n_cells"].append(n)
         rows["D_over_R"].append(D / r)
         rows["dF_full"].append(float(np.sqrt(np.mean(np.sum(df * df, axis=1)))))
         rows["dF_tangent"].append(float(np.sqrt(np.mean(np.sum(df_t * df_t, axis=1)))))
-        rows["estimate"].append(1.5 * P0 * (D / r) * ell)
+        rows["estimate"].append(1.5 * dP * (D / r) * ell)
         rows["edge_length"].append(ell)
         diam.append(D)
         for key, kw in (("rel_quasi_spherical_planar", dict(area="planar", pressure_force="quasi_spherical")),
                         ("rel_quasi_spherical_girard", dict(area="girard", pressure_force="quasi_spherical")),
                         ("rel_girard_gradient", dict(area="girard", pressure_force="gradient"))):
             tk = t.replace(**kw)
-            f, dfk, _ = _gauge_change(tk, P0)
+            f, dfk, _ = _gauge_change(tk, dP)
             rows[key].append(float(np.max(np.abs(dfk)) / np.max(np.abs(f))))
     out = {k: np.asarray(v) for k, v in rows.items()}
     out["radius"] = radii
@@ -491,5 +496,5 @@ def gauge_scaling(radii=None, *, cell_area=1.0, P0=1.0, seed=0, lloyd=2, K_A=(1.
     out["slope_tangent"] = _slope(radii, out["dF_tangent"])
     out["slope_tangent_vs_D_over_R"] = _slope(out["D_over_R"], out["dF_tangent"])
     out["cell_diameter"] = float(np.mean(diam))
-    out["P0"] = float(P0)
+    out["P0"] = float(dP)
     return out

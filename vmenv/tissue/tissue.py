@@ -332,7 +332,7 @@ class Tissue(CellTissueBase):
         convention, so every cell must be smaller than half the box.
     K_A, A0, K_L, L0 : float or array (Nc,)
         Area stiffness, target area, perimeter stiffness, target perimeter of each cell.
-        ``A0`` may take any sign (the gauge transformation shifts it by ``P0/K_A``).
+        ``A0`` may take any sign (the gauge transformation shifts it by ``dP/K_A``).
     border : {"periodic", "free", "fixed", "driven"} or None
         ``None`` picks "periodic" with a box, else "free".  "fixed" holds border vertices in
         place; "driven" moves them with ``border_velocity`` while bulk vertices feel the model.
