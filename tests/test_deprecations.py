@@ -103,3 +103,17 @@ def test_calibration_fixed_gauge_old_spelling_warns():
     with pytest.warns(DeprecationWarning, match="P_g"):
         a = regauge.regauge_samples(lk, th[None], P_fix=-0.7)
     np.testing.assert_array_equal(a, regauge.regauge_samples(lk, th[None], gauge=-0.7))
+
+
+def test_hexagonal_area_keyword_warns():
+    with pytest.warns(DeprecationWarning, match="mean_area"):
+        old = generate.hexagonal(4, 4, area=2.0)
+    np.testing.assert_array_equal(old.vertices, generate.hexagonal(4, 4, mean_area=2.0).vertices)
+
+
+def test_observables_have_one_home(tissue):
+    from vmenv import observables as obs
+
+    assert gauge.pressure is obs.pressure and gauge.stress_tensor is obs.stress_tensor
+    assert obs.energy is vmenv.energy
+    np.testing.assert_allclose(obs.pressure(tissue, "zpg"), obs.relative_pressure(tissue), atol=1e-12)

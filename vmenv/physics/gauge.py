@@ -22,6 +22,10 @@ import numpy as np
 from ..geometry.base import zpg_target_areas
 from ..tissue.tissue import Tissue
 
+# the gauge-aware observables have one home, vmenv.observables: pressure, stress_tensor and
+# tissue_stress take gauge="raw" | "zpg" | P_g there, and are re-exported here
+from .observables import pressure, stress_tensor, tissue_stress  # noqa: F401
+
 
 def as_gauge(gauge, *, P_fix=None, where="gauge", old_spellings=True):
     """The gauge ``"raw"``, ``"zpg"`` or a finite float P_g that ``gauge`` names.
@@ -110,32 +114,6 @@ def in_gauge(t: Tissue, gauge="raw") -> Tissue:
     if gauge == "zpg":
         return zpg(t)
     return regauge(t, gauge)
-
-
-def pressure(t: Tissue, gauge="raw") -> np.ndarray:
-    """Cell pressures P_c in the chosen gauge ("raw", "zpg" = relative pressure, or P_g)."""
-    from .observables import pressure as _pressure
-
-    return _pressure(in_gauge(t, gauge))
-
-
-def stress_tensor(t: Tissue, gauge="raw") -> np.ndarray:
-    """Cell stress tensors sigma_c = -P_c I + 1/(2A_c) sum_k T_k l_k (x) l_k / l_k in a gauge,
-    shape (Nc, 2, 2).
-
-    In the ZPG ``P_c`` is the relative pressure ``dP_c`` (paper: "replacing P_c by dP_c is
-    equivalent to fixing the stress tensor at the ZPG"), which makes the result gauge
-    invariant; with a number, the pressures of the fixed gauge ``P_g`` are used.
-    """
-    from .observables import stress_in_gauge
-
-    return stress_in_gauge(t, pressure(t, gauge))
-
-
-def tissue_stress(t: Tissue, gauge="raw") -> np.ndarray:
-    """Area-weighted mean of the cell stress tensors in a gauge, shape (2, 2)."""
-    a = t.areas()
-    return np.einsum("c,cij->ij", a, stress_tensor(t, gauge)) / a.sum()
 
 
 def zpg_target_history(traj) -> np.ndarray:

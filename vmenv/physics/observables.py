@@ -12,6 +12,7 @@ import numpy as np
 
 from ..kernels import mesh as km
 from ..tissue.tissue import Tissue
+from .energy import energy as _energy
 
 GAUGE_INVARIANT: dict[str, bool] = {}
 
@@ -37,9 +38,20 @@ def perimeters(t: Tissue) -> np.ndarray:
     return t.perimeters()
 
 
+def _in(t: Tissue, gauge) -> Tissue:
+    if isinstance(gauge, str) and gauge == "raw":
+        return t
+    from .gauge import in_gauge
+
+    return in_gauge(t, gauge)
+
+
 @_declare(False)
-def pressure(t: Tissue) -> np.ndarray:
-    """Cell pressures P_c = -K_Ac (A_c - A0c) (gauge dependent: shifts by dP)."""
+def pressure(t: Tissue, gauge="raw") -> np.ndarray:
+    """Cell pressures P_c = -K_Ac (A_c - A0c) (gauge dependent: shifts by dP), in the chosen
+    gauge: "raw" (the target areas as given), "zpg" (the relative pressure) or a gauge
+    pressure P_g (:func:`vmenv.gauge.in_gauge`).  ``vmenv.gauge.pressure`` is this function."""
+    t = _in(t, gauge)
     return -t.K_A * (t.areas() - t.A0)
 
 
@@ -71,12 +83,16 @@ def tension(t: Tissue) -> np.ndarray:
 
 
 @_declare(False)
-def stress_tensor(t: Tissue) -> np.ndarray:
-    """Cell stress tensors sigma_c = -P_c I + 1/(2A_c) sum_k T_k l_k (x) l_k / l_k, shape (Nc, 2, 2).
+def stress_tensor(t: Tissue, gauge="raw") -> np.ndarray:
+    """Cell stress tensors sigma_c = -P_c I + 1/(2A_c) sum_k T_k l_k (x) l_k / l_k, shape
+    (Nc, 2, 2), with P_c in the chosen gauge (as in :func:`pressure`).
 
-    Gauge dependent through P_c; see :func:`vmenv.gauge.stress_tensor` for a chosen gauge.
+    Gauge dependent through P_c.  In the ZPG ``P_c`` is the relative pressure ``dP_c``
+    (paper: "replacing P_c by dP_c is equivalent to fixing the stress tensor at the ZPG"),
+    which makes the result gauge invariant; with a number, the pressures of the fixed gauge
+    ``P_g`` are used.  ``vmenv.gauge.stress_tensor`` is this function.
     """
-    return stress_in_gauge(t, pressure(t))
+    return stress_in_gauge(t, pressure(t, gauge))
 
 
 def stress_in_gauge(t: Tissue, pressures) -> np.ndarray:
@@ -88,10 +104,11 @@ def stress_in_gauge(t: Tissue, pressures) -> np.ndarray:
 
 
 @_declare(False)
-def tissue_stress(t: Tissue) -> np.ndarray:
-    """Area-weighted mean of the cell stress tensors, shape (2, 2)."""
+def tissue_stress(t: Tissue, gauge="raw") -> np.ndarray:
+    """Area-weighted mean of the cell stress tensors in a gauge, shape (2, 2)
+    (``vmenv.gauge.tissue_stress`` is this function)."""
     a = t.areas()
-    return np.einsum("c,cij->ij", a, stress_tensor(t)) / a.sum()
+    return np.einsum("c,cij->ij", a, stress_tensor(t, gauge)) / a.sum()
 
 
 @_declare(True)
@@ -107,13 +124,10 @@ def shape_index(t: Tissue) -> float:
     return float(np.mean(cell_shape_index(t)))
 
 
-@_declare(False)
-def energy(t: Tissue) -> float:
-    """Total energy.  Not gauge invariant: the transformation changes E by a function of the
-    total area, which is constant in a periodic box, so forces are unchanged but E is not."""
-    from .energy import energy as _energy
-
-    return _energy(t)
+# the total energy has one home, vmenv.physics.energy (vmenv.energy); it is not gauge
+# invariant: the transformation changes E by a function of the total area, which is constant
+# in a periodic box, so forces are unchanged but E is not
+energy = _declare(False)(_energy)
 
 
 @_declare(True)

@@ -262,18 +262,19 @@ def hexagonal(
     nx,
     ny,
     *,
-    area=1.0,
+    mean_area=1.0,
     p0=3.6,
     K_A=1.0,
     K_L=1.0,
     periodic=True,
     seed=None,
     noise=0.0,
+    area=None,
 ):
     """Regular honeycomb tissue of ``nx * ny`` hexagonal cells.
 
     Hexagons are pointy-top with side ``s`` such that
-    ``area = 3 * sqrt(3) / 2 * s**2``; the periodic box is
+    ``mean_area = 3 * sqrt(3) / 2 * s**2``; the periodic box is
     ``(nx * sqrt(3) * s, ny * 1.5 * s)``.
 
     Parameters
@@ -283,8 +284,9 @@ def hexagonal(
         needs ``nx >= 3`` and an even ``ny >= 4`` (cells must be smaller than
         half the box for minimum-image reconstruction); a free patch needs
         ``nx, ny >= 1``.
-    area : float, optional
-        Area of every cell (also used as ``A0``).
+    mean_area : float, optional
+        Area of every cell (also used as ``A0``); the name the other generators use.
+        ``area=`` is its deprecated name (kept one release).
     p0 : float, optional
         Target shape index; ``L0 = p0 * sqrt(A0)``.
     K_A, K_L : float or array_like, optional
@@ -305,12 +307,17 @@ def hexagonal(
     ------
     ValueError
         For non-integer or too small ``nx``/``ny``, odd ``ny`` in a periodic
-        honeycomb, non-positive ``area``/``p0``, negative ``noise``, or a
+        honeycomb, non-positive ``mean_area``/``p0``, negative ``noise``, or a
         ``noise`` so large that a cell is inverted.
     """
+    if area is not None:
+        from ..errors import warn_deprecated
+
+        warn_deprecated("hexagonal(area=...)", "hexagonal(mean_area=...)")
+        mean_area = area
     p0 = _check_positive("p0", p0)
-    vertices, cells, box = _hexagonal_geometry_checked(nx, ny, area, periodic, noise, seed)
-    return _make_tissue(vertices, cells, box, area, p0, K_A, K_L)
+    vertices, cells, box = _hexagonal_geometry_checked(nx, ny, mean_area, periodic, noise, seed)
+    return _make_tissue(vertices, cells, box, mean_area, p0, K_A, K_L)
 
 
 def _hexagonal_geometry_checked(nx, ny, area, periodic, noise, seed):
@@ -325,7 +332,7 @@ def _hexagonal_geometry_checked(nx, ny, area, periodic, noise, seed):
     else:
         nx = _check_int("nx", nx, 1)
         ny = _check_int("ny", ny, 1)
-    area = _check_positive("area", area)
+    area = _check_positive("mean_area", area)
     noise = _check_nonnegative("noise", noise)
     rng = np.random.default_rng(seed)
     return _hexagonal_geometry(nx, ny, area, periodic=periodic, noise=noise, rng=rng)
