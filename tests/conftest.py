@@ -15,6 +15,26 @@ def randomise(t, rng, *, ka=(0.2, 5.0), a0=(0.6, 1.4), kl=(0.2, 2.0), p0=(3.3, 3
     return t.replace(K_A=k_a, A0=a_0, K_L=rng.uniform(*kl, n), L0=rng.uniform(*p0, n) * np.sqrt(a_0))
 
 
+def heterogeneous(n=30, seed=3, border=None, line_tension=0.0):
+    """The heterogeneous Voronoi tissue of the gauge and degeneracy tests: periodic (border
+    None) or a free patch (border "free", "fixed" or "driven", a slow dilation), K_A, A0,
+    K_L and L0 drawn per cell from ``seed``; optional border line tension."""
+    rng = np.random.default_rng(seed)
+    t = generate.periodic_voronoi(n, seed=rng, lloyd=3) if border is None else \
+        generate.voronoi_patch(n, seed=rng, lloyd=3)
+    a0 = rng.uniform(0.8, 1.2, n)
+    t = t.replace(K_A=rng.uniform(0.5, 2.0, n), A0=a0, K_L=rng.uniform(0.5, 1.5, n),
+                  L0=3.5 * np.sqrt(a0) * rng.uniform(0.95, 1.05, n))
+    if border in ("fixed", "driven"):
+        kw = {}
+        if border == "driven":
+            kw["border_velocity"] = lambda r, time: 0.05 * r  # a slow dilation
+        t = t.replace(border=border, **kw)
+    if line_tension:
+        t = t.replace(line_tension=line_tension)
+    return t
+
+
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)

@@ -3,24 +3,11 @@ null space, finite transformations and the finite-tissue claims of the paper."""
 
 import numpy as np
 import pytest
+from conftest import heterogeneous
 
 import vmenv
 from vmenv import degeneracy as dg
 from vmenv import gauge, generate, integrate
-
-
-def heterogeneous(n=30, seed=3, border=None, line_tension=0.0):
-    rng = np.random.default_rng(seed)
-    t = generate.periodic_voronoi(n, seed=rng, lloyd=3) if border is None else \
-        generate.voronoi_patch(n, seed=rng, lloyd=3)
-    a0 = rng.uniform(0.8, 1.2, n)
-    t = t.replace(K_A=rng.uniform(0.5, 2.0, n), A0=a0, K_L=rng.uniform(0.5, 1.5, n),
-                  L0=3.5 * np.sqrt(a0) * rng.uniform(0.95, 1.05, n))
-    if border == "fixed":
-        t = t.replace(border="fixed")
-    if line_tension:
-        t = t.replace(line_tension=line_tension)
-    return t
 
 
 @pytest.fixture(scope="module")

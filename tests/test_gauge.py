@@ -2,27 +2,11 @@
 
 import numpy as np
 import pytest
+from conftest import heterogeneous
 
 import vmenv
 from vmenv import gauge, generate, integrate
 from vmenv import observables as obs
-
-
-def heterogeneous(n=30, seed=3, border=None):
-    rng = np.random.default_rng(seed)
-    if border is None:
-        t = generate.periodic_voronoi(n, seed=rng, lloyd=3)
-    else:
-        t = generate.voronoi_patch(n, seed=rng, lloyd=3)
-    a0 = rng.uniform(0.8, 1.2, n)
-    t = t.replace(K_A=rng.uniform(0.5, 2.0, n), A0=a0, K_L=rng.uniform(0.5, 1.5, n),
-                  L0=3.5 * np.sqrt(a0) * rng.uniform(0.95, 1.05, n))
-    if border in ("fixed", "driven"):
-        kw = {}
-        if border == "driven":
-            kw["border_velocity"] = lambda r, time: 0.05 * r  # a slow dilation
-        t = t.replace(border=border, **kw)
-    return t
 
 
 @pytest.fixture(scope="module")

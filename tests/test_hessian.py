@@ -6,7 +6,7 @@ import scipy.optimize as so
 
 import vmenv
 from vmenv import generate
-from vmenv.hessian import HessianBuilder, _affine_state, hessian, shear_modulus, soft_modes
+from vmenv.hessian import HessianBuilder, affine_state, hessian, shear_modulus, soft_modes
 
 
 def _heterogeneous(t, seed, line_tension=False):
@@ -77,7 +77,7 @@ def _minimise(t, gamma=0.0):
     x0 = np.array(t.vertices)
 
     def fg(u):
-        e = _affine_state(d, u.reshape(-1, 2), gamma, f)
+        e = affine_state(d, u.reshape(-1, 2), gamma, f)
         # forces in the sheared frame -> gradient in the unsheared coordinates
         g = -f.copy()
         g[:, 1] += gamma * g[:, 0]

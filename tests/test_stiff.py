@@ -5,7 +5,7 @@ import pytest
 
 import vmenv
 from vmenv import generate
-from vmenv.dynamics.stiff import _Linear, rosenbrock_step
+from vmenv.dynamics.stiff import WOperator, rosenbrock_step
 
 
 def _stiff_tissue(nx=5, seed=0):
@@ -18,7 +18,7 @@ def _stiff_tissue(nx=5, seed=0):
 def _fixed_steps(t, h, n):
     """n Rosenbrock steps of size h (Jacobian refreshed every step)."""
     d = t.dynamics()
-    lin = _Linear(reuse=False)
+    lin = WOperator(reuse=False)
     y = np.array(t.vertices)
     f0 = d.velocity(y)
     for k in range(n):

@@ -39,8 +39,9 @@ REUSE_GROWTH = 2.0  # reuse W while the controller would allow up to this many t
 ORDER = 3  # of the error estimate, O(h^3): the step controller's exponent is 1 / ORDER
 
 
-class _Linear:
-    """The Jacobian and the factorised ``W = I - h d J``, kept across steps.
+class WOperator:
+    """The Jacobian and the factorised ``W = I - h d J``, kept across steps (the linear
+    algebra of one Rosenbrock step, :func:`rosenbrock_step`).
 
     The method is a W-method, so W may use a Jacobian from an earlier state: one sparse LU is
     reused for as long as the step controller is content with the same h (a step at most
@@ -121,7 +122,7 @@ def rosenbrock_steps(run, rec, verts, time, save_times, opts, bar, reuse_lu=True
     max_steps, gauge = opts.max_steps, opts.gauge
     y, f0, k = run.start(verts, time, save_times, rec, NAME, gauge)
     scale = opts.atol + opts.rtol * run.ell
-    lin = _Linear(reuse=reuse_lu)
+    lin = WOperator(reuse=reuse_lu)
     h = opts.dt if opts.dt is not None else _first_step(f0, scale, save_times[-1] - time)
     steps = rejected = 0
     for target in save_times[k:]:

@@ -110,7 +110,9 @@ def _sheared(d, verts, gamma):
     return v, s
 
 
-def _affine_state(d, verts, gamma, out):
+def affine_state(d, verts, gamma, out):
+    """Energy of the dynamics ``d`` at ``verts`` under the affine simple shear ``gamma`` of the
+    periodic box (its forces into ``out``): the affine derivatives of :func:`shear_modulus`."""
     v, s = _sheared(d, verts, gamma)
     km.evaluate(v, d.edges, s, d.edge_cells, d.ptr, d.he_edge, d.he_sign, d.ka, d.a0, d.kl, d.l0, d.ext,
                 d.use_ext, False, d.ev, d.area, d.perim, d.flags, d.hp, d.tc, out)
@@ -136,9 +138,9 @@ def shear_modulus(t, *, strain_step=1e-4):
     f_p = np.empty_like(x)
     f_m = np.empty_like(x)
     h = strain_step
-    e_p = _affine_state(d, x, h, f_p)
-    e_m = _affine_state(d, x, -h, f_m)
-    e_0 = _affine_state(d, x, 0.0, np.empty_like(x))
+    e_p = affine_state(d, x, h, f_p)
+    e_m = affine_state(d, x, -h, f_m)
+    e_0 = affine_state(d, x, 0.0, np.empty_like(x))
     d2e = (e_p - 2.0 * e_0 + e_m) / h**2
     xi = -((f_p - f_m) / (2.0 * h)).ravel()  # d(grad E)/dgamma
     xi = xi.reshape(-1, 2)
