@@ -372,3 +372,16 @@ def test_draw_sphere():
     with pytest.raises(ValueError, match="one entry per cell"):
         draw_sphere(t, np.zeros(3))
     plt.close("all")
+
+
+def test_a_zero_length_edge_flags_its_cells_instead_of_raising():
+    t = spherical_voronoi(20, 1.0, seed=2, lloyd=2)
+    i, j = (int(x) for x in t.topology.edges[0])
+    v = np.array(t.vertices)
+    v[j] = v[i]  # collapse edge 0
+    dyn = t.dynamics()
+    f = dyn.raw_forces(v)  # no ZeroDivisionError
+    assert f.shape == v.shape
+    bad = dyn.bad_cells()
+    cells = set(int(c) for c in t.topology.edge_cells[0] if c >= 0)
+    assert cells <= set(int(c) for c in bad)

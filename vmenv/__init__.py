@@ -20,7 +20,8 @@ environment ids are registered as soon as Gymnasium is imported (:mod:`vmenv._gy
 """
 
 from . import _compat, _gym
-from .dynamics.integrate import RelaxResult, Trajectory, integrate, relax
+from .dynamics.integrate import Trajectory, integrate
+from .dynamics.relax import RelaxResult, relax
 from .errors import SimulationError, VmenvError
 from .physics.energy import energy, forces
 from .physics import gauge, observables

@@ -89,7 +89,7 @@ def relax_robust(t, *, ftol: float = 1e-7, thresholds=(0.1, 0.15, 0.2), max_iter
     the forces, which do not see the gauge, decide.  The last attempt is returned when none
     is ok.
     """
-    from ..dynamics.integrate import relax
+    from ..dynamics.relax import relax
 
     ell = math.sqrt(float(np.mean(t.areas())))
     res = None

@@ -42,7 +42,8 @@ def run(args) -> int:
     import matplotlib.pyplot as plt
 
     from ..physics import gauge, observables as obs
-    from ..dynamics.integrate import integrate, relax
+    from ..dynamics.integrate import integrate
+    from ..dynamics.relax import relax
     from ..data import render
 
     if args.cells < 12:

@@ -343,7 +343,7 @@ def integrate_options(scene: Scene):
 
 def run(args) -> int:
     from ..data import io
-    from ..dynamics.integrate import relax
+    from ..dynamics.relax import relax
     from ..errors import SimulationError
     from ..dynamics.integrate import integrate
 

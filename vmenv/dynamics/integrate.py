@@ -51,9 +51,6 @@ from ..tissue.surgery import T1Event, short_edges
 
 METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.dynamics.stiff
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
-ENERGY_NOISE = 1e-14  # relative round-off of E: near the minimum E cannot resolve |F|^2 dt
-SIMPLE_CHECK_EVERY = 50  # FIRE keeps the last fully valid (simple) state this often
-STALL_WINDOW = 200  # FIRE iterations over which the energy must fall by 1e-9 relative or max |F| halve
 RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
 
 
@@ -702,155 +699,11 @@ def _fixed_compiled(run, rec, verts, time, save_times, opts, bar):
     return (int(cnt[0]), 0, run.n_evals), y
 
 
-@dataclass
-class RelaxResult:
-    """What :func:`relax` returns: the relaxed ``tissue``, whether max |F| < ftol
-    (``converged``), the iterations, the final max |F|, the energy at each iteration and
-    the T1s applied.
+def __getattr__(name):
+    """``RelaxResult`` and ``relax`` live in :mod:`vmenv.dynamics.relax`; the old import path
+    ``from vmenv.dynamics.integrate import relax`` still finds them."""
+    if name in ("relax", "RelaxResult"):
+        from . import relax as _relax
 
-    For one release an attribute of the Tissue read on the result (``relax(t).vertices``,
-    from when ``relax`` returned the Tissue) is forwarded to ``.tissue`` with a
-    DeprecationWarning.
-    """
-
-    tissue: Tissue
-    converged: bool
-    n_iter: int
-    max_force: float
-    energies: np.ndarray
-    t1_events: list
-
-    def __getattr__(self, name):
-        if name.startswith("__") or name == "tissue":
-            raise AttributeError(name)
-        value = getattr(self.tissue, name)
-        import warnings
-
-        warnings.warn(f"relax() returns a RelaxResult: read .tissue.{name}, not .{name}", DeprecationWarning,
-                      stacklevel=2)
-        return value
-
-
-def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100_000, dt: float | None = None,
-          t1_threshold: float | None = None, t1_length: float | None = None, full_output: bool | None = None,
-          progress: bool = False) -> RelaxResult:
-    """Minimise the energy with FIRE (Bitzek et al. 2006) until max |F| < ftol.
-
-    The energy never rises under a FIRE step (beyond its round-off, 1e-14 relative): a step
-    that would raise it, or invert a cell, is undone (velocities zeroed, step halved).  A
-    transient self-intersection on the way down is allowed (blocking it stalls FIRE in fluid
-    tissues, p0 > 3.81); the last fully valid state is kept every few iterations, and if the
-    result is not a valid mesh a :class:`SimulationError` carries that state.  T1 transitions
-    (when ``t1``) are applied between steps as in :func:`integrate`; each may change the energy
-    by about ``T_k * t1_threshold``, and ``RelaxResult.t1_events`` lists them.  When progress
-    stalls against a cell about to pinch, a rescue T1 (as in :func:`integrate`) is tried;
-    when no valid downhill step is left it stops with ``converged=False``.  Fixed and driven
-    border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed Tissue
-    is its ``.tissue``); ``full_output`` is deprecated and ignored (it chose between the two).
-    """
-    if full_output is not None:
-        import warnings
-
-        warnings.warn("relax(full_output=...) is deprecated: relax always returns a RelaxResult (the Tissue is "
-                      "its .tissue)", DeprecationWarning, stacklevel=2)
-    if not ftol > 0:
-        raise ValueError(f"ftol must be > 0, got {ftol}")
-    run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge="raw", check_simple=True)
-    x = np.array(t.vertices, dtype=np.float64)
-    held = run.dyn.constrained if run.dyn.constrained is not None else np.zeros(0, dtype=np.int64)
-
-    def force(xv):
-        f = run.dyn.raw_forces(xv)
-        f[held] = 0.0
-        return f
-
-    f = force(x)
-    e = run.dyn.energy(x)
-    energies = [e]
-    h = (0.05 * run.ell / max(1.0, float(np.max(np.abs(f))))) if dt is None else float(dt)
-    h = min(h, 0.1)
-    h_max = 10 * h
-    v = np.zeros_like(x)
-    alpha, n_pos = 0.1, 0
-    it = 0
-    h_floor = 1e-10 * h
-    e_window = e
-    last_bad = None
-    n_acc = 0
-    f_window = math.inf
-    last_simple = (x.copy(), run.dyn, 0)
-    fmax = float(np.max(np.linalg.norm(f, axis=1)))  # 2D or 3D vertices
-    bar = _progress(progress, 1.0) if progress else None
-    while fmax >= ftol and it < max_iter:
-        it += 1
-        power = float(np.sum(f * v))
-        if power > 0:
-            n_pos += 1
-            vn = math.sqrt(float(np.sum(v * v)))
-            fn = math.sqrt(float(np.sum(f * f)))
-            v = (1 - alpha) * v + alpha * vn * f / fn
-            if n_pos > 5:
-                h = min(1.1 * h, h_max)
-                alpha *= 0.99
-        else:
-            n_pos = 0
-            v[:] = 0.0
-            h *= 0.5
-            alpha = 0.1
-        v_try = v + h * f
-        x_try = run.project(x + h * v_try)
-        e_try = run.dyn.energy(x_try)
-        # only inverted/degenerate cells block a step: a transient self-intersection on the way
-        # down resolves itself (rejecting it stalls FIRE at p0 > 3.81); the result is checked
-        bad = run.dyn.bad_cells(check_simple=False)
-        if bad.size:
-            e_try = math.inf
-            last_bad = bad
-        if not e_try <= e + ENERGY_NOISE * abs(e):
-            v[:] = 0.0
-            h *= 0.5
-            n_pos = 0
-            alpha = 0.1
-            if h < h_floor:  # no valid downhill step left (e.g. an edge collapsing with t1=False)
-                break
-            continue
-        x, v, e = x_try, v_try, e_try
-        n_acc += 1
-        if run.t1:
-            x, changed = run.maybe_t1(x, 0.0, None)
-            if changed:  # a T1 is a topological move: it may change E by ~ T * threshold
-                e = run.dyn.energy(x)
-                v[:] = 0.0
-        if n_acc % STALL_WINDOW == 0:
-            if e_window - e <= 1e-9 * max(abs(e), 1e-300) and fmax > 0.5 * f_window:
-                # stalled: pressed against a mesh barrier (a cell about to pinch)? take the T1 it needs
-                x_r, changed = run.rescue_t1(x, last_bad, 0.0, None, forces=f)
-                if not changed:
-                    break
-                x, e = x_r, run.dyn.energy(x_r)
-                v[:] = 0.0
-                h = h_max / 10
-                last_bad = None
-            e_window, f_window = e, fmax
-        f = force(x)
-        energies.append(e)
-        fmax = float(np.max(np.linalg.norm(f, axis=1)))  # 2D or 3D vertices
-        if n_acc % SIMPLE_CHECK_EVERY == 0 or fmax < ftol:
-            if run.dyn.bad_cells().size == 0:
-                last_simple = (x.copy(), run.dyn, len(run.events))
-            elif fmax < ftol:
-                fmax = math.inf  # converged to a self-intersecting mesh: keep minimising
-        if bar is not None and it % 100 == 0:
-            bar.set_postfix(fmax=f"{fmax:.2e}")
-    if bar is not None:
-        bar.close()
-    run.dyn.update_geometry(x)
-    bad = run.dyn.bad_cells()
-    if bad.size:
-        x_ok, dyn_ok, n_ev = last_simple
-        run.dyn = dyn_ok
-        del run.events[n_ev:]
-        run.fail("relax ended on a self-intersecting mesh; the last valid state is attached", it, 0.0,
-                 bad, x_ok, None, (it, 0, run.n_evals), "fire", "raw")
-    relaxed = run.tissue_now(x)
-    return RelaxResult(relaxed, fmax < ftol, it, fmax, np.array(energies), list(run.events))
+        return getattr(_relax, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
