@@ -231,7 +231,7 @@ def test_hexagonal_noise_is_seeded():
         ((4, 2), {}, "ny"),
         ((2, 4), {}, "nx"),
         ((0, 2), dict(periodic=False), "nx"),
-        ((4, 4), dict(area=-1.0), "area"),
+        ((4, 4), dict(mean_area=-1.0), "area"),
         ((4, 4), dict(noise=-0.1), "noise"),
         ((4, 4), dict(noise=5.0, seed=0), "noise"),
         ((4, 4), dict(p0=0.0), "p0"),
