@@ -89,12 +89,12 @@ def relax_robust(t, *, ftol: float = 1e-7, thresholds=(0.1, 0.15, 0.2), max_iter
     the forces, which do not see the gauge, decide.  The last attempt is returned when none
     is ok.
     """
-    from ..dynamics.integrate import relax
+    from ..dynamics.relax import relax
 
     ell = math.sqrt(float(np.mean(t.areas())))
     res = None
     for thr in thresholds if t1 else thresholds[:1]:
-        res = relax(t, ftol=ftol, full_output=True, max_iter=max_iter, t1=t1, t1_threshold=thr * ell)
+        res = relax(t, ftol=ftol, max_iter=max_iter, t1=t1, t1_threshold=thr * ell)
         if res.max_force < accept * ftol:
             return res, thr, True
     return res, thr, False

@@ -44,7 +44,8 @@ def run(args) -> int:
     import matplotlib.pyplot as plt
 
     from ..physics import gauge, observables as obs
-    from ..dynamics.integrate import integrate, relax
+    from ..dynamics.integrate import integrate
+    from ..dynamics.relax import relax
     from ..data import render
 
     if args.cells < 12:
@@ -54,7 +55,7 @@ def run(args) -> int:
     t0 = time.perf_counter()
     tissue = build_default_tissue(args.cells, args.seed)
     homogeneous = tissue.replace(K_A=1.0, A0=float(np.mean(tissue.areas())), L0=3.6)
-    relaxed = relax(homogeneous, ftol=1e-6, full_output=True)
+    relaxed = relax(homogeneous, ftol=1e-6)
     start = relaxed.tissue.replace(K_A=tissue.K_A, A0=tissue.A0, L0=tissue.L0)
     t_relax = time.perf_counter() - t0
     t1 = time.perf_counter()

@@ -15,6 +15,7 @@ import argparse
 import re
 import shutil
 import tomllib
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -81,7 +82,8 @@ TABLES = {
         "dt": ((int, float), _NOT_SET, "step size: required for rk4 and euler; dopri5's first trial step"),
         "rtol": ((int, float), 1e-6, "dopri5 local error bound per coordinate: atol + rtol sqrt(<A>)"),
         "atol": ((int, float), 0.0, "dopri5 absolute part of that bound"),
-        "gauge": (str, "none", '"none" | "zpg" (target areas follow the zero-average-pressure gauge)'),
+        "gauge": ((str, int, float), "raw", '"raw" (the targets as given) | "zpg" (target areas follow the '
+                  'zero-average-pressure gauge) | a number: the fixed gauge pressure P_g'),
         "t1": (bool, True, "apply T1 transitions (neighbour exchanges)"),
     }),
     "output": ("metadata written into the trajectory", {
@@ -391,16 +393,19 @@ def integrate_options(scene: Scene, t_end=None):
                 raise scene.error("integrate", key, f"must be > 0, got {v}")
             opts[key] = float(v)
     gauge = scene.get("integrate", "gauge")
-    if gauge not in ("none", "zpg"):
-        raise scene.error("integrate", "gauge", f'must be "none" or "zpg", got {gauge!r}')
-    opts["gauge"] = None if gauge == "none" else gauge
+    if gauge == "none":
+        warnings.warn('integrate.gauge = "none" is deprecated; write "raw"', DeprecationWarning, stacklevel=2)
+        gauge = "raw"
+    if isinstance(gauge, bool) or not (gauge in ("raw", "zpg") or isinstance(gauge, (int, float))):
+        raise scene.error("integrate", "gauge", f'must be "raw", "zpg" or a gauge pressure P_g (a number), got {gauge!r}')
+    opts["gauge"] = gauge if isinstance(gauge, str) else float(gauge)
     opts["t1"] = bool(scene.get("integrate", "t1"))
     return opts
 
 
 def run(args) -> int:
     from ..data import io
-    from ..dynamics.integrate import relax
+    from ..dynamics.relax import relax
     from ..errors import SimulationError
     from ..dynamics.integrate import integrate
 
@@ -412,12 +417,16 @@ def run(args) -> int:
         raise scene.error("output", "units", f"keys must be among length, time, energy; got {sorted(units)}")
     if "relax" in scene.data:
         tissue = relax(tissue, ftol=float(scene.get("relax", "ftol")),
-                       max_iter=int(scene.get("relax", "max_iter")))
+                       max_iter=int(scene.get("relax", "max_iter"))).tissue
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     shutil.copyfile(scene.path, out / "scene.toml")
     path = out / "trajectory.nc"
     t_end = opts.pop("t_end")
+    if not isinstance(opts["gauge"], str):  # a fixed gauge: the file stores the targets of gauge pressure P_g
+        from ..physics.gauge import regauge
+
+        tissue = regauge(tissue, opts["gauge"])
     writer = io.TrajectoryWriter(path, tissue, gauge=opts["gauge"], method=opts["method"], units=units,
                                  attrs={"scene": scene.text, "scene_file": str(scene.path)})
     try:

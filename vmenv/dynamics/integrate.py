@@ -38,20 +38,32 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass, field
+from typing import NamedTuple
 
 import numpy as np
 
-from ..errors import SimulationError
+from ..errors import SimulationError, warn_deprecated
+from ..kernels import step_control as ctl
+from ..physics import gauge as _gauge
 from ..kernels import stepper
 from ..tissue.tissue import AffineFlow, Tissue
 from ..tissue.surgery import T1Event, short_edges
 
 METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.dynamics.stiff
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
-ENERGY_NOISE = 1e-14  # relative round-off of E: near the minimum E cannot resolve |F|^2 dt
-SIMPLE_CHECK_EVERY = 50  # FIRE keeps the last fully valid (simple) state this often
-STALL_WINDOW = 200  # FIRE iterations over which the energy must fall by 1e-9 relative or max |F| halve
 RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
+
+
+class StepOptions(NamedTuple):
+    """What every step loop is given besides the state: the method, the step or first trial
+    step ``dt``, the tolerances, the step budget and the gauge (for the error messages)."""
+
+    method: str
+    dt: float | None
+    rtol: float
+    atol: float
+    max_steps: int
+    gauge: str | float
 FIXED_STEP = ("euler", "rk4")
 
 
@@ -74,7 +86,7 @@ class Trajectory:
     n_rejected: int
     n_force_evals: int
     method: str
-    gauge: str | None
+    gauge: str | float  # "raw", "zpg" or the gauge pressure P_g of a fixed gauge
     mean_pressure: np.ndarray
     A0: np.ndarray | None = None
     topologies: list = field(default_factory=list)  # (first frame index, Topology)
@@ -84,6 +96,11 @@ class Trajectory:
         return len(self.t1_events)
 
     def tissue_at(self, k: int) -> Tissue:
+        """Deprecated name of :meth:`frame`."""
+        warn_deprecated("Trajectory.tissue_at(k)", "Trajectory.frame(k)")
+        return self.frame(k)
+
+    def frame(self, k: int) -> Tissue:
         """The tissue of saved frame k (with the topology in force at that frame)."""
         k = int(range(len(self.times))[k])
         topo = self.topologies[0][1]
@@ -116,7 +133,7 @@ class _Recorder:
             self.A0[k] = dyn.target_areas()
         self.count += 1
         if self.on_save is not None:
-            self.on_save(k, float(self.times[k]), dyn.tissue_at(verts))
+            self.on_save(k, float(self.times[k]), dyn.tissue_with(verts))
 
     def new_topology(self, topo):
         self.topologies.append((self.count, topo))
@@ -152,8 +169,8 @@ class _Run:
     """State shared by the steppers: current tissue, dynamics, T1 handling, validation."""
 
     def __init__(self, tissue, *, t1, t1_threshold, t1_length, gauge, check_simple):
-        if gauge not in (None, "zpg"):
-            raise ValueError(f"gauge must be None or 'zpg', got {gauge!r}")
+        if not (gauge in ("raw", "zpg") or isinstance(gauge, float)):
+            raise ValueError(f"gauge must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
         self.tissue = tissue
         self.zpg = gauge == "zpg"
         self.dyn = tissue.dynamics(zpg=self.zpg)
@@ -199,7 +216,7 @@ class _Run:
         return self.dyn.project(y)
 
     def tissue_now(self, verts):
-        return self.dyn.tissue_at(verts)
+        return self.dyn.tissue_with(verts)
 
     def maybe_t1(self, verts, time, recorder):
         """Apply due T1s; returns (verts, changed)."""
@@ -305,7 +322,7 @@ class _Run:
 def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | None = None,
               rtol: float = 1e-6, atol: float = 0.0, t1: bool = True, t1_threshold: float | None = None,
               t1_length: float | None = None, save_every: float | None = None, save_at=None,
-              t_start: float = 0.0, gauge: str | None = None, check_simple: bool = True,
+              t_start: float = 0.0, gauge: str | float = "raw", check_simple: bool = True,
               max_steps: int = 10_000_000, progress: bool = False, on_save=None,
               compiled: bool = True) -> Trajectory:
     """Integrate ``dr/dt = F/gamma`` from ``t_start`` to ``t_end``.
@@ -323,9 +340,11 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
         the new edge length (default twice the threshold).
     save_every, save_at : save frames every ``save_every`` or at the times ``save_at``; steps
         are shortened to land on them, so frames are at exact times.  Default: start and end.
-    gauge : None, or "zpg" to let the target areas follow the zero-average-pressure gauge
-        (paper eq. timeDependentTargetArea): ``<P_c> = 0`` at all times, vertex trajectory
-        unchanged for periodic, fixed and driven borders.
+    gauge : "raw" (the target areas as given, the default), "zpg" to let the target areas
+        follow the zero-average-pressure gauge (paper eq. timeDependentTargetArea): ``<P_c> = 0``
+        at all times, or a number ``P_g``: the fixed gauge of that gauge pressure (the run starts
+        from :func:`vmenv.gauge.regauge`'s target areas).  Vertex trajectory unchanged for
+        periodic, fixed and driven borders.  (``None`` is the deprecated spelling of "raw".)
     check_simple : also reject steps that make a cell self-intersecting (default True).
     progress : show a tqdm progress bar.
     on_save : optional callable ``on_save(k, time, tissue)`` called as soon as frame ``k`` is
@@ -347,32 +366,30 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
         raise ValueError(f"method {method!r} needs a step dt > 0")
     if not (rtol >= 0 and atol >= 0 and rtol + atol > 0):
         raise ValueError("rtol and atol must be >= 0 and not both 0")
+    gauge = _gauge.as_gauge(gauge)
+    if not isinstance(gauge, str):
+        t = _gauge.regauge(t, gauge)
     run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=gauge,
                check_simple=check_simple)
     save_times = _save_times(t_start, t_end, save_every, save_at)
     rec = _Recorder(save_times, t, run.zpg)
     rec.on_save = on_save
     bar = _progress(progress, t_end - t_start)
+    opts = StepOptions(method, dt, rtol, atol, max_steps, gauge)
     try:
         if method in FIXED_STEP:
             loop = _fixed_compiled if compiled and compiled_covers(run.dyn) else _fixed_steps
-            counts, verts = loop(run, rec, t.vertices, t_start, save_times, dt, method, max_steps, bar, gauge)
         elif method == "rosenbrock":
-            from .stiff import rosenbrock_steps
+            from .stiff import rosenbrock_steps as loop
 
             run.dyn.require("has_hessian", "integrate(method='rosenbrock')")
-
-            counts, verts = rosenbrock_steps(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps,
-                                             bar, gauge)
         elif method == "bdf":
-            from .stiff import bdf_steps
+            from .stiff import bdf_steps as loop
 
             run.dyn.require("has_hessian", "integrate(method='bdf')")
-
-            counts, verts = bdf_steps(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
         else:
             loop = _adaptive_compiled if compiled and compiled_covers(run.dyn) else _adaptive
-            counts, verts = loop(run, rec, t.vertices, t_start, save_times, dt, rtol, atol, max_steps, bar, gauge)
+        counts, verts = loop(run, rec, t.vertices, t_start, save_times, opts, bar)
     finally:
         if bar is not None:
             bar.close()
@@ -387,9 +404,10 @@ def _progress(enabled, total):
     return tqdm(total=float(total), unit="t", desc="integrate", bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} [{elapsed}<{remaining}]")
 
 
-def _fixed_steps(run, rec, verts, time, save_times, dt, method, max_steps, bar, gauge):
+def _fixed_steps(run, rec, verts, time, save_times, opts, bar):
     """euler / rk4 in Python: the reference path of :func:`_fixed_compiled`, and the path of
     scenes the compiled loop does not cover."""
+    method, dt, max_steps, gauge = opts.method, opts.dt, opts.max_steps, opts.gauge
     step = 0
     y, k1, k = run.start(verts, time, save_times, rec, method, gauge)
     advance = _rk4 if method == "rk4" else _euler
@@ -461,22 +479,22 @@ def _initial_step(dyn, y, t, scale, k1):
     return min(100 * h0, h1)
 
 
-def _dopri5_start(run, rec, verts, time, save_times, dt, rtol, atol, gauge):
+def _dopri5_start(run, rec, verts, time, save_times, opts):
     """Checked initial state, its velocity, the error scale, the first frame saved (index of
     the next frame to save) and the first trial step."""
-    y, k1, k = run.start(verts, time, save_times, rec, "dopri5", gauge)
-    scale = atol + rtol * run.ell
-    h = dt if dt is not None else _initial_step(run.dyn, y, time, scale, k1)
+    y, k1, k = run.start(verts, time, save_times, rec, "dopri5", opts.gauge)
+    scale = opts.atol + opts.rtol * run.ell
+    h = opts.dt if opts.dt is not None else _initial_step(run.dyn, y, time, scale, k1)
     return y, k1, scale, k, h
 
 
-def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
+def _adaptive(run, rec, verts, time, save_times, opts, bar):
     """dopri5 in Python: the reference path of the compiled loop, and the path of scenes it
     does not cover (a sphere, a border velocity given as a general function)."""
-    y, k1, scale, k, h = _dopri5_start(run, rec, verts, time, save_times, dt, rtol, atol, gauge)
+    y, k1, scale, k, h = _dopri5_start(run, rec, verts, time, save_times, opts)
+    max_steps, gauge = opts.max_steps, opts.gauge
     steps = rejected = 0
-    err_prev = 1e-4
-    h_min_rel = 1e-13
+    err_prev = ctl.ERR_PREV_FLOOR
     h_good = h
     for target in save_times[k:]:
         while time < target:
@@ -495,11 +513,9 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
                 k1 = k_new
                 steps += 1
                 h_good = max(0.98 * h_good, h_try)
-                # PI controller (Hairer & Wanner II, IV.2)
-                fac = 0.9 * max(en, 1e-10) ** (-0.7 / 5) * err_prev ** (0.4 / 5)
-                h_next = h_try * min(5.0, max(0.2, fac))
+                h_next = h_try * ctl.step_factor(en, err_prev, ctl.DOPRI5_ALPHA, ctl.DOPRI5_BETA)
                 h = h_next if not last else max(h, h_next)
-                err_prev = max(en, 1e-4)
+                err_prev = ctl.err_memory(en)
                 y, changed = run.maybe_t1(y, time, rec)
                 if changed:
                     k1, _ = run.evaluate(y, time)
@@ -514,9 +530,8 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
                         k1, _ = run.evaluate(y, time)
                         h = h_good
                         continue
-                shrink = 0.25 if not (math.isfinite(en) and en > 1.0) else max(0.1, 0.9 * en ** (-1 / 5))
-                h = h_try * shrink
-                if h < h_min_rel * max(1.0, abs(time)) or rejected > 100 + 10 * steps:
+                h = h_try * ctl.reject_factor(en, ctl.DOPRI5_ORDER)
+                if ctl.underflow(h, time, steps, rejected):
                     run.fail("dopri5 step size underflow: the state cannot be advanced with a valid mesh",
                              steps, time, bad, y, rec, (steps, rejected, run.n_evals),
                              "dopri5", gauge)
@@ -564,8 +579,15 @@ class _Compiled:
         if topo is self.dyn.topo and edges.size:
             self.skip[edges] = True
 
-    def args(self):
+    def scene(self):
+        """What the compiled force pass reads (the loops' ``scene`` tuple)."""
         return self.mesh, self.params, self.scratch, self.cons, self.vb, self.grad, float(self.dyn.gamma)
+
+    def ctrl(self, run, scale, max_steps, rescue_ratio):
+        """The loops' ``ctrl`` tuple: (scale, max_steps, check_simple, t1_threshold, skip,
+        rescue_ratio)."""
+        threshold = run.t1_threshold if run.t1 else 0.0
+        return float(scale), int(max_steps), bool(run.check_simple), float(threshold), self.skip, float(rescue_ratio)
 
 
 def _compiled_start(run, y, time, k1):
@@ -603,14 +625,14 @@ def _due_t1s(run, y, time, rec, kern):
     return y, kern
 
 
-def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar, gauge):
+def _adaptive_compiled(run, rec, verts, time, save_times, opts, bar):
     """dopri5 with the step loop compiled; T1s, rescues, saves and failures stay here.
 
     The steps are those of :func:`_adaptive` (tests compare the two paths)."""
-    y, k1, scale, k, h = _dopri5_start(run, rec, verts, time, save_times, dt, rtol, atol, gauge)
-    st = np.array([time, h, 1e-4, h, 0.0])
+    y, k1, scale, k, h = _dopri5_start(run, rec, verts, time, save_times, opts)
+    max_steps, gauge = opts.max_steps, opts.gauge
+    st = np.array([time, h, ctl.ERR_PREV_FLOOR, h, 0.0])
     cnt = np.zeros(3, dtype=np.int64)
-    threshold = run.t1_threshold if run.t1 else 0.0
     rescue_ratio = RESCUE_STEP_RATIO if run.t1 else 0.0
     kern = _compiled_start(run, y, time, k1)
 
@@ -620,8 +642,8 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
     for target in save_times[k:]:
         while st[0] < target:
             t_before, evals_before = st[0], cnt[2]
-            status = stepper.dopri5(y, kern.ks, kern.ys, float(target), st, cnt, scale, max_steps,
-                                    bool(run.check_simple), threshold, kern.skip, rescue_ratio, *kern.args())
+            status = stepper.dopri5(y, kern.ks, kern.ys, float(target), st, cnt,
+                                    kern.ctrl(run, scale, max_steps, rescue_ratio), kern.scene())
             dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before)
             time = float(st[0])
             if status == stepper.T1_DUE:
@@ -633,7 +655,7 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
                 if changed:
                     y, kern = _compiled_restart(run, y_r, time)
                     st[1] = st[3]
-                elif stepper.underflow(st[1], time, cnt[0], cnt[1]):
+                elif ctl.underflow(st[1], time, cnt[0], cnt[1]):
                     status = stepper.UNDERFLOW
             if status == stepper.UNDERFLOW:
                 run.fail("dopri5 step size underflow: the state cannot be advanced with a valid mesh",
@@ -644,20 +666,20 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
     return counts(), y
 
 
-def _fixed_compiled(run, rec, verts, time, save_times, dt, method, max_steps, bar, gauge):
+def _fixed_compiled(run, rec, verts, time, save_times, opts, bar):
     """euler / rk4 with the step loop compiled: the steps of :func:`_fixed_steps`."""
+    method, dt, max_steps, gauge = opts.method, opts.dt, opts.max_steps, opts.gauge
     y, k1, k = run.start(verts, time, save_times, rec, method, gauge)
     st = np.array([time, 0.0, 0.0, 0.0, 0.0])
     cnt = np.zeros(3, dtype=np.int64)
-    threshold = run.t1_threshold if run.t1 else 0.0
     kern = _compiled_start(run, y, time, k1)
     for target in save_times[k:]:
         n = max(1, int(math.ceil((target - st[0]) / dt - 1e-9)))
         h = (target - st[0]) / n
         while n > 0:
             t_before, evals_before = st[0], cnt[2]
-            status, done = stepper.fixed(y, kern.ks, kern.ys, n, h, method == "rk4", st, cnt, max_steps,
-                                         bool(run.check_simple), threshold, kern.skip, *kern.args())
+            status, done = stepper.fixed(y, kern.ks, kern.ys, n, h, method == "rk4", st, cnt,
+                                         kern.ctrl(run, 0.0, max_steps, 0.0), kern.scene())
             n -= done
             dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before)
             time = float(st[0])
@@ -677,133 +699,11 @@ def _fixed_compiled(run, rec, verts, time, save_times, dt, method, max_steps, ba
     return (int(cnt[0]), 0, run.n_evals), y
 
 
-@dataclass
-class RelaxResult:
-    tissue: Tissue
-    converged: bool
-    n_iter: int
-    max_force: float
-    energies: np.ndarray
-    t1_events: list
+def __getattr__(name):
+    """``RelaxResult`` and ``relax`` live in :mod:`vmenv.dynamics.relax`; the old import path
+    ``from vmenv.dynamics.integrate import relax`` still finds them."""
+    if name in ("relax", "RelaxResult"):
+        from . import relax as _relax
 
-
-def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100_000, dt: float | None = None,
-          t1_threshold: float | None = None, t1_length: float | None = None, full_output: bool = False,
-          progress: bool = False):
-    """Minimise the energy with FIRE (Bitzek et al. 2006) until max |F| < ftol.
-
-    The energy never rises under a FIRE step (beyond its round-off, 1e-14 relative): a step
-    that would raise it, or invert a cell, is undone (velocities zeroed, step halved).  A
-    transient self-intersection on the way down is allowed (blocking it stalls FIRE in fluid
-    tissues, p0 > 3.81); the last fully valid state is kept every few iterations, and if the
-    result is not a valid mesh a :class:`SimulationError` carries that state.  T1 transitions
-    (when ``t1``) are applied between steps as in :func:`integrate`; each may change the energy
-    by about ``T_k * t1_threshold``, and ``RelaxResult.t1_events`` lists them.  When progress
-    stalls against a cell about to pinch, a rescue T1 (as in :func:`integrate`) is tried;
-    when no valid downhill step is left it stops with ``converged=False``.  Fixed and driven
-    border vertices are held in place.  Returns the relaxed Tissue, or a
-    :class:`RelaxResult` with ``full_output=True``.
-    """
-    if not ftol > 0:
-        raise ValueError(f"ftol must be > 0, got {ftol}")
-    run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=None, check_simple=True)
-    x = np.array(t.vertices, dtype=np.float64)
-    held = run.dyn.constrained if run.dyn.constrained is not None else np.zeros(0, dtype=np.int64)
-
-    def force(xv):
-        f = run.dyn.raw_forces(xv)
-        f[held] = 0.0
-        return f
-
-    f = force(x)
-    e = run.dyn.energy(x)
-    energies = [e]
-    h = (0.05 * run.ell / max(1.0, float(np.max(np.abs(f))))) if dt is None else float(dt)
-    h = min(h, 0.1)
-    h_max = 10 * h
-    v = np.zeros_like(x)
-    alpha, n_pos = 0.1, 0
-    it = 0
-    h_floor = 1e-10 * h
-    e_window = e
-    last_bad = None
-    n_acc = 0
-    f_window = math.inf
-    last_simple = (x.copy(), run.dyn, 0)
-    fmax = float(np.max(np.linalg.norm(f, axis=1)))  # 2D or 3D vertices
-    bar = _progress(progress, 1.0) if progress else None
-    while fmax >= ftol and it < max_iter:
-        it += 1
-        power = float(np.sum(f * v))
-        if power > 0:
-            n_pos += 1
-            vn = math.sqrt(float(np.sum(v * v)))
-            fn = math.sqrt(float(np.sum(f * f)))
-            v = (1 - alpha) * v + alpha * vn * f / fn
-            if n_pos > 5:
-                h = min(1.1 * h, h_max)
-                alpha *= 0.99
-        else:
-            n_pos = 0
-            v[:] = 0.0
-            h *= 0.5
-            alpha = 0.1
-        v_try = v + h * f
-        x_try = run.project(x + h * v_try)
-        e_try = run.dyn.energy(x_try)
-        # only inverted/degenerate cells block a step: a transient self-intersection on the way
-        # down resolves itself (rejecting it stalls FIRE at p0 > 3.81); the result is checked
-        bad = run.dyn.bad_cells(check_simple=False)
-        if bad.size:
-            e_try = math.inf
-            last_bad = bad
-        if not e_try <= e + ENERGY_NOISE * abs(e):
-            v[:] = 0.0
-            h *= 0.5
-            n_pos = 0
-            alpha = 0.1
-            if h < h_floor:  # no valid downhill step left (e.g. an edge collapsing with t1=False)
-                break
-            continue
-        x, v, e = x_try, v_try, e_try
-        n_acc += 1
-        if run.t1:
-            x, changed = run.maybe_t1(x, 0.0, None)
-            if changed:  # a T1 is a topological move: it may change E by ~ T * threshold
-                e = run.dyn.energy(x)
-                v[:] = 0.0
-        if n_acc % STALL_WINDOW == 0:
-            if e_window - e <= 1e-9 * max(abs(e), 1e-300) and fmax > 0.5 * f_window:
-                # stalled: pressed against a mesh barrier (a cell about to pinch)? take the T1 it needs
-                x_r, changed = run.rescue_t1(x, last_bad, 0.0, None, forces=f)
-                if not changed:
-                    break
-                x, e = x_r, run.dyn.energy(x_r)
-                v[:] = 0.0
-                h = h_max / 10
-                last_bad = None
-            e_window, f_window = e, fmax
-        f = force(x)
-        energies.append(e)
-        fmax = float(np.max(np.linalg.norm(f, axis=1)))  # 2D or 3D vertices
-        if n_acc % SIMPLE_CHECK_EVERY == 0 or fmax < ftol:
-            if run.dyn.bad_cells().size == 0:
-                last_simple = (x.copy(), run.dyn, len(run.events))
-            elif fmax < ftol:
-                fmax = math.inf  # converged to a self-intersecting mesh: keep minimising
-        if bar is not None and it % 100 == 0:
-            bar.set_postfix(fmax=f"{fmax:.2e}")
-    if bar is not None:
-        bar.close()
-    run.dyn.update_geometry(x)
-    bad = run.dyn.bad_cells()
-    if bad.size:
-        x_ok, dyn_ok, n_ev = last_simple
-        run.dyn = dyn_ok
-        del run.events[n_ev:]
-        run.fail("relax ended on a self-intersecting mesh; the last valid state is attached", it, 0.0,
-                 bad, x_ok, None, (it, 0, run.n_evals), "fire", None)
-    relaxed = run.tissue_now(x)
-    if not full_output:
-        return relaxed
-    return RelaxResult(relaxed, fmax < ftol, it, fmax, np.array(energies), list(run.events))
+        return getattr(_relax, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
