@@ -22,6 +22,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYERS = {
     "vmenv.errors": 0,
     "vmenv._version": 0,
+    "vmenv.validate": 0,  # the argument validators (imports vmenv.errors only)
     "vmenv.kernels": 1,
     "vmenv.tissue": 2,
     "vmenv.geometry": 3,
@@ -73,7 +74,8 @@ def imports(name: str, path: Path, is_pkg: bool, *, top_level_only=False):
                 mod = ".".join(base + ([node.module] if node.module else []))
             else:
                 mod = node.module or ""
-            out.add(mod)
+            if node.module or not node.level:  # `from .. import validate` imports vmenv.validate, not vmenv
+                out.add(mod)
             for a in node.names:  # `from vmenv.physics import gauge` imports a module
                 out.add(f"{mod}.{a.name}")
     return {m for m in out if m.split(".")[0] in ("vmenv", "calibration")}

@@ -1,7 +1,8 @@
 """Exceptions raised by vmenv.
 
-Bad input is a plain ``ValueError`` whose message names the offending cell, vertex or
-parameter.  Numerical failure during a run is a :class:`SimulationError`, which carries the
+Bad input is an :class:`InputError` (a ``ValueError``) whose message names the offending
+argument, cell, vertex, parameter or file and the bad value: the CLI prints exactly these
+(and :class:`SimulationError`) as one line, and treats any other exception as a bug.  Numerical failure during a run is a :class:`SimulationError`, which carries the
 last valid state so that nothing already computed is lost.
 """
 
@@ -10,6 +11,17 @@ from __future__ import annotations
 
 class VmenvError(Exception):
     """Base class of vmenv's own exceptions."""
+
+
+class InputError(VmenvError, ValueError):
+    """Bad input, found by vmenv's own checks (:mod:`vmenv.validate`, Tissue validation, the
+    readers): the message names the argument, cell or file and the bad value.  A subclass of
+    ``ValueError``, so ``except ValueError`` still catches it."""
+
+
+class PrecisionWarning(UserWarning):
+    """A computation that float64 can only carry out with a visible loss of digits (e.g. a
+    gauge shift much larger than the target areas)."""
 
 
 class SimulationError(VmenvError, RuntimeError):

@@ -31,6 +31,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..errors import InputError
 from ..tissue.tissue import PARAMETERS, Tissue
 
 METHODS = ("analytic", "fd", "complex")
@@ -52,7 +53,7 @@ def split_parameters(theta, n_cells: int) -> dict:
     """Inverse of :func:`parameter_vector`: {"K_A": ..., "A0": ..., "K_L": ..., "L0": ...}."""
     theta = np.asarray(theta)
     if theta.shape != (4 * n_cells,):
-        raise ValueError(f"parameter vector has shape {theta.shape}; expected ({4 * n_cells},) = 4 x {n_cells} cells")
+        raise InputError(f"parameter vector has shape {theta.shape}; expected ({4 * n_cells},) = 4 x {n_cells} cells")
     return {name: theta[k * n_cells:(k + 1) * n_cells] for k, name in enumerate(PARAMETERS)}
 
 
@@ -71,7 +72,7 @@ def gauge_orbit(t: Tissue) -> np.ndarray:
 def uniform_direction(t: Tissue, name: str) -> np.ndarray:
     """Unit vector shifting parameter ``name`` of every cell by the same amount."""
     if name not in PARAMETERS:
-        raise ValueError(f"unknown parameter {name!r}; expected one of {PARAMETERS}")
+        raise InputError(f"unknown parameter {name!r}; expected one of {PARAMETERS}")
     k = PARAMETERS.index(name)
     q = np.zeros(4 * t.n_cells)
     q[k * t.n_cells:(k + 1) * t.n_cells] = 1.0
@@ -217,7 +218,7 @@ def line_tension_jacobian(t: Tissue) -> np.ndarray:
 def _check_force_output(f, where):
     f = np.asarray(f)
     if f.ndim != 2:
-        raise ValueError(f"force function returned shape {f.shape} {where}; expected (Nv, dim)")
+        raise InputError(f"force function returned shape {f.shape} {where}; expected (Nv, dim)")
     return f
 
 
@@ -234,7 +235,7 @@ def jacobian_fd(force_fn, vertices, theta, *, rel_step: float = 1e-6) -> np.ndar
         tm[k] -= h
         J[:, k] = (np.asarray(force_fn(vertices, tp)) - np.asarray(force_fn(vertices, tm))).ravel() / (2 * h)
     if not np.all(np.isfinite(J)):
-        raise ValueError("finite-difference Jacobian is not finite: the force function failed near theta")
+        raise InputError("finite-difference Jacobian is not finite: the force function failed near theta")
     return J
 
 
@@ -250,7 +251,7 @@ def jacobian_complex_step(force_fn, vertices, theta, *, step: float = 1e-30) -> 
         tc[k] += 1j * step
         fk = np.asarray(force_fn(vertices, tc))
         if not np.iscomplexobj(fk):
-            raise ValueError("complex step: the force function dropped the imaginary part "
+            raise InputError("complex step: the force function dropped the imaginary part "
                              "(it must accept complex parameters); use method='fd'")
         J[:, k] = fk.imag.ravel() / step
     return J
@@ -328,16 +329,16 @@ def analyse(J, *, candidates: dict | None = None, null_tol: float = 1e-9, sloppy
     """
     J = np.asarray(J, dtype=np.float64)
     if J.ndim != 2 or J.shape[1] == 0:
-        raise ValueError(f"J must be a 2D array (force components x parameters), got shape {J.shape}")
+        raise InputError(f"J must be a 2D array (force components x parameters), got shape {J.shape}")
     if not np.all(np.isfinite(J)):
-        raise ValueError("J has non-finite entries")
+        raise InputError("J has non-finite entries")
     if not 0 < null_tol < sloppy_tol < 1:
-        raise ValueError(f"need 0 < null_tol < sloppy_tol < 1, got {null_tol}, {sloppy_tol}")
+        raise InputError(f"need 0 < null_tol < sloppy_tol < 1, got {null_tol}, {sloppy_tol}")
     s_col = None
     if scale is not None:
         s_col = np.asarray(scale, dtype=np.float64)
         if s_col.shape != (J.shape[1],) or np.any(~np.isfinite(s_col)) or np.any(s_col == 0):
-            raise ValueError(f"scale must be {J.shape[1]} finite non-zero numbers")
+            raise InputError(f"scale must be {J.shape[1]} finite non-zero numbers")
         J = J * s_col
     n_par = J.shape[1]
     if J.shape[0] < n_par:  # pad so the SVD returns all n_par right singular vectors
@@ -351,12 +352,12 @@ def analyse(J, *, candidates: dict | None = None, null_tol: float = 1e-9, sloppy
     for name, q in (candidates or {}).items():
         q = np.asarray(q, dtype=np.float64)
         if q.shape != (n_par,):
-            raise ValueError(f"candidate {name!r} has shape {q.shape}; expected ({n_par},)")
+            raise InputError(f"candidate {name!r} has shape {q.shape}; expected ({n_par},)")
         if s_col is not None:
             q = q / s_col
         nq = np.linalg.norm(q)
         if nq == 0:
-            raise ValueError(f"candidate {name!r} is the zero vector")
+            raise InputError(f"candidate {name!r} is the zero vector")
         q = q / nq
         rep.overlaps[name] = float(np.linalg.norm(null @ q)) if null.size else 0.0
         both = np.vstack([null, sloppy])
@@ -383,11 +384,11 @@ def probe_configurations(t: Tissue, kind: str | None = "affine", *, eps: float =
         shortest edge, seeded).
     """
     if kind not in PROBES:
-        raise ValueError(f"probes must be one of {PROBES}, got {kind!r}")
+        raise InputError(f"probes must be one of {PROBES}, got {kind!r}")
     if kind is None:
         return [t]
     if not 0 < eps < 0.5:
-        raise ValueError(f"probe eps must be in (0, 0.5), got {eps}")
+        raise InputError(f"probe eps must be in (0, 0.5), got {eps}")
     out = [t]
     v = t.vertices
     centre = 0.0 if t.periodic else v.mean(axis=0)
@@ -410,7 +411,7 @@ def probe_configurations(t: Tissue, kind: str | None = "affine", *, eps: float =
             except ValueError:
                 amp *= 0.5
         else:
-            raise ValueError(f"could not jitter the tissue into a valid probe configuration {k}")
+            raise InputError(f"could not jitter the tissue into a valid probe configuration {k}")
     return out
 
 
@@ -422,7 +423,7 @@ def _frames(source):
         return [source.frame(k) for k in range(len(source.times))]
     frames = list(source)
     if not frames:
-        raise ValueError("no frames to analyse")
+        raise InputError("no frames to analyse")
     return frames
 
 
@@ -437,13 +438,13 @@ def jacobian(source, *, method: str = "analytic", force_fn=None, params=None, co
     params : parameter vector for ``force_fn``; default :func:`parameter_vector` of each frame.
     """
     if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+        raise InputError(f"method must be one of {METHODS}, got {method!r}")
     if method == "analytic" and force_fn is not None:
-        raise ValueError("method='analytic' is for the engine's model; use 'fd' or 'complex' with force_fn")
+        raise InputError("method='analytic' is for the engine's model; use 'fd' or 'complex' with force_fn")
     try:
         frames = _frames(source)
     except TypeError as exc:
-        raise ValueError("source must be a Tissue, a Trajectory or a sequence of frames") from exc
+        raise InputError("source must be a Tissue, a Trajectory or a sequence of frames") from exc
     blocks = []
     for k, fr in enumerate(frames):
         if isinstance(fr, Tissue):
@@ -458,7 +459,7 @@ def jacobian(source, *, method: str = "analytic", force_fn=None, params=None, co
                     reference_force_function(fr, constrained=constrained)
         else:
             if force_fn is None or params is None or method == "analytic":
-                raise ValueError(f"frame {k} is a vertex array: pass force_fn and params with method 'fd' or 'complex'")
+                raise InputError(f"frame {k} is a vertex array: pass force_fn and params with method 'fd' or 'complex'")
             verts, theta, fn = np.asarray(fr, dtype=np.float64), params, force_fn
         if method == "fd":
             blocks.append(jacobian_fd(fn, verts, theta, rel_step=rel_step))
@@ -491,7 +492,7 @@ def find(source, *, method: str | None = None, force_fn=None, params=None, candi
     if probes is not None:
         frames = _frames(source)
         if not all(isinstance(f, Tissue) for f in frames):
-            raise ValueError("probes need Tissue frames; pass probes=None for vertex arrays")
+            raise InputError("probes need Tissue frames; pass probes=None for vertex arrays")
         source = [p for f in frames for p in probe_configurations(f, probes, eps=probe_eps)]
     J = jacobian(source, method=method, force_fn=force_fn, params=params, constrained=constrained)
     first = _frames(source)[0] if force_fn is None or params is None else None
@@ -503,7 +504,7 @@ def find(source, *, method: str | None = None, force_fn=None, params=None, candi
             candidates.update({f"uniform {p}": uniform_direction(first, p) for p in PARAMETERS})
     if isinstance(scale, str):
         if scale != "log":
-            raise ValueError(f"scale must be None, 'log' or an array, got {scale!r}")
+            raise InputError(f"scale must be None, 'log' or an array, got {scale!r}")
         theta = parameter_vector(first) if params is None else np.asarray(params, dtype=np.float64)
         scale = np.where(theta != 0, np.abs(theta), 1.0)
     return analyse(J, candidates=candidates, null_tol=null_tol, sloppy_tol=sloppy_tol, scale=scale, labels=labels)
@@ -563,7 +564,7 @@ def force_difference(t: Tissue, transform, *, constrained: bool = True):
     f0 = forces(t, constrained=constrained)
     t2 = transform(t)
     if not isinstance(t2, Tissue) or t2.n_vertices != t.n_vertices:
-        raise ValueError("transform must return a Tissue with the same vertices")
+        raise InputError("transform must return a Tissue with the same vertices")
     return forces(t2, constrained=constrained) - f0, f0
 
 
@@ -613,7 +614,7 @@ def sigma_k_sweep(t: Tissue, sigmas, a: float, *, seed=0):
     xi = (xi - xi.mean()) / xi.std()
     k_mean = float(np.mean(t.K_A))
     if np.any(1 + sigmas.max() * xi.min() <= 0) or np.any(1 + sigmas.max() * xi.max() <= 0):
-        raise ValueError(f"sigma up to {sigmas.max():g} makes some K_A <= 0; use smaller sigmas")
+        raise InputError(f"sigma up to {sigmas.max():g} makes some K_A <= 0; use smaller sigmas")
     changes = np.array([relative_force_change(t.replace(K_A=k_mean * (1 + s * xi)), lambda u: shift_A0(u, a))
                         for s in sigmas])
     x = (a / float(np.mean(t.areas()))) * sigmas
@@ -636,7 +637,7 @@ def line_tension_compensation(t: Tissue, dP: float) -> dict:
     from ..physics import gauge
 
     if t.border not in ("free",):
-        raise ValueError(f"line tension compensation is for free borders, got border={t.border!r}")
+        raise InputError(f"line tension compensation is for free borders, got border={t.border!r}")
     df, _ = force_difference(t, lambda u: gauge.transform(u, dP), constrained=False)
     JT = line_tension_jacobian(t)
     b = t.topology.border_vertices
@@ -679,5 +680,5 @@ def compare_runs(t: Tissue, transform, t_end: float, **integrate_options) -> flo
     r1 = integrate(t, t_end, **integrate_options)
     r2 = integrate(transform(t), t_end, **integrate_options)
     if r1.vertices.shape != r2.vertices.shape:
-        raise ValueError("the two runs saved different numbers of frames")
+        raise InputError("the two runs saved different numbers of frames")
     return float(np.max(np.abs(r1.vertices - r2.vertices))) / np.sqrt(abs(float(np.mean(t.areas()))))

@@ -26,6 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from ..errors import InputError
+
 A0_GAUGES = {"A_total/Nc": 1.0, "A_total/(4 Nc)": 0.25}
 
 
@@ -69,9 +71,9 @@ def homogeneous_tissue(p0: float, *, n_cells: int = 48, seed: int = 0, a0_factor
     from ..tissue import generate
 
     if not (math.isfinite(p0) and p0 > 0):
-        raise ValueError(f"p0 must be finite and > 0, got {p0}")
+        raise InputError(f"p0 must be finite and > 0, got {p0}")
     if not (math.isfinite(a0_factor) and a0_factor > 0):
-        raise ValueError(f"a0_factor must be finite and > 0, got {a0_factor}")
+        raise InputError(f"a0_factor must be finite and > 0, got {a0_factor}")
     t = generate.periodic_voronoi(n_cells, seed=seed, lloyd=lloyd, mean_area=1.0)
     a0 = a0_factor * float(np.mean(t.areas()))
     return t.replace(K_A=1.0, A0=a0, K_L=1.0, L0=p0 * math.sqrt(a0))
@@ -103,7 +105,7 @@ def relax_robust(t, *, ftol: float = 1e-7, thresholds=(0.1, 0.15, 0.2), max_iter
 def pure_shear(t, strain: float):
     """Affine area-preserving pure shear x -> e^s x, y -> e^-s y of a periodic tissue and its box."""
     if not t.periodic:
-        raise ValueError("pure_shear needs a periodic tissue (the box is deformed with it)")
+        raise InputError("pure_shear needs a periodic tissue (the box is deformed with it)")
     m = np.exp([strain, -strain])
     return t.replace(vertices=t.vertices * m, box=t.box * m)
 
@@ -116,7 +118,7 @@ def shear_modulus(t, *, strain: float = 0.01, ftol: float = 1e-7):
     from ..physics.observables import zpg_energy
 
     if not 0 < abs(strain) < 0.2:
-        raise ValueError(f"strain must be small and non-zero, got {strain}")
+        raise InputError(f"strain must be small and non-zero, got {strain}")
     e0 = zpg_energy(t)
     e = []
     ok = True
@@ -175,7 +177,7 @@ def scan(p0_values, *, n_cells: int = 48, seed: int = 0, a0_factor: float = 1.0,
 
     p0_values = np.asarray(p0_values, dtype=np.float64)
     if p0_values.ndim != 1 or p0_values.size == 0:
-        raise ValueError("p0_values must be a non-empty 1D sequence")
+        raise InputError("p0_values must be a non-empty 1D sequence")
     n = p0_values.size
     q = np.empty(n)
     e = np.empty(n)

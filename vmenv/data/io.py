@@ -51,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..errors import deprecated_alias
+from ..errors import InputError, deprecated_alias
 from ..tissue.tissue import AffineFlow, Tissue, build_topology
 
 TISSUE_FORMAT = "vmenv-tissue"
@@ -65,9 +65,9 @@ _PARAM_UNITS = {"K_A": "energy / length^4", "A0": "length^2", "K_L": "energy / l
 # -- tissues ----------------------------------------------------------------------------------
 def _check_plain_tissue(t, what):
     if not isinstance(t, Tissue):
-        raise ValueError(f"{what} supports planar vmenv.Tissue objects, got {type(t).__name__}")
+        raise InputError(f"{what} supports planar vmenv.Tissue objects, got {type(t).__name__}")
     if callable(t.border_velocity) and not isinstance(t.border_velocity, AffineFlow):
-        raise ValueError(
+        raise InputError(
             f"{what}: the tissue's border_velocity is a callable v(r, t), which cannot be saved; "
             "evaluate it into an array (one row per border vertex), or give it as a vmenv.AffineFlow, "
             "before saving")
@@ -134,11 +134,11 @@ def tissue_from_arrays(a, *, source="arrays") -> Tissue:
     """
     for key in ("vertices", "cell_ptr", "cell_vertices", "K_A", "A0", "K_L", "L0", "border"):
         if key not in a:
-            raise ValueError(f"{source}: not a vmenv tissue file (missing array {key!r})")
+            raise InputError(f"{source}: not a vmenv tissue file (missing array {key!r})")
     ptr = np.asarray(a["cell_ptr"], dtype=np.int64)
     idx = np.asarray(a["cell_vertices"], dtype=np.int64)
     if ptr.ndim != 1 or ptr.size < 2 or ptr[0] != 0 or ptr[-1] != idx.size or np.any(np.diff(ptr) < 0):
-        raise ValueError(f"{source}: cell_ptr is not a valid CSR pointer for {idx.size} cell vertices")
+        raise InputError(f"{source}: cell_ptr is not a valid CSR pointer for {idx.size} cell vertices")
     cells = [idx[ptr[c]:ptr[c + 1]] for c in range(ptr.size - 1)]
     box = np.asarray(a.get("box", np.zeros(0)), dtype=np.float64)
     try:
@@ -149,7 +149,7 @@ def tissue_from_arrays(a, *, source="arrays") -> Tissue:
                                        a.get("border_velocity")), gamma=float(a.get("gamma", 1.0)),
             cell_types=a.get("cell_types"))
     except ValueError as exc:
-        raise ValueError(f"{source}: {exc}") from None
+        raise InputError(f"{source}: {exc}") from None
 
 
 def save_tissue(path, t: Tissue) -> Path:
@@ -207,10 +207,10 @@ def load_tissue(path, *, frame: int = -1) -> Tissue:
         with np.load(path, allow_pickle=False) as z:
             arrays = {k: z[k] for k in z.files}
     except (OSError, ValueError) as exc:
-        raise ValueError(f"{path}: not a readable .npz tissue file ({exc})") from None
+        raise InputError(f"{path}: not a readable .npz tissue file ({exc})") from None
     fmt = str(arrays.get("format", ""))
     if fmt != TISSUE_FORMAT:
-        raise ValueError(f"{path}: not a vmenv tissue file (format {fmt!r}, expected {TISSUE_FORMAT!r})")
+        raise InputError(f"{path}: not a vmenv tissue file (format {fmt!r}, expected {TISSUE_FORMAT!r})")
     return tissue_from_arrays(arrays, source=str(path))
 
 
@@ -337,7 +337,7 @@ class TrajectoryWriter:
         import h5netcdf
 
         if self._closed:
-            raise ValueError(f"{self.path}: the writer is closed")
+            raise InputError(f"{self.path}: the writer is closed")
         self._f = h5netcdf.File(self.path, "a")
         return self._f
 
@@ -366,7 +366,7 @@ class TrajectoryWriter:
             ``<P_c>``; computed from ``tissue`` if not given.
         """
         if tissue.n_vertices != self._n_vertices or tissue.n_cells != self._n_cells:
-            raise ValueError(f"{self.path}: frame has {tissue.n_vertices} vertices and {tissue.n_cells} cells; "
+            raise InputError(f"{self.path}: frame has {tissue.n_vertices} vertices and {tissue.n_cells} cells; "
                              "the file was created for a different tissue")
         if mean_pressure is None:
             mean_pressure = float(np.mean(-tissue.K_A * (tissue.areas() - tissue.A0)))
@@ -394,7 +394,7 @@ class TrajectoryWriter:
                 and np.array_equal(sizes, self._last_idx[0]):
             return
         if idx.size != self._n_half_edges:
-            raise ValueError(f"{self.path}: the number of cell-vertex entries changed from {self._n_half_edges} "
+            raise InputError(f"{self.path}: the number of cell-vertex entries changed from {self._n_half_edges} "
                              f"to {idx.size}; format version {FORMAT_VERSION} keeps it fixed")
         f = self._f
         j = self.n_topologies
@@ -498,13 +498,13 @@ def open_trajectory(path):
     try:
         ds = xr.open_dataset(path, engine="h5netcdf")
     except Exception as exc:  # h5py/h5netcdf raise OSError or their own errors for non-HDF5 files
-        raise ValueError(f"{path}: not a readable netCDF-4 file ({type(exc).__name__}: {exc})") from None
+        raise InputError(f"{path}: not a readable netCDF-4 file ({type(exc).__name__}: {exc})") from None
     if ds.attrs.get("format") != TRAJECTORY_FORMAT:
         ds.close()
-        raise ValueError(f"{path}: not a vmenv trajectory (attribute format={ds.attrs.get('format')!r})")
+        raise InputError(f"{path}: not a vmenv trajectory (attribute format={ds.attrs.get('format')!r})")
     if ds.sizes.get("time", 0) == 0:
         ds.close()
-        raise ValueError(f"{path}: the trajectory holds no frame")
+        raise InputError(f"{path}: the trajectory holds no frame")
     return ds
 
 
@@ -573,7 +573,7 @@ def read_frame(ds, k: int = -1) -> Tissue:
     try:
         k = range(n)[int(k)]
     except IndexError:
-        raise ValueError(f"frame {k} is out of range: the trajectory has {n} frames") from None
+        raise InputError(f"frame {k} is out of range: the trajectory has {n} frames") from None
     j = int(ds["frame_topology"].values[k])
     ptr, idx = _base_tissue(ds, j)
     kw = _tissue_kwargs(ds)
@@ -701,7 +701,7 @@ def write_vtp(path, t: Tissue, cell_data=None) -> Path:
     data = _default_cell_data(t) if cell_data is None else dict(cell_data)
     for name, values in data.items():
         if np.shape(values) != (t.n_cells,):
-            raise ValueError(f"cell_data[{name!r}] has shape {np.shape(values)}; expected ({t.n_cells},)")
+            raise InputError(f"cell_data[{name!r}] has shape {np.shape(values)}; expected ({t.n_cells},)")
     root = ET.Element("VTKFile", type="PolyData", version="1.0", byte_order="LittleEndian")
     piece = ET.SubElement(ET.SubElement(root, "PolyData"), "Piece", NumberOfPoints=str(pts.shape[0]),
                           NumberOfVerts="0", NumberOfLines="0", NumberOfStrips="0", NumberOfPolys=str(t.n_cells))
@@ -774,7 +774,7 @@ def read_vtp(path):
     root = ET.parse(path).getroot()
     piece = root.find("PolyData/Piece")
     if piece is None:
-        raise ValueError(f"{path}: not a VTK PolyData file")
+        raise InputError(f"{path}: not a VTK PolyData file")
 
     def parse(el):
         dtype = np.int64 if el.get("type", "").startswith("Int") else np.float64

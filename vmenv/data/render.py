@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import InputError
 from ..tissue.tissue import Tissue
 
 
@@ -39,7 +40,7 @@ def draw(t: Tissue, values=None, *, ax=None, cmap="coolwarm", label=None, center
     if values is not None:
         values = np.asarray(values, dtype=float)
         if values.shape != (t.n_cells,):
-            raise ValueError(f"values must have one entry per cell ({t.n_cells}), got shape {values.shape}")
+            raise InputError(f"values must have one entry per cell ({t.n_cells}), got shape {values.shape}")
         vmax = float(np.max(np.abs(values))) if centered else None
         norm = Normalize(-vmax, vmax) if centered and vmax > 0 else Normalize()
         coll.set_array(values)

@@ -38,6 +38,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import validate
+from ..errors import InputError
 from ..tissue.tissue import Tissue
 
 BACKGROUND = 0
@@ -49,27 +51,27 @@ def _as_label_image(mask):
     m = np.asarray(mask)
     if m.ndim == 3:
         if m.dtype != np.bool_ and not np.isin(m, (0, 1)).all():
-            raise ValueError("a 3D mask must be a stack of boolean (0/1) masks, one per cell, shape (n, H, W)")
+            raise InputError("a 3D mask must be a stack of boolean (0/1) masks, one per cell, shape (n, H, W)")
         stack = m.astype(bool)
         count = stack.sum(axis=0)
         if np.any(count > 1):
             r, c = np.argwhere(count > 1)[0]
             owners = (np.flatnonzero(stack[:, r, c]) + 1).tolist()
             n_px = int(np.sum(count > 1))
-            raise ValueError(f"masks overlap: labels {owners} both cover pixel (row {r}, column {c}) "
+            raise InputError(f"masks overlap: labels {owners} both cover pixel (row {r}, column {c}) "
                              f"({n_px} overlapping pixels in all); cells must not overlap")
         labels = np.zeros(m.shape[1:], dtype=np.int64)
         for k in range(stack.shape[0]):
             labels[stack[k]] = k + 1
         return labels
     if m.ndim != 2:
-        raise ValueError(f"mask must be a 2D label image or a 3D stack of boolean masks, got shape {m.shape}")
+        raise InputError(f"mask must be a 2D label image or a 3D stack of boolean masks, got shape {m.shape}")
     if m.dtype == np.bool_ or not np.issubdtype(m.dtype, np.integer):
-        raise ValueError(f"mask must hold integer labels (0 = background), got dtype {m.dtype}")
+        raise InputError(f"mask must hold integer labels (0 = background), got dtype {m.dtype}")
     if m.size and m.min() < 0:
-        raise ValueError(f"mask labels must be >= 0, found {int(m.min())}")
+        raise InputError(f"mask labels must be >= 0, found {int(m.min())}")
     if m.shape[0] < 2 or m.shape[1] < 2:
-        raise ValueError(f"mask of shape {m.shape} is too small")
+        raise InputError(f"mask of shape {m.shape} is too small")
     return m.astype(np.int64)
 
 
@@ -90,7 +92,7 @@ def _check_pieces(labels, periodic):
         if periodic and n > 1:
             n = _merge_wrapped(comp, n)
         if n > 1:
-            raise ValueError(f"label {lab} is split into {n} separate pieces; each cell must be one connected region")
+            raise InputError(f"label {lab} is split into {n} separate pieces; each cell must be one connected region")
 
 
 def _merge_wrapped(comp, n):
@@ -119,7 +121,7 @@ def _check_holes(labels, periodic):
         return
     if periodic:
         r, c = np.argwhere(bg)[0]
-        raise ValueError(f"a periodic mask must be fully labelled, but pixel (row {r}, column {c}) is background "
+        raise InputError(f"a periodic mask must be fully labelled, but pixel (row {r}, column {c}) is background "
                          f"(next to labels {_labels_around(labels, bg)})")
     comp, n = ndimage.label(np.pad(bg, 1, constant_values=True))
     outside = comp[0, 0]
@@ -128,7 +130,7 @@ def _check_holes(labels, periodic):
             continue
         hole = (comp == k)[1:-1, 1:-1]
         r, c = np.argwhere(hole)[0]
-        raise ValueError(f"the mask has a hole (background label 0 inside the tissue) of {int(hole.sum())} pixels "
+        raise InputError(f"the mask has a hole (background label 0 inside the tissue) of {int(hole.sum())} pixels "
                          f"at (row {r}, column {c}), surrounded by labels {_labels_around(labels, hole)}")
 
 
@@ -195,9 +197,9 @@ def _check_pinches(pinch, blocks, periodic):
     lab = int(a[r, col]) if a[r, col] == d[r, col] else int(b[r, col])
     if lab == BACKGROUND:
         others = sorted({int(x[r, col]) for x in blocks} - {BACKGROUND})
-        raise ValueError(f"background touches itself diagonally at pixel corner (x={col}, y={r}) between labels "
+        raise InputError(f"background touches itself diagonally at pixel corner (x={col}, y={r}) between labels "
                          f"{others}; the outline of the tissue must be a simple curve")
-    raise ValueError(f"label {lab} touches itself diagonally at pixel corner (x={col}, y={r}); "
+    raise InputError(f"label {lab} touches itself diagonally at pixel corner (x={col}, y={r}); "
                      "its outline is not a simple polygon (smooth the mask or split the label)")
 
 
@@ -264,15 +266,15 @@ def _cell_corners(lab, loops, is_junction, shape, periodic, tol, labels):
     if len(loops) > 1:
         inner = _enclosed_by(labels, lab)
         what = f"encloses labels {inner}" if inner else "has a hole or touches itself"
-        raise ValueError(f"label {lab} {what}: its outline is not one simple loop ({len(loops)} loops)")
+        raise InputError(f"label {lab} {what}: its outline is not one simple loop ({len(loops)} loops)")
     loop = loops[0]
     starts = loop[:, 2]
     jpos = np.flatnonzero(is_junction[starts])
     neighbours = sorted(set(int(x) for x in loop[:, 1]) - {BACKGROUND})
     if jpos.size == 0:
         if neighbours:
-            raise ValueError(f"label {lab} is enclosed by label {neighbours[0]}; cells must tile the plane")
-        raise ValueError(f"label {lab} touches no other cell; a tissue's cells must share edges")
+            raise InputError(f"label {lab} is enclosed by label {neighbours[0]}; cells must tile the plane")
+        raise InputError(f"label {lab} touches no other cell; a tissue's cells must share edges")
     loop = np.roll(loop, -jpos[0], axis=0)
     starts = loop[:, 2]
     jpos = np.flatnonzero(is_junction[starts])
@@ -288,7 +290,7 @@ def _cell_corners(lab, loops, is_junction, shape, periodic, tol, labels):
             for k in _douglas_peucker(xy, tol)[1:-1]:
                 out.append(("b", (float(xy[k, 0]), float(xy[k, 1]))))
     if len(out) < 3:
-        raise ValueError(f"label {lab} has only {len(out)} corners (junctions with labels {neighbours}); "
+        raise InputError(f"label {lab} has only {len(out)} corners (junctions with labels {neighbours}); "
                          "a cell needs at least 3: it is too thin or meets too few neighbours")
     return out
 
@@ -346,14 +348,45 @@ def from_mask(mask, *, pixel_size=1.0, origin=(0.0, 0.0), periodic=False, border
     ValueError
         For a mask that does not tile, naming the labels involved.
     """
-    labels = _as_label_image(mask)
-    pixel_size = float(pixel_size)
-    if not (np.isfinite(pixel_size) and pixel_size > 0):
-        raise ValueError(f"pixel_size must be finite and > 0, got {pixel_size}")
-    present = np.unique(labels)
-    present = present[present != BACKGROUND]
+    pixel_size = validate.positive("pixel_size", pixel_size, where="from_mask")
+    origin = validate.finite_array("origin", origin, where="from_mask", shape=(2,))
+    labels, present = _compact_labels(_as_label_image(mask))
     if present.size == 0:
-        raise ValueError("the mask holds no labelled cell")
+        raise InputError("the mask holds no labelled cell")
+    try:
+        tissue = _tissue_from_labels(labels, present, pixel_size, origin, periodic, border, border_tolerance,
+                                     parameters)
+    except InputError as exc:
+        raise InputError(_original_labels(str(exc), present)) from None
+    return (tissue, present.copy()) if return_labels else tissue
+
+
+def _compact_labels(labels):
+    """The label image renumbered 1..n in increasing label order (0 stays background), and
+    the original label of each cell: labels may be any integers (near 2^40 too) while the
+    per-label tables (scipy's find_objects, the loop keys) stay the size of the cell count."""
+    values, inverse = np.unique(labels, return_inverse=True)
+    present = values[values != BACKGROUND]
+    compact = inverse.reshape(labels.shape).astype(np.int64)
+    if values[0] != BACKGROUND:  # no background: the first label is cell 1, not 0
+        compact += 1
+    return compact, present
+
+
+def _original_labels(message, present):
+    """A message about compact labels (``label 3``, ``labels [1, 2]``) in the mask's own labels."""
+    def one(m):
+        k = int(m.group(0))
+        return str(int(present[k - 1])) if 1 <= k <= present.size else m.group(0)
+
+    def repl(m):
+        return m.group(1) + re.sub(r"\d+", one, m.group(2))
+
+    return re.sub(r"\b(labels? )(\[[\d, ]*\]|\d+)", repl, message)
+
+
+def _tissue_from_labels(labels, present, pixel_size, origin, periodic, border, border_tolerance, parameters):
+    """The tissue of a compact label image (cells 1..n); ``present`` only names the labels."""
     _check_holes(labels, periodic)
     _check_pieces(labels, periodic)
     is_junction, pinch, blocks = _junctions(labels, periodic)
@@ -362,9 +395,8 @@ def from_mask(mask, *, pixel_size=1.0, origin=(0.0, 0.0), periodic=False, border
     vertex_of = {}
     positions = []
     cells = []
-    for lab in present:
-        corners = _cell_corners(int(lab), loops[int(lab)], is_junction, labels.shape, periodic, border_tolerance,
-                                labels)
+    for lab in range(1, present.size + 1):
+        corners = _cell_corners(lab, loops[lab], is_junction, labels.shape, periodic, border_tolerance, labels)
         cell = []
         for kind, value in corners:
             if kind == "j":
@@ -376,9 +408,8 @@ def from_mask(mask, *, pixel_size=1.0, origin=(0.0, 0.0), periodic=False, border
                 cell.append(len(positions))
                 positions.append(np.array(value))
         cells.append(cell)
-    verts = np.asarray(positions) * pixel_size + np.asarray(origin, dtype=np.float64)
-    tissue = _make_tissue(verts, cells, labels.shape, pixel_size, periodic, border, parameters, present)
-    return (tissue, present.copy()) if return_labels else tissue
+    verts = np.asarray(positions) * pixel_size + origin
+    return _make_tissue(verts, cells, labels.shape, pixel_size, periodic, border, parameters, present)
 
 
 def _make_tissue(verts, cells, shape, pixel_size, periodic, border, parameters, present):
@@ -387,7 +418,7 @@ def _make_tissue(verts, cells, shape, pixel_size, periodic, border, parameters, 
         h, w = shape
         kw["box"] = (w * pixel_size, h * pixel_size)
         if border not in (None, "periodic"):
-            raise ValueError(f"a periodic mask gives a periodic tissue; border={border!r} does not apply")
+            raise InputError(f"a periodic mask gives a periodic tissue; border={border!r} does not apply")
     else:
         kw["border"] = border or "free"
     try:
@@ -398,14 +429,15 @@ def _make_tissue(verts, cells, shape, pixel_size, periodic, border, parameters, 
             kw["L0"] = 3.6 * np.sqrt(np.abs(kw["A0"]))
         return Tissue(verts, cells, **kw)
     except ValueError as exc:
-        raise ValueError(_name_labels(str(exc), present)) from None
+        raise InputError(_name_labels(str(exc), present)) from None
 
 
 def _name_labels(message, present):
     """Add the mask label to 'cell N' in a Tissue error message."""
     def repl(m):
         c = int(m.group(1))
-        return f"cell {c} (label {int(present[c])})" if c < len(present) else m.group(0)
+        # the compact label c + 1: from_mask puts it back in the mask's own labels
+        return f"cell {c} (label {c + 1})" if c < len(present) else m.group(0)
 
     return "mask gives an invalid tissue: " + re.sub(r"\bcell (\d+)", repl, message, count=1)
 
@@ -431,7 +463,10 @@ def rasterize(t: Tissue, shape, *, pixel_size=1.0, origin=(0.0, 0.0)):
 
     from .render import cell_polygons
 
-    h, w = shape
+    validate.instance("t", t, Tissue, where="rasterize", what="a planar vmenv.Tissue")
+    h, w = _image_shape(shape)
+    pixel_size = validate.positive("pixel_size", pixel_size, where="rasterize")
+    origin = validate.finite_array("origin", origin, where="rasterize", shape=(2,))
     yy, xx = np.mgrid[0:h, 0:w]
     centres = np.column_stack([(xx.ravel() + 0.5) * pixel_size + origin[0], (yy.ravel() + 0.5) * pixel_size + origin[1]])
     out = np.zeros(h * w, dtype=np.int64)
@@ -444,6 +479,23 @@ def rasterize(t: Tissue, shape, *, pixel_size=1.0, origin=(0.0, 0.0)):
             inside = MplPath(poly + shift).contains_points(centres)
             out[inside] = c + 1
     return out.reshape(h, w)
+
+
+# An image larger than this is a mistake (a pixel size in the wrong unit), not a request for
+# gigabytes of labels: rasterize refuses it by name instead of failing in numpy's allocator.
+_MAX_PIXELS = 10**8
+
+
+def _image_shape(shape):
+    try:
+        h, w = shape
+    except (TypeError, ValueError):
+        raise InputError(f"rasterize: shape must be (H, W), got {shape!r}") from None
+    h = validate.integer("shape[0]", h, where="rasterize", minimum=1)
+    w = validate.integer("shape[1]", w, where="rasterize", minimum=1)
+    if h * w > _MAX_PIXELS:
+        raise InputError(f"rasterize: shape {(h, w)} has {h * w} pixels, more than {_MAX_PIXELS}")
+    return h, w
 
 
 # -- tracked tables ----------------------------------------------------------------------------
@@ -490,11 +542,11 @@ class TrackedFrames:
         first = self.tissues[0]
         for f, t in enumerate(self.tissues[1:], 1):
             if not np.array_equal(self.vertex_ids[f], self.vertex_ids[0]):
-                raise ValueError(f"frame {_id(self.frames[f])!r} has other vertex tracks than frame {_id(self.frames[0])!r}")
+                raise InputError(f"frame {_id(self.frames[f])!r} has other vertex tracks than frame {_id(self.frames[0])!r}")
             if not (np.array_equal(self.cell_ids[f], self.cell_ids[0])
                     and np.array_equal(t.topology.idx, first.topology.idx)
                     and np.array_equal(t.topology.ptr, first.topology.ptr)):
-                raise ValueError(f"frame {_id(self.frames[f])!r} has other cells than frame {_id(self.frames[0])!r} "
+                raise InputError(f"frame {_id(self.frames[f])!r} has other cells than frame {_id(self.frames[0])!r} "
                                  "(a T1 or a division): the calibration format keeps one topology")
         times = self.times if self.times is not None else np.asarray(self.frames, dtype=np.float64)
         return {"vertices": np.stack([t.vertices for t in self.tissues]), "times": np.asarray(times, dtype=np.float64),
@@ -514,7 +566,7 @@ def _column(table, name, what):
     try:
         col = table[name]
     except (KeyError, IndexError, ValueError, TypeError):
-        raise ValueError(f"{what} table has no column {name!r}") from None
+        raise InputError(f"{what} table has no column {name!r}") from None
     return np.asarray(col)
 
 
@@ -562,14 +614,14 @@ def from_tables(vertices, cells, *, box=None, orient=True, **parameters) -> Trac
     except ValueError:
         corder = np.arange(cf.size)
     if not (vf.size == vid.size == vx.size == vy.size):
-        raise ValueError("vertex table columns frame, vertex, x, y have different lengths")
+        raise InputError("vertex table columns frame, vertex, x, y have different lengths")
     if not (cf.size == cid.size == cv.size == corder.size):
-        raise ValueError("cell table columns frame, cell, vertex have different lengths")
+        raise InputError("cell table columns frame, cell, vertex have different lengths")
     b = None if box is None else np.asarray(box, dtype=float)
     frames = np.unique(vf)
     missing = np.setdiff1d(np.unique(cf), frames)
     if missing.size:
-        raise ValueError(f"cell table has frame {_id(missing[0])!r}, which the vertex table lacks")
+        raise InputError(f"cell table has frame {_id(missing[0])!r}, which the vertex table lacks")
     out = TrackedFrames(frames, [], [], [], times=_frame_times(vertices, vf, frames))
     for fr in frames:
         t, v_ids, c_ids = _one_frame(fr, vf, vid, vx, vy, cf, cid, cv, corder, b, orient, parameters, box)
@@ -589,7 +641,7 @@ def _frame_times(table, vf, frames):
     for k, fr in enumerate(frames):
         values = np.unique(tcol[vf == fr])
         if values.size != 1:
-            raise ValueError(f"frame {_id(fr)!r}: the vertex table gives {values.size} different times")
+            raise InputError(f"frame {_id(fr)!r}: the vertex table gives {values.size} different times")
         out[k] = values[0]
     return out
 
@@ -601,11 +653,11 @@ def _one_frame(fr, vf, vid, vx, vy, cf, cid, cv, corder, b, orient, parameters, 
     ids = ids[order]
     if np.any(ids[1:] == ids[:-1]):
         dup = ids[1:][ids[1:] == ids[:-1]][0]
-        raise ValueError(f"frame {_id(fr)!r}: vertex {_id(dup)!r} appears twice in the vertex table")
+        raise InputError(f"frame {_id(fr)!r}: vertex {_id(dup)!r} appears twice in the vertex table")
     xy = np.column_stack([vx[vs][order], vy[vs][order]])
     cs = np.flatnonzero(cf == fr)
     if cs.size == 0:
-        raise ValueError(f"frame {_id(fr)!r}: the cell table has no cell")
+        raise InputError(f"frame {_id(fr)!r}: the cell table has no cell")
     cs = cs[np.lexsort((corder[cs], cid[cs]))]
     cell_ids, starts = np.unique(cid[cs], return_index=True)
     bounds = list(starts) + [cs.size]
@@ -615,7 +667,7 @@ def _one_frame(fr, vf, vid, vx, vy, cf, cid, cv, corder, b, orient, parameters, 
         pos = np.searchsorted(ids, cv[rows])
         bad = (pos >= ids.size) | (ids[np.minimum(pos, ids.size - 1)] != cv[rows])
         if np.any(bad):
-            raise ValueError(f"frame {_id(fr)!r}: cell {_id(c)!r} uses vertex {_id(cv[rows][bad][0])!r}, "
+            raise InputError(f"frame {_id(fr)!r}: cell {_id(c)!r} uses vertex {_id(cv[rows][bad][0])!r}, "
                              "which is not in the vertex table")
         if orient and pos.size >= 3 and _signed_area(xy[pos], b) < 0:
             pos = pos[::-1]
@@ -627,7 +679,7 @@ def _one_frame(fr, vf, vid, vx, vy, cf, cid, cv, corder, b, orient, parameters, 
                      if int(m.group(1)) < len(cell_ids) else m.group(0), str(exc), count=1)
         msg = re.sub(r"\bvertex (\d+)", lambda m: f"vertex {_id(ids[int(m.group(1))])!r}"
                      if int(m.group(1)) < len(ids) else m.group(0), msg, count=1)
-        raise ValueError(f"frame {_id(fr)!r}: {msg}") from None
+        raise InputError(f"frame {_id(fr)!r}: {msg}") from None
     return t, ids, cell_ids
 
 

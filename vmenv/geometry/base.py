@@ -19,6 +19,8 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
+from ..errors import InputError
+
 
 @runtime_checkable
 class Geometry(Protocol):
@@ -91,7 +93,7 @@ class DynamicsBase:
     def require(self, capability: str, what: str):
         """ValueError unless this geometry has ``capability`` (e.g. 'has_hessian')."""
         if not getattr(self, capability):
-            raise ValueError(f"{what} is not available on a {self.name} tissue "
+            raise InputError(f"{what} is not available on a {self.name} tissue "
                              f"({type(self.tissue).__name__}: {capability} is False)")
 
     def project(self, y):

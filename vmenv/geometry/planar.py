@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import InputError
 from ..kernels import mesh as km
 from ..tissue.surgery import apply_t1
 from ..tissue.tissue import Tissue, register_geometry
@@ -89,9 +90,9 @@ class Dynamics(DynamicsBase):
         field = self.velocity_field
         v = np.asarray(field(verts[b], time) if callable(field) else field, dtype=np.float64)
         if v.shape != (b.size, 2):
-            raise ValueError(f"border_velocity returned shape {v.shape}; expected ({b.size}, 2)")
+            raise InputError(f"border_velocity returned shape {v.shape}; expected ({b.size}, 2)")
         if not np.all(np.isfinite(v)):
-            raise ValueError(f"border_velocity returned a non-finite value at time {time}")
+            raise InputError(f"border_velocity returned a non-finite value at time {time}")
         return v
 
     def forces(self, verts, time=0.0, out=None):

@@ -19,6 +19,8 @@ import warnings
 
 import numpy as np
 
+from .. import validate
+from ..errors import InputError, PrecisionWarning
 from ..geometry.base import zpg_target_areas
 from ..tissue.tissue import Tissue
 
@@ -45,12 +47,12 @@ def as_gauge(gauge, *, P_fix=None, where="gauge", old_spellings=True):
     if isinstance(gauge, str):
         if gauge in ("raw", "zpg"):
             return gauge
-        raise ValueError(f"{where} must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
+        raise InputError(f"{where} must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
     if isinstance(gauge, bool) or not np.isscalar(gauge):
-        raise ValueError(f"{where} must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
+        raise InputError(f"{where} must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
     P_g = float(gauge)
     if not np.isfinite(P_g):
-        raise ValueError(f"gauge pressure P_g must be finite, got {P_g}")
+        raise InputError(f"gauge pressure P_g must be finite, got {P_g}")
     return P_g
 
 
@@ -70,10 +72,35 @@ def transform(t: Tissue, dP: float | None = None, *, P0: float | None = None) ->
         dP = P0
     if dP is None:
         raise TypeError("transform() missing the shift dP")
-    dP = float(dP)
-    if not np.isfinite(dP):
-        raise ValueError(f"dP must be finite, got {dP}")
-    return t.replace(A0=t.A0 + dP / t.K_A)
+    dP = validate.finite("dP", dP, where="gauge.transform")
+    a0 = t.A0 + dP / t.K_A
+    _check_shift_precision(t, a0, dP)
+    return t.replace(A0=a0)
+
+
+# Target areas this many times the cell areas keep fewer than ~6 (warn: ~10) of float64's
+# 16 digits in A - A0, hence in the pressures and forces.
+_SHIFT_REFUSE, _SHIFT_WARN = 1e10, 1e6
+
+
+def _check_shift_precision(t, a0, dP):
+    """The shift keeps the forces only up to round-off of the new target areas, eps |A0'| K_A,
+    against pressures of order K_A |A|: refuse a shift that would change the forces visibly
+    (dP = 1e16 on unit cells changes them by O(1)), warn when it costs several digits."""
+    scale = float(np.mean(np.abs(t.areas())))
+    ratio = float(np.max(np.abs(a0))) / scale if scale > 0 else np.inf
+    if ratio > _SHIFT_REFUSE:
+        raise InputError(f"gauge.transform: dP = {dP:g} moves the target areas to {np.max(np.abs(a0)):.3g}, "
+                         f"{ratio:.2g} times the cell areas: float64 would keep only ~{_digits(ratio):.0f} digits of "
+                         "the pressures (the forces change through round-off); use a smaller shift")
+    if ratio > _SHIFT_WARN:
+        warnings.warn(f"gauge.transform: dP = {dP:g} makes the target areas {ratio:.2g} times the cell areas; "
+                      f"the pressures and forces keep only ~{_digits(ratio):.0f} digits", PrecisionWarning,
+                      stacklevel=3)
+
+
+def _digits(ratio):
+    return max(0.0, -np.log10(validate.EPS * ratio))
 
 
 def regauge(t: Tissue, P_g: float) -> Tissue:

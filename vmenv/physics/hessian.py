@@ -17,6 +17,7 @@ from __future__ import annotations
 import numpy as np
 import scipy.sparse as sp
 
+from ..errors import InputError
 from ..kernels import hessian as kh
 from ..kernels import mesh as km
 
@@ -130,7 +131,7 @@ def shear_modulus(t, *, strain_step=1e-4):
     a floppy tissue gives G ~ 0 (or slightly negative from round-off).
     """
     if not t.periodic:
-        raise ValueError("shear_modulus needs a periodic tissue (the shear is applied to the box)")
+        raise InputError("shear_modulus needs a periodic tissue (the shear is applied to the box)")
     from scipy.sparse.linalg import spsolve
 
     d = t.dynamics()

@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from ..errors import InputError
 from ..kernels import mesh as km
 from ..tissue.tissue import Tissue
 from .energy import energy as _energy
@@ -158,7 +159,7 @@ def _sqrt_target_areas(t: Tissue) -> np.ndarray:
     bad = np.flatnonzero(a0 <= 0)
     if bad.size:
         c = int(bad[0])
-        raise ValueError(f"target shape index needs A0 > 0, but cell {c} has A0 = {a0[c]:.6g} "
+        raise InputError(f"target shape index needs A0 > 0, but cell {c} has A0 = {a0[c]:.6g} "
                          "(in this gauge); move to another gauge with vmenv.gauge.regauge")
     return np.sqrt(a0)
 
@@ -191,7 +192,7 @@ def p0_III(t: Tissue) -> float:
     """p0_III = <L0c> / sqrt(<A0c>) (equals p0_II only when <A0c> = <A_c>; gauge dependent)."""
     m = float(np.mean(t.A0))
     if not m > 0:
-        raise ValueError(f"p0_III needs <A0c> > 0, got {m:.6g} in this gauge")
+        raise InputError(f"p0_III needs <A0c> > 0, got {m:.6g} in this gauge")
     return float(np.mean(t.L0) / np.sqrt(m))
 
 

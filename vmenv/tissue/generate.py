@@ -32,7 +32,10 @@ import numbers
 import numpy as np
 from scipy.sparse import coo_matrix
 from scipy.sparse.csgraph import connected_components
-from scipy.spatial import Voronoi, cKDTree
+from scipy.spatial import QhullError, Voronoi, cKDTree
+
+from .. import validate
+from ..errors import InputError
 
 __all__ = ["hexagonal", "periodic_voronoi", "voronoi_patch", "assign_types"]
 
@@ -60,34 +63,48 @@ class _DegenerateTessellation(Exception):
 
 
 def _check_int(name, value, minimum):
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
-        raise ValueError(f"{name} must be an integer, got {value!r}")
-    if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
-    return int(value)
+    return validate.integer(name, value, minimum=minimum)
 
 
 def _check_positive(name, value):
-    value = float(value)
-    if not np.isfinite(value) or value <= 0:
-        raise ValueError(f"{name} must be a positive finite number, got {value!r}")
-    return value
+    return validate.positive(name, value)
 
 
 def _check_nonnegative(name, value):
-    value = float(value)
-    if not np.isfinite(value) or value < 0:
-        raise ValueError(f"{name} must be a non-negative finite number, got {value!r}")
-    return value
+    return validate.nonnegative(name, value)
+
+
+def _rng(seed):
+    """numpy's Generator for ``seed``; a seed numpy refuses is named as such."""
+    try:
+        return np.random.default_rng(seed)
+    except (TypeError, ValueError) as exc:
+        raise InputError(f"seed must be an int >= 0, None or a numpy.random.Generator, got {seed!r} ({exc})") from None
+
+
+# Cell areas outside this range are refused up front: Qhull squares coordinates (sqrt of the
+# area) and loses every digit beyond it, and the Tissue refuses K_A A0^2 > MAX_SCALE anyway.
+_MIN_AREA, _MAX_AREA = 1e-100, 1e50
+
+
+def _check_area(value):
+    area = validate.positive("mean_area", value)
+    if not _MIN_AREA <= area <= _MAX_AREA:
+        raise InputError(f"mean_area must be in [{_MIN_AREA:g}, {_MAX_AREA:g}] (float64 geometry loses its digits "
+                         f"outside; rescale the length unit), got {area:g}")
+    return area
 
 
 def _check_cell_parameter(name, value, n_cells):
     """Accept a scalar or a length-``n_cells`` array for a per-cell parameter."""
-    arr = np.asarray(value, dtype=float)
+    try:
+        arr = np.asarray(value, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a number or an array of {n_cells} numbers, got {value!r}") from None
     if arr.ndim == 0:
         return float(arr)
     if arr.shape != (n_cells,):
-        raise ValueError(
+        raise InputError(
             f"{name} must be a scalar or an array of length {n_cells}, "
             f"got shape {arr.shape}"
         )
@@ -252,7 +269,7 @@ def _hexagonal_geometry(nx, ny, area=1.0, periodic=True, noise=0.0, rng=None):
         if box is not None:
             vertices = _wrap(vertices, box)
         if np.any(_cell_areas(vertices, cells, box) <= 0):
-            raise ValueError(
+            raise InputError(
                 f"noise={noise} is too large: some jittered hexagons are inverted"
             )
     return vertices, cells, box
@@ -325,16 +342,16 @@ def _hexagonal_geometry_checked(nx, ny, area, periodic, noise, seed):
         nx = _check_int("nx", nx, 3)
         ny = _check_int("ny", ny, 4)
         if ny % 2:
-            raise ValueError(
+            raise InputError(
                 f"ny must be even for a periodic honeycomb (odd rows are shifted "
                 f"by half a cell), got ny={ny}"
             )
     else:
         nx = _check_int("nx", nx, 1)
         ny = _check_int("ny", ny, 1)
-    area = _check_positive("mean_area", area)
+    area = _check_area(area)
     noise = _check_nonnegative("noise", noise)
-    rng = np.random.default_rng(seed)
+    rng = _rng(seed)
     return _hexagonal_geometry(nx, ny, area, periodic=periodic, noise=noise, rng=rng)
 
 
@@ -401,20 +418,20 @@ def _periodic_voronoi_geometry(
         points = rng.uniform(0.0, 1.0, size=(n_cells, 2)) * np.asarray(box)
         try:
             vertices, cells, centres = _periodic_voronoi_once(points, box, lloyd)
-        except _DegenerateTessellation as exc:
+        except (_DegenerateTessellation, QhullError) as exc:  # Qhull: a flat or coincident draw
             last_error = exc
             continue
         return (vertices, cells, box, centres) if return_centres else (vertices, cells, box)
-    raise ValueError(
+    raise InputError(
         f"could not build a valid periodic Voronoi tissue with n_cells={n_cells} "
-        f"in {_MAX_ATTEMPTS} draws ({last_error}); use more cells or lloyd > 0"
+        f"in {_MAX_ATTEMPTS} draws ({str(last_error).splitlines()[0]}); use more cells or lloyd > 0"
     )
 
 
 def _check_voronoi_args(n_cells, lloyd, mean_area):
     n_cells = _check_int("n_cells", n_cells, 3)
     lloyd = _check_int("lloyd", lloyd, 0)
-    mean_area = _check_positive("mean_area", mean_area)
+    mean_area = _check_area(mean_area)
     return n_cells, lloyd, mean_area
 
 
@@ -468,7 +485,7 @@ def periodic_voronoi(
     n_cells, lloyd, mean_area = _check_voronoi_args(n_cells, lloyd, mean_area)
     p0 = _check_positive("p0", p0)
     aspect = _check_positive("aspect", aspect)
-    rng = np.random.default_rng(seed)
+    rng = _rng(seed)
     vertices, cells, box = _periodic_voronoi_geometry(
         n_cells, rng, lloyd=lloyd, aspect=aspect, mean_area=mean_area
     )
@@ -554,13 +571,13 @@ def _voronoi_patch_geometry(n_cells, rng, lloyd=0, mean_area=1.0, return_centres
         points = _disk_points(n_cells, radius, rng)
         try:
             vertices, cells, centres = _voronoi_patch_once(points, ghosts, radius, lloyd)
-        except _DegenerateTessellation as exc:
+        except (_DegenerateTessellation, QhullError) as exc:  # Qhull: a flat or coincident draw
             last_error = exc
             continue
         return (vertices, cells, None, centres) if return_centres else (vertices, cells, None)
-    raise ValueError(
+    raise InputError(
         f"could not build a valid Voronoi patch with n_cells={n_cells} "
-        f"in {_MAX_ATTEMPTS} draws ({last_error})"
+        f"in {_MAX_ATTEMPTS} draws ({str(last_error).splitlines()[0]})"
     )
 
 
@@ -609,7 +626,7 @@ def voronoi_patch(
     """
     n_cells, lloyd, mean_area = _check_voronoi_args(n_cells, lloyd, mean_area)
     p0 = _check_positive("p0", p0)
-    rng = np.random.default_rng(seed)
+    rng = _rng(seed)
     vertices, cells, box = _voronoi_patch_geometry(
         n_cells, rng, lloyd=lloyd, mean_area=mean_area
     )
@@ -630,6 +647,8 @@ def _type_counts(n_cells, fractions):
     ideal = fractions * n_cells
     counts = np.floor(ideal).astype(np.int64)
     shortfall = n_cells - counts.sum()
+    # rounding leaves at most one cell per type to place; anything else is a bug upstream
+    assert 0 <= shortfall <= counts.size, (shortfall, fractions)
     order = np.argsort(-(ideal - counts), kind="stable")
     counts[order[:shortfall]] += 1
     return counts
@@ -669,15 +688,17 @@ def assign_types(n_cells, n_types, *, seed=None, fractions=None):
     else:
         fractions = np.asarray(fractions, dtype=float)
         if fractions.shape != (n_types,):
-            raise ValueError(
+            raise InputError(
                 f"fractions must have length n_types={n_types}, got shape {fractions.shape}"
             )
         if not np.all(np.isfinite(fractions)) or np.any(fractions < 0):
-            raise ValueError(f"fractions must be finite and non-negative, got {fractions}")
-        if fractions.sum() <= 0:
-            raise ValueError("fractions must not all be zero")
+            raise InputError(f"fractions must be finite and non-negative, got {fractions}")
+        if fractions.max() <= 0:
+            raise InputError("fractions must not all be zero")
+        # divide by the largest first: the sum of huge fractions (1e308 each) overflows to inf
+        fractions = fractions / fractions.max()
         fractions = fractions / fractions.sum()
-    rng = np.random.default_rng(seed)
+    rng = _rng(seed)
     labels = np.repeat(np.arange(n_types, dtype=np.int64), _type_counts(n_cells, fractions))
     return rng.permutation(labels)
 

@@ -30,6 +30,7 @@ import math
 
 import numpy as np
 
+from ..errors import InputError
 from ..kernels import mesh as km
 from ..kernels import sphere as ks
 from .tissue import (DEFAULT_K_L, DEFAULT_L0, CellTissueBase, Topology, _as_cell_table, _as_parameter, _as_types, _readonly,
@@ -48,13 +49,13 @@ def _as_vertices3(vertices):
     v = np.asarray(vertices)
     if v.dtype == object or v.dtype == np.bool_ or not (
             np.issubdtype(v.dtype, np.floating) or np.issubdtype(v.dtype, np.integer)):
-        raise ValueError(f"vertices must be a real numeric array, got dtype {v.dtype}")
+        raise InputError(f"vertices must be a real numeric array, got dtype {v.dtype}")
     if v.ndim != 2 or v.shape[1] != 3:
-        raise ValueError(f"vertices of a SphereTissue must have shape (Nv, 3), got {v.shape}")
+        raise InputError(f"vertices of a SphereTissue must have shape (Nv, 3), got {v.shape}")
     v = np.array(v, dtype=np.float64)
     bad = np.flatnonzero(~np.all(np.isfinite(v), axis=1))
     if bad.size:
-        raise ValueError(f"vertex {int(bad[0])} has a non-finite coordinate {v[bad[0]].tolist()}")
+        raise InputError(f"vertex {int(bad[0])} has a non-finite coordinate {v[bad[0]].tolist()}")
     return v
 
 
@@ -62,15 +63,15 @@ def _as_radius(radius):
     try:
         r = float(radius)
     except (TypeError, ValueError) as exc:
-        raise ValueError(f"radius must be a positive number, got {radius!r}") from exc
+        raise InputError(f"radius must be a positive number, got {radius!r}") from exc
     if not (math.isfinite(r) and r > 0):
-        raise ValueError(f"radius must be finite and > 0, got {radius!r}")
+        raise InputError(f"radius must be finite and > 0, got {radius!r}")
     return r
 
 
 def _as_choice(name, value, choices):
     if value not in choices:
-        raise ValueError(f"{name} must be one of {choices}, got {value!r}")
+        raise InputError(f"{name} must be one of {choices}, got {value!r}")
     return value
 
 
@@ -138,7 +139,7 @@ class SphereTissue(CellTissueBase):
         }
         self._gamma = float(gamma)
         if not (math.isfinite(self._gamma) and self._gamma > 0):
-            raise ValueError(f"gamma must be finite and > 0, got {gamma}")
+            raise InputError(f"gamma must be finite and > 0, got {gamma}")
         self._types = None if cell_types is None else _as_types(cell_types, nc)
         if _validate:
             self._validate_mesh()
@@ -150,32 +151,32 @@ class SphereTissue(CellTissueBase):
         off = np.flatnonzero(np.abs(dist - r) > RADIUS_RTOL * r)
         if off.size:
             k = int(off[np.argmax(np.abs(dist[off] - r))])
-            raise ValueError(f"vertex {k} is off the sphere: |r| = {dist[k]:.12g}, radius {r:.12g} "
+            raise InputError(f"vertex {k} is off the sphere: |r| = {dist[k]:.12g}, radius {r:.12g} "
                              f"(tolerance {RADIUS_RTOL:g} relative)")
         unused = np.flatnonzero(topo.vertex_degree == 0)
         if unused.size:
-            raise ValueError(f"vertex {int(unused[0])} is used by no cell ({unused.size} unused vertices)")
+            raise InputError(f"vertex {int(unused[0])} is used by no cell ({unused.size} unused vertices)")
         if topo.border_segments.shape[0]:
             h = int(np.flatnonzero(topo.twin < 0)[0])
             i, j = topo.border_segments[0]
-            raise ValueError(f"edge {int(i)}->{int(j)} of cell {int(topo.he_cell[h])} has no neighbour cell; "
+            raise InputError(f"edge {int(i)}->{int(j)} of cell {int(topo.he_cell[h])} has no neighbour cell; "
                              "the cells of a SphereTissue must tile the whole sphere")
         chi = euler_characteristic(self)
         if chi != 2:
-            raise ValueError(f"the mesh has Euler characteristic V - E + F = {chi}, not 2: it does not tile a sphere")
+            raise InputError(f"the mesh has Euler characteristic V - E + F = {chi}, not 2: it does not tile a sphere")
         _, area, _, flags = self.geometry()
         bad = np.flatnonzero(flags == km.INVALID)
         if bad.size:
             c = int(bad[0])
-            raise ValueError(f"cell {c} is clockwise seen from outside, degenerate or wider than a hemisphere "
+            raise InputError(f"cell {c} is clockwise seen from outside, degenerate or wider than a hemisphere "
                              f"(area {area[c]:.6g}); cells must be counter-clockwise seen from outside")
         bad = ks.bad_cells(self._v, topo.ptr, topo.idx, flags)
         if bad.size:
-            raise ValueError(f"cell {int(bad[0])} is self-intersecting")
+            raise InputError(f"cell {int(bad[0])} is self-intersecting")
         total = float(np.sum(self._girard_areas()))
         sphere = 4.0 * math.pi * r * r
         if abs(total - sphere) > 1e-6 * sphere:
-            raise ValueError(f"the cells cover {total:.12g}, but the sphere has area {sphere:.12g}; "
+            raise InputError(f"the cells cover {total:.12g}, but the sphere has area {sphere:.12g}; "
                              "they do not tile it once")
 
     def validate(self):
@@ -277,7 +278,7 @@ class SphereTissue(CellTissueBase):
         allowed = {"vertices", "K_A", "A0", "K_L", "L0", "area", "pressure_force", "gamma", "cell_types"}
         unknown = set(changes) - allowed
         if unknown:
-            raise ValueError(f"replace(): unknown field(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+            raise InputError(f"replace(): unknown field(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
         kw = self._kwargs()
         kw.update({k: v for k, v in changes.items() if k != "vertices"})
         vertices = changes.get("vertices", self._v)
@@ -348,12 +349,12 @@ def spherical_voronoi(n_cells, radius, *, seed=None, lloyd=0, K_A=1.0, A0=None, 
     from scipy.spatial import SphericalVoronoi
 
     if isinstance(n_cells, bool) or not isinstance(n_cells, (int, np.integer)) or n_cells < 4:
-        raise ValueError(f"n_cells must be an integer >= 4, got {n_cells!r}")
+        raise InputError(f"n_cells must be an integer >= 4, got {n_cells!r}")
     if isinstance(lloyd, bool) or not isinstance(lloyd, (int, np.integer)) or lloyd < 0:
-        raise ValueError(f"lloyd must be an integer >= 0, got {lloyd!r}")
+        raise InputError(f"lloyd must be an integer >= 0, got {lloyd!r}")
     r = _as_radius(radius)
     if not (math.isfinite(p0) and p0 > 0):
-        raise ValueError(f"p0 must be finite and > 0, got {p0!r}")
+        raise InputError(f"p0 must be finite and > 0, got {p0!r}")
     rng = np.random.default_rng(seed)
     pts = rng.normal(size=(int(n_cells), 3))
     pts /= np.linalg.norm(pts, axis=1)[:, None]
@@ -393,7 +394,7 @@ def draw_sphere(t: SphereTissue, values=None, *, ax=None, cmap="coolwarm", cente
     else:
         vals = np.asarray(values, dtype=np.float64)
         if vals.shape != (t.n_cells,):
-            raise ValueError(f"values must have one entry per cell ({t.n_cells}), got shape {vals.shape}")
+            raise InputError(f"values must have one entry per cell ({t.n_cells}), got shape {vals.shape}")
         lo, hi = float(np.min(vals)), float(np.max(vals))
         if centered:
             m = max(abs(lo), abs(hi)) or 1.0

@@ -12,6 +12,8 @@ from typing import Callable
 
 import numpy as np
 
+from .. import validate
+from ..errors import InputError
 from ..kernels import mesh as km
 
 BORDERS = ("periodic", "free", "fixed", "driven")
@@ -69,25 +71,25 @@ def _as_cell_table(cells, n_vertices):
     try:
         cell_list = [np.asarray(c) for c in cells]
     except TypeError as exc:
-        raise ValueError("cells must be a sequence of vertex-index sequences") from exc
+        raise InputError("cells must be a sequence of vertex-index sequences") from exc
     if len(cell_list) == 0:
-        raise ValueError("a tissue needs at least one cell")
+        raise InputError("a tissue needs at least one cell")
     for c, cell in enumerate(cell_list):
         if cell.ndim != 1:
-            raise ValueError(f"cell {c}: expected a flat sequence of vertex indices, got shape {cell.shape}")
+            raise InputError(f"cell {c}: expected a flat sequence of vertex indices, got shape {cell.shape}")
         if cell.size and not np.issubdtype(cell.dtype, np.integer):
             if np.issubdtype(cell.dtype, np.floating) and np.all(np.isfinite(cell)) and np.all(cell == np.round(cell)):
                 pass
             else:
-                raise ValueError(f"cell {c}: vertex indices must be integers, got dtype {cell.dtype}")
+                raise InputError(f"cell {c}: vertex indices must be integers, got dtype {cell.dtype}")
         if cell.size < 3:
-            raise ValueError(f"cell {c} has {cell.size} vertices; a cell needs at least 3")
+            raise InputError(f"cell {c} has {cell.size} vertices; a cell needs at least 3")
         bad = cell[(cell < 0) | (cell >= n_vertices)]
         if bad.size:
-            raise ValueError(f"cell {c}: vertex index {int(bad[0])} out of range [0, {n_vertices})")
+            raise InputError(f"cell {c}: vertex index {int(bad[0])} out of range [0, {n_vertices})")
         values, counts = np.unique(cell, return_counts=True)
         if np.any(counts > 1):
-            raise ValueError(f"cell {c}: vertex {int(values[counts > 1][0])} is repeated")
+            raise InputError(f"cell {c}: vertex {int(values[counts > 1][0])} is repeated")
     sizes = np.array([c.size for c in cell_list], dtype=np.int64)
     ptr = np.zeros(len(cell_list) + 1, dtype=np.int64)
     np.cumsum(sizes, out=ptr[1:])
@@ -113,7 +115,7 @@ def build_topology(ptr, idx, n_vertices):
     if dup.size:
         h = order[dup[0]]
         h2 = order[dup[0] + 1]
-        raise ValueError(
+        raise InputError(
             f"edge {int(src[h])}->{int(dst[h])} is used in the same direction by cells "
             f"{int(he_cell[h])} and {int(he_cell[h2])}: cells overlap or one is clockwise"
         )
@@ -159,9 +161,9 @@ class AffineFlow:
         g = np.array(G, dtype=np.float64)
         v = np.array(v0, dtype=np.float64)
         if g.shape != (2, 2) or not np.all(np.isfinite(g)):
-            raise ValueError(f"AffineFlow: G must be a finite 2x2 velocity gradient, got {np.asarray(G).tolist()}")
+            raise InputError(f"AffineFlow: G must be a finite 2x2 velocity gradient, got {np.asarray(G).tolist()}")
         if v.shape != (2,) or not np.all(np.isfinite(v)):
-            raise ValueError(f"AffineFlow: v0 must be a finite 2-vector, got {np.asarray(v0).tolist()}")
+            raise InputError(f"AffineFlow: v0 must be a finite 2-vector, got {np.asarray(v0).tolist()}")
         self.G = _readonly(g)
         self.v0 = _readonly(v)
 
@@ -193,13 +195,13 @@ def _as_vertices(vertices):
     v = np.asarray(vertices)
     if v.dtype == object or not (np.issubdtype(v.dtype, np.floating) or np.issubdtype(v.dtype, np.integer)) \
             or v.dtype == np.bool_:
-        raise ValueError(f"vertices must be a real numeric array, got dtype {v.dtype}")
+        raise InputError(f"vertices must be a real numeric array, got dtype {v.dtype}")
     if v.ndim != 2 or v.shape[1] != 2:
-        raise ValueError(f"vertices must have shape (Nv, 2), got {v.shape}")
+        raise InputError(f"vertices must have shape (Nv, 2), got {v.shape}")
     v = np.array(v, dtype=np.float64)
     bad = np.flatnonzero(~np.all(np.isfinite(v), axis=1))
     if bad.size:
-        raise ValueError(f"vertex {int(bad[0])} has a non-finite coordinate {v[bad[0]].tolist()}")
+        raise InputError(f"vertex {int(bad[0])} has a non-finite coordinate {v[bad[0]].tolist()}")
     return v
 
 
@@ -208,24 +210,33 @@ def _as_parameter(name, value, n_cells, *, positive=False, nonnegative=False):
     if a.dtype == object or a.dtype == np.bool_ or not (
         np.issubdtype(a.dtype, np.floating) or np.issubdtype(a.dtype, np.integer)
     ):
-        raise ValueError(f"parameter {name} must be real numbers, got dtype {a.dtype}")
+        raise InputError(f"parameter {name} must be real numbers, got dtype {a.dtype}")
     if a.ndim == 0:
         a = np.full(n_cells, float(a))
     elif a.shape != (n_cells,):
-        raise ValueError(f"parameter {name} has shape {a.shape}; expected a scalar or length {n_cells} (one per cell)")
+        raise InputError(f"parameter {name} has shape {a.shape}; expected a scalar or length {n_cells} (one per cell)")
     a = np.array(a, dtype=np.float64)
     bad = np.flatnonzero(~np.isfinite(a))
     if bad.size:
-        raise ValueError(f"parameter {name} of cell {int(bad[0])} is {a[bad[0]]}")
+        raise InputError(f"parameter {name} of cell {int(bad[0])} is {a[bad[0]]}")
     if positive:
         bad = np.flatnonzero(a <= 0)
         if bad.size:
-            raise ValueError(f"parameter {name} of cell {int(bad[0])} is {a[bad[0]]}; it must be > 0")
+            raise InputError(f"parameter {name} of cell {int(bad[0])} is {a[bad[0]]}; it must be > 0")
     if nonnegative:
         bad = np.flatnonzero(a < 0)
         if bad.size:
-            raise ValueError(f"parameter {name} of cell {int(bad[0])} is {a[bad[0]]}; it must be >= 0")
+            raise InputError(f"parameter {name} of cell {int(bad[0])} is {a[bad[0]]}; it must be >= 0")
     return _readonly(a)
+
+
+def _check_energy_scales(K_A, area, K_L, perimeter, names):
+    """Refuse cells whose energy scale K_A A^2 or K_L L^2 (``names``: the target or the
+    actual area and perimeter) would overflow float64 in a run: the step control squares
+    forces of that size, and the run then stalls at time 0 instead of failing."""
+    with np.errstate(over="ignore"):
+        validate.scale(f"the energy scale K_A {names[0]}^2", K_A * np.square(area), detail="of cell {i}")
+        validate.scale(f"the energy scale K_L {names[1]}^2", K_L * np.square(perimeter), detail="of cell {i}")
 
 
 # tissue type -> the dynamics of its geometry; filled by vmenv.geometry (a higher layer), so
@@ -368,9 +379,11 @@ class Tissue(CellTissueBase):
             "K_L": _as_parameter("K_L", K_L, nc, positive=True),
             "L0": _as_parameter("L0", L0, nc, nonnegative=True),
         }
+        _check_energy_scales(self._params["K_A"], self._params["A0"], self._params["K_L"], self._params["L0"],
+                             ("A0", "L0"))
         self._gamma = float(gamma)
         if not (math.isfinite(self._gamma) and self._gamma > 0):
-            raise ValueError(f"gamma must be finite and > 0, got {gamma}")
+            raise InputError(f"gamma must be finite and > 0, got {gamma}")
         self._shifts = _readonly(edge_shifts(self._v, topo.edges, self._box, self._periodic))
         self._line_tension = self._as_line_tension(line_tension)
         self._border_velocity = self._as_border_velocity(border_velocity)
@@ -385,37 +398,37 @@ class Tissue(CellTissueBase):
         if a is None:
             t = float(value)
             if not math.isfinite(t):
-                raise ValueError(f"line_tension is {t}")
+                raise InputError(f"line_tension is {t}")
             if t != 0.0 and self._periodic:
-                raise ValueError("line_tension acts on border edges; a periodic tissue has none")
+                raise InputError("line_tension acts on border edges; a periodic tissue has none")
             return _readonly(np.full(nb, t))
         if self._periodic and np.any(a != 0):
-            raise ValueError("line_tension acts on border edges; a periodic tissue has none")
+            raise InputError("line_tension acts on border edges; a periodic tissue has none")
         if a.shape != (nb,):
-            raise ValueError(f"line_tension has shape {a.shape}; expected a scalar or length {nb} (one per border edge)")
+            raise InputError(f"line_tension has shape {a.shape}; expected a scalar or length {nb} (one per border edge)")
         bad = np.flatnonzero(~np.isfinite(a))
         if bad.size:
-            raise ValueError(f"line_tension of border edge {int(bad[0])} is {a[bad[0]]}")
+            raise InputError(f"line_tension of border edge {int(bad[0])} is {a[bad[0]]}")
         return _readonly(a.copy())
 
     def _as_border_velocity(self, value):
         if self._border != "driven":
             if value is not None:
-                raise ValueError(f"border_velocity is only used with border='driven' (border is {self._border!r})")
+                raise InputError(f"border_velocity is only used with border='driven' (border is {self._border!r})")
             return None
         nbv = self._topo.border_vertices.size
         if value is None:
-            raise ValueError("border='driven' needs border_velocity (an array or a callable v(r, t))")
+            raise InputError("border='driven' needs border_velocity (an array or a callable v(r, t))")
         if callable(value):
             return value
         a = np.asarray(value, dtype=np.float64)
         if a.shape == (self._v.shape[0], 2):
             a = a[self._topo.border_vertices]
         if a.shape != (nbv, 2):
-            raise ValueError(f"border_velocity has shape {a.shape}; expected ({nbv}, 2) for the border vertices or ({self._v.shape[0]}, 2)")
+            raise InputError(f"border_velocity has shape {a.shape}; expected ({nbv}, 2) for the border vertices or ({self._v.shape[0]}, 2)")
         bad = np.flatnonzero(~np.all(np.isfinite(a), axis=1))
         if bad.size:
-            raise ValueError(f"border_velocity of border vertex {int(self._topo.border_vertices[bad[0]])} is not finite")
+            raise InputError(f"border_velocity of border vertex {int(self._topo.border_vertices[bad[0]])} is not finite")
         return _readonly(a.copy())
 
     def _validate_mesh(self):
@@ -423,28 +436,29 @@ class Tissue(CellTissueBase):
         nv = self._v.shape[0]
         unused = np.flatnonzero(topo.vertex_degree == 0)
         if unused.size:
-            raise ValueError(f"vertex {int(unused[0])} is used by no cell ({unused.size} unused vertices)")
+            raise InputError(f"vertex {int(unused[0])} is used by no cell ({unused.size} unused vertices)")
         if self._periodic:
             if topo.border_segments.shape[0]:
                 i, j = topo.border_segments[0]
-                raise ValueError(
+                raise InputError(
                     f"periodic tissue: edge {int(i)}->{int(j)} of cell {int(topo.he_cell[np.flatnonzero(topo.twin < 0)[0]])} "
                     "has no neighbour cell; the cells do not tile the box"
                 )
             self._check_minimum_image()
-        ev, area, _, flags = self.geometry()
+        ev, area, perimeter, flags = self.geometry()
+        _check_energy_scales(self._params["K_A"], area, self._params["K_L"], perimeter, ("A", "L"))
         bad = np.flatnonzero(flags == km.INVALID)
         if bad.size:
             c = int(bad[0])
-            raise ValueError(f"cell {c} is clockwise or degenerate (signed area {area[c]:.6g}); cells must be counter-clockwise")
+            raise InputError(f"cell {c} is clockwise or degenerate (signed area {area[c]:.6g}); cells must be counter-clockwise")
         bad = km.bad_cells(topo.ptr, topo.he_edge, topo.he_sign, ev, flags)
         if bad.size:
-            raise ValueError(f"cell {int(bad[0])} is self-intersecting")
+            raise InputError(f"cell {int(bad[0])} is self-intersecting")
         if self._periodic:
             total = float(np.sum(self.areas()))
             box_area = float(self._box[0] * self._box[1])
             if abs(total - box_area) > 1e-8 * box_area:
-                raise ValueError(f"periodic cells cover area {total:.12g}, but the box has area {box_area:.12g}; they do not tile it once")
+                raise InputError(f"periodic cells cover area {total:.12g}, but the box has area {box_area:.12g}; they do not tile it once")
         del nv
 
     def _check_minimum_image(self):
@@ -456,7 +470,7 @@ class Tissue(CellTissueBase):
         if too_long.size:
             e = int(too_long[0])
             c = int(topo.edge_cells[e, 0])
-            raise ValueError(
+            raise InputError(
                 f"cell {c}: edge {int(topo.edges[e, 0])}-{int(topo.edges[e, 1])} spans {np.abs(d[e]).tolist()} "
                 f"of the periodic box {self._box.tolist()}; edges must be shorter than half the box "
                 "(minimum-image convention): use a larger box or smaller cells"
@@ -466,7 +480,7 @@ class Tissue(CellTissueBase):
         open_cells = np.flatnonzero(np.any(np.abs(closure) > 1e-9 * self._box, axis=1))
         if open_cells.size:
             c = int(open_cells[0])
-            raise ValueError(f"cell {c} wraps around the periodic box {self._box.tolist()} "
+            raise InputError(f"cell {c} wraps around the periodic box {self._box.tolist()} "
                              "(its minimum-image edges do not close); cells must be smaller than the box")
 
     # -- public read-only state ---------------------------------------------------------------
@@ -532,7 +546,7 @@ class Tissue(CellTissueBase):
                    "gamma", "cell_types", "box"}
         unknown = set(changes) - allowed
         if unknown:
-            raise ValueError(f"replace(): unknown field(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
+            raise InputError(f"replace(): unknown field(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
         kw = dict(
             box=self.box, K_A=self.K_A, A0=self.A0, K_L=self.K_L, L0=self.L0, border=self._border,
             line_tension=self._line_tension, border_velocity=self._border_velocity, gamma=self._gamma,
@@ -634,7 +648,7 @@ def _check_orientation(verts, ptr, idx, box):
     if bad.size:
         hint = ("; in a periodic box an edge longer than half the box also does this (minimum-image "
                 "convention): cells must be smaller than half the box") if b is not None else ""
-        raise ValueError(f"cell {int(bad[0])} is clockwise (signed area {area[bad[0]]:.6g}); "
+        raise InputError(f"cell {int(bad[0])} is clockwise (signed area {area[bad[0]]:.6g}); "
                          f"cells must be counter-clockwise{hint}")
 
 
@@ -643,7 +657,7 @@ def _as_box(box):
         return np.zeros(2), False
     b = np.asarray(box, dtype=np.float64)
     if b.shape != (2,) or not np.all(np.isfinite(b)) or np.any(b <= 0):
-        raise ValueError(f"box must be (Lx, Ly) with finite positive lengths, got {box!r}")
+        raise InputError(f"box must be (Lx, Ly) with finite positive lengths, got {box!r}")
     return _readonly(b), True
 
 
@@ -651,9 +665,9 @@ def _as_border(border, periodic):
     if border is None:
         return "periodic" if periodic else "free"
     if border not in BORDERS:
-        raise ValueError(f"border must be one of {BORDERS}, got {border!r}")
+        raise InputError(f"border must be one of {BORDERS}, got {border!r}")
     if (border == "periodic") != periodic:
-        raise ValueError("border='periodic' goes with a box, and a box with border='periodic'"
+        raise InputError("border='periodic' goes with a box, and a box with border='periodic'"
                          f" (got border={border!r}, box={'given' if periodic else 'None'})")
     return border
 
@@ -661,7 +675,7 @@ def _as_border(border, periodic):
 def _as_types(types, n_cells):
     a = np.asarray(types)
     if a.shape != (n_cells,) or not np.issubdtype(a.dtype, np.integer):
-        raise ValueError(f"cell_types must be {n_cells} integers, got shape {a.shape} dtype {a.dtype}")
+        raise InputError(f"cell_types must be {n_cells} integers, got shape {a.shape} dtype {a.dtype}")
     return _readonly(a.astype(np.int64))
 
 
