@@ -62,6 +62,8 @@ def figure():
 
 def save(fig, out_dir, name):
     path = out_dir / name
-    fig.savefig(path, dpi=110, bbox_inches="tight")
+    from vmenv.data.atomic import savefig
+
+    savefig(fig, path, dpi=110, bbox_inches="tight")
     figure().close(fig)
     return str(path)

@@ -41,6 +41,7 @@ import numpy as np
 
 import vmenv
 from vmenv import generate
+from vmenv.data import atomic
 
 from .params import check_groups
 
@@ -166,7 +167,7 @@ def save_dataset(ds: Dataset, path):
     if ds.truth is not None:
         out["truth_K_A"] = np.asarray(ds.truth["K_A"], float)
         out["truth_A0"] = np.asarray(ds.truth["A0"], float)
-    np.savez(path, **out)
+    atomic.savez(path, **out)  # atomic: a killed writer leaves the old file or the new one
     return Path(path)
 
 

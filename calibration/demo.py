@@ -33,6 +33,7 @@ from pathlib import Path
 import emcee
 import numpy as np
 
+from vmenv.data.atomic import savefig, write_text
 from vmenv.data.jsonio import write_json
 
 from . import abc as abcmod
@@ -234,7 +235,7 @@ def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt):
                        "chain_length": diag.chain_length_check(_check_taus(run, key, tau_ens, burn[key]),
                                                                run.n_steps - burn[key])}
         table = diag.summary_table(dts[key])
-        (out / f"summary_{key}.txt").write_text(table.to_string())
+        write_text(out / f"summary_{key}.txt", table.to_string())
         table.to_csv(out / f"summary_{key}.csv")
     rep["ess_per_second"] = {k: v["ess_per_s_min"] for k, v in ess_ps.items()}
     rep["coordinate_systems"] = ess_ps
@@ -304,19 +305,19 @@ def _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, s
     A0 = np.asarray(ds.truth["A0"])
     truth_lk = np.concatenate([np.log(K), K * A0])
     fig = diag.pair_plot(lk_samples, lk.names, truth=truth_lk, title="(a) no gauge fixing: log K_A, B")
-    fig.savefig(out / "pair_before_regauge.png", dpi=100)
+    savefig(fig, out / "pair_before_regauge.png", dpi=100)
     plt.close(fig)
     _, reg_gf = regauge.to_gauge_fixed(lk, regauged, gauge="zpg", ref_areas=ds.tissue0.areas())
     fig = diag.pair_plot(reg_gf, gf.names, truth=truth_id, title="(b) the same samples re-gauged (ZPG)", color="C3")
-    fig.savefig(out / "pair_after_regauge.png", dpi=100)
+    savefig(fig, out / "pair_after_regauge.png", dpi=100)
     plt.close(fig)
     fig = diag.pair_plot(gf_samples, gf.names, truth=truth_id, title="(c) sampled in gauge-fixed coordinates",
                          color="C2")
-    fig.savefig(out / "pair_gauge_fixed.png", dpi=100)
+    savefig(fig, out / "pair_gauge_fixed.png", dpi=100)
     plt.close(fig)
     for key in ("logkb", "gauge_fixed"):
         fig = diag.trace_plot(runs[key], pars[key].names, burn=burn[key], title=f"traces: {key}")
-        fig.savefig(out / f"trace_{key}.png", dpi=100)
+        savefig(fig, out / f"trace_{key}.png", dpi=100)
         plt.close(fig)
     raw = pars["raw"]
     before = lk.many(lambda th: raw.from_logkb(*lk.to_logkb(th)), lk_samples)
@@ -329,7 +330,7 @@ def _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, s
     axes[1].set_ylabel("spread along the orbit")
     axes[1].set_title("along-orbit spread vs chain length")
     fig.tight_layout()
-    fig.savefig(out / "ridge_A0_plane.png", dpi=100)
+    savefig(fig, out / "ridge_A0_plane.png", dpi=100)
     plt.close(fig)
 
 
@@ -357,7 +358,7 @@ def _abc_report(ds, pars, budget, seed, pool, progress, out, plt, like):
     ax.legend(fontsize=8)
     ax.set_title("(d) ABC-SMC on invariant summaries")
     fig.tight_layout()
-    fig.savefig(out / "abc_ridge.png", dpi=100)
+    savefig(fig, out / "abc_ridge.png", dpi=100)
     plt.close(fig)
     return {"abc": {"ridge_spread_ratio": along / across, "collapse_ratio": along / after,
                     "epsilons": res.epsilons, "ess": res.ess, "acceptance": res.acceptance, "n_sims": res.n_sims,
@@ -384,7 +385,7 @@ def _slices(post, run, budget, out, plt):
     for ax in axes:
         ax.set_xlabel("shift")
     fig.tight_layout()
-    fig.savefig(out / "likelihood_slices.png", dpi=100)
+    savefig(fig, out / "likelihood_slices.png", dpi=100)
     plt.close(fig)
     return {"range_along": float(np.ptp(sl["ll_along"])), "range_across": float(np.ptp(sl["ll_across"])),
             **{k: v.tolist() for k, v in sl.items()}}

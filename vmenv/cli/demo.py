@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data.atomic import savefig
 from ..data.jsonio import write_json
 
 
@@ -71,7 +72,7 @@ def run(args) -> int:
     render.draw(final, final.cell_types.astype(float), ax=axes[2], cmap="Set2", centered=False,
                 colorbar=False, title="cell types (type 1: K_A=4, A0=0.8)")
     fig.tight_layout()
-    fig.savefig(out / "tissue.png", dpi=120)
+    savefig(fig, out / "tissue.png", dpi=120)
     plt.close(fig)
     summary = {
         "n_cells": final.n_cells,

@@ -59,6 +59,7 @@ def run(args) -> int:
     import matplotlib.pyplot as plt
 
     from ..data import io, render
+    from ..data.atomic import savefig
 
     if args.every < 1:
         raise UserError(f"--every must be >= 1, got {args.every}")
@@ -86,7 +87,7 @@ def run(args) -> int:
         ax.set_xlim(extent[0], extent[1])
         ax.set_ylim(extent[2], extent[3])
         p = out / f"frame_{k:05d}.png"
-        fig.savefig(p, dpi=args.dpi)
+        savefig(fig, p, dpi=args.dpi)
         paths.append(p)
     plt.close(fig)
     msg = f"vmenv render: wrote {len(paths)} frames to {out}"
@@ -114,6 +115,8 @@ def _write_gif(paths, target, fps):
     import matplotlib.pyplot as plt
     from matplotlib.animation import PillowWriter
 
+    from ..data.atomic import atomic_path
+
     first = mpimg.imread(paths[0])
     h, w = first.shape[:2]
     fig = plt.figure(figsize=(w / 100, h / 100), dpi=100)
@@ -121,7 +124,7 @@ def _write_gif(paths, target, fps):
     ax.axis("off")
     im = ax.imshow(first)
     writer = PillowWriter(fps=fps)
-    with writer.saving(fig, str(target), dpi=100):
+    with atomic_path(target) as tmp, writer.saving(fig, str(tmp), dpi=100):
         for p in paths:
             im.set_data(mpimg.imread(p))
             writer.grab_frame()

@@ -21,6 +21,7 @@ from pathlib import Path
 
 import numpy as np
 
+from ..data.atomic import savefig
 from ..data.jsonio import write_json
 
 DEFAULT_P0 = (3.55, 3.65, 3.75, 3.85, 3.95, 4.05)
@@ -174,7 +175,7 @@ def figure_force_difference(free, fixed, path, P0=0.5):
         render.draw(t, ax=ax, title=f"{label}: |F' - F| / force scale, P0 = {P0:g}")
         sc = ax.scatter(t.vertices[:, 0], t.vertices[:, 1], c=m, s=14, cmap="viridis", norm=norm, zorder=3)
     fig.colorbar(sc, ax=axes, shrink=0.8, label="|F' - F| / (<K_A><A><l>)")
-    fig.savefig(path, dpi=110)
+    savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -192,7 +193,7 @@ def figure_sigma(sig, path):
     ax.set_title("uniform shift A0 -> A0 + a")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -216,7 +217,7 @@ def figure_rigidity(scans, path):
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    savefig(fig, path, dpi=110)
     plt.close(fig)
 
 

@@ -51,6 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
+from . import atomic
 from ..errors import InputError, deprecated_alias
 from ..tissue.tissue import AffineFlow, Tissue, build_topology
 
@@ -171,13 +172,8 @@ def save_tissue(path, t: Tissue) -> Path:
     ValueError
         If the tissue's border velocity is a callable (it cannot be serialised).
     """
-    path = Path(path)
-    if path.suffix != ".npz":
-        path = path.with_name(path.name + ".npz")
     arrays = tissue_arrays(t)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    np.savez(path, **arrays)
-    return path
+    return atomic.savez(path, **arrays)  # old file or new one, never a half-written one
 
 
 def load_tissue(path, *, frame: int = -1) -> Tissue:
@@ -262,6 +258,8 @@ class TrajectoryWriter:
 
     Use it as the ``on_save`` callback of :func:`vmenv.integrate`; an interrupted run (an
     exception, Ctrl-C, a killed job) leaves a file with every completed frame.  The file is
+    made under a temporary name and replaces ``path`` (atomically) once its first frame is
+    written, so a run that fails before it leaves an older file at ``path`` untouched.  The file is
     opened and closed for each frame: HDF5 only guarantees a consistent file on disk once it
     is closed (a flush is not enough when the process is killed).
 
@@ -296,14 +294,20 @@ class TrajectoryWriter:
         _check_plain_tissue(tissue, "TrajectoryWriter")
         gauge = as_gauge(gauge)
         self.path = Path(path)
+        if self.path.is_dir():
+            raise IsADirectoryError(21, "is a directory, not a trajectory file", str(self.path))
         self.path.parent.mkdir(parents=True, exist_ok=True)
+        # the header goes to a temporary name, which replaces the target once it holds a frame:
+        # an older file at the target survives a run killed before its first frame
+        self._file = atomic.temporary_name(self.path)
+        self._published = False
         self.zpg = gauge == "zpg"
         self.n_frames = 0
         self.n_topologies = 0
         self._last_idx = None
         self._n_half_edges = int(tissue.topology.idx.size)
         self._closed = False
-        f = h5netcdf.File(self.path, "w")
+        f = h5netcdf.File(self._file, "w")
         self._f = f
         f.dimensions.update({"time": None, "vertex": tissue.n_vertices, "xy": 2, "cell": tissue.n_cells,
                              "topology": None, "half_edge": self._n_half_edges})
@@ -338,12 +342,19 @@ class TrajectoryWriter:
 
         if self._closed:
             raise InputError(f"{self.path}: the writer is closed")
-        self._f = h5netcdf.File(self.path, "a")
+        self._f = h5netcdf.File(self._file, "a")
         return self._f
 
     def _done(self):
         self._f.close()
         self._f = None
+
+    def _publish(self):
+        """Move the file, now closed and complete up to its last frame, onto the target."""
+        if not self._published:
+            os.replace(self._file, self.path)
+            self._file = self.path
+            self._published = True
 
     def _var(self, name, dims, dtype, **attrs):
         v = self._f.create_variable(name, dims, dtype)
@@ -378,6 +389,7 @@ class TrajectoryWriter:
         finally:
             self._done()
         self.n_frames = k + 1
+        self._publish()
 
     def _write_frame(self, f, k, time, tissue, mean_pressure):
         f.resize_dimension("time", k + 1)
@@ -422,12 +434,16 @@ class TrajectoryWriter:
             _write_t1(f, trajectory.t1_events)
         f.attrs["complete"] = 1
         self._done()
+        self._publish()
         self.close()
 
     def close(self):
-        """Stop writing (the file holds every frame appended so far)."""
+        """Stop writing (the file holds every frame appended so far).  A writer closed before
+        its first frame leaves the target as it was (its temporary file is removed)."""
         if self._f is not None:
             self._done()
+        if not self._published and not self._closed:
+            Path(self._file).unlink(missing_ok=True)
         self._closed = True
 
     def __enter__(self):
@@ -713,8 +729,8 @@ def write_vtp(path, t: Tissue, cell_data=None) -> Path:
     _data_array(polys, "connectivity", conn)
     _data_array(polys, "offsets", offsets)
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    ET.ElementTree(root).write(path, xml_declaration=True, encoding="utf-8")
+    with atomic.atomic_path(path) as tmp:
+        ET.ElementTree(root).write(tmp, xml_declaration=True, encoding="utf-8")
     return path
 
 
@@ -743,7 +759,8 @@ def write_vtp_series(directory, source, *, prefix="frame") -> Path:
         write_vtp(directory / name, tissue)
         ET.SubElement(coll, "DataSet", timestep=repr(float(time)), group="", part="0", file=name)
     pvd = directory / f"{prefix}.pvd"
-    ET.ElementTree(root).write(pvd, xml_declaration=True, encoding="utf-8")
+    with atomic.atomic_path(pvd) as tmp:
+        ET.ElementTree(root).write(tmp, xml_declaration=True, encoding="utf-8")
     return pvd
 
 

@@ -17,11 +17,11 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import uuid
 from pathlib import Path
 
 import numpy as np
+
+from .atomic import atomic_path
 
 __all__ = ["jsonable", "dumps", "write_json"]
 
@@ -56,17 +56,11 @@ def dumps(obj, *, indent=2, default=None) -> str:
 
 def write_json(path, obj, *, indent=2, default=None) -> Path:
     """Write ``obj`` to ``path`` as standard JSON (non-finite floats as ``null``), atomically:
-    a temporary file in the same directory, then ``os.replace``.  Returns the path."""
+    a temporary file in the same directory, then ``os.replace`` (:func:`vmenv.data.atomic.atomic_path`).
+    Returns the path."""
     path = Path(path)
     text = dumps(obj, indent=indent, default=default) + "\n"
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-    try:
+    with atomic_path(path, mkdir=False) as tmp:
         with open(tmp, "x", encoding="utf-8") as f:
             f.write(text)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path

@@ -1,0 +1,121 @@
+"""Atomic file writing: the one way the project replaces a file.
+
+A writer that goes straight onto its target leaves, when it is killed half way, a file that
+is neither the old one nor the new one.  Every writer of the project instead writes a
+temporary file in the same directory (same file system, so the rename is atomic) and then
+``os.replace``\\ s the target with it: a reader, or a run killed at any moment, sees the old
+file or the new one, never a mix.
+
+* :func:`atomic_path` -- a context manager giving the temporary path to write to; the target
+  is replaced when the block ends without an exception, and the temporary file removed when
+  it raises.  For writers that take a path (``np.savez``, ``fig.savefig``, h5netcdf...).
+* :func:`write_text`, :func:`savez`, :func:`savefig` -- the common cases in one call.
+* :func:`write_json` (from :mod:`vmenv.data.jsonio`) -- standard JSON, atomically.
+
+A killed writer can leave its temporary file behind (``.NAME.PID.XXXX.tmpSUFFIX``, hidden,
+next to the target); it never takes the target's name.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import uuid
+from pathlib import Path
+
+__all__ = ["atomic_path", "temporary_name", "write_text", "savez", "savefig", "write_json"]
+
+
+def temporary_name(path) -> Path:
+    """A fresh hidden name beside ``path`` that keeps its suffix (matplotlib picks the format
+    from it, numpy's savez appends ``.npz`` without it)."""
+    path = Path(path)
+    return path.with_name(f".{path.stem}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp{path.suffix}")
+
+
+def _fsync(path):
+    """Flush the temporary file to disk before the rename, so that the rename cannot reach
+    the disk before the data (a crash would then leave an empty file under the target's name)."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:  # some file systems refuse fsync on a read-only descriptor: best effort
+        pass
+    finally:
+        os.close(fd)
+
+
+@contextlib.contextmanager
+def atomic_path(path, *, mkdir=True):
+    """Write to the yielded temporary path; on success it replaces ``path`` atomically.
+
+    Parameters
+    ----------
+    path : str or Path
+        The target.  An existing directory there is an error (``IsADirectoryError``), found
+        before anything is written.
+    mkdir : bool
+        Create the parent directories if missing.
+
+    Examples
+    --------
+    >>> with atomic_path("tissue.npz") as tmp:          # doctest: +SKIP
+    ...     np.savez(tmp, **arrays)
+    """
+    path = Path(path)
+    if path.is_dir():
+        raise IsADirectoryError(21, "is a directory, not a file", str(path))
+    if mkdir:
+        path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = temporary_name(path)
+    try:
+        yield tmp
+        _fsync(tmp)
+        os.replace(tmp, path)
+    except BaseException:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        raise
+
+
+def write_text(path, text: str, *, encoding="utf-8") -> Path:
+    """Write ``text`` to ``path`` atomically; returns the path."""
+    path = Path(path)
+    with atomic_path(path) as tmp:
+        with open(tmp, "x", encoding=encoding) as f:
+            f.write(text)
+    return path
+
+
+def savez(path, **arrays) -> Path:
+    """``numpy.savez(path, **arrays)``, atomically (``.npz`` appended to ``path`` if missing,
+    as numpy does); returns the path written."""
+    import numpy as np
+
+    path = Path(path)
+    if path.suffix != ".npz":
+        path = path.with_name(path.name + ".npz")
+    with atomic_path(path) as tmp:
+        np.savez(tmp, **arrays)
+    return path
+
+
+def savefig(fig, path, **kwargs) -> Path:
+    """``fig.savefig(path, **kwargs)``, atomically; the format comes from the suffix of
+    ``path`` (or ``format=``).  Returns the path."""
+    path = Path(path)
+    if "format" not in kwargs and path.suffix:
+        kwargs["format"] = path.suffix[1:]
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, **kwargs)
+    return path
+
+
+def write_json(path, obj, *, indent=2, default=None) -> Path:
+    """Standard JSON, atomically: see :func:`vmenv.data.jsonio.write_json`."""
+    from .jsonio import write_json as _write_json
+
+    return _write_json(path, obj, indent=indent, default=default)
