@@ -6,7 +6,8 @@
 from __future__ import annotations
 
 import argparse
-import sys
+
+from vmenv.cli import guarded
 
 from . import demo
 
@@ -22,11 +23,7 @@ def build_parser():
 
 def main(argv=None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return int(args.func(args) or 0)
-    except ValueError as exc:
-        print(f"vmcal: error: {exc}", file=sys.stderr)
-        return 2
+    return guarded(f"vmcal {args.command}", args.func, args)  # one line per failure, as vmenv's CLI
 
 
 if __name__ == "__main__":

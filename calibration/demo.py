@@ -34,6 +34,7 @@ import emcee
 import numpy as np
 
 from vmenv.data.atomic import savefig, write_text
+from vmenv.errors import InputError
 from vmenv.data.jsonio import write_json
 
 from . import abc as abcmod
@@ -416,6 +417,6 @@ def add_arguments(p):
 def run(args):
     workers = args.workers if args.workers is not None else (1 if args.quick else 2)
     if workers < 1:
-        raise ValueError(f"--workers must be >= 1, got {workers}")
+        raise InputError(f"--workers must be >= 1, got {workers}")
     run_demo(args.out, quick=args.quick, seed=args.seed, workers=workers, progress=not args.no_progress)
     return 0

@@ -10,17 +10,16 @@ and after) and ``summary.json`` / a printed summary to the output folder.
 from __future__ import annotations
 
 import time
-from pathlib import Path
 
 import numpy as np
 
+from . import OutputDir, UserError, add_out_arguments
 from ..data.atomic import savefig
 from ..data.jsonio import write_json
 
 
 def add_arguments(p):
-    p.add_argument("--out", default="vmenv-demo-out",
-                   help="output folder (default: vmenv-demo-out; vmcal demo writes to demo-out)")
+    add_out_arguments(p, "vmenv-demo-out", "output folder (vmcal demo writes to demo-out)")
     p.add_argument("--cells", type=int, default=200, help="number of cells (default: 200)")
     p.add_argument("--t-end", type=float, default=50.0, help="integration time (default: 50)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default: 1)")
@@ -39,6 +38,15 @@ def build_default_tissue(n_cells=200, seed=1):
 
 
 def run(args) -> int:
+    if args.cells < 12:
+        raise UserError(f"--cells must be at least 12, got {args.cells}")
+    with OutputDir(args.out, overwrite=args.overwrite) as outdir:
+        _demo(args, outdir.path, outdir.target)
+    return 0
+
+
+def _demo(args, out, shown):
+    """Run the demo, writing into ``out``; messages name ``shown`` (where the files end up)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -49,10 +57,6 @@ def run(args) -> int:
     from ..dynamics.relax import relax
     from ..data import render
 
-    if args.cells < 12:
-        raise ValueError(f"--cells must be at least 12, got {args.cells}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     t0 = time.perf_counter()
     tissue = build_default_tissue(args.cells, args.seed)
     homogeneous = tissue.replace(K_A=1.0, A0=float(np.mean(tissue.areas())), L0=3.6)
@@ -94,5 +98,5 @@ def run(args) -> int:
           f"({summary['relax']['t1']} T1s), ran t={args.t_end:g} in {traj.n_steps} steps "
           f"({traj.n_rejected} rejected, {traj.n_t1} T1s), q = {summary['shape_index_q']:.4f}")
     print(f"  mean relative pressure by type: {summary['relative_pressure_by_type']}")
-    print(f"  wrote {out / 'tissue.png'} and {out / 'summary.json'}")
+    print(f"  wrote {shown / 'tissue.png'} and {shown / 'summary.json'}")
     return 0

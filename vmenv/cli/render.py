@@ -7,18 +7,17 @@ file), ``area``, ``shape_index``, ``type`` or ``none``.
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 
-from . import UserError
+from . import OutputDir, UserError, add_out_arguments
 
 COLOURS = ("relative_pressure", "pressure", "area", "shape_index", "type", "none")
 
 
 def add_arguments(p):
     p.add_argument("trajectory", help="trajectory file written by `vmenv run` (.nc)")
-    p.add_argument("--out", default="render-out", help="output folder (default: render-out)")
+    add_out_arguments(p, "render-out")
     p.add_argument("--color", default="relative_pressure", choices=COLOURS, help="per-cell colour")
     p.add_argument("--every", type=int, default=1, help="render every N-th frame (default: 1)")
     p.add_argument("--gif", action="store_true", help="also write animation.gif (needs pillow)")
@@ -73,9 +72,16 @@ def run(args) -> int:
     values = [cell_values(t, args.color) for t in tissues]
     centred = args.color in ("relative_pressure", "pressure")
     lims = _limits(values, centred)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
     extent = _extent(tissues)
+    with OutputDir(args.out, overwrite=args.overwrite) as outdir:
+        paths, gif = _render(args, outdir.path, plt, render, savefig, ks, tissues, values, times, lims, extent)
+    msg = f"vmenv render: wrote {len(paths)} frames to {outdir.target}"
+    print(msg + (f"; {gif}" if gif else ""))
+    return 0
+
+
+def _render(args, out, plt, render, savefig, ks, tissues, values, times, lims, extent):
+    """Draw the frames (and the GIF) into ``out``; returns the frame paths and the GIF note."""
     fig, ax = plt.subplots(figsize=(6, 6))
     paths = []
     for k, t, v, time in zip(ks, tissues, values, times):
@@ -90,11 +96,7 @@ def run(args) -> int:
         savefig(fig, p, dpi=args.dpi)
         paths.append(p)
     plt.close(fig)
-    msg = f"vmenv render: wrote {len(paths)} frames to {out}"
-    if args.gif:
-        msg += "; " + _write_gif(paths, out / "animation.gif", args.fps)
-    print(msg)
-    return 0
+    return paths, (_write_gif(paths, out / "animation.gif", args.fps) if args.gif else "")
 
 
 def _extent(tissues):

@@ -17,10 +17,10 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 
+from . import OutputDir, UserError, add_out_arguments
 from ..data.atomic import savefig
 from ..data.jsonio import write_json
 
@@ -28,7 +28,7 @@ DEFAULT_P0 = (3.55, 3.65, 3.75, 3.85, 3.95, 4.05)
 
 
 def add_arguments(p):
-    p.add_argument("--out", default="degeneracy-out", help="output folder (default: degeneracy-out)")
+    add_out_arguments(p, "degeneracy-out")
     p.add_argument("--cells", type=int, default=40, help="cells of the heterogeneous tissues (default: 40)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default: 1)")
     p.add_argument("--p0", type=float, nargs="+", default=list(DEFAULT_P0),
@@ -227,13 +227,19 @@ def run(args) -> int:
     matplotlib.use("Agg")
 
     if args.cells < 12:
-        raise ValueError(f"--cells must be at least 12, got {args.cells}")
+        raise UserError(f"--cells must be at least 12, got {args.cells}")
     if args.rigidity_cells < 12:
-        raise ValueError(f"--rigidity-cells must be at least 12, got {args.rigidity_cells}")
+        raise UserError(f"--rigidity-cells must be at least 12, got {args.rigidity_cells}")
     if args.steps < 1:
-        raise ValueError(f"--steps must be >= 1, got {args.steps}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+        raise UserError(f"--steps must be >= 1, got {args.steps}")
+    with OutputDir(args.out, overwrite=args.overwrite) as outdir:
+        result = _report(args, outdir.path)
+    _print_summary(result, outdir.target)
+    return 0
+
+
+def _report(args, out):
+    """Compute every section and write the JSON and the figures into ``out``."""
     periodic = heterogeneous_periodic(args.cells, args.seed)
     free = heterogeneous_patch(args.cells, args.seed)
     fixed = free.replace(border="fixed")
@@ -250,6 +256,10 @@ def run(args) -> int:
         figure_rigidity(scans, out / "rigidity.png")
     result["sphere"] = sphere_section()
     write_json(out / "degeneracy.json", result, default=_jsonable)
+    return result
+
+
+def _print_summary(result, out):
     ns = result["null_space"]["heterogeneous_periodic"]
     print(f"vmenv degeneracy: {ns['n_null']} null direction(s) of {ns['n_parameters']} parameters, "
           f"null/next = {ns['null_over_next']:.2e}, gauge-orbit overlap = "
@@ -260,4 +270,3 @@ def run(args) -> int:
     if "rigidity" in result:
         print("  rigidity: " + ", ".join(f"A0 = {k}: p0* = {v['p0_star']:.3f}" for k, v in result["rigidity"].items()))
     print(f"  wrote {out / 'degeneracy.json'} and figures")
-    return 0

@@ -20,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import UserError
+from . import OutputDir, UserError, add_out_arguments
 
 class _Required:
     def __repr__(self):
@@ -211,7 +211,7 @@ def add_arguments(p):
     p.add_argument("scene", help="scene file (TOML): see --help-schema, and examples/scenes/ to copy from")
     p.add_argument("--help-schema", action=_SchemaAction,
                    help="print every table and key of a scene file (type, default, meaning) and exit")
-    p.add_argument("--out", default="run-out", help="output folder (default: run-out)")
+    add_out_arguments(p, "run-out")
     p.add_argument("--t-end", type=float, default=None, metavar="T",
                    help="end time, overriding the scene's integrate.t_end")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -416,28 +416,53 @@ def run(args) -> int:
     if units is not None and not set(units) <= {"length", "time", "energy"}:
         raise scene.error("output", "units", f"keys must be among length, time, energy; got {sorted(units)}")
     if "relax" in scene.data:
-        tissue = relax(tissue, ftol=float(scene.get("relax", "ftol")),
-                       max_iter=int(scene.get("relax", "max_iter"))).tissue
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(scene.path, out / "scene.toml")
-    path = out / "trajectory.nc"
+        tissue = _relaxed(scene, tissue, relax)
     t_end = opts.pop("t_end")
     if not isinstance(opts["gauge"], str):  # a fixed gauge: the file stores the targets of gauge pressure P_g
         from ..physics.gauge import regauge
 
         tissue = regauge(tissue, opts["gauge"])
-    writer = io.TrajectoryWriter(path, tissue, gauge=opts["gauge"], method=opts["method"], units=units,
-                                 attrs={"scene": scene.text, "scene_file": str(scene.path)})
-    try:
-        traj = integrate(tissue, t_end, progress=not args.quiet, on_save=writer, **opts)
-        writer.finish(traj)
-    except SimulationError as exc:
-        writer.close()
-        raise UserError(f"the run failed: {exc}; the frames saved before it are in {path}") from None
-    finally:
-        writer.close()
-    io.save_tissue(out / "final.npz", traj.tissue)
+    # every check passed: only now touch the output folder (a refused scene leaves it as it was)
+    with OutputDir(args.out, overwrite=args.overwrite) as outdir:
+        out, final_dir = outdir.path, outdir.target
+        shutil.copyfile(scene.path, out / "scene.toml")
+        writer = io.TrajectoryWriter(out / "trajectory.nc", tissue, gauge=opts["gauge"], method=opts["method"],
+                                     units=units, attrs={"scene": scene.text, "scene_file": str(scene.path)})
+        try:
+            traj = integrate(tissue, t_end, progress=not args.quiet, on_save=writer, **opts)
+            writer.finish(traj)
+        except SimulationError as exc:
+            # the failed run is the new output, whole (its trajectory has complete = 0 and there is
+            # no final.npz): it replaces an --overwrite'd folder instead of mixing with it
+            writer.close()
+            outdir.commit()
+            raise SimulationError(f"{exc}; the frames saved before it are in {final_dir / 'trajectory.nc'} "
+                                  "(no final.npz)", step=exc.step, time=exc.time, cells=exc.cells,
+                                  last_valid=exc.last_valid, trajectory=exc.trajectory) from None
+        finally:
+            writer.close()
+        io.save_tissue(out / "final.npz", traj.tissue)
     print(f"vmenv run: {tissue.n_cells} cells, t = 0..{t_end:g}, {len(traj.times)} frames, "
-          f"{traj.n_steps} steps, {traj.n_t1} T1s; wrote {path} and {out / 'final.npz'}")
+          f"{traj.n_steps} steps, {traj.n_t1} T1s; wrote {final_dir / 'trajectory.nc'} and {final_dir / 'final.npz'}")
     return 0
+
+
+def _relaxed(scene, tissue, relax):
+    """The [relax] step: its tissue, or a one-line failure naming the table (a run does not go
+    on from a state the scene asked to be relaxed but is not)."""
+    ftol = float(scene.get("relax", "ftol"))
+    max_iter = int(scene.get("relax", "max_iter"))
+    if not ftol > 0:
+        raise scene.error("relax", "ftol", f"must be > 0, got {ftol}")
+    if max_iter < 1:
+        raise scene.error("relax", "max_iter", f"must be >= 1, got {max_iter}")
+    from ..errors import SimulationError
+
+    try:
+        result = relax(tissue, ftol=ftol, max_iter=max_iter)
+    except SimulationError as exc:
+        raise scene.error("relax", None, f"the relaxation failed: {exc}") from None
+    if not result.converged:
+        raise scene.error("relax", None, f"did not converge: max |F| = {result.max_force:.3g} > ftol = {ftol:g} after "
+                          f"{result.n_iter} iterations; raise relax.max_iter or relax.ftol")
+    return result.tissue

@@ -47,11 +47,14 @@ from __future__ import annotations
 
 import os
 import xml.etree.ElementTree as ET
+import zipfile
+import zlib
 from pathlib import Path
 
 import numpy as np
 
 from . import atomic
+from .. import validate
 from ..errors import InputError, deprecated_alias
 from ..tissue.tissue import AffineFlow, Tissue, build_topology
 
@@ -136,8 +139,8 @@ def tissue_from_arrays(a, *, source="arrays") -> Tissue:
     for key in ("vertices", "cell_ptr", "cell_vertices", "K_A", "A0", "K_L", "L0", "border"):
         if key not in a:
             raise InputError(f"{source}: not a vmenv tissue file (missing array {key!r})")
-    ptr = np.asarray(a["cell_ptr"], dtype=np.int64)
-    idx = np.asarray(a["cell_vertices"], dtype=np.int64)
+    ptr = _int_array(a, "cell_ptr", source)
+    idx = _int_array(a, "cell_vertices", source)
     if ptr.ndim != 1 or ptr.size < 2 or ptr[0] != 0 or ptr[-1] != idx.size or np.any(np.diff(ptr) < 0):
         raise InputError(f"{source}: cell_ptr is not a valid CSR pointer for {idx.size} cell vertices")
     cells = [idx[ptr[c]:ptr[c + 1]] for c in range(ptr.size - 1)]
@@ -145,12 +148,32 @@ def tissue_from_arrays(a, *, source="arrays") -> Tissue:
     try:
         return Tissue(
             a["vertices"], cells, box=None if box.size == 0 else box, K_A=a["K_A"], A0=a["A0"],
-            K_L=a["K_L"], L0=a["L0"], border=str(a["border"]), line_tension=a.get("line_tension", 0.0),
+            K_L=a["K_L"], L0=a["L0"], border=_scalar(a, "border", str, source),
+            line_tension=a.get("line_tension", 0.0),
             border_velocity=_affine_or(a.get("border_velocity_gradient"), a.get("border_velocity_offset"),
-                                       a.get("border_velocity")), gamma=float(a.get("gamma", 1.0)),
+                                       a.get("border_velocity")), gamma=_scalar(a, "gamma", float, source, 1.0),
             cell_types=a.get("cell_types"))
-    except ValueError as exc:
+    except (ValueError, TypeError) as exc:  # the Tissue's checks, or numpy refusing a stored array
         raise InputError(f"{source}: {exc}") from None
+
+
+def _int_array(a, key, source):
+    """A stored integer table (cell_ptr, cell_vertices) as int64, or an error naming it."""
+    v = np.asarray(a[key])
+    if v.ndim != 1 or not (np.issubdtype(v.dtype, np.integer) or v.size == 0):
+        raise InputError(f"{source}: {key} must be a 1-D integer array, got shape {v.shape} dtype {v.dtype}")
+    return v.astype(np.int64)
+
+
+def _scalar(a, key, kind, source, default=None):
+    """A stored 0-d value (border, gamma) as ``kind``, or an error naming it."""
+    if key not in a:
+        return default
+    v = np.asarray(a[key])
+    if v.ndim != 0 or (kind is str) != (v.dtype.kind in "US"):
+        raise InputError(f"{source}: {key} must be a single {'string' if kind is str else 'number'}, "
+                         f"got shape {v.shape} dtype {v.dtype}")
+    return kind(v)
 
 
 def save_tissue(path, t: Tissue) -> Path:
@@ -190,9 +213,7 @@ def load_tissue(path, *, frame: int = -1) -> Tissue:
     -------
     Tissue
     """
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file")
+    path = _existing_file(path)
     if path.suffix == ".nc":
         ds = open_trajectory(path)
         try:
@@ -200,14 +221,32 @@ def load_tissue(path, *, frame: int = -1) -> Tissue:
         finally:
             ds.close()
     try:
-        with np.load(path, allow_pickle=False) as z:
-            arrays = {k: z[k] for k in z.files}
-    except (OSError, ValueError) as exc:
-        raise InputError(f"{path}: not a readable .npz tissue file ({exc})") from None
+        arrays = _read_npz(path)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError) as exc:
+        # truncated or empty files fail in zipfile, zlib or numpy, each in its own way
+        raise InputError(f"{path}: not a readable .npz tissue file ({type(exc).__name__}: {exc})") from None
     fmt = str(arrays.get("format", ""))
     if fmt != TISSUE_FORMAT:
         raise InputError(f"{path}: not a vmenv tissue file (format {fmt!r}, expected {TISSUE_FORMAT!r})")
     return tissue_from_arrays(arrays, source=str(path))
+
+
+def _read_npz(path):
+    loaded = np.load(path, allow_pickle=False)
+    if not hasattr(loaded, "files"):  # a .npy array
+        raise ValueError("a single .npy array, not a .npz archive")
+    with loaded as z:
+        return {k: z[k] for k in z.files}
+
+
+def _existing_file(path) -> Path:
+    """``path`` as a Path: FileNotFoundError if missing, InputError if it is a folder."""
+    path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file")
+    if path.is_dir():
+        raise InputError(f"{path}: is a folder, not a file")
+    return path
 
 
 # -- trajectories -----------------------------------------------------------------------------
@@ -508,9 +547,7 @@ def open_trajectory(path):
     """
     import xarray as xr
 
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file")
+    path = _existing_file(path)
     try:
         ds = xr.open_dataset(path, engine="h5netcdf")
     except Exception as exc:  # h5py/h5netcdf raise OSError or their own errors for non-HDF5 files
@@ -518,10 +555,83 @@ def open_trajectory(path):
     if ds.attrs.get("format") != TRAJECTORY_FORMAT:
         ds.close()
         raise InputError(f"{path}: not a vmenv trajectory (attribute format={ds.attrs.get('format')!r})")
-    if ds.sizes.get("time", 0) == 0:
+    try:
+        _check_layout(ds, path)
+    except InputError:
         ds.close()
-        raise InputError(f"{path}: the trajectory holds no frame")
+        raise
     return ds
+
+
+# what every trajectory file holds (format_version 1); optional ones are checked when present
+_REQUIRED_ATTRS = ("border", "gamma")
+_REQUIRED_VARIABLES = {
+    "time": ("time",), "vertices": ("time", "vertex", "xy"), "mean_pressure": ("time",),
+    "frame_topology": ("time",), "cell_size": ("topology", "cell"), "cell_vertices": ("topology", "half_edge"),
+    "topology_start": ("topology",), "K_A": ("cell",), "A0": ("cell",), "K_L": ("cell",), "L0": ("cell",),
+}
+
+
+def _check_layout(ds, source):
+    """The names and dimensions of the layout (cheap: no values read)."""
+    for name in _REQUIRED_ATTRS:
+        if name not in ds.attrs:
+            raise InputError(f"{source}: the trajectory has no attribute {name!r}")
+    for name, dims in _REQUIRED_VARIABLES.items():
+        if name not in ds.variables:
+            raise InputError(f"{source}: the trajectory has no variable {name!r}")
+        if tuple(ds[name].dims) != dims:
+            raise InputError(f"{source}: variable {name!r} has dimensions {tuple(ds[name].dims)}, expected {dims}")
+    if ds.sizes.get("time", 0) == 0:
+        raise InputError(f"{source}: the trajectory holds no frame")
+    if ds.sizes.get("topology", 0) == 0:
+        raise InputError(f"{source}: the trajectory holds no topology")
+    if ds.sizes["xy"] != 2:
+        raise InputError(f"{source}: dimension 'xy' has size {ds.sizes['xy']}, expected 2")
+
+
+def _source(ds):
+    """The file a Dataset was read from, for error messages."""
+    return str(ds.encoding.get("source", "trajectory"))
+
+
+def _check_values(ds, source):
+    """Every frame's values: finite vertices, increasing finite times, topology indices in
+    range, cell tables that fit the vertices (one pass over the arrays)."""
+    times = np.asarray(ds["time"].values, dtype=np.float64)
+    if not np.all(np.isfinite(times)):
+        k = int(np.flatnonzero(~np.isfinite(times))[0])
+        raise InputError(f"{source}: time of frame {k} is {times[k]}")
+    if np.any(np.diff(times) <= 0):
+        k = int(np.flatnonzero(np.diff(times) <= 0)[0]) + 1
+        raise InputError(f"{source}: times must increase, but frame {k} is at {times[k]:g} after {times[k - 1]:g}")
+    verts = np.asarray(ds["vertices"].values)
+    bad = np.flatnonzero(~np.all(np.isfinite(verts), axis=(1, 2)))
+    if bad.size:
+        k = int(bad[0])
+        v = int(np.flatnonzero(~np.all(np.isfinite(verts[k]), axis=1))[0])
+        raise InputError(f"{source}: vertex {v} of frame {k} is not finite ({verts[k, v].tolist()})")
+    n_topo, nv = ds.sizes["topology"], ds.sizes["vertex"]
+    ft = np.asarray(ds["frame_topology"].values)
+    bad = np.flatnonzero((ft < 0) | (ft >= n_topo))
+    if bad.size:
+        raise InputError(f"{source}: frame_topology of frame {int(bad[0])} is {int(ft[bad[0]])}, "
+                         f"outside [0, {n_topo})")
+    sizes, idx = np.asarray(ds["cell_size"].values), np.asarray(ds["cell_vertices"].values)
+    for j in range(n_topo):
+        _check_cell_table(sizes[j], idx[j], nv, f"{source}: topology {j}")
+
+
+def _check_cell_table(sizes, idx, n_vertices, where):
+    if np.any(sizes < 3):
+        c = int(np.flatnonzero(sizes < 3)[0])
+        raise InputError(f"{where}: cell_size of cell {c} is {int(sizes[c])}; a cell needs at least 3 vertices")
+    if int(np.sum(sizes)) != idx.size:
+        raise InputError(f"{where}: cell_size sums to {int(np.sum(sizes))}, but cell_vertices holds {idx.size}")
+    bad = np.flatnonzero((idx < 0) | (idx >= n_vertices))
+    if bad.size:
+        raise InputError(f"{where}: cell_vertices entry {int(bad[0])} is vertex {int(idx[bad[0]])}, "
+                         f"outside [0, {n_vertices})")
 
 
 def to_dataset(trajectory, *, initial=None, units=None, attrs=None):
@@ -585,19 +695,28 @@ def read_frame(ds, k: int = -1) -> Tissue:
     Tissue
         With the topology in force at that frame and, for a "zpg" run, that frame's target areas.
     """
+    source = _source(ds)
+    _check_layout(ds, source)
     n = ds.sizes["time"]
     try:
-        k = range(n)[int(k)]
+        k = range(n)[validate.integer("frame", k, where=source)]
     except IndexError:
-        raise InputError(f"frame {k} is out of range: the trajectory has {n} frames") from None
+        raise InputError(f"{source}: frame {k} is out of range: the trajectory has {n} frames") from None
     j = int(ds["frame_topology"].values[k])
+    if not 0 <= j < ds.sizes["topology"]:
+        raise InputError(f"{source}: frame_topology of frame {k} is {j}, outside [0, {ds.sizes['topology']})")
+    sizes = np.asarray(ds["cell_size"].values[j], dtype=np.int64)
+    _check_cell_table(sizes, np.asarray(ds["cell_vertices"].values[j]), ds.sizes["vertex"], f"{source}: topology {j}")
     ptr, idx = _base_tissue(ds, j)
-    kw = _tissue_kwargs(ds)
-    if "target_area" in ds:
-        kw["A0"] = np.asarray(ds["target_area"].values[k], dtype=np.float64)
-    verts = np.asarray(ds["vertices"].values[k], dtype=np.float64)
-    cells = [idx[ptr[c]:ptr[c + 1]] for c in range(ptr.size - 1)]
-    return Tissue(verts, cells, **kw)
+    try:
+        kw = _tissue_kwargs(ds)
+        if "target_area" in ds:
+            kw["A0"] = np.asarray(ds["target_area"].values[k], dtype=np.float64)
+        verts = np.asarray(ds["vertices"].values[k], dtype=np.float64)
+        cells = [idx[ptr[c]:ptr[c + 1]] for c in range(ptr.size - 1)]
+        return Tissue(verts, cells, **kw)
+    except (ValueError, TypeError) as exc:  # the Tissue's checks, or an attribute of the wrong kind
+        raise InputError(f"{source}: frame {k}: {exc}") from None
 
 
 tissue_at = deprecated_alias(read_frame, "vmenv.io.tissue_at", "vmenv.io.read_frame")
@@ -624,6 +743,7 @@ def load_trajectory(path):
         ds = ds.load()
     finally:
         ds.close()
+    _check_values(ds, path)
     n = ds.sizes["time"]
     nv = ds.sizes["vertex"]
     first = read_frame(ds, 0)
@@ -788,22 +908,53 @@ def read_vtp(path):
     polygons : list of ndarray of int
     cell_data : dict of str to ndarray
     """
-    root = ET.parse(path).getroot()
+    path = _existing_file(path)
+    try:
+        root = ET.parse(path).getroot()
+    except (ET.ParseError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: not an XML file ({exc})") from None
     piece = root.find("PolyData/Piece")
     if piece is None:
         raise InputError(f"{path}: not a VTK PolyData file")
-
-    def parse(el):
-        dtype = np.int64 if el.get("type", "").startswith("Int") else np.float64
-        return np.array((el.text or "").split(), dtype=dtype)
-
-    pts = parse(piece.find("Points/DataArray")).reshape(-1, 3)
-    arrays = {el.get("Name"): parse(el) for el in piece.find("Polys")}
-    offsets = arrays["offsets"]
+    pts = _vtp_array(path, piece.find("Points/DataArray"), "Points")
+    if pts.size % 3:
+        raise InputError(f"{path}: Points holds {pts.size} numbers, not a multiple of 3")
+    pts = pts.reshape(-1, 3)
+    if not np.all(np.isfinite(pts)):
+        raise InputError(f"{path}: point {int(np.flatnonzero(~np.all(np.isfinite(pts), axis=1))[0])} is not finite")
+    polys = piece.find("Polys")
+    arrays = {el.get("Name"): _vtp_array(path, el, el.get("Name")) for el in (polys if polys is not None else [])}
+    for name in ("connectivity", "offsets"):
+        if name not in arrays:
+            raise InputError(f"{path}: Polys has no {name!r} array")
+    conn, offsets = arrays["connectivity"], arrays["offsets"]
+    if offsets.dtype.kind != "i" or conn.dtype.kind != "i":
+        raise InputError(f"{path}: Polys connectivity and offsets must be Int arrays")
+    if np.any(np.diff(offsets) < 1) or (offsets.size and (offsets[0] < 1 or offsets[-1] != conn.size)):
+        raise InputError(f"{path}: Polys offsets must increase to the {conn.size} connectivity entries")
+    bad = np.flatnonzero((conn < 0) | (conn >= pts.shape[0]))
+    if bad.size:
+        raise InputError(f"{path}: connectivity entry {int(bad[0])} is point {int(conn[bad[0]])}, "
+                         f"outside [0, {pts.shape[0]})")
     starts = np.concatenate([[0], offsets[:-1]])
-    polygons = [arrays["connectivity"][a:b] for a, b in zip(starts, offsets)]
-    cell_data = {el.get("Name"): parse(el) for el in piece.find("CellData")}
+    polygons = [conn[a:b] for a, b in zip(starts, offsets)]
+    cd = piece.find("CellData")
+    cell_data = {el.get("Name"): _vtp_array(path, el, el.get("Name")) for el in (cd if cd is not None else [])}
+    for name, values in cell_data.items():
+        if values.size != len(polygons):
+            raise InputError(f"{path}: cell data {name!r} has {values.size} values for {len(polygons)} polygons")
     return pts, polygons, cell_data
+
+
+def _vtp_array(path, el, name):
+    """The numbers of a DataArray element (ascii), or an error naming the file and array."""
+    if el is None:
+        raise InputError(f"{path}: no {name!r} DataArray")
+    dtype = np.int64 if el.get("type", "").startswith("Int") else np.float64
+    try:
+        return np.array((el.text or "").split(), dtype=dtype)
+    except (ValueError, OverflowError) as exc:
+        raise InputError(f"{path}: DataArray {name!r} holds a non-number ({exc})") from None
 
 
 def polygon_area(points) -> float:
