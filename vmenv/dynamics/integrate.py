@@ -42,6 +42,7 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .. import validate
 from ..errors import SimulationError, warn_deprecated
 from ..kernels import step_control as ctl
 from ..physics import gauge as _gauge
@@ -358,6 +359,13 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     -------
     Trajectory
     """
+    # the numeric options, each named when refused (vmenv.validate); before any work
+    t_start = validate.finite("t_start", t_start, where="integrate")
+    t_end = validate.finite("t_end", t_end, where="integrate")
+    dt = None if dt is None else validate.positive("dt", dt, where="integrate")
+    rtol = validate.tolerance("rtol", rtol, where="integrate", allow_zero=True)
+    atol = validate.nonnegative("atol", atol, where="integrate")
+    max_steps = validate.integer("max_steps", max_steps, where="integrate", minimum=1)
     if method not in METHODS:
         raise ValueError(f"method must be one of {METHODS}, got {method!r}")
     if not (math.isfinite(t_end) and t_end >= t_start):

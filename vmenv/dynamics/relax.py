@@ -9,6 +9,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .. import validate
 from ..errors import SimulationError
 from ..tissue.tissue import Tissue
 from .integrate import _progress, _Run
@@ -68,8 +69,10 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
 
         warnings.warn("relax(full_output=...) is deprecated: relax always returns a RelaxResult (the Tissue is "
                       "its .tissue)", DeprecationWarning, stacklevel=2)
-    if not ftol > 0:
-        raise ValueError(f"ftol must be > 0, got {ftol}")
+    # the numeric options, each named when refused (vmenv.validate); before any work
+    ftol = validate.positive("ftol", ftol, where="relax")
+    max_iter = validate.integer("max_iter", max_iter, where="relax", minimum=1)
+    dt = None if dt is None else validate.positive("dt", dt, where="relax")
     run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge="raw", check_simple=True)
     x = np.array(t.vertices, dtype=np.float64)
     held = run.dyn.constrained if run.dyn.constrained is not None else np.zeros(0, dtype=np.int64)
