@@ -14,7 +14,7 @@ from pathlib import Path
 
 from . import common
 
-PIECES = ("engine", "work_precision", "scaling", "peers", "skips", "soak")
+PIECES = ("engine", "work_precision", "scaling", "peers", "skips", "soak", "fuzz")
 
 
 def main(argv=None):
@@ -58,6 +58,9 @@ def main(argv=None):
             n = a.soak if a.soak is not None else (100 if a.quick else 1000)
             res[name] = m.run(n, progress=False)
             print(f"  soak: {res[name]['counts']}")
+        elif name == "fuzz":
+            from . import fuzz as m
+            res[name] = m.run(3 if a.quick else 10)
         res.setdefault("wall_s", {})[name] = time.perf_counter() - t
     res["total_wall_s"] = time.perf_counter() - t0
     path = a.out / "results.json"

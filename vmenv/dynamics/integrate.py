@@ -43,7 +43,7 @@ from typing import NamedTuple
 import numpy as np
 
 from .. import validate
-from ..errors import SimulationError, warn_deprecated
+from ..errors import InputError, SimulationError, warn_deprecated
 from ..kernels import step_control as ctl
 from ..physics import gauge as _gauge
 from ..kernels import stepper
@@ -367,13 +367,13 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     atol = validate.nonnegative("atol", atol, where="integrate")
     max_steps = validate.integer("max_steps", max_steps, where="integrate", minimum=1)
     if method not in METHODS:
-        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
-    if not (math.isfinite(t_end) and t_end >= t_start):
-        raise ValueError(f"t_end must be finite and >= t_start, got t_end={t_end}, t_start={t_start}")
-    if method in FIXED_STEP and (dt is None or not dt > 0):
-        raise ValueError(f"method {method!r} needs a step dt > 0")
-    if not (rtol >= 0 and atol >= 0 and rtol + atol > 0):
-        raise ValueError("rtol and atol must be >= 0 and not both 0")
+        raise InputError(f"integrate: method must be one of {METHODS}, got {method!r}")
+    if not t_end >= t_start:
+        raise InputError(f"integrate: t_end must be >= t_start, got t_end={t_end}, t_start={t_start}")
+    if method in FIXED_STEP and dt is None:
+        raise InputError(f"integrate: method {method!r} needs a step dt > 0")
+    if not rtol + atol > 0:
+        raise InputError("integrate: rtol and atol must not both be 0")
     gauge = _gauge.as_gauge(gauge)
     if not isinstance(gauge, str):
         t = _gauge.regauge(t, gauge)
