@@ -272,3 +272,9 @@ def test_a_bug_is_one_line_with_a_report_hint_and_exit_1(monkeypatch, capsys):
     monkeypatch.setenv("VMENV_DEBUG", "1")
     rc, _, err = run_cli(["observables", "x.npz"], capsys)
     assert rc == 1 and "Traceback" in err
+
+
+def test_periodic_voronoi_denormal_aspect_is_named():
+    """Found by the fuzz test: aspect=5e-324 made the box inf x 0 and Qhull saw NaN points."""
+    with pytest.raises(InputError, match=r"periodic_voronoi: aspect must be in \[1e-06, 1e\+06\]"):
+        generate.periodic_voronoi(3, aspect=5e-324)

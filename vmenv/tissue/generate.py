@@ -484,7 +484,8 @@ def periodic_voronoi(
     """
     n_cells, lloyd, mean_area = _check_voronoi_args(n_cells, lloyd, mean_area)
     p0 = _check_positive("p0", p0)
-    aspect = _check_positive("aspect", aspect)
+    # a box thinner than this holds no cell smaller than half of it (and 5e-324 made it inf x 0)
+    aspect = validate.in_range("aspect", aspect, 1e-6, 1e6, where="periodic_voronoi")
     rng = _rng(seed)
     vertices, cells, box = _periodic_voronoi_geometry(
         n_cells, rng, lloyd=lloyd, aspect=aspect, mean_area=mean_area
