@@ -17,17 +17,18 @@ from __future__ import annotations
 
 import json
 import math
-from pathlib import Path
 
 import numpy as np
 
+from . import OutputDir, UserError, add_out_arguments
+from ..data.atomic import savefig
 from ..data.jsonio import write_json
 
 DEFAULT_P0 = (3.55, 3.65, 3.75, 3.85, 3.95, 4.05)
 
 
 def add_arguments(p):
-    p.add_argument("--out", default="degeneracy-out", help="output folder (default: degeneracy-out)")
+    add_out_arguments(p, "degeneracy-out")
     p.add_argument("--cells", type=int, default=40, help="cells of the heterogeneous tissues (default: 40)")
     p.add_argument("--seed", type=int, default=1, help="random seed (default: 1)")
     p.add_argument("--p0", type=float, nargs="+", default=list(DEFAULT_P0),
@@ -174,7 +175,7 @@ def figure_force_difference(free, fixed, path, P0=0.5):
         render.draw(t, ax=ax, title=f"{label}: |F' - F| / force scale, P0 = {P0:g}")
         sc = ax.scatter(t.vertices[:, 0], t.vertices[:, 1], c=m, s=14, cmap="viridis", norm=norm, zorder=3)
     fig.colorbar(sc, ax=axes, shrink=0.8, label="|F' - F| / (<K_A><A><l>)")
-    fig.savefig(path, dpi=110)
+    savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -192,7 +193,7 @@ def figure_sigma(sig, path):
     ax.set_title("uniform shift A0 -> A0 + a")
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -216,7 +217,7 @@ def figure_rigidity(scans, path):
         if ax.get_legend_handles_labels()[0]:
             ax.legend(fontsize=7)
     fig.tight_layout()
-    fig.savefig(path, dpi=110)
+    savefig(fig, path, dpi=110)
     plt.close(fig)
 
 
@@ -226,13 +227,19 @@ def run(args) -> int:
     matplotlib.use("Agg")
 
     if args.cells < 12:
-        raise ValueError(f"--cells must be at least 12, got {args.cells}")
+        raise UserError(f"--cells must be at least 12, got {args.cells}")
     if args.rigidity_cells < 12:
-        raise ValueError(f"--rigidity-cells must be at least 12, got {args.rigidity_cells}")
+        raise UserError(f"--rigidity-cells must be at least 12, got {args.rigidity_cells}")
     if args.steps < 1:
-        raise ValueError(f"--steps must be >= 1, got {args.steps}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
+        raise UserError(f"--steps must be >= 1, got {args.steps}")
+    with OutputDir(args.out, overwrite=args.overwrite) as outdir:
+        result = _report(args, outdir.path)
+    _print_summary(result, outdir.target)
+    return 0
+
+
+def _report(args, out):
+    """Compute every section and write the JSON and the figures into ``out``."""
     periodic = heterogeneous_periodic(args.cells, args.seed)
     free = heterogeneous_patch(args.cells, args.seed)
     fixed = free.replace(border="fixed")
@@ -249,6 +256,10 @@ def run(args) -> int:
         figure_rigidity(scans, out / "rigidity.png")
     result["sphere"] = sphere_section()
     write_json(out / "degeneracy.json", result, default=_jsonable)
+    return result
+
+
+def _print_summary(result, out):
     ns = result["null_space"]["heterogeneous_periodic"]
     print(f"vmenv degeneracy: {ns['n_null']} null direction(s) of {ns['n_parameters']} parameters, "
           f"null/next = {ns['null_over_next']:.2e}, gauge-orbit overlap = "
@@ -259,4 +270,3 @@ def run(args) -> int:
     if "rigidity" in result:
         print("  rigidity: " + ", ".join(f"A0 = {k}: p0* = {v['p0_star']:.3f}" for k, v in result["rigidity"].items()))
     print(f"  wrote {out / 'degeneracy.json'} and figures")
-    return 0
