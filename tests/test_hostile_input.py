@@ -2,6 +2,7 @@
 its cause") in this branch's scope, each reproduced: a clean, named error or the right result."""
 
 import os
+from pathlib import Path
 import warnings
 
 import h5netcdf
@@ -230,17 +231,26 @@ def test_out_naming_a_file_is_one_line(tmp_path, capsys):
     assert rc == 2 and one_line(err)
 
 
-@pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
+def _unwritable_folder(tmp_path):
+    """A folder this process cannot create files in: a read-only one, or for root (who
+    writes into those) a kernel file system that refuses new entries."""
+    if os.geteuid() != 0:
+        ro = tmp_path / "ro"
+        ro.mkdir()
+        ro.chmod(0o555)
+        return ro
+    return Path("/sys")
+
+
 def test_out_in_a_read_only_folder_is_one_line(tmp_path, capsys):
     (tmp_path / "s.toml").write_text(SCENE)
-    ro = tmp_path / "ro"
-    ro.mkdir()
-    ro.chmod(0o555)
+    ro = _unwritable_folder(tmp_path)
     try:
-        rc, _, err = run_cli(["run", tmp_path / "s.toml", "--out", ro / "out", "--quiet"], capsys)
+        rc, _, err = run_cli(["run", tmp_path / "s.toml", "--out", ro / "vmenv-test-out", "--quiet"], capsys)
     finally:
-        ro.chmod(0o755)
-    assert rc == 2 and one_line(err)
+        if ro != Path("/sys"):
+            ro.chmod(0o755)
+    assert rc == 2 and one_line(err) and "vmenv-test-out" in err
 
 
 def test_failing_relax_in_a_scene_is_one_line(tmp_path, capsys):
