@@ -2,8 +2,8 @@
 its cause") in this branch's scope, each reproduced: a clean, named error or the right result."""
 
 import os
-from pathlib import Path
 import warnings
+from pathlib import Path
 
 import h5netcdf
 import numpy as np
