@@ -45,6 +45,7 @@ from .errors import SimulationError
 from .kernels import stepper
 from .model import Dynamics
 from .tissue import AffineFlow, Tissue
+from .surgery import T1_GEOMETRIES, T2Event, t1_moves
 from .topology import T1Event, short_edges
 
 METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.stiff
@@ -53,6 +54,8 @@ ENERGY_NOISE = 1e-14  # relative round-off of E: near the minimum E cannot resol
 SIMPLE_CHECK_EVERY = 50  # FIRE keeps the last fully valid (simple) state this often
 STALL_WINDOW = 200  # FIRE iterations over which the energy must fall by 1e-9 relative or max |F| halve
 RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
+PROBE = 0.25  # a rescue must let the fastest vertex move this many t1_threshold with a valid mesh
+T2_AREA = 0.01  # default T2 threshold: a triangle below this fraction of the initial <A> is removed
 FIXED_STEP = ("euler", "rk4")
 
 
@@ -61,10 +64,15 @@ class Trajectory:
     """What a run produced.
 
     times : (n_saved,) ; vertices : (n_saved, Nv, 2) saved positions (periodic positions are
-    not wrapped, so displacements are continuous) ; tissue : the final Tissue ;
-    t1_events : list of T1Event ; n_steps, n_rejected, n_force_evals : counters ;
-    A0 : (n_saved, Nc) target areas at each save when gauge="zpg", else None ;
+    not wrapped, so displacements are continuous; Nv is the starting tissue's count: the two
+    vertices each T2 frees stay as rows no cell uses, frozen where they merged) ;
+    tissue : the final Tissue (without freed vertices) ; t1_events : list of T1Event ;
+    t2_events : list of T2Event (removed cells) ; n_steps, n_rejected, n_force_evals : counters ;
+    A0 : (n_saved, Nc) target areas at each save when gauge="zpg", else None; its columns are
+    the starting tissue's cells, NaN once a cell is removed ;
     mean_pressure : (n_saved,) <P_c> at each save in the gauge of the run.
+    Cells are named by their ids (``Tissue.cell_ids``) in events; :meth:`cell_ids_at` gives
+    the cells of a frame, :meth:`tissue_at` the whole tissue.
     """
 
     times: np.ndarray
@@ -79,22 +87,50 @@ class Trajectory:
     mean_pressure: np.ndarray
     A0: np.ndarray | None = None
     topologies: list = field(default_factory=list)  # (first frame index, Topology)
+    t2_events: list = field(default_factory=list)
+    tissues: list = field(default_factory=list)  # (first frame index, Tissue of that topology), vertices not compacted
 
     @property
     def n_t1(self) -> int:
         return len(self.t1_events)
 
-    def tissue_at(self, k: int) -> Tissue:
-        """The tissue of saved frame k (with the topology in force at that frame)."""
+    @property
+    def n_t2(self) -> int:
+        return len(self.t2_events)
+
+    def _template(self, k):
         k = int(range(len(self.times))[k])
-        topo = self.topologies[0][1]
-        for start, t in self.topologies:
+        entries = self.tissues or [(s, self.tissue.with_topology(t, self.tissue.vertices)) for s, t in self.topologies]
+        if not entries:
+            return k, self.tissue
+        out = entries[0][1]
+        for start, t in entries:
             if start <= k:
-                topo = t
-        tissue = self.tissue.with_topology(topo, self.vertices[k])
+                out = t
+        return k, out
+
+    def cell_ids_at(self, k: int):
+        """Ids of the cells of saved frame k, in that frame's cell order."""
+        return self._template(k)[1].cell_ids
+
+    def tissue_at(self, k: int) -> Tissue:
+        """The tissue of saved frame k (with the topology and cells in force at that frame)."""
+        k, template = self._template(k)
+        tissue = template.with_topology(template.topology, self.vertices[k])
         if self.A0 is not None:
-            tissue = tissue.replace(A0=self.A0[k])
-        return tissue
+            first = self.tissues[0][1] if self.tissues else tissue
+            a0 = self.A0[k]
+            if hasattr(tissue, "cell_ids"):
+                a0 = a0[_columns(first.cell_ids, tissue.cell_ids)]
+            tissue = tissue.replace(A0=a0)
+        compact = getattr(tissue, "compacted", None)
+        return tissue if compact is None else compact()
+
+
+def _columns(first_ids, ids):
+    """Column of each cell id of ids among the starting cells first_ids."""
+    order = np.argsort(first_ids)
+    return order[np.searchsorted(first_ids, ids, sorter=order)]
 
 
 class _Recorder:
@@ -104,9 +140,11 @@ class _Recorder:
         self.vertices = np.empty((n,) + tissue.vertices.shape)  # (Nv, 2), or (Nv, 3) on a sphere
         self.mean_pressure = np.empty(n)
         self.A0 = np.empty((n, tissue.n_cells)) if zpg else None
+        self.first_ids = getattr(tissue, "cell_ids", None)
         self.count = 0
         self.on_save = None  # optional callback(k, time, tissue) after each saved frame
         self.topologies = [(0, tissue.topology)]
+        self.tissues = [(0, tissue)]
 
     def save(self, verts, dyn):
         """Save a frame; dyn must have been evaluated at verts."""
@@ -114,22 +152,41 @@ class _Recorder:
         self.vertices[k] = verts
         self.mean_pressure[k] = dyn.mean_pressure()
         if self.A0 is not None:
-            self.A0[k] = dyn.target_areas()
+            a0 = dyn.target_areas()
+            if a0.size == self.A0.shape[1]:
+                self.A0[k] = a0
+            else:  # T2s removed cells: columns stay the starting cells'
+                self.A0[k] = np.nan
+                self.A0[k, _columns(self.first_ids, dyn.tissue.cell_ids)] = a0
         self.count += 1
         if self.on_save is not None:
             self.on_save(k, float(self.times[k]), dyn.tissue_at(verts))
 
-    def new_topology(self, topo):
-        self.topologies.append((self.count, topo))
+    def new_topology(self, dyn):
+        self.topologies.append((self.count, dyn.topo))
+        self.tissues.append((self.count, dyn.tissue))
+
+    def trim(self, n):
+        del self.topologies[n:]
+        del self.tissues[n:]
 
     def trajectory(self, tissue, events, counts, method, gauge):
         n = self.count
         return Trajectory(
             times=self.times[:n].copy(), vertices=self.vertices[:n].copy(), tissue=tissue,
-            t1_events=list(events), n_steps=counts[0], n_rejected=counts[1], n_force_evals=counts[2],
-            method=method, gauge=gauge, mean_pressure=self.mean_pressure[:n].copy(),
+            t1_events=[e for e in events if not isinstance(e, T2Event)], n_steps=counts[0], n_rejected=counts[1],
+            n_force_evals=counts[2], method=method, gauge=gauge, mean_pressure=self.mean_pressure[:n].copy(),
             A0=None if self.A0 is None else self.A0[:n].copy(), topologies=list(self.topologies),
+            t2_events=[e for e in events if isinstance(e, T2Event)], tissues=list(self.tissues),
         )
+
+
+def _cell_edges(topo, cells):
+    """Edge ids of the given cells."""
+    if len(cells) == 0:
+        return np.zeros(0, np.int64)
+    he = np.concatenate([np.arange(topo.ptr[c], topo.ptr[c + 1]) for c in cells])
+    return np.unique(topo.he_edge[he])
 
 
 def _save_times(t_start, t_end, save_every, save_at):
@@ -152,7 +209,7 @@ def _save_times(t_start, t_end, save_every, save_at):
 class _Run:
     """State shared by the steppers: current tissue, dynamics, T1 handling, validation."""
 
-    def __init__(self, tissue, *, t1, t1_threshold, t1_length, gauge, check_simple):
+    def __init__(self, tissue, *, t1, t1_threshold, t1_length, gauge, check_simple, t2=True, t2_area=None):
         if gauge not in (None, "zpg"):
             raise ValueError(f"gauge must be None or 'zpg', got {gauge!r}")
         self.tissue = tissue
@@ -166,9 +223,13 @@ class _Run:
         if self.t1 and not (self.t1_length > self.t1_threshold > 0):
             raise ValueError("T1 needs 0 < t1_threshold < t1_length")
         self.check_simple = check_simple
-        self.events: list[T1Event] = []
+        # T2 only where the dynamics can do the surgery (planar tissues), and only with T1s on
+        self.t2 = bool(t2) and self.t1 and hasattr(self.dyn, "apply_events")
+        self.t2_area = (T2_AREA * ell * ell if t2_area is None else float(t2_area)) if self.t2 else 0.0
+        self.events: list = []  # T1Event and T2Event, in the order they happened
         self.n_rescues = 0
         self._ineligible = (None, np.zeros(0, np.int64))  # (topology, short edges that cannot T1)
+        self._ineligible_tri = (None, np.zeros(0, np.int64))  # (topology, small triangles that cannot T2)
         self.n_evals_before = 0
 
     @property
@@ -203,50 +264,119 @@ class _Run:
     def tissue_now(self, verts):
         return self.dyn.tissue_at(verts)
 
+    def triangles(self):
+        """The three-sided cells that may still T2 in this topology (none without T2)."""
+        if not self.t2:
+            return np.zeros(0, np.int64)
+        topo = self.dyn.topo
+        tri = np.flatnonzero(np.diff(topo.ptr) == 3)
+        if tri.size and self._ineligible_tri[0] is topo:
+            tri = tri[~np.isin(tri, self._ineligible_tri[1])]
+        return tri
+
+    def _cache_ineligible(self, cand, tri):
+        topo = self.dyn.topo
+        known = self._ineligible[1] if self._ineligible[0] is topo else np.zeros(0, np.int64)
+        self._ineligible = (topo, np.union1d(known, cand))
+        known = self._ineligible_tri[1] if self._ineligible_tri[0] is topo else np.zeros(0, np.int64)
+        self._ineligible_tri = (topo, np.union1d(known, tri))
+
     def maybe_t1(self, verts, time, recorder):
-        """Apply due T1s; returns (verts, changed)."""
+        """Apply due T1s (edges below t1_threshold) and T2s (triangles below t2_area);
+        returns (verts, changed)."""
         if not self.t1:
             return verts, False
         cand = short_edges(self.dyn.ev[:, 2], self.t1_threshold)
         if cand.size and self._ineligible[0] is self.dyn.topo:
             cand = cand[~np.isin(cand, self._ineligible[1])]  # known not to allow a T1
-        if cand.size == 0:
+        tri = self.triangles()
+        tri = tri[self.dyn.area[tri] < self.t2_area] if tri.size else tri
+        if cand.size == 0 and tri.size == 0:
             return verts, False
-        new_verts, changed = self._apply(verts, cand, time, recorder)
-        if not changed:  # topologically ineligible (border, triangle, 4-fold): cache it
-            known = self._ineligible[1] if self._ineligible[0] is self.dyn.topo else np.zeros(0, np.int64)
-            self._ineligible = (self.dyn.topo, np.union1d(known, cand))
+        new_verts, changed = self._apply(verts, cand, time, recorder, tri)
+        if not changed:  # topologically ineligible (border bridge, triangle, 4-fold): cache it
+            self._cache_ineligible(cand, tri)
             return verts, False
         if self._valid_after(new_verts):
             return new_verts, True
         self._undo()
-        return self._apply_one_valid(verts, cand, time, recorder)
+        return self._apply_one_valid(verts, cand, time, recorder, tri)
 
-    def _apply_one_valid(self, verts, cand, time, recorder):
-        """The first T1 among cand that leaves every cell simple (a rotated edge can cut
-        through a thin neighbour cell: that T1 is not done now, and is tried again later)."""
-        for e in cand:
-            trial, ok = self._apply(verts, np.array([e]), time, recorder)
-            if not ok:
-                continue
-            if self._valid_after(trial):
-                return trial, True  # the other short edges are looked at after the next step
-            self._undo()
+    def _apply_one_valid(self, verts, cand, time, recorder, tri=()):
+        """The first event among tri (T2s) and cand (T1s) that leaves every cell simple, each
+        T1 tried with its new edge t1_length long, then shorter (a rotated edge can cut
+        through a thin neighbour cell).  Events not done now are tried again later; events
+        that fail in every form are cached as ineligible so the loop does not stop on them."""
+        done, refused_e, refused_t = self._first_valid(verts, cand, tri, time, recorder)
+        if done is not None:
+            return done, True
+        self._cache_ineligible(refused_e, refused_t)
         self.dyn.update_geometry(verts)
         return verts, False
 
-    def _valid_after(self, verts):
-        self.dyn.update_geometry(verts)
-        return self.dyn.bad_cells().size == 0 and bool(np.all(np.isfinite(verts)))
+    def _first_valid(self, verts, cand, tri, time, recorder, probe=None):
+        """(new verts or None, edges and triangles whose event was impossible or invalid).
 
-    def rescue_t1(self, verts, bad, time, recorder, forces=None):
-        """T1 on the shortest eligible edge near where the run is blocked.
+        probe: a distance; an event is then kept only if the Euler step from the new state
+        that moves the fastest vertex that far is valid too (a rescue must unblock the run)."""
+        refused_t = []
+        for c in tri:
+            trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, np.array([c]))
+            if ok and self._valid_after(trial, probe, time):
+                return trial, None, None
+            if ok:
+                self._undo()
+            refused_t.append(int(c))
+        refused_e = []
+        box, periodic = self.dyn.box, self.dyn.periodic
+        for e in cand:
+            trial, ok = self._apply(verts, np.array([e]), time, recorder)
+            if not ok:
+                refused_e.append(int(e))
+                continue
+            if self._valid_after(trial, probe, time):
+                return trial, None, None
+            ev = self.events[-1]
+            for f, centre, angle in T1_GEOMETRIES[1:] if self.t2 else ():  # same topology, other places
+                moves = t1_moves(verts, box, periodic, ev.kind, *ev.vertices, f * self.t1_length, centre, angle)
+                for v, r in moves.items():
+                    trial[v] = r
+                if self._valid_after(trial, probe, time):
+                    return trial, None, None
+            self._undo()
+            refused_e.append(int(e))
+        return None, np.array(refused_e, np.int64), np.array(refused_t, np.int64)
+
+    def _valid_after(self, verts, probe=None, time=0.0):
+        self.dyn.update_geometry(verts)
+        ok = self.dyn.bad_cells().size == 0 and bool(np.all(np.isfinite(verts)))
+        if ok and probe:
+            # the run was blocked: the event must let the blocking cells move on (by a length,
+            # so the gauge cannot change the verdict); other cells about to pinch elsewhere are
+            # the next rescue's business
+            blocking, dist = probe
+            v = self.dyn.velocity(verts, time)
+            vmax = float(np.max(np.hypot(v[:, 0], v[:, 1]))) if v.size else 0.0
+            if vmax > 0 and math.isfinite(vmax):
+                self.dyn.update_geometry(verts + (dist / vmax) * v)
+                ids = getattr(self.dyn.tissue, "cell_ids", None)
+                bad = self.dyn.bad_cells()
+                bad = bad if ids is None else ids[bad]
+                ok = not np.any(np.isin(bad, blocking))
+                self.dyn.update_geometry(verts)
+        return ok
+
+    def rescue_t1(self, verts, bad, time, recorder, forces=None, probe=None):
+        """The topological event that unblocks a run held at a mesh barrier.
 
         A cell gets pinched when an edge next to a recent T1 rotates instead of shrinking
-        (negative-tension buckling): no step keeps the mesh valid, yet no edge is below the
-        threshold.  Exchanging neighbours across the shortest edge (if shorter than
-        ``RESCUE_FACTOR * t1_length``) of the blocking cells ``bad`` and of the cells at the
-        vertex with the largest force is the topological change the dynamics is asking for.
+        (negative-tension buckling), or a vertex is pushed onto a non-adjacent edge of its own
+        cell: no step keeps the mesh valid, yet no edge is below the threshold.  Candidates,
+        around the blocking cells ``bad`` (and the cells at the vertex with the largest force):
+        a T2 of a blocking triangle smaller than ``RESCUE_FACTOR`` times the T2 area, then T1s
+        on the edges shorter than ``RESCUE_FACTOR * t1_length`` of the blocking cells and of
+        their neighbours, shortest first.  The first that leaves every cell simple is done.
+        Lengths and areas only decide, so gauge-equivalent tissues pick the same one.
         """
         if not self.t1:
             return verts, False
@@ -259,19 +389,26 @@ class _Run:
         if not cells:
             return verts, False
         dyn.update_geometry(verts)
-        he = np.concatenate([np.arange(topo.ptr[c], topo.ptr[c + 1]) for c in set(cells)])
-        edges = np.unique(topo.he_edge[he])
+        cells = np.unique(cells)
+        tri = cells[np.diff(topo.ptr)[cells] == 3] if self.t2 else np.zeros(0, np.int64)
+        tri = tri[dyn.area[tri] < RESCUE_FACTOR * self.t2_area]
+        ring = np.unique(np.concatenate([cells, topo.edge_cells[_cell_edges(topo, cells)].ravel()]))
+        ring = ring[ring >= 0]
+        edges = _cell_edges(topo, ring)
         lengths = dyn.ev[edges, 2]
-        keep = lengths < RESCUE_FACTOR * self.t1_length
-        cand = edges[keep][np.argsort(lengths[keep])]
-        for e in cand:
-            new_verts, changed = self._apply(verts, np.array([e]), time, recorder)
-            if changed:
-                self.dyn.update_geometry(new_verts)
-                if self.dyn.bad_cells().size == 0:
-                    self.n_rescues += 1
-                    return new_verts, True
-                self._undo()
+        own = np.isin(edges, _cell_edges(topo, cells))
+        # a blocking cell's own edges at any length up to half a cell (a zero-width spike can be
+        # long), its neighbours' short ones; the blocking cells' edges first, shortest first
+        keep = (lengths < RESCUE_FACTOR * self.t1_length) | (own & (lengths < 0.5 * self.ell))
+        order = np.lexsort((lengths[keep], ~own[keep]))
+        cand = edges[keep][order]
+        if probe is not None:
+            ids = getattr(dyn.tissue, "cell_ids", None)
+            probe = (cells if ids is None else ids[cells], probe)
+        new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder, probe)
+        if new_verts is not None:
+            self.n_rescues += 1
+            return new_verts, True
         self.dyn.update_geometry(verts)
         return verts, False
 
@@ -279,12 +416,16 @@ class _Run:
         self.dyn, n_events, n_topo, rec, self.n_evals_before = self._before
         del self.events[n_events:]
         if rec is not None:
-            del rec.topologies[n_topo:]
+            rec.trim(n_topo)
 
-    def _apply(self, verts, cand, time, recorder):
+    def _apply(self, verts, cand, time, recorder, tri=(), length=None):
         before = (self.dyn, len(self.events), len(recorder.topologies) if recorder is not None else 0, recorder,
                   self.n_evals_before)
-        new_verts, new_dyn, events = self.dyn.apply_t1(verts, cand, self.t1_length, time)
+        length = self.t1_length if length is None else length
+        if len(tri):
+            new_verts, new_dyn, events = self.dyn.apply_events(verts, cand, tri, length, time)
+        else:
+            new_verts, new_dyn, events = self.dyn.apply_t1(verts, cand, length, time)
         if new_dyn is None:
             return verts, False
         self._before = before
@@ -292,7 +433,7 @@ class _Run:
         self.dyn = new_dyn
         self.events.extend(events)
         if recorder is not None:
-            recorder.new_topology(new_dyn.topo)
+            recorder.new_topology(new_dyn)
         return new_verts, True
 
     def fail(self, message, step, time, cells, verts_valid, recorder, counts, method, gauge):
@@ -309,7 +450,7 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
               t1_length: float | None = None, save_every: float | None = None, save_at=None,
               t_start: float = 0.0, gauge: str | None = None, check_simple: bool = True,
               max_steps: int = 10_000_000, progress: bool = False, on_save=None,
-              compiled: bool = True) -> Trajectory:
+              compiled: bool = True, t2: bool = True, t2_area: float | None = None) -> Trajectory:
     """Integrate ``dr/dt = F/gamma`` from ``t_start`` to ``t_end``.
 
     Parameters
@@ -319,7 +460,11 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     rtol, atol : dopri5 local error bound per coordinate, ``atol + rtol * sqrt(<A>)``.
     t1 : apply T1 transitions after each accepted step (see :mod:`vmenv.topology`).
     t1_threshold, t1_length : T1 edge-length threshold (default ``0.02 sqrt(<A>)``) and
-        the new edge length (default twice the threshold).
+        the new edge length (default twice the threshold).  T1s also act on and next to
+        free, fixed and driven borders (:mod:`vmenv.surgery`).
+    t2, t2_area : remove a three-sided cell whose area falls below ``t2_area`` (default
+        ``T2_AREA * <A>`` of the starting tissue), merging its vertices (a T2; needs ``t1``).
+        ``Trajectory.t2_events`` lists them; the other cells keep their parameters and ids.
     save_every, save_at : save frames every ``save_every`` or at the times ``save_at``; steps
         are shortened to land on them, so frames are at exact times.  Default: start and end.
     gauge : None, or "zpg" to let the target areas follow the zero-average-pressure gauge
@@ -347,7 +492,7 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     if not (rtol >= 0 and atol >= 0 and rtol + atol > 0):
         raise ValueError("rtol and atol must be >= 0 and not both 0")
     run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=gauge,
-               check_simple=check_simple)
+               check_simple=check_simple, t2=t2, t2_area=t2_area)
     save_times = _save_times(t_start, t_end, save_every, save_at)
     rec = _Recorder(save_times, t, run.zpg)
     rec.on_save = on_save
@@ -502,14 +647,14 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
                     bar.update(h_try)
             else:
                 rejected += 1
+                shrink = 0.25 if not (math.isfinite(en) and en > 1.0) else max(0.1, 0.9 * en ** (-1 / 5))
                 if bad.size and h_try < RESCUE_STEP_RATIO * h_good:
-                    # crawling into a mesh barrier (a pinched cell): try the T1 it needs
-                    y, changed = run.rescue_t1(y, bad, time, rec)
+                    # crawling into a mesh barrier (a pinched cell): try the event it needs
+                    y, changed = run.rescue_t1(y, bad, time, rec, probe=PROBE * run.t1_threshold)
                     if changed:
                         k1, _ = run.evaluate(y, time)
                         h = h_good
                         continue
-                shrink = 0.25 if not (math.isfinite(en) and en > 1.0) else max(0.1, 0.9 * en ** (-1 / 5))
                 h = h_try * shrink
                 if h < h_min_rel * max(1.0, abs(time)) or rejected > 100 + 10 * steps:
                     run.fail("dopri5 step size underflow: the state cannot be advanced with a valid mesh",
@@ -549,14 +694,17 @@ class _Compiled:
             vb = dyn.border_velocity(y, time) if self.cons.size else np.zeros((0, 2))
         self.vb = np.array(vb, dtype=np.float64)
         self.skip = np.zeros(dyn.edges.shape[0], dtype=np.bool_)
+        self.t2_area = float(run.t2_area)
         self.update_skip(run)
 
     def update_skip(self, run):
-        """Short edges known not to allow a T1 in this topology do not stop the loop."""
+        """Short edges and small triangles known not to allow a T1 or T2 in this topology do
+        not stop the loop."""
         topo, edges = run._ineligible
         self.skip[:] = False
         if topo is self.dyn.topo and edges.size:
             self.skip[edges] = True
+        self.tri = np.array(run.triangles(), dtype=np.int64)
 
     def args(self):
         return self.mesh, self.params, self.scratch, self.cons, self.vb, self.grad, float(self.dyn.gamma)
@@ -615,7 +763,8 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
         while st[0] < target:
             t_before, evals_before = st[0], cnt[2]
             status = stepper.dopri5(y, kern.ks, kern.ys, float(target), st, cnt, scale, max_steps,
-                                    bool(run.check_simple), threshold, kern.skip, rescue_ratio, *kern.args())
+                                    bool(run.check_simple), threshold, kern.skip, kern.tri, kern.t2_area,
+                                    rescue_ratio, *kern.args())
             dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before)
             time = float(st[0])
             if status == stepper.T1_DUE:
@@ -623,7 +772,7 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
             bad = dyn.bad_cells(run.check_simple) if status in (stepper.RESCUE, stepper.UNDERFLOW) else None
             if status == stepper.RESCUE:
                 # crawling into a mesh barrier (a pinched cell): try the T1 it needs
-                y_r, changed = run.rescue_t1(y, bad, time, rec)
+                y_r, changed = run.rescue_t1(y, bad, time, rec, probe=PROBE * run.t1_threshold)
                 if changed:
                     y, kern = _compiled_restart(run, y_r, time)
                     st[1] = st[3]
@@ -651,7 +800,8 @@ def _fixed_compiled(run, rec, verts, time, save_times, dt, method, max_steps, ba
         while n > 0:
             t_before, evals_before = st[0], cnt[2]
             status, done = stepper.fixed(y, kern.ks, kern.ys, n, h, method == "rk4", st, cnt, max_steps,
-                                         bool(run.check_simple), threshold, kern.skip, *kern.args())
+                                         bool(run.check_simple), threshold, kern.skip, kern.tri, kern.t2_area,
+                                         *kern.args())
             n -= done
             dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before)
             time = float(st[0])

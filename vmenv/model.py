@@ -8,11 +8,13 @@ plain ``-dE/dr`` everywhere.
 
 from __future__ import annotations
 
+from dataclasses import replace
+
 import numpy as np
 
 from .kernels import mesh as km
 from .tissue import Tissue
-from .topology import apply_t1
+from . import surgery
 
 
 class Dynamics:
@@ -132,22 +134,68 @@ class Dynamics:
 
     def apply_t1(self, verts, edge_ids, new_length, time):
         """T1s on the candidate edges; returns (verts, new Dynamics or None, events)."""
-        new_verts, topo, events = apply_t1(verts, self.topo, self.box, self.periodic, edge_ids, new_length, time)
-        if topo is None:
+        return self.apply_events(verts, edge_ids, (), new_length, time)
+
+    def apply_events(self, verts, edge_ids, triangles, new_length, time):
+        """T2s of the candidate triangles, then T1s (bulk and border, :mod:`vmenv.surgery`) on
+        the candidate edges, no two events touching the same cell; returns (verts, new
+        Dynamics or None if nothing changed, events with cells named by their ids)."""
+        topo = self.topo
+        border = set(topo.border_vertices.tolist())
+        busy, plans = set(), []
+
+        def take(plan):
+            touched = set(plan.lists) | set(plan.removed)
+            if not touched & busy:  # events on disjoint cells also move disjoint vertices
+                busy.update(touched)
+                plans.append(plan)
+
+        for c in triangles:
+            p = surgery.plan_t2(verts, topo, self.box, self.periodic, int(c), time)
+            if p is not None:
+                take(p)
+        for e in edge_ids:
+            p = surgery.plan_t1(verts, topo, self.box, self.periodic, int(e), border, new_length, time)
+            if p is not None:
+                take(p)
+        if not plans:
             return verts, None, []
-        return new_verts, Dynamics(self.tissue.with_topology(topo, new_verts), zpg=self.zpg), events
+        new_verts, new_topo, keep = surgery.rebuild(verts, topo, plans)
+        t = self.tissue
+        inherit = {}
+        for p in plans:
+            inherit.update(p.inherit)
+        lt = surgery.border_line_tension(topo, new_topo, t.line_tension, np.arange(topo.n_cells)[keep]) \
+            if t.line_tension.size else np.zeros(new_topo.border_segments.shape[0])
+        bv = surgery.border_velocity_rows(topo, new_topo, t.border_velocity, inherit)
+        new_tissue = t.after_surgery(new_topo, new_verts, keep, lt, bv)
+        return new_verts, Dynamics(new_tissue, zpg=self.zpg), [_named(p.event, t.cell_ids) for p in plans]
 
     def tissue_at(self, verts):
-        """The tissue at verts (this topology), target areas as used by the dynamics."""
+        """The tissue at verts (this topology), target areas as used by the dynamics, without
+        the vertices T2s left unused."""
         t = self.tissue.with_topology(self.topo, verts)
         if self.zpg:
             self.update_geometry(verts)
-            t = t.replace(A0=self.target_areas())
-        return t
+            t = Tissue(t.vertices, None, _topology=t.topology, _validate=False, box=t.box, K_A=t.K_A,
+                       A0=self.target_areas(), K_L=t.K_L, L0=t.L0, border=t.border, line_tension=t.line_tension,
+                       border_velocity=t.border_velocity, gamma=t.gamma, cell_types=t.cell_types,
+                       cell_ids=t.cell_ids)
+        return t.compacted()
 
     def mean_pressure(self):
         """<P_c> at the state last evaluated, in the gauge of the run."""
         return float(np.mean(-self.ka * (self.area - self.target_areas())))
+
+
+def _named(event, ids):
+    """The event with its cells named by their persistent ids (-1, no cell, stays -1)."""
+    def name(cs):
+        return tuple(int(ids[c]) if c >= 0 else -1 for c in cs)
+
+    if isinstance(event, surgery.T2Event):
+        return replace(event, cell=int(ids[event.cell]), neighbours=name(event.neighbours))
+    return replace(event, lost=name(event.lost), gained=name(event.gained))
 
 
 def zpg_target_areas(ka, a0_ini, areas):

@@ -326,11 +326,15 @@ class Tissue(CellTissueBase):
         Friction coefficient of the overdamped dynamics ``dr/dt = F/gamma``.
     cell_types : array of int (Nc,), optional
         Labels carried along for analysis and parameterisation (not used by the physics).
+    cell_ids : array of int (Nc,), optional
+        Persistent identity of each cell (default ``0 .. Nc-1``): kept through T1s, and a
+        cell removed by a T2 takes its id with it, so ids name the same cells before and
+        after topological events while cell indices may shift.
     """
 
     def __init__(self, vertices, cells, *, box=None, K_A=1.0, A0=1.0, K_L=DEFAULT_K_L, L0=DEFAULT_L0,
                  border=None, line_tension=0.0, border_velocity=None, gamma=1.0, cell_types=None,
-                 _topology=None, _validate=True):
+                 cell_ids=None, _topology=None, _validate=True):
         v = _as_vertices(vertices)
         if _topology is None:
             ptr, idx = _as_cell_table(cells, v.shape[0])
@@ -356,6 +360,7 @@ class Tissue(CellTissueBase):
         self._line_tension = self._as_line_tension(line_tension)
         self._border_velocity = self._as_border_velocity(border_velocity)
         self._types = None if cell_types is None else _as_types(cell_types, nc)
+        self._ids = _as_ids(cell_ids, nc)
         if _validate:
             self._validate_mesh()
 
@@ -477,6 +482,10 @@ class Tissue(CellTissueBase):
         return bool(np.any(self._line_tension != 0.0))
 
     @property
+    def cell_ids(self):
+        return self._ids
+
+    @property
     def edge_shifts(self):
         """(Ne, 2) periodic image shift of each edge: its vector is r_j - r_i + shift."""
         return self._shifts
@@ -504,14 +513,14 @@ class Tissue(CellTissueBase):
         """A copy with some of vertices, K_A, A0, K_L, L0, line_tension, border, border_velocity,
         gamma, cell_types changed; the topology tables are shared, not copied."""
         allowed = {"vertices", "K_A", "A0", "K_L", "L0", "line_tension", "border", "border_velocity",
-                   "gamma", "cell_types", "box"}
+                   "gamma", "cell_types", "box", "cell_ids"}
         unknown = set(changes) - allowed
         if unknown:
             raise ValueError(f"replace(): unknown field(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
         kw = dict(
             box=self.box, K_A=self.K_A, A0=self.A0, K_L=self.K_L, L0=self.L0, border=self._border,
             line_tension=self._line_tension, border_velocity=self._border_velocity, gamma=self._gamma,
-            cell_types=self._types,
+            cell_types=self._types, cell_ids=self._ids,
         )
         if "border" in changes and changes["border"] != "driven" and "border_velocity" not in changes:
             kw["border_velocity"] = None
@@ -525,7 +534,32 @@ class Tissue(CellTissueBase):
         lt = self._line_tension if line_tension is None else line_tension
         return Tissue(vertices, None, _topology=topology, _validate=False, box=self.box, K_A=self.K_A,
                       A0=self.A0, K_L=self.K_L, L0=self.L0, border=self._border, line_tension=lt,
-                      border_velocity=self._border_velocity, gamma=self._gamma, cell_types=self._types)
+                      border_velocity=self._border_velocity, gamma=self._gamma, cell_types=self._types,
+                      cell_ids=self._ids)
+
+    def after_surgery(self, topology: Topology, vertices, keep, line_tension, border_velocity) -> "Tissue":
+        """A copy on a topology from :mod:`vmenv.surgery`: ``keep`` is the old index of each
+        cell of the new topology, so parameters, types and ids follow their cells.  Vertices
+        a T2 freed stay (used by no cell) until :meth:`compacted`."""
+        p = {k: v[keep] for k, v in self._params.items()}
+        types = None if self._types is None else self._types[keep]
+        return Tissue(vertices, None, _topology=topology, _validate=False, box=self.box, border=self._border,
+                      line_tension=line_tension, border_velocity=border_velocity, gamma=self._gamma,
+                      cell_types=types, cell_ids=self._ids[keep], **p)
+
+    def compacted(self) -> "Tissue":
+        """This tissue without vertices that no cell uses (left by T2s during a run), the
+        others renumbered in their order; itself if there are none."""
+        used = self._topo.vertex_degree > 0
+        if np.all(used):
+            return self
+        new_id = np.cumsum(used) - 1
+        topo = self._topo
+        new_topo = build_topology(np.array(topo.ptr), new_id[topo.idx], int(np.count_nonzero(used)))
+        return Tissue(self._v[used], None, _topology=new_topo, _validate=False, box=self.box, K_A=self.K_A,
+                      A0=self.A0, K_L=self.K_L, L0=self.L0, border=self._border, line_tension=self._line_tension,
+                      border_velocity=self._border_velocity, gamma=self._gamma, cell_types=self._types,
+                      cell_ids=self._ids)
 
     def renumbered(self) -> "Tissue":
         """The same tissue with cells, vertices and edges renumbered for memory locality.
@@ -555,7 +589,8 @@ class Tissue(CellTissueBase):
             bv = np.asarray(bv)[order]
         out = Tissue(self._v[vorder], [new_id[c] for c in cells], box=self.box, K_A=self.K_A[corder],
                      A0=self.A0[corder], K_L=self.K_L[corder], L0=self.L0[corder], border=self._border,
-                     border_velocity=bv, gamma=self._gamma, cell_types=types, _validate=False)
+                     border_velocity=bv, gamma=self._gamma, cell_types=types, cell_ids=self._ids[corder],
+                     _validate=False)
         changes = {}
         if np.ndim(self._line_tension):
             old = {(int(new_id[i]), int(new_id[j])): k for k, (i, j) in enumerate(topo.border_segments)}
@@ -637,6 +672,17 @@ def _as_border(border, periodic):
         raise ValueError("border='periodic' goes with a box, and a box with border='periodic'"
                          f" (got border={border!r}, box={'given' if periodic else 'None'})")
     return border
+
+
+def _as_ids(ids, n_cells):
+    if ids is None:
+        return _readonly(np.arange(n_cells, dtype=np.int64))
+    a = np.asarray(ids)
+    if a.shape != (n_cells,) or not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(f"cell_ids must be {n_cells} integers, got shape {a.shape} dtype {a.dtype}")
+    if np.unique(a).size != n_cells:
+        raise ValueError("cell_ids must be distinct")
+    return _readonly(a.astype(np.int64))
 
 
 def _as_types(types, n_cells):

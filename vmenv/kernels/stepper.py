@@ -9,7 +9,8 @@ returns to Python only for what needs Python: a saved frame, a due T1, a rescue 
 failure.  What it leaves to its caller:
 
 - it stops *after* an accepted step that left an edge shorter than ``t1_threshold`` which is
-  not marked in ``skip`` (edges known not to allow a T1): the caller applies the T1s;
+  not marked in ``skip`` (edges known not to allow a T1), or a triangle of ``tri`` with an
+  area below ``t2_area``: the caller applies the T1s and T2s (status T1_DUE for both);
 - it stops after a step rejected on an invalid mesh once the step has shrunk
   ``rescue_ratio``-fold (0 disables): the caller may try a rescue T1, then checks
   :func:`underflow` itself;
@@ -105,8 +106,20 @@ def _t1_due(ev, threshold, skip):
 
 
 @njit(cache=True, error_model="numpy")
-def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_threshold, skip, rescue_ratio,
-           mesh, params, scratch, cons, vb, grad, gamma):
+def _event_due(ev, area, threshold, skip, tri, t2_area):
+    """A T1 (an edge below threshold not in skip) or a T2 (a triangle of tri, the ones that
+    may T2, below t2_area) is due; lengths and areas only, so the gauge cannot move it."""
+    if threshold > 0.0 and _t1_due(ev, threshold, skip):
+        return True
+    for k in range(tri.shape[0]):
+        if area[tri[k]] < t2_area:
+            return True
+    return False
+
+
+@njit(cache=True, error_model="numpy")
+def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_threshold, skip, tri, t2_area,
+           rescue_ratio, mesh, params, scratch, cons, vb, grad, gamma):
     """Adaptive steps from (st[0], y) towards t_target; ks[0] must hold dr/dt at y.
 
     Returns REACHED (st[0] == t_target), T1_DUE, RESCUE, UNDERFLOW or MAX_STEPS; y, ks[0],
@@ -167,7 +180,7 @@ def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_thre
             h_next = h_try * min(5.0, max(0.2, fac))
             h = h_next if not last else max(h, h_next)
             err_prev = max(en, 1e-4)
-            if t1_threshold > 0.0 and _t1_due(ev, t1_threshold, skip):
+            if _event_due(ev, scratch[1], t1_threshold, skip, tri, t2_area):
                 status = T1_DUE
                 break
         else:
@@ -188,7 +201,7 @@ def dopri5(y, ks, ys, t_target, st, cnt, scale, max_steps, check_simple, t1_thre
 
 
 @njit(cache=True, error_model="numpy")
-def fixed(y, ks, ys, n_left, h, rk4, st, cnt, max_steps, check_simple, t1_threshold, skip,
+def fixed(y, ks, ys, n_left, h, rk4, st, cnt, max_steps, check_simple, t1_threshold, skip, tri, t2_area,
           mesh, params, scratch, cons, vb, grad, gamma):
     """Up to n_left fixed steps of size h (euler, or rk4 if rk4) from (st[0], y); ks[0] must
     hold dr/dt at y.  The same operations in the same order as vmenv.integrate's _euler and
@@ -244,6 +257,6 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, max_steps, check_simple, t1_thresh
         st[0] = t + h
         cnt[0] += 1
         done += 1
-        if t1_threshold > 0.0 and _t1_due(ev, t1_threshold, skip):
+        if _event_due(ev, scratch[1], t1_threshold, skip, tri, t2_area):
             return T1_DUE, done
     return REACHED, done

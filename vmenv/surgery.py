@@ -1,0 +1,270 @@
+"""Layer 2: topological events beyond the bulk T1 of :mod:`vmenv.topology`.
+
+Every event is planned on the cell lists of the few cells it touches, applied to a copy, and
+kept only if the whole mesh is still valid (counter-clockwise simple polygons, the same box
+area); a caller tries its candidates in order until one is kept.  Decisions use lengths and
+areas only, never pressures or energies, so gauge-equivalent tissues (``A0 -> A0 + P0/K_A``)
+make the same ones.
+
+T1, in three forms (an edge i->j with the cell c1 on its left and c2 on its right):
+
+``bulk``    both vertices three-fold inside the tissue: :mod:`vmenv.topology`'s rule;
+``spoke``   an inner edge with one vertex on a free/fixed/driven border (i, shared by c1 and
+            c2 only) and one three-fold inner vertex j (also in c4): c1 and c2 stop being
+            neighbours and c4 reaches the border between them, so the border gains an edge
+            (x -> i -> j -> y); ``c1: x i j b -> x i b``, ``c2: d j i y -> d j y``,
+            ``c4: b j d -> b i j d``;
+``border``  a border edge of c1 whose ends are shared with one other cell each (c3 at i, c4
+            at j): c1 leaves the border there, c3 and c4 become neighbours along a new inner
+            edge (the border loses an edge, x -> i -> y); ``c1: a i j b -> a j b``,
+            ``c3: x i a -> x i j a``, ``c4: b j y -> b j i y``.
+
+In each form the cells that lose a side need four sides or more (a triangle may gain a side,
+never lose one: a 2-gon is not a cell), so each keeps at least three.
+
+T2: a three-sided cell whose area is below ``t2_area`` is removed and its three vertices are
+merged into one at its centroid; every other cell keeps its parameters.  The two vertices
+that disappear stay in the vertex array, used by no cell, until the tissue leaves the run
+(:meth:`vmenv.tissue.Tissue.compacted`): a run's vertex arrays keep their shape.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from .tissue import build_topology
+from .topology import T1Event
+
+# Geometries of the new edge, (length as a fraction of t1_length, centre, angle from the old
+# edge direction in degrees), tried in turn when the first leaves a cell non-simple: a rotated
+# edge can cut through a thin neighbour, and a vertex pushed onto an edge of its own cell (a
+# zero-width spike) is undone by the swap (angle 0) centred on the spike's base.
+T1_GEOMETRIES = ((1.0, "mid", 90.0), (0.5, "mid", 90.0), (0.25, "mid", 90.0)) + tuple(
+    (0.5, c, a) for c in ("mid", "i", "j") for a in (60.0, 120.0, 30.0, 150.0, 0.0, 180.0, 90.0))
+
+
+@dataclass(frozen=True)
+class T2Event:
+    time: float
+    cell: int  # id of the removed cell
+    vertex: int  # the vertex its three vertices merged into
+    neighbours: tuple  # ids of the cells around it
+
+
+@dataclass(frozen=True)
+class Plan:
+    """A topological event on a few cells: their new vertex lists, the cells removed, the
+    vertices moved (vertex -> new position) and the event to log."""
+
+    kind: str
+    lists: dict
+    removed: tuple
+    moves: dict
+    event: object
+    inherit: dict  # new border vertex -> the vertex whose border velocity it takes
+
+
+def cell_list(topo, c):
+    return [int(v) for v in topo.idx[topo.ptr[c]:topo.ptr[c + 1]]]
+
+
+def cells_at(topo, vertex):
+    return [int(c) for c in topo.he_cell[topo.idx == vertex]]
+
+
+def _min_image(d, box, periodic):
+    return d - box * np.floor(d / box + 0.5) if periodic else d
+
+
+def t1_form(topo, e, border):
+    """(form, i, j, c1, c2, c3, c4) of the T1 edge e allows, or None: see the module doc."""
+    i, j = (int(x) for x in topo.edges[e])
+    c1, c2 = (int(x) for x in topo.edge_cells[e])
+    deg = topo.vertex_degree
+    bi, bj = i in border, j in border
+    if c2 >= 0:
+        if not bi and not bj:
+            if deg[i] != 3 or deg[j] != 3:
+                return None
+            c3 = _other(cells_at(topo, i), (c1, c2))
+            c4 = _other(cells_at(topo, j), (c1, c2))
+            if c3 < 0 or c4 < 0 or len({c1, c2, c3, c4}) < 4:
+                return None
+            return "bulk", i, j, c1, c2, c3, c4
+        if bi and bj:
+            return None  # a bridge of two cells across the tissue: a T1 would tear it
+        if bj:  # put the border vertex first
+            i, j, c1, c2 = j, i, c2, c1
+        if deg[i] != 2 or deg[j] != 3:
+            return None
+        c4 = _other(cells_at(topo, j), (c1, c2))
+        if c4 < 0 or c4 in (c1, c2):
+            return None
+        return "spoke", i, j, c1, c2, -1, c4
+    if deg[i] != 2 or deg[j] != 2:
+        return None
+    c3 = _other(cells_at(topo, i), (c1,))
+    c4 = _other(cells_at(topo, j), (c1,))
+    if c3 < 0 or c4 < 0 or c3 == c4:
+        return None
+    return "border", i, j, c1, -1, c3, c4
+
+
+def _other(cells, exclude):
+    for c in cells:
+        if c not in exclude:
+            return c
+    return -1
+
+
+def t1_length_of(verts, box, periodic, i, j):
+    d = _min_image(np.asarray(verts[j], dtype=np.float64) - np.asarray(verts[i], dtype=np.float64), box, periodic)
+    return float(np.hypot(d[0], d[1]))
+
+
+def t1_moves(verts, box, periodic, kind, i, j, new_length, centre="mid", angle=90.0):
+    """New positions {i: r_i, j: r_j} of the T1 edge (i, j) (as planned: i, j of the event).
+
+    The new edge is new_length long, at ``angle`` degrees from the old direction i->j
+    (90: rotated so that i goes to the side of c1, the classic T1), centred on the old
+    edge's midpoint or on one of its ends.  A border T1 keeps i on the border and puts j
+    new_length inside, in the same direction."""
+    ri = np.asarray(verts[i], dtype=np.float64)
+    d = _min_image(np.asarray(verts[j], dtype=np.float64) - ri, box, periodic)
+    u = d / np.hypot(d[0], d[1])
+    a = np.radians(angle)
+    w = np.array([np.cos(a) * u[0] - np.sin(a) * u[1], np.sin(a) * u[0] + np.cos(a) * u[1]])
+    c = ri + {"mid": 0.5, "i": 0.0, "j": 1.0}[centre] * d
+    if kind == "border":
+        return {i: c, j: c + new_length * w}
+    return {i: c + 0.5 * new_length * w, j: c - 0.5 * new_length * w}
+
+
+def plan_t1(verts, topo, box, periodic, e, border, new_length, time, lists=None, centre="mid", angle=90.0):
+    """The T1 on edge e with its new edge new_length long, or None if its form does not
+    allow it.  lists: cell lists already changed by other events of the same batch."""
+    form = t1_form(topo, e, border)
+    if form is None:
+        return None
+    kind, i, j, c1, c2, c3, c4 = form
+    lists = {} if lists is None else lists
+
+    def get(c):
+        return list(lists[c]) if c in lists else cell_list(topo, c)
+
+    if not t1_length_of(verts, box, periodic, i, j) > 0:
+        return None
+    if kind == "bulk":
+        l1, l2, l3, l4 = get(c1), get(c2), get(c3), get(c4)
+        if len(l1) < 4 or len(l2) < 4:
+            return None
+        l1.remove(j)
+        l2.remove(i)
+        l3.insert(l3.index(i), j)
+        l4.insert(l4.index(j), i)
+        new = {c1: l1, c2: l2, c3: l3, c4: l4}
+        lost, gained = (c1, c2), (c3, c4)
+    elif kind == "spoke":
+        l1, l2, l4 = get(c1), get(c2), get(c4)
+        if len(l1) < 4 or len(l2) < 4:
+            return None
+        l1.remove(j)
+        l2.remove(i)
+        l4.insert(l4.index(j), i)
+        new = {c1: l1, c2: l2, c4: l4}
+        lost, gained = (c1, c2), (c4, -1)
+    else:
+        l1, l3, l4 = get(c1), get(c3), get(c4)
+        if len(l1) < 4:
+            return None
+        l1.remove(i)
+        l3.insert(l3.index(i) + 1, j)
+        l4.insert(l4.index(j) + 1, i)
+        new = {c1: l1, c3: l3, c4: l4}
+        lost, gained = (c1, -1), (c3, c4)
+    moves = t1_moves(verts, box, periodic, kind, i, j, new_length, centre, angle)
+    inherit = {j: i} if kind == "spoke" else {}
+    ev = T1Event(float(time), (i, j), lost, gained, kind)
+    return Plan(kind, new, (), moves, ev, inherit)
+
+
+def plan_t2(verts, topo, box, periodic, c, time):
+    """Removal of the triangle c (its vertices merged at its centroid), or None if a cell
+    around it would be left with fewer than three vertices."""
+    tri = cell_list(topo, c)
+    if len(tri) != 3:
+        return None
+    v0, v1, v2 = tri
+    r0 = np.asarray(verts[v0], dtype=np.float64)
+    d1 = _min_image(np.asarray(verts[v1], dtype=np.float64) - r0, box, periodic)
+    d2 = _min_image(np.asarray(verts[v2], dtype=np.float64) - r0, box, periodic)
+    centre = r0 + (d1 + d2) / 3.0
+    around = sorted({int(x) for v in tri for x in cells_at(topo, v)} - {c})
+    if not around:
+        return None
+    new = {}
+    for n in around:
+        merged = [v0 if v in (v1, v2) else v for v in cell_list(topo, n)]
+        out = [v for k, v in enumerate(merged) if v != merged[k - 1]]  # cyclic: merged[-1] before merged[0]
+        if len(out) < 3 or len(set(out)) != len(out):
+            return None
+        new[n] = out
+    ev = T2Event(float(time), c, v0, tuple(around))
+    return Plan("t2", new, (c,), {v0: centre}, ev, {})
+
+
+def rebuild(verts, topo, plans):
+    """New vertex array and Topology after the plans (on disjoint cells), and the old index
+    of each kept cell in the new order."""
+    lists, removed, moves = {}, set(), {}
+    for p in plans:
+        lists.update(p.lists)
+        removed.update(p.removed)
+        moves.update(p.moves)
+    keep = np.array([c for c in range(topo.n_cells) if c not in removed], dtype=np.int64)
+    sizes = np.array([len(lists[c]) if c in lists else topo.ptr[c + 1] - topo.ptr[c] for c in keep], dtype=np.int64)
+    ptr = np.zeros(keep.size + 1, dtype=np.int64)
+    np.cumsum(sizes, out=ptr[1:])
+    idx = np.empty(ptr[-1], dtype=np.int64)
+    for k, c in enumerate(keep):
+        idx[ptr[k]:ptr[k + 1]] = lists[c] if c in lists else topo.idx[topo.ptr[c]:topo.ptr[c + 1]]
+    new_verts = np.array(verts, dtype=np.float64)
+    for v, r in moves.items():
+        new_verts[v] = r
+    return new_verts, build_topology(ptr, idx, new_verts.shape[0]), keep
+
+
+def border_line_tension(old_topo, new_topo, line_tension, keep):
+    """Line tension of each new border segment: the old segment's where it survives, else
+    that of an old border segment of the same cell, else the mean (uniform stays uniform)."""
+    lt = np.asarray(line_tension, dtype=np.float64)
+    nb = new_topo.border_segments.shape[0]
+    if lt.size == 0 or np.all(lt == lt[0]):
+        return np.full(nb, lt[0] if lt.size else 0.0)
+    old = {(int(a), int(b)): float(t) for (a, b), t in zip(old_topo.border_segments, lt)}
+    bhe_old = np.flatnonzero(old_topo.twin < 0)
+    by_cell = {}
+    for h, t in zip(bhe_old, lt):
+        by_cell.setdefault(int(old_topo.he_cell[h]), float(t))
+    bhe_new = np.flatnonzero(new_topo.twin < 0)
+    out = np.empty(nb)
+    for k, ((a, b), h) in enumerate(zip(new_topo.border_segments, bhe_new)):
+        c_old = int(keep[new_topo.he_cell[h]])
+        out[k] = old.get((int(a), int(b)), by_cell.get(c_old, float(lt.mean())))
+    return out
+
+
+def border_velocity_rows(old_topo, new_topo, velocity, inherit):
+    """Rows of a border velocity array (one per border vertex) for the new border vertices:
+    a vertex keeps its row, a vertex new on the border takes the row of the vertex it split from."""
+    if velocity is None or callable(velocity):
+        return velocity
+    rows = {int(v): k for k, v in enumerate(old_topo.border_vertices)}
+    out = np.empty((new_topo.border_vertices.size, 2))
+    for k, v in enumerate(new_topo.border_vertices):
+        v = int(v)
+        src = v if v in rows else inherit.get(v, v)
+        out[k] = velocity[rows[src]] if src in rows else np.mean(velocity, axis=0)
+    return out
