@@ -54,7 +54,9 @@ ENERGY_NOISE = 1e-14  # relative round-off of E: near the minimum E cannot resol
 SIMPLE_CHECK_EVERY = 50  # FIRE keeps the last fully valid (simple) state this often
 STALL_WINDOW = 200  # FIRE iterations over which the energy must fall by 1e-9 relative or max |F| halve
 RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
-PROBE = 0.25  # a rescue must let the fastest vertex move this many t1_threshold with a valid mesh
+PROBE = 0.25  # a rescue must let the fastest vertex move further (up to this many t1_threshold) than before
+PROBE_HALVINGS = 16  # ... measured down to PROBE * 2^-16 t1_threshold
+PROBE_GAIN = 4.0  # ... by this factor at least
 T2_AREA = 0.01  # default T2 threshold: a triangle below this fraction of the initial <A> is removed
 FIXED_STEP = ("euler", "rk4")
 
@@ -347,23 +349,35 @@ class _Run:
             refused_e.append(int(e))
         return None, np.array(refused_e, np.int64), np.array(refused_t, np.int64)
 
+    def _free_distance(self, verts, time, blocking):
+        """How far (the largest vertex displacement, PROBE * t1_threshold halved down to
+        2^-PROBE_HALVINGS of it) an Euler move along the velocity at verts keeps the cells
+        with ids in blocking valid; 0 if not even the shortest."""
+        dyn = self.dyn
+        v = dyn.velocity(verts, time)
+        vmax = float(np.max(np.hypot(v[:, 0], v[:, 1]))) if v.size else 0.0
+        out = 0.0
+        if vmax > 0 and math.isfinite(vmax):
+            ids = getattr(dyn.tissue, "cell_ids", None)
+            d = PROBE * self.t1_threshold
+            for _ in range(PROBE_HALVINGS):
+                dyn.update_geometry(verts + (d / vmax) * v)
+                bad = dyn.bad_cells()
+                if not np.any(np.isin(bad if ids is None else ids[bad], blocking)):
+                    out = d
+                    break
+                d *= 0.5
+        dyn.update_geometry(verts)
+        return out
+
     def _valid_after(self, verts, probe=None, time=0.0):
         self.dyn.update_geometry(verts)
         ok = self.dyn.bad_cells().size == 0 and bool(np.all(np.isfinite(verts)))
         if ok and probe:
-            # the run was blocked: the event must let the blocking cells move on (by a length,
-            # so the gauge cannot change the verdict); other cells about to pinch elsewhere are
-            # the next rescue's business
-            blocking, dist = probe
-            v = self.dyn.velocity(verts, time)
-            vmax = float(np.max(np.hypot(v[:, 0], v[:, 1]))) if v.size else 0.0
-            if vmax > 0 and math.isfinite(vmax):
-                self.dyn.update_geometry(verts + (dist / vmax) * v)
-                ids = getattr(self.dyn.tissue, "cell_ids", None)
-                bad = self.dyn.bad_cells()
-                bad = bad if ids is None else ids[bad]
-                ok = not np.any(np.isin(bad, blocking))
-                self.dyn.update_geometry(verts)
+            # the run was blocked: the event must let the blocking cells move on further than
+            # before (a free distance is a length, so the gauge cannot change the verdict)
+            blocking, before = probe
+            ok = self._free_distance(verts, time, blocking) > max(PROBE_GAIN * before, 0.0)
         return ok
 
     def rescue_t1(self, verts, bad, time, recorder, forces=None, probe=None):
@@ -404,7 +418,8 @@ class _Run:
         cand = edges[keep][order]
         if probe is not None:
             ids = getattr(dyn.tissue, "cell_ids", None)
-            probe = (cells if ids is None else ids[cells], probe)
+            blocking = cells if ids is None else ids[cells]
+            probe = (blocking, self._free_distance(verts, time, blocking))
         new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder, probe)
         if new_verts is not None:
             self.n_rescues += 1
@@ -650,7 +665,7 @@ def _adaptive(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
                 shrink = 0.25 if not (math.isfinite(en) and en > 1.0) else max(0.1, 0.9 * en ** (-1 / 5))
                 if bad.size and h_try < RESCUE_STEP_RATIO * h_good:
                     # crawling into a mesh barrier (a pinched cell): try the event it needs
-                    y, changed = run.rescue_t1(y, bad, time, rec, probe=PROBE * run.t1_threshold)
+                    y, changed = run.rescue_t1(y, bad, time, rec, probe=True)
                     if changed:
                         k1, _ = run.evaluate(y, time)
                         h = h_good
@@ -772,7 +787,7 @@ def _adaptive_compiled(run, rec, verts, time, save_times, dt, rtol, atol, max_st
             bad = dyn.bad_cells(run.check_simple) if status in (stepper.RESCUE, stepper.UNDERFLOW) else None
             if status == stepper.RESCUE:
                 # crawling into a mesh barrier (a pinched cell): try the T1 it needs
-                y_r, changed = run.rescue_t1(y, bad, time, rec, probe=PROBE * run.t1_threshold)
+                y_r, changed = run.rescue_t1(y, bad, time, rec, probe=True)
                 if changed:
                     y, kern = _compiled_restart(run, y_r, time)
                     st[1] = st[3]
