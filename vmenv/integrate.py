@@ -844,6 +844,8 @@ class RelaxResult:
     max_force: float
     energies: np.ndarray
     t1_events: list
+    reason: str = ""  # why it stopped short of ftol ("" when converged)
+    t2_events: list = field(default_factory=list)
 
 
 def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100_000, dt: float | None = None,
@@ -890,6 +892,7 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
     f_window = math.inf
     last_simple = (x.copy(), run.dyn, 0)
     fmax = float(np.max(np.linalg.norm(f, axis=1)))  # 2D or 3D vertices
+    reason = ""
     bar = _progress(progress, 1.0) if progress else None
     while fmax >= ftol and it < max_iter:
         it += 1
@@ -912,7 +915,9 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
         e_try = run.dyn.energy(x_try)
         # only inverted/degenerate cells block a step: a transient self-intersection on the way
         # down resolves itself (rejecting it stalls FIRE at p0 > 3.81); the result is checked
-        bad = run.dyn.bad_cells(check_simple=False)
+        # a step may not invert a cell nor make one self-intersecting: where the way down
+        # runs into such a barrier, the topological event it needs is done (a rescue)
+        bad = run.dyn.bad_cells(check_simple=True)
         if bad.size:
             e_try = math.inf
             last_bad = bad
@@ -921,7 +926,17 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
             h *= 0.5
             n_pos = 0
             alpha = 0.1
+            if bad.size and run.t1 and h < RESCUE_STEP_RATIO * h_max:
+                x_r, changed = run.rescue_t1(x, bad, 0.0, None, probe=True)
+                run.dyn.update_geometry(x_r)
+                if changed:
+                    x, e = x_r, run.dyn.energy(x_r)
+                    f = force(x)
+                    fmax = float(np.max(np.linalg.norm(f, axis=1)))
+                    h = h_max / 10
+                    continue
             if h < h_floor:  # no valid downhill step left (e.g. an edge collapsing with t1=False)
+                reason = "no valid downhill step left" + (f" (cells {bad[:10].tolist()} block it)" if bad.size else "")
                 break
             continue
         x, v, e = x_try, v_try, e_try
@@ -936,6 +951,8 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
                 # stalled: pressed against a mesh barrier (a cell about to pinch)? take the T1 it needs
                 x_r, changed = run.rescue_t1(x, last_bad, 0.0, None, forces=f)
                 if not changed:
+                    reason = (f"stalled: energy and max |F| did not fall over {STALL_WINDOW} steps "
+                              f"(E = {e:.3g}, max |F| = {fmax:.3g})")
                     break
                 x, e = x_r, run.dyn.energy(x_r)
                 v[:] = 0.0
@@ -965,4 +982,8 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
     relaxed = run.tissue_now(x)
     if not full_output:
         return relaxed
-    return RelaxResult(relaxed, fmax < ftol, it, fmax, np.array(energies), list(run.events))
+    if fmax >= ftol and not reason:
+        reason = f"max_iter ({max_iter}) reached with max |F| = {fmax:.3g}"
+    return RelaxResult(relaxed, fmax < ftol, it, fmax, np.array(energies),
+                       [ev for ev in run.events if not isinstance(ev, T2Event)], reason,
+                       [ev for ev in run.events if isinstance(ev, T2Event)])
