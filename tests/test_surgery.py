@@ -1,0 +1,168 @@
+"""Topological events beyond the bulk T1 (vmenv.surgery): border T1s, T2s, cell identity,
+rescues, gauge blindness, and ordinary scenes that must complete (issue 14)."""
+
+import numpy as np
+import pytest
+
+import vmenv
+from vmenv import gauge, generate, surgery
+from vmenv.tissue import Tissue
+
+
+def _euler_characteristic(t):
+    used = np.count_nonzero(t.topology.vertex_degree > 0)
+    return used - t.n_edges + t.n_cells
+
+
+def _check_mesh(t):
+    """Simple CCW polygons, V - E + F, box area, a border that is a set of closed curves."""
+    c = t.compacted()
+    c.validate()  # CCW, simple, tiles the box once (periodic)
+    topo = c.topology
+    assert _euler_characteristic(c) == (0 if c.periodic else 1)
+    if not c.periodic:
+        seg = topo.border_segments
+        assert np.array_equal(np.sort(seg[:, 0]), np.sort(seg[:, 1]))  # each border vertex: one in, one out
+        assert np.unique(seg[:, 0]).size == seg.shape[0]
+    assert np.all(np.diff(topo.ptr) >= 3)
+
+
+def _random_events(t, n, rng, new_length):
+    """n random T1s (bulk, spoke, border) and T2s of any triangle, each kept only if the
+    mesh stays valid, as the drivers do; returns the tissue and the kinds done."""
+    kinds = []
+    for _ in range(n):
+        dyn = t.dynamics()
+        dyn.update_geometry(t.vertices)
+        tri = np.flatnonzero(np.diff(t.topology.ptr) == 3)
+        if tri.size and rng.random() < 0.2:
+            v, d, ev = dyn.apply_events(t.vertices, np.zeros(0, np.int64), tri[:1], new_length, 0.0)
+        else:
+            e = int(rng.integers(t.n_edges))
+            v, d, ev = dyn.apply_events(t.vertices, np.array([e]), (), new_length, 0.0)
+        if d is None:
+            continue
+        # every accepted topology is consistent whatever the geometry
+        assert _euler_characteristic(d.tissue) == _euler_characteristic(t)
+        d.update_geometry(v)
+        if d.bad_cells().size:
+            continue
+        t = d.tissue
+        kinds.append(getattr(ev[0], "kind", "t2"))
+        _check_mesh(t)
+    return t, kinds
+
+
+def test_random_events_keep_periodic_mesh_valid():
+    t = generate.periodic_voronoi(64, seed=3, lloyd=1)
+    t, kinds = _random_events(t, 150, np.random.default_rng(0), 0.05)
+    assert kinds.count("bulk") > 20
+    assert abs(np.sum(t.compacted().areas()) - np.prod(t.box)) < 1e-9 * np.prod(t.box)
+
+
+def test_random_events_keep_free_border_valid():
+    t = generate.voronoi_patch(40, seed=2, lloyd=1).replace(line_tension=0.3)
+    t, kinds = _random_events(t, 300, np.random.default_rng(1), 0.05)
+    assert "spoke" in kinds and "border" in kinds and "bulk" in kinds
+    assert t.line_tension.shape == (t.border_segments.shape[0],)
+    assert np.all(t.line_tension == 0.3)  # uniform stays uniform
+
+
+def test_driven_border_velocity_rows_follow_the_border():
+    t = generate.voronoi_patch(40, seed=4, lloyd=1)
+    t = t.replace(border="driven", border_velocity=np.tile([0.1, 0.0], (t.border_vertices.size, 1)))
+    t, kinds = _random_events(t, 200, np.random.default_rng(2), 0.05)
+    assert {"spoke", "border"} & set(kinds)
+    assert t.border_velocity.shape == (t.border_vertices.size, 2)
+    assert np.allclose(t.border_velocity, [0.1, 0.0])
+
+
+def test_triangle_never_loses_a_side():
+    t = generate.periodic_voronoi(64, seed=2)
+    tri = np.flatnonzero(np.diff(t.topology.ptr) == 3)
+    border = set()
+    for c in tri:
+        he = np.arange(t.topology.ptr[c], t.topology.ptr[c + 1])
+        for e in t.topology.he_edge[he]:
+            assert surgery.plan_t1(t.vertices, t.topology, t._box, True, int(e), border, 0.04, 0.0) is None
+
+
+def _shrinking_triangle(seed=2, cell=44):
+    t = generate.periodic_voronoi(64, seed=seed)
+    assert np.diff(t.topology.ptr)[cell] == 3
+    ka = np.array(t.K_A)
+    ka[cell] = 20.0
+    a0 = np.array(t.A0)
+    a0[cell] = 0.0
+    return t.replace(K_A=ka, A0=a0, cell_types=np.arange(t.n_cells) % 3)
+
+
+def test_t2_removes_a_small_triangle_and_cells_keep_ids_and_parameters():
+    t = _shrinking_triangle()
+    tr = vmenv.integrate(t, 3.0, save_every=0.5)
+    assert tr.n_t2 >= 1
+    ev = tr.t2_events[0]
+    assert ev.cell == 44 and ev.time > 0
+    out = tr.tissue
+    assert out.n_cells == t.n_cells - tr.n_t2
+    assert 44 not in out.cell_ids
+    by_id = {int(i): k for k, i in enumerate(t.cell_ids)}
+    rows = [by_id[int(i)] for i in out.cell_ids]
+    assert np.array_equal(out.K_A, t.K_A[rows]) and np.array_equal(out.cell_types, t.cell_types[rows])
+    _check_mesh(out)
+    assert out.n_vertices == t.n_vertices - 2 * tr.n_t2
+    for k in range(len(tr.times)):  # every frame, before and after the T2, is a valid tissue
+        _check_mesh(tr.tissue_at(k))
+    assert tr.tissue_at(0).n_cells == t.n_cells
+    assert tr.cell_ids_at(-1).size == out.n_cells
+
+
+def test_t2_can_be_switched_off():
+    t = _shrinking_triangle()
+    try:
+        tr = vmenv.integrate(t, 3.0, t2=False)
+        assert tr.n_t2 == 0 and tr.tissue.n_cells == t.n_cells
+    except vmenv.SimulationError as exc:  # without T2 the triangle may block the run; never a bad mesh
+        exc.last_valid.validate()
+
+
+def test_t2_in_zpg_gauge_keeps_columns_of_starting_cells():
+    t = _shrinking_triangle()
+    tr = vmenv.integrate(t, 3.0, save_every=1.0, gauge="zpg")
+    assert tr.n_t2 >= 1
+    assert tr.A0.shape == (len(tr.times), t.n_cells)
+    assert np.isnan(tr.A0[-1, 44]) and np.all(np.isfinite(tr.A0[0]))
+    _check_mesh(tr.tissue_at(-1))
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_gauge_equivalent_tissues_make_the_same_events(compiled):
+    t = _shrinking_triangle().replace(L0=3.75)
+    u = gauge.transform(t, 0.7)
+    a = vmenv.integrate(t, 3.0, compiled=compiled)
+    b = vmenv.integrate(u, 3.0, compiled=compiled)
+    assert a.n_t1 > 0 and a.n_t2 >= 1
+    assert [(e.vertices, e.lost, e.gained, e.kind) for e in a.t1_events] == \
+        [(e.vertices, e.lost, e.gained, e.kind) for e in b.t1_events]
+    assert [(e.cell, e.neighbours) for e in a.t2_events] == [(e.cell, e.neighbours) for e in b.t2_events]
+    times_a = np.array([e.time for e in a.t1_events + a.t2_events])
+    times_b = np.array([e.time for e in b.t1_events + b.t2_events])
+    assert np.allclose(times_a, times_b, rtol=1e-6, atol=1e-9)
+
+
+def test_compiled_and_python_loops_take_the_same_t2():
+    t = _shrinking_triangle()
+    a = vmenv.integrate(t, 3.0)
+    b = vmenv.integrate(t, 3.0, compiled=False)
+    assert (a.n_steps, a.n_rejected, a.n_t1, a.n_t2) == (b.n_steps, b.n_rejected, b.n_t1, b.n_t2)
+    assert np.allclose(a.tissue.vertices, b.tissue.vertices, atol=1e-10)
+
+
+def test_cell_ids_validation_and_replace():
+    t = generate.hexagonal(4, 4)
+    assert np.array_equal(t.cell_ids, np.arange(t.n_cells))
+    u = t.replace(cell_ids=np.arange(t.n_cells) + 100)
+    assert u.cell_ids[0] == 100
+    with pytest.raises(ValueError, match="distinct"):
+        t.replace(cell_ids=np.zeros(t.n_cells, dtype=int))
+    assert isinstance(t.compacted(), Tissue)
