@@ -166,3 +166,31 @@ def test_cell_ids_validation_and_replace():
     with pytest.raises(ValueError, match="distinct"):
         t.replace(cell_ids=np.zeros(t.n_cells, dtype=int))
     assert isinstance(t.compacted(), Tissue)
+
+
+@pytest.mark.parametrize("scene", ["t2", "border"])
+def test_netcdf_keeps_changing_counts(tmp_path, scene):
+    from vmenv import io
+
+    if scene == "t2":
+        t = _shrinking_triangle()
+    else:
+        t = generate.voronoi_patch(30, seed=5, lloyd=2, p0=4.1)
+        t = t.replace(line_tension=np.random.default_rng(5).uniform(0.3, 0.7, t.border_segments.shape[0]))
+    path = tmp_path / "run.nc"
+    with io.TrajectoryWriter(path, t) as w:
+        tr = vmenv.integrate(t, 3.0, save_every=0.5, on_save=w)
+        w.finish(tr)
+    back = io.load_trajectory(path)
+    assert back.n_t1 == tr.n_t1 and back.n_t2 == tr.n_t2
+    assert [e.kind for e in back.t1_events] == [e.kind for e in tr.t1_events]
+    if scene == "t2":
+        assert tr.n_t2 >= 1
+    else:
+        assert any(e.kind != "bulk" for e in tr.t1_events)
+    for k in range(len(tr.times)):
+        a, b = tr.tissue_at(k), back.tissue_at(k)
+        assert np.array_equal(a.cell_ids, b.cell_ids)
+        assert np.allclose(a.vertices, b.vertices) and np.array_equal(a.topology.idx, b.topology.idx)
+        assert np.allclose(a.K_A, b.K_A) and np.allclose(a.line_tension, b.line_tension)
+        _check_mesh(b)

@@ -118,7 +118,8 @@ class Trajectory:
     def tissue_at(self, k: int) -> Tissue:
         """The tissue of saved frame k (with the topology and cells in force at that frame)."""
         k, template = self._template(k)
-        tissue = template.with_topology(template.topology, self.vertices[k])
+        # frames read from a file after a T2 have NaN rows past their vertex count
+        tissue = template.with_topology(template.topology, self.vertices[k][:template.n_vertices])
         if self.A0 is not None:
             first = self.tissues[0][1] if self.tissues else tissue
             a0 = self.A0[k]

@@ -54,7 +54,7 @@ from .tissue import AffineFlow, Tissue, build_topology
 
 TISSUE_FORMAT = "vmenv-tissue"
 TRAJECTORY_FORMAT = "vmenv-trajectory"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2  # 2: per-topology cell ids and sizes, so T2s and border T1s can change the counts
 DEFAULT_UNITS = {"length": "model length unit", "time": "model time unit", "energy": "model energy unit"}
 
 _PARAM_UNITS = {"K_A": "energy / length^4", "A0": "length^2", "K_L": "energy / length^2", "L0": "length"}
@@ -107,6 +107,7 @@ def tissue_arrays(t: Tissue) -> dict:
         out["border_velocity"] = np.asarray(t.border_velocity, dtype=np.float64)
     if t.cell_types is not None:
         out["cell_types"] = np.asarray(t.cell_types, dtype=np.int64)
+    out["cell_ids"] = np.asarray(t.cell_ids, dtype=np.int64)
     return out
 
 
@@ -145,7 +146,7 @@ def tissue_from_arrays(a, *, source="arrays") -> Tissue:
             K_L=a["K_L"], L0=a["L0"], border=str(a["border"]), line_tension=a.get("line_tension", 0.0),
             border_velocity=_affine_or(a.get("border_velocity_gradient"), a.get("border_velocity_offset"),
                                        a.get("border_velocity")), gamma=float(a.get("gamma", 1.0)),
-            cell_types=a.get("cell_types"))
+            cell_types=a.get("cell_types"), cell_ids=a.get("cell_ids"))
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}") from None
 
@@ -220,6 +221,8 @@ def _static_variables(t: Tissue):
         out.append((name, ("cell",), values, {"units": _PARAM_UNITS[name], "long_name": f"{name} per cell"}))
     if t.cell_types is not None:
         out.append(("cell_types", ("cell",), np.asarray(t.cell_types, dtype=np.int64), {"long_name": "cell type"}))
+    out.append(("cell_ids", ("cell",), np.asarray(t.cell_ids, dtype=np.int64),
+                {"long_name": "persistent id of each starting cell (the columns of every (cell) variable)"}))
     if t.border_segments.shape[0]:
         out.append(("line_tension", ("border_edge",), np.asarray(t.line_tension, dtype=np.float64),
                     {"units": "energy / length", "long_name": "external tension of each border edge"}))
@@ -302,17 +305,25 @@ class TrajectoryWriter:
         self._closed = False
         f = h5netcdf.File(self.path, "w")
         self._f = f
+        f.dimensions["count"] = 5
+        # cells and vertices only disappear (T2s); half-edges and border edges come and go
+        # (border T1s), so their dimensions grow as needed and each topology stores its counts
         f.dimensions.update({"time": None, "vertex": tissue.n_vertices, "xy": 2, "cell": tissue.n_cells,
-                             "topology": None, "half_edge": self._n_half_edges})
-        if tissue.border_segments.shape[0]:
-            f.dimensions["border_edge"] = int(tissue.border_segments.shape[0])
-        if tissue.border_velocity is not None and not isinstance(tissue.border_velocity, AffineFlow):
-            f.dimensions["border_vertex"] = int(tissue.border_vertices.size)
+                             "topology": None, "half_edge": None})
+        self._border_rows = tissue.border_segments.shape[0] > 0
+        self._velocity_rows = tissue.border_velocity is not None and not isinstance(tissue.border_velocity,
+                                                                                  AffineFlow)
+        if self._border_rows:
+            f.dimensions["border_edge"] = None
+        if self._velocity_rows:
+            f.dimensions["border_vertex"] = None
+        self._first_ids = np.asarray(tissue.cell_ids, dtype=np.int64)
         f.attrs.update(_global_attrs(tissue, gauge=gauge, method=method, units=units, attrs=attrs))
         u = {k: f.attrs[f"units_{k}"] for k in ("length", "time", "energy")}
         self._var("time", ("time",), np.float64, units=u["time"], long_name="time")
         self._var("vertices", ("time", "vertex", "xy"), np.float64, units=u["length"],
-                  long_name="vertex positions (not wrapped into the periodic box)")
+                  long_name="vertex positions (not wrapped into the periodic box; NaN rows past the "
+                            "topology's vertex count)")
         self._var("mean_pressure", ("time",), np.float64, units="energy / length^2",
                   long_name="mean cell pressure <P_c> in the gauge of the run")
         self._var("frame_topology", ("time",), np.int64, long_name="index of the topology of each frame")
@@ -323,6 +334,19 @@ class TrajectoryWriter:
         self._var("cell_vertices", ("topology", "half_edge"), np.int64,
                   long_name="vertex indices of the cells, counter-clockwise, concatenated (CSR)")
         self._var("topology_start", ("topology",), np.int64, long_name="first frame with this topology")
+        self._var("topology_cell_id", ("topology", "cell"), np.int64, long_name="id of each cell (-1: none)")
+        self._var("topology_counts", ("topology", "count"), np.int64,
+                  long_name="cells, vertices, half-edges, border edges, border vertices of each topology")
+        if self._border_rows:
+            self._var("topology_line_tension", ("topology", "border_edge"), np.float64, units="energy / length",
+                      long_name="external tension of each border edge of the topology")
+        if self._velocity_rows:
+            self._var("topology_border_velocity", ("topology", "border_vertex", "xy"), np.float64,
+                      units="length / time", long_name="imposed velocity of each border vertex of the topology")
+        if self._border_rows:
+            f.resize_dimension("border_edge", int(tissue.border_segments.shape[0]))
+        if self._velocity_rows:
+            f.resize_dimension("border_vertex", int(tissue.border_vertices.size))
         for name, dims, values, var_attrs in _static_variables(tissue):
             v = f.create_variable(name, dims, data=values)
             v.attrs.update(var_attrs)
@@ -358,11 +382,13 @@ class TrajectoryWriter:
         ----------
         time : float
         tissue : Tissue
-            The tissue at ``time`` (same vertices and cells count as the initial one).
+            The tissue at ``time``: the initial one's cells (by id) or some of them, and at most
+            as many vertices.
         mean_pressure : float, optional
             ``<P_c>``; computed from ``tissue`` if not given.
         """
-        if tissue.n_vertices != self._n_vertices or tissue.n_cells != self._n_cells:
+        if tissue.n_vertices > self._n_vertices or tissue.n_cells > self._n_cells \
+                or not np.all(np.isin(tissue.cell_ids, self._first_ids)):
             raise ValueError(f"{self.path}: frame has {tissue.n_vertices} vertices and {tissue.n_cells} cells; "
                              "the file was created for a different tissue")
         if mean_pressure is None:
@@ -379,28 +405,57 @@ class TrajectoryWriter:
     def _write_frame(self, f, k, time, tissue, mean_pressure):
         f.resize_dimension("time", k + 1)
         f["time"][k] = float(time)
-        f["vertices"][k] = np.asarray(tissue.vertices, dtype=np.float64)
+        v = np.full((self._n_vertices, 2), np.nan)
+        v[:tissue.n_vertices] = tissue.vertices
+        f["vertices"][k] = v
         f["mean_pressure"][k] = float(mean_pressure)
         f["frame_topology"][k] = self.n_topologies - 1
         if self.zpg:
-            f["target_area"][k] = np.asarray(tissue.A0, dtype=np.float64)
+            f["target_area"][k] = self._by_first_cells(tissue, tissue.A0)
+
+    def _by_first_cells(self, tissue, values, fill=np.nan):
+        """Per-cell values in the columns of the starting cells (fill for removed ones)."""
+        out = np.full(self._n_cells, fill, dtype=np.float64)
+        order = np.argsort(self._first_ids)
+        out[order[np.searchsorted(self._first_ids, tissue.cell_ids, sorter=order)]] = values
+        return out
 
     def _maybe_new_topology(self, tissue, k):
         sizes, idx = _topology_arrays(tissue.topology)
         if self._last_idx is not None and np.array_equal(idx, self._last_idx[1]) \
-                and np.array_equal(sizes, self._last_idx[0]):
+                and np.array_equal(sizes, self._last_idx[0]) and np.array_equal(tissue.cell_ids, self._last_idx[2]):
             return
-        if idx.size != self._n_half_edges:
-            raise ValueError(f"{self.path}: the number of cell-vertex entries changed from {self._n_half_edges} "
-                             f"to {idx.size}; format version {FORMAT_VERSION} keeps it fixed")
         f = self._f
         j = self.n_topologies
         f.resize_dimension("topology", j + 1)
-        f["cell_size"][j] = sizes
-        f["cell_vertices"][j] = idx
+        if idx.size > f.dimensions["half_edge"].size:
+            f.resize_dimension("half_edge", idx.size)
+        row = np.full(f.dimensions["half_edge"].size, -1, dtype=np.int64)
+        row[:idx.size] = idx
+        f["cell_vertices"][j] = row
+        cs = np.zeros(self._n_cells, dtype=np.int64)
+        cs[:sizes.size] = sizes  # in the topology's own cell order
+        f["cell_size"][j] = cs
+        ids = np.full(self._n_cells, -1, dtype=np.int64)
+        ids[:tissue.n_cells] = tissue.cell_ids
+        f["topology_cell_id"][j] = ids
+        nb, nbv = tissue.border_segments.shape[0], tissue.border_vertices.size
+        f["topology_counts"][j] = [tissue.n_cells, tissue.n_vertices, idx.size, nb, nbv]
+        if self._border_rows:
+            if nb > f.dimensions["border_edge"].size:
+                f.resize_dimension("border_edge", nb)
+            lt = np.full(f.dimensions["border_edge"].size, np.nan)
+            lt[:nb] = tissue.line_tension
+            f["topology_line_tension"][j] = lt
+        if self._velocity_rows:
+            if nbv > f.dimensions["border_vertex"].size:
+                f.resize_dimension("border_vertex", nbv)
+            bv = np.full((f.dimensions["border_vertex"].size, 2), np.nan)
+            bv[:nbv] = tissue.border_velocity
+            f["topology_border_velocity"][j] = bv
         f["topology_start"][j] = k
         self.n_topologies = j + 1
-        self._last_idx = (sizes, idx)
+        self._last_idx = (sizes, idx, np.array(tissue.cell_ids))
 
     def finish(self, trajectory=None):
         """Mark the run complete and record its counters and T1 events; closes the file.
@@ -417,6 +472,7 @@ class TrajectoryWriter:
             f.attrs.update({"n_steps": int(trajectory.n_steps), "n_rejected": int(trajectory.n_rejected),
                             "n_force_evals": int(trajectory.n_force_evals), "method": str(trajectory.method)})
             _write_t1(f, trajectory.t1_events)
+            _write_t2(f, getattr(trajectory, "t2_events", []))
         f.attrs["complete"] = 1
         self._done()
         self.close()
@@ -444,6 +500,19 @@ def _write_t1(f, events):
     for name in ("vertices", "lost", "gained"):
         f.create_variable(f"t1_{name}", ("t1", "pair"),
                           data=np.array([getattr(e, name) for e in events], dtype=np.int64))
+    f.create_variable("t1_kind", ("t1",), data=np.array([T1_KINDS.index(e.kind) for e in events], dtype=np.int64))
+    f["t1_kind"].attrs["flag_meanings"] = " ".join(T1_KINDS)
+
+
+T1_KINDS = ("bulk", "spoke", "border")
+
+
+def _write_t2(f, events):
+    if not events:
+        return
+    f.dimensions["t2"] = len(events)
+    f.create_variable("t2_time", ("t2",), data=np.array([e.time for e in events], dtype=np.float64))
+    f.create_variable("t2_cell", ("t2",), data=np.array([e.cell for e in events], dtype=np.int64))
 
 
 def save_trajectory(path, trajectory, *, initial=None, units=None, attrs=None) -> Path:
@@ -528,9 +597,23 @@ def to_dataset(trajectory, *, initial=None, units=None, attrs=None):
     return out
 
 
+def _counts(ds, j):
+    """(cells, vertices, half-edges, border edges, border vertices) of topology j."""
+    if "topology_counts" in ds:
+        return tuple(int(x) for x in ds["topology_counts"].values[j])
+    return ds.sizes["cell"], ds.sizes["vertex"], ds.sizes["half_edge"], -1, -1  # format 1: fixed counts
+
+
+def _columns_of(ds, ids):
+    first = np.asarray(ds["cell_ids"].values, dtype=np.int64) if "cell_ids" in ds else np.arange(ds.sizes["cell"])
+    order = np.argsort(first)
+    return order[np.searchsorted(first, ids, sorter=order)]
+
+
 def _base_tissue(ds, topology_index):
-    sizes = np.asarray(ds["cell_size"].values[topology_index], dtype=np.int64)
-    idx = np.asarray(ds["cell_vertices"].values[topology_index], dtype=np.int64)
+    nc, _, nh, _, _ = _counts(ds, topology_index)
+    sizes = np.asarray(ds["cell_size"].values[topology_index], dtype=np.int64)[:nc]
+    idx = np.asarray(ds["cell_vertices"].values[topology_index], dtype=np.int64)[:nh]
     ptr = np.zeros(sizes.size + 1, dtype=np.int64)
     np.cumsum(sizes, out=ptr[1:])
     return ptr, idx
@@ -573,10 +656,22 @@ def tissue_at(ds, k: int = -1) -> Tissue:
         raise ValueError(f"frame {k} is out of range: the trajectory has {n} frames") from None
     j = int(ds["frame_topology"].values[k])
     ptr, idx = _base_tissue(ds, j)
+    nc, nv, _, nb, nbv = _counts(ds, j)
     kw = _tissue_kwargs(ds)
+    ids = np.asarray(ds["topology_cell_id"].values[j][:nc], dtype=np.int64) if "topology_cell_id" in ds \
+        else np.arange(nc)
+    cols = _columns_of(ds, ids)
+    for name in ("K_A", "A0", "K_L", "L0", "cell_types"):
+        if name in kw:
+            kw[name] = kw[name][cols]
+    kw["cell_ids"] = ids
+    if "topology_line_tension" in ds:
+        kw["line_tension"] = np.asarray(ds["topology_line_tension"].values[j][:nb], dtype=np.float64)
+    if "topology_border_velocity" in ds:
+        kw["border_velocity"] = np.asarray(ds["topology_border_velocity"].values[j][:nbv], dtype=np.float64)
     if "target_area" in ds:
-        kw["A0"] = np.asarray(ds["target_area"].values[k], dtype=np.float64)
-    verts = np.asarray(ds["vertices"].values[k], dtype=np.float64)
+        kw["A0"] = np.asarray(ds["target_area"].values[k], dtype=np.float64)[cols]
+    verts = np.asarray(ds["vertices"].values[k], dtype=np.float64)[:nv]
     cells = [idx[ptr[c]:ptr[c + 1]] for c in range(ptr.size - 1)]
     return Tissue(verts, cells, **kw)
 
@@ -603,21 +698,27 @@ def load_trajectory(path):
     finally:
         ds.close()
     n = ds.sizes["time"]
-    nv = ds.sizes["vertex"]
-    first = tissue_at(ds, 0)
-    topologies = []
+    topologies, tissues = [], []
     for j in range(ds.sizes["topology"]):
         start = int(ds["topology_start"].values[j])
         if start >= n:
             break  # a topology written just before an interruption, with no frame of its own
-        topo = first.topology if j == int(ds["frame_topology"].values[0]) else build_topology(*_base_tissue(ds, j), nv)
-        topologies.append((start, topo))
+        template = tissue_at(ds, start)
+        topologies.append((start, template.topology))
+        tissues.append((start, template))
     events = []
     if "t1_time" in ds:
+        kinds = ds["t1_kind"].values if "t1_kind" in ds else np.zeros(ds.sizes["t1"], dtype=np.int64)
         for i in range(ds.sizes["t1"]):
             events.append(T1Event(float(ds["t1_time"].values[i]), tuple(int(x) for x in ds["t1_vertices"].values[i]),
                                   tuple(int(x) for x in ds["t1_lost"].values[i]),
-                                  tuple(int(x) for x in ds["t1_gained"].values[i])))
+                                  tuple(int(x) for x in ds["t1_gained"].values[i]), T1_KINDS[int(kinds[i])]))
+    t2 = []
+    if "t2_time" in ds:
+        from .surgery import T2Event
+
+        t2 = [T2Event(float(ds["t2_time"].values[i]), int(ds["t2_cell"].values[i]), -1, ())
+              for i in range(ds.sizes["t2"])]
     gauge = None if ds.attrs.get("gauge", "none") == "none" else str(ds.attrs["gauge"])
     a0 = np.asarray(ds["target_area"].values, dtype=np.float64) if "target_area" in ds else None
     last = tissue_at(ds, n - 1)
@@ -626,7 +727,8 @@ def load_trajectory(path):
         tissue=last, t1_events=events, n_steps=int(ds.attrs.get("n_steps", -1)),
         n_rejected=int(ds.attrs.get("n_rejected", -1)), n_force_evals=int(ds.attrs.get("n_force_evals", -1)),
         method=str(ds.attrs.get("method", "unknown")), gauge=gauge,
-        mean_pressure=np.asarray(ds["mean_pressure"].values, dtype=np.float64), A0=a0, topologies=topologies)
+        mean_pressure=np.asarray(ds["mean_pressure"].values, dtype=np.float64), A0=a0, topologies=topologies,
+        t2_events=t2, tissues=tissues)
 
 
 # -- VTK ----------------------------------------------------------------------------------------
