@@ -12,7 +12,7 @@ import platform
 import time
 from pathlib import Path
 
-PIECES = ("engine", "work_precision", "scaling", "peers", "skips", "soak")
+PIECES = ("engine", "work_precision", "scaling", "peers", "skips", "soak", "ordinary_scenes")
 
 
 def _jsonable(x):
@@ -72,6 +72,11 @@ def main(argv=None):
             n = a.soak if a.soak is not None else (100 if a.quick else 1000)
             res[name] = m.run(n, progress=False)
             print(f"  soak: {res[name]['counts']}")
+            for kind, c in res[name]["completion"].items():
+                print(f"  soak {kind}: {c['completed']}/{c['n']} completed")
+        elif name == "ordinary_scenes":
+            from . import ordinary_scenes as m
+            res[name] = m.run(a.quick, a.out)
         res.setdefault("wall_s", {})[name] = time.perf_counter() - t
     res["total_wall_s"] = time.perf_counter() - t0
     path = a.out / "results.json"

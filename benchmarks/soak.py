@@ -13,7 +13,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from vmenv.stress import FAILURES, count, make_scene, run_scene
+from vmenv.stress import FAILURES, completion, count, make_scene, run_scene
 
 
 def run(n=10_000, seed0=0, progress=True, checkpoint=None):
@@ -38,6 +38,7 @@ def _summary(outcomes, n, seed0, t0):
         "n_planned": n,
         "seed0": seed0,
         "counts": count(outcomes),
+        "completion": completion(outcomes),
         "by_kind": {f"{k}/{s}": v for (k, s), v in sorted(by_kind.items())},
         "failures": [{"seed": o.seed, "kind": o.kind, "status": o.status, "message": o.message}
                      for o in outcomes if o.status in FAILURES][:50],
@@ -62,6 +63,10 @@ def main(argv=None):
     res = run(a.n, a.seed0, checkpoint=path)
     path.write_text(json.dumps(res, indent=1))
     print(json.dumps({k: res[k] for k in ("n_scenes", "counts", "wall_s")}, indent=1))
+    for kind, c in res["completion"].items():
+        rate = "-" if c["rate"] is None else f"{100 * c['rate']:.1f}%"
+        tag = " (built to fail)" if c.get("provoked") else ""
+        print(f"  {kind:12s} {c['completed']:5d}/{c['n']:5d} completed {rate}{tag}")
 
 
 if __name__ == "__main__":

@@ -66,8 +66,10 @@ class RelaxationModel:
             positions; callers turn it into a -inf log-likelihood.
         """
         t = self.tissue0.replace(K_A=K_A, A0=A0)
+        # t2=False: the data are positions of a fixed set of vertices and cells, which a T2
+        # (a cell removed) would change; T1s keep both counts
         traj = vmenv.integrate(t, float(self.times[-1]), method="dopri5", rtol=self.rtol, t1=self.t1,
-                               save_at=self.times, gauge=self.gauge)
+                               save_at=self.times, gauge=self.gauge, t2=False)
         self.n_evals += 1
         x = traj.vertices
         if x.shape != self.shape or not np.all(np.isfinite(x)):

@@ -233,6 +233,7 @@ class _Run:
         self.n_rescues = 0
         self._ineligible = (None, np.zeros(0, np.int64))  # (topology, short edges that cannot T1)
         self._ineligible_tri = (None, np.zeros(0, np.int64))  # (topology, small triangles that cannot T2)
+        self._triangles = (None, np.zeros(0, np.int64))  # (topology, its three-sided cells)
         self.n_evals_before = 0
 
     @property
@@ -272,7 +273,9 @@ class _Run:
         if not self.t2:
             return np.zeros(0, np.int64)
         topo = self.dyn.topo
-        tri = np.flatnonzero(np.diff(topo.ptr) == 3)
+        if self._triangles[0] is not topo:  # once per topology, not per step
+            self._triangles = (topo, np.flatnonzero(np.diff(topo.ptr) == 3))
+        tri = self._triangles[1]
         if tri.size and self._ineligible_tri[0] is topo:
             tri = tri[~np.isin(tri, self._ineligible_tri[1])]
         return tri

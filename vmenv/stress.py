@@ -29,7 +29,9 @@ Each scene is small (9-64 cells) and short, built from one seed, of one of these
 ``invalid_mesh``     a returned (final or last-valid) tissue that fails validation;
 ``unexpected``       any other exception.
 
-The last three must never happen.
+The last three must never happen.  :func:`completion` counts completions per kind and tells
+the kinds built to fail (``PROVOKED``: ``large_dt``, ``nan_param``), whose clean errors are
+the right answer, from the ordinary ones, which should complete.
 """
 
 from __future__ import annotations
@@ -49,6 +51,9 @@ KINDS = ("stiff", "tiny_cells", "short_edges", "t1_storm", "large_dt", "aspect",
 OUTCOMES = ("completed", "clean_error", "rejected_input", "inaccurate", "outgrew_box", "nan_escape", "invalid_mesh",
             "unexpected")
 FAILURES = ("nan_escape", "invalid_mesh", "unexpected")
+# kinds built to make a run fail (a dt far above the stability limit, a NaN put in): their
+# clean errors are the right answer; every other kind is a scene that should complete
+PROVOKED = ("large_dt", "nan_param")
 ERROR_FACTOR = 100.0  # global error allowed, in units of rtol * sqrt(<A>) (rtol bounds the local error)
 MAX_STEPS = 3_000  # steps + rejections per run: a crawling scene ends as a clean "max_steps" error
 
@@ -308,6 +313,24 @@ def _global_error(scene, traj):
         return None
     ell = math.sqrt(float(np.mean(scene.tissue.areas())))
     return float(np.max(np.abs(ref.vertices[-1] - traj.vertices[-1])) / ell)
+
+
+def completion(outcomes) -> dict:
+    """Per kind: scenes, completed, rate, and whether the kind is built to fail (PROVOKED);
+    ``ordinary`` and ``provoked`` pool the kinds of each sort."""
+    out = {}
+    for kind in KINDS:
+        mine = [o for o in outcomes if o.kind == kind]
+        done = sum(o.status == "completed" for o in mine)
+        out[kind] = {"n": len(mine), "completed": done, "rate": done / len(mine) if mine else None,
+                     "provoked": kind in PROVOKED}
+    for name, want in (("ordinary", False), ("provoked", True)):
+        mine = [o for o in outcomes if (o.kind in PROVOKED) == want]
+        done = sum(o.status == "completed" for o in mine)
+        out[name] = {"n": len(mine), "completed": done, "rate": done / len(mine) if mine else None,
+                     "clean_error": sum(o.status == "clean_error" for o in mine),
+                     "rejected_input": sum(o.status == "rejected_input" for o in mine)}
+    return out
 
 
 def count(outcomes) -> dict:

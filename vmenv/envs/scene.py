@@ -179,7 +179,8 @@ class Scene:
             a = float(np.mean(t.areas()))
             t = t.replace(K_A=1.0, A0=a, K_L=self.K_L, L0=self.p0 * math.sqrt(a))
             try:
-                return integrate(t, _LAYOUT_RELAX_TIME, method="dopri5", t1=True,
+                # t2=False: the environment's spaces are sized by n_cells
+                return integrate(t, _LAYOUT_RELAX_TIME, method="dopri5", t1=True, t2=False,
                                  t1_threshold=_LAYOUT_T1 * math.sqrt(a)).tissue
             except SimulationError as exc:
                 last = exc

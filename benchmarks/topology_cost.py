@@ -1,0 +1,21 @@
+"""Cost of the per-step topology checks (due T1s and T2s) against one force evaluation at
+1,600 cells: ``python -m benchmarks.topology_cost``."""
+import time, numpy as np, vmenv
+from vmenv import generate
+from vmenv.kernels import stepper, mesh as km
+t = generate.periodic_voronoi(1600, seed=1, lloyd=2)
+d = t.dynamics(); x = t.vertices.copy(); out = np.empty_like(x)
+mesh, params, scratch = d.kernel_tables()
+def bench(f, n=2000):
+    f(); t0 = time.perf_counter()
+    for _ in range(n): f()
+    return (time.perf_counter() - t0) / n
+skip = np.zeros(t.n_edges, np.bool_); tri = np.flatnonzero(np.diff(t.topology.ptr) == 3)
+cons = np.zeros(0, np.int64); vb = np.zeros((0, 2)); g = np.zeros((2, 2))
+te = bench(lambda: stepper._velocity(x, out, mesh, params, scratch, cons, vb, g, 1.0, True))
+t1 = bench(lambda: stepper._t1_due(scratch[0], 0.02, skip))
+t2 = bench(lambda: stepper._event_due(scratch[0], scratch[1], 0.02, skip, tri, 0.01))
+nv = t.n_vertices
+print(f"1600 cells, {tri.size} triangles: one checked evaluation {te*1e9/nv:.1f} ns/vertex; "
+      f"T1 check {t1*1e9/nv:.2f} ns/vertex; T1+T2 check {t2*1e9/nv:.2f} ns/vertex "
+      f"({100*t2/te:.1f}% of one evaluation, {100*t2/(6*te):.1f}% of a dopri5 step)")
