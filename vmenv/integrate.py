@@ -24,14 +24,18 @@ translated.
 
 Every accepted step is checked: finite positions and forces, every cell counter-clockwise
 and simple (the force pass flags cells for free; only non-convex ones get the full
-self-intersection test).  An adaptive method rejects a failing step and shrinks it; when the
-step has shrunk 1e4-fold against a cell that keeps pinching (typically an edge next to a
-recent T1 buckling under negative tension), it tries the T1 that cell needs on its shortest
-edge below ``5 * t1_length`` (a "rescue" T1, listed with the others) before giving up.  A
-fixed-step method raises :class:`vmenv.SimulationError` naming the step, the time and the
-cells, with the last valid tissue and the trajectory so far attached; so does an adaptive
-one whose step underflows.  Fluid tissues (target shape index above ~3.81) can pinch cells in
-ways no step avoids: such runs stop with that error, never with an invalid mesh.
+self-intersection test).  Topological events (:mod:`vmenv.surgery`) are applied between
+steps: T1s on edges below ``t1_threshold`` (in the bulk and at free, fixed and driven
+borders) and T2s of triangles below ``t2_area``.  An adaptive method rejects a failing step
+and shrinks it; when the step has shrunk 1e4-fold against a cell that keeps pinching (an
+edge next to a recent T1 buckling, a vertex pushed onto an edge of its own cell), it tries
+the event that unblocks it (a "rescue", listed with the others): a T2 of a small blocking
+triangle, or a T1 on an edge of the blocking cell or of its neighbours, with the new edge in
+one of several geometries; it is kept if the mesh is valid and the blocking cell can then
+move on further than before.  A fixed-step method raises :class:`vmenv.SimulationError`
+naming the step, the time and the cells, with the last valid tissue and the trajectory so
+far attached; so does an adaptive one whose step underflows.  Every such decision uses
+lengths and areas only, so gauge-equivalent tissues make the same ones.
 """
 
 from __future__ import annotations
@@ -854,24 +858,26 @@ class RelaxResult:
 
 def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100_000, dt: float | None = None,
           t1_threshold: float | None = None, t1_length: float | None = None, full_output: bool = False,
-          progress: bool = False):
+          progress: bool = False, t2: bool = True, t2_area: float | None = None):
     """Minimise the energy with FIRE (Bitzek et al. 2006) until max |F| < ftol.
 
     The energy never rises under a FIRE step (beyond its round-off, 1e-14 relative): a step
-    that would raise it, or invert a cell, is undone (velocities zeroed, step halved).  A
-    transient self-intersection on the way down is allowed (blocking it stalls FIRE in fluid
-    tissues, p0 > 3.81); the last fully valid state is kept every few iterations, and if the
-    result is not a valid mesh a :class:`SimulationError` carries that state.  T1 transitions
-    (when ``t1``) are applied between steps as in :func:`integrate`; each may change the energy
-    by about ``T_k * t1_threshold``, and ``RelaxResult.t1_events`` lists them.  When progress
-    stalls against a cell about to pinch, a rescue T1 (as in :func:`integrate`) is tried;
-    when no valid downhill step is left it stops with ``converged=False``.  Fixed and driven
-    border vertices are held in place.  Returns the relaxed Tissue, or a
-    :class:`RelaxResult` with ``full_output=True``.
+    that would raise it, invert a cell or make one self-intersecting is undone (velocities
+    zeroed, step halved).  Topological events (when ``t1``) are applied between steps as in
+    :func:`integrate` (T1s, and T2s unless ``t2=False``); each may change the energy by about
+    ``T_k * t1_threshold``, and ``RelaxResult.t1_events`` / ``t2_events`` list them.  When
+    the way down runs into a mesh barrier (the step halved 1e4-fold against a cell about to
+    pinch), or progress stalls over ``STALL_WINDOW`` steps, the rescue event of
+    :func:`integrate` is tried; when none helps it stops early with ``converged=False`` and
+    ``RelaxResult.reason`` says why (a floppy tissue, p0 above ~3.81 with its degenerate
+    zero-energy manifold, converges to E ~ 0 and |F| ~ 0).  Fixed and driven border vertices
+    are held in place.  Returns the relaxed Tissue, or a :class:`RelaxResult` with
+    ``full_output=True``.
     """
     if not ftol > 0:
         raise ValueError(f"ftol must be > 0, got {ftol}")
-    run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=None, check_simple=True)
+    run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=None, check_simple=True, t2=t2,
+               t2_area=t2_area)
     x = np.array(t.vertices, dtype=np.float64)
     held = run.dyn.constrained if run.dyn.constrained is not None else np.zeros(0, dtype=np.int64)
 
