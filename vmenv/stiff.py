@@ -30,6 +30,7 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from .hessian import HessianBuilder
+from .integrate import RESCUE_STEP_RATIO
 
 D = 1.0 / (2.0 + math.sqrt(2.0))
 E32 = 6.0 + math.sqrt(2.0)
@@ -121,6 +122,7 @@ def rosenbrock_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_step
     h = dt if dt is not None else _first_step(f0, scale, save_times[-1] - time)
     steps = rejected = 0
     h_min_rel = 1e-13
+    h_good = h
     for target in save_times[k:]:
         while time < target:
             if steps + rejected >= max_steps:
@@ -141,6 +143,7 @@ def rosenbrock_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_step
                 y = y_new
                 f0 = f_new
                 steps += 1
+                h_good = max(0.98 * h_good, h_try)
                 # error estimate is O(h^3)
                 fac = 0.9 * max(en, 1e-10) ** (-1.0 / 3.0)
                 h_next = h_try * min(5.0, max(0.2, fac))
@@ -157,6 +160,14 @@ def rosenbrock_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_step
                     run.dyn.update_geometry(y)
                 shrink = 0.25 if not (math.isfinite(en) and en > 1.0) else max(0.1, 0.9 * en ** (-1.0 / 3.0))
                 h = h_try * shrink
+                if bad.size and h_try < RESCUE_STEP_RATIO * h_good:
+                    # crawling into a mesh barrier (a pinched cell): the event it needs, as dopri5
+                    y, changed = run.rescue_t1(y, bad, time, rec, probe=True)
+                    if changed:
+                        f0, _ = run.evaluate(y, time)
+                        lin.stale()
+                        h = h_good
+                        continue
                 if h < h_min_rel * max(1.0, abs(time)) or rejected > 100 + 10 * steps:
                     run.fail(f"{NAME} step size underflow: the state cannot be advanced with a valid mesh",
                              steps, time, bad, y, rec, (steps, rejected, run.n_evals), NAME, gauge)
@@ -190,6 +201,7 @@ def bdf_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
     scale = atol + rtol * run.ell
     t_end = float(save_times[-1])
     steps = rejected = 0
+    h_good = 0.0  # the longest step lately accepted: no rescue before the first
 
     def stepper(y0, t0, first_step):
         """scipy's BDF from (t0, y0) on the current dynamics; the first step is capped by what
@@ -224,12 +236,21 @@ def bdf_steps(run, rec, verts, time, save_times, dt, rtol, atol, max_steps, bar,
             h = 0.25 * (h_tried if singular else solver.t - t_prev)
             if not singular:
                 run.dyn.update_geometry(y)
+                if h < RESCUE_STEP_RATIO * h_good:
+                    # crawling into a mesh barrier (a pinched cell): the event it needs, as dopri5
+                    y_r, changed = run.rescue_t1(y, bad, time, rec, probe=True)
+                    if changed:
+                        y = y_r
+                        run.evaluate(y, time)
+                        solver = stepper(y, time, h_good)
+                        continue
             if h < 1e-13 * max(1.0, abs(t_prev)) or rejected > 100 + 10 * steps:
                 run.fail("bdf step size underflow: the state cannot be advanced with a valid mesh", steps, time,
                          [] if singular else bad, y, rec, (steps, rejected, run.n_evals), BDF_NAME, gauge)
             solver = stepper(y, time, h)
             continue
         steps += 1
+        h_good = max(0.98 * h_good, float(solver.t - t_prev))
         dense = None
         while k < save_times.size and save_times[k] <= solver.t + 1e-12 * max(1.0, abs(solver.t)):
             if save_times[k] < solver.t:

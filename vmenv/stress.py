@@ -55,7 +55,10 @@ FAILURES = ("nan_escape", "invalid_mesh", "unexpected")
 # clean errors are the right answer; every other kind is a scene that should complete
 PROVOKED = ("large_dt", "nan_param")
 ERROR_FACTOR = 100.0  # global error allowed, in units of rtol * sqrt(<A>) (rtol bounds the local error)
-MAX_STEPS = 3_000  # steps + rejections per run: a crawling scene ends as a clean "max_steps" error
+# steps + rejections per run: a crawling scene ends as a clean "max_steps" error (3,000 before
+# topological rescues, which cost a few rejections each; fluid scenes with hundreds of T1s
+# need more)
+MAX_STEPS = 20_000
 
 
 @dataclass
@@ -257,7 +260,7 @@ def _run(scene):
 
 def run_scene(scene: Scene) -> Outcome:
     """Run one scene and classify what came back (see the module docstring)."""
-    out = Outcome(scene.seed, scene.kind, "unexpected")
+    out = Outcome(scene.seed, scene.kind, "unexpected", details={"t1": bool(scene.t1)})
     try:
         traj, bad = _run(scene)
     except SimulationError as exc:
@@ -317,15 +320,21 @@ def _global_error(scene, traj):
 
 def completion(outcomes) -> dict:
     """Per kind: scenes, completed, rate, and whether the kind is built to fail (PROVOKED);
-    ``ordinary`` and ``provoked`` pool the kinds of each sort."""
+    ``ordinary`` and ``provoked`` pool the kinds of each sort, and ``ordinary_t1_on`` /
+    ``_off`` split the ordinary scenes by whether topological events were allowed (without
+    them a cell that pinches cannot be resolved)."""
     out = {}
     for kind in KINDS:
         mine = [o for o in outcomes if o.kind == kind]
         done = sum(o.status == "completed" for o in mine)
         out[kind] = {"n": len(mine), "completed": done, "rate": done / len(mine) if mine else None,
                      "provoked": kind in PROVOKED}
-    for name, want in (("ordinary", False), ("provoked", True)):
-        mine = [o for o in outcomes if (o.kind in PROVOKED) == want]
+    sorts = (("ordinary", lambda o: o.kind not in PROVOKED),
+             ("ordinary_t1_on", lambda o: o.kind not in PROVOKED and o.details.get("t1", True)),
+             ("ordinary_t1_off", lambda o: o.kind not in PROVOKED and not o.details.get("t1", True)),
+             ("provoked", lambda o: o.kind in PROVOKED))
+    for name, keep in sorts:
+        mine = [o for o in outcomes if keep(o)]
         done = sum(o.status == "completed" for o in mine)
         out[name] = {"n": len(mine), "completed": done, "rate": done / len(mine) if mine else None,
                      "clean_error": sum(o.status == "clean_error" for o in mine),
