@@ -63,7 +63,7 @@ def test_random_events_keep_periodic_mesh_valid():
 def test_random_events_keep_free_border_valid():
     t = generate.voronoi_patch(40, seed=2, lloyd=1).replace(line_tension=0.3)
     t, kinds = _random_events(t, 300, np.random.default_rng(1), 0.05)
-    assert "spoke" in kinds and "border" in kinds and "bulk" in kinds
+    assert {"spoke", "border", "corner", "bulk"} <= set(kinds)
     assert t.line_tension.shape == (t.border_segments.shape[0],)
     assert np.all(t.line_tension == 0.3)  # uniform stays uniform
 
@@ -137,7 +137,7 @@ def test_t2_in_zpg_gauge_keeps_columns_of_starting_cells():
 
 @pytest.mark.parametrize("compiled", [True, False])
 def test_gauge_equivalent_tissues_make_the_same_events(compiled):
-    t = _shrinking_triangle().replace(L0=3.75)
+    t = _shrinking_triangle()
     u = gauge.transform(t, 0.7)
     a = vmenv.integrate(t, 3.0, compiled=compiled)
     b = vmenv.integrate(u, 3.0, compiled=compiled)

@@ -49,7 +49,7 @@ from .errors import SimulationError
 from .kernels import stepper
 from .model import Dynamics
 from .tissue import AffineFlow, Tissue
-from .surgery import T1_GEOMETRIES, T2Event, t1_moves
+from .surgery import T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, T2Event, t1_moves
 from .topology import T1Event, short_edges
 
 METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.stiff
@@ -347,8 +347,10 @@ class _Run:
             if self._valid_after(trial, probe, time):
                 return trial, None, None
             ev = self.events[-1]
-            for f, centre, angle in T1_GEOMETRIES[1:] if self.t2 else ():  # same topology, other places
-                moves = t1_moves(verts, box, periodic, ev.kind, *ev.vertices, f * self.t1_length, centre, angle)
+            others = T1_GEOMETRIES[1:] if self.t2 and ev.kind != "corner" else ()
+            for f, centre, angle in others:  # same topology, the new edge in other places
+                length = max(f * self.t1_length, T1_MIN_OVER_THRESHOLD * self.t1_threshold)
+                moves = t1_moves(verts, box, periodic, ev.kind, *ev.vertices, length, centre, angle)
                 for v, r in moves.items():
                     trial[v] = r
                 if self._valid_after(trial, probe, time):

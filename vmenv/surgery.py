@@ -17,7 +17,11 @@ T1, in three forms (an edge i->j with the cell c1 on its left and c2 on its righ
 ``border``  a border edge of c1 whose ends are shared with one other cell each (c3 at i, c4
             at j): c1 leaves the border there, c3 and c4 become neighbours along a new inner
             edge (the border loses an edge, x -> i -> y); ``c1: a i j b -> a j b``,
-            ``c3: x i a -> x i j a``, ``c4: b j y -> b j i y``.
+            ``c3: x i a -> x i j a``, ``c4: b j y -> b j i y``;
+``corner``  a border edge with an end i that is a corner of c1 alone: i is merged into j (at
+            the edge's midpoint) and freed, ``c1: a i j -> a j`` (the border loses an edge).
+            Not a neighbour exchange, but the same kind of event at a border: without it a
+            short corner edge under line tension shrinks without end.
 
 In each form the cells that lose a side need four sides or more (a triangle may gain a side,
 never lose one: a 2-gon is not a cell), so each keeps at least three.
@@ -41,8 +45,11 @@ from .topology import T1Event
 # edge direction in degrees), tried in turn when the first leaves a cell non-simple: a rotated
 # edge can cut through a thin neighbour, and a vertex pushed onto an edge of its own cell (a
 # zero-width spike) is undone by the swap (angle 0) centred on the spike's base.
-T1_GEOMETRIES = ((1.0, "mid", 90.0), (0.5, "mid", 90.0), (0.25, "mid", 90.0)) + tuple(
-    (0.5, c, a) for c in ("mid", "i", "j") for a in (60.0, 120.0, 30.0, 150.0, 0.0, 180.0, 90.0))
+T1_GEOMETRIES = ((1.0, "mid", 90.0), (0.75, "mid", 90.0), (0.6, "mid", 90.0)) + tuple(
+    (0.6, c, a) for c in ("mid", "i", "j") for a in (60.0, 120.0, 30.0, 150.0, 0.0, 180.0, 90.0))
+# ... but never shorter than this many t1_threshold: a new edge already below the threshold
+# would be exchanged back at the next step, and again, for ever (a T1 storm)
+T1_MIN_OVER_THRESHOLD = 1.1
 
 
 @dataclass(frozen=True)
@@ -103,6 +110,9 @@ def t1_form(topo, e, border):
         if c4 < 0 or c4 in (c1, c2):
             return None
         return "spoke", i, j, c1, c2, -1, c4
+    if deg[i] == 1 or deg[j] == 1:
+        # a corner of one cell on the border: the short border edge is merged into its other end
+        return ("corner", i, j, c1, -1, -1, -1) if deg[i] == 1 else ("corner", j, i, c1, -1, -1, -1)
     if deg[i] != 2 or deg[j] != 2:
         return None
     c3 = _other(cells_at(topo, i), (c1,))
@@ -175,6 +185,16 @@ def plan_t1(verts, topo, box, periodic, e, border, new_length, time, lists=None,
         l4.insert(l4.index(j), i)
         new = {c1: l1, c2: l2, c4: l4}
         lost, gained = (c1, c2), (c4, -1)
+    elif kind == "corner":
+        l1 = get(c1)
+        if len(l1) < 4:
+            return None
+        l1.remove(i)
+        new = {c1: l1}
+        mid = np.asarray(verts[i], dtype=np.float64) + 0.5 * _min_image(
+            np.asarray(verts[j], dtype=np.float64) - np.asarray(verts[i], dtype=np.float64), box, periodic)
+        ev = T1Event(float(time), (i, j), (c1, -1), (-1, -1), kind)
+        return Plan(kind, new, (), {j: mid, i: mid}, ev, {})
     else:
         l1, l3, l4 = get(c1), get(c3), get(c4)
         if len(l1) < 4:

@@ -28,7 +28,7 @@ class T1Event:
     vertices: tuple  # (i, j)
     lost: tuple  # cells that stopped being neighbours (c1, c2)
     gained: tuple  # cells that became neighbours (c3, c4); -1 for the outside at a border T1
-    kind: str = "bulk"  # "bulk", "spoke" or "border" (vmenv.surgery); cells are named by their ids in a run
+    kind: str = "bulk"  # "bulk", "spoke", "border" or "corner" (vmenv.surgery); cells named by their ids in a run
 
 
 def short_edges(edge_lengths, threshold):
