@@ -64,3 +64,12 @@ def test_relax_reports_why_it_stops():
     t = generate.periodic_voronoi(36, seed=1)
     r = relax(t, full_output=True, max_iter=50)
     assert not r.converged and "max_iter" in r.reason
+
+
+def test_relax_detects_a_stall_early():
+    # a floppy tissue that may not change its topology pinches its cells: no way down is left
+    t = generate.periodic_voronoi(64, seed=1).replace(K_A=1.0, A0=1.0, K_L=0.1, L0=4.7)
+    r = relax(t, t1=False, full_output=True)
+    assert not r.converged and r.n_iter < 5_000
+    assert "stalled" in r.reason or "downhill" in r.reason
+    r.tissue.validate()

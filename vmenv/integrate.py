@@ -230,8 +230,10 @@ class _Run:
         if self.t1 and not (self.t1_length > self.t1_threshold > 0):
             raise ValueError("T1 needs 0 < t1_threshold < t1_length")
         self.check_simple = check_simple
-        # T2 only where the dynamics can do the surgery (planar tissues), and only with T1s on
-        self.t2 = bool(t2) and self.t1 and hasattr(self.dyn, "apply_events")
+        # vmenv.surgery's events where the dynamics can do them (planar tissues; a sphere has
+        # the bulk T1 only); T2 only with T1s on
+        self.surgery = hasattr(self.dyn, "apply_events")
+        self.t2 = bool(t2) and self.t1 and self.surgery
         self.t2_area = (T2_AREA * ell * ell if t2_area is None else float(t2_area)) if self.t2 else 0.0
         self.events: list = []  # T1Event and T2Event, in the order they happened
         self.n_rescues = 0
@@ -347,7 +349,7 @@ class _Run:
             if self._valid_after(trial, probe, time):
                 return trial, None, None
             ev = self.events[-1]
-            others = T1_GEOMETRIES[1:] if self.t2 and ev.kind != "corner" else ()
+            others = T1_GEOMETRIES[1:] if self.surgery and ev.kind != "corner" else ()
             for f, centre, angle in others:  # same topology, the new edge in other places
                 length = max(f * self.t1_length, T1_MIN_OVER_THRESHOLD * self.t1_threshold)
                 moves = t1_moves(verts, box, periodic, ev.kind, *ev.vertices, length, centre, angle)

@@ -165,8 +165,7 @@ class Dynamics:
         inherit = {}
         for p in plans:
             inherit.update(p.inherit)
-        lt = surgery.border_line_tension(topo, new_topo, t.line_tension, np.arange(topo.n_cells)[keep]) \
-            if t.line_tension.size else np.zeros(new_topo.border_segments.shape[0])
+        lt = surgery.border_line_tension(topo, new_topo, t.line_tension, keep)
         bv = surgery.border_velocity_rows(topo, new_topo, t.border_velocity, inherit)
         new_tissue = t.after_surgery(new_topo, new_verts, keep, lt, bv)
         return new_verts, Dynamics(new_tissue, zpg=self.zpg), [_named(p.event, t.cell_ids) for p in plans]
