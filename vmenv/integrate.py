@@ -363,20 +363,21 @@ class _Run:
 
     def _free_distance(self, verts, time, blocking):
         """How far (the largest vertex displacement, PROBE * t1_threshold halved down to
-        2^-PROBE_HALVINGS of it) an Euler move along the velocity at verts keeps the cells
-        with ids in blocking valid; 0 if not even the shortest."""
+        2^-PROBE_HALVINGS of it) an Euler move along the velocity at verts keeps each cell
+        with an id in blocking valid (0 if not even the shortest), one entry per id."""
         dyn = self.dyn
+        out = np.zeros(len(blocking))
         v = dyn.velocity(verts, time)
         vmax = float(np.max(np.hypot(v[:, 0], v[:, 1]))) if v.size else 0.0
-        out = 0.0
         if vmax > 0 and math.isfinite(vmax):
             ids = getattr(dyn.tissue, "cell_ids", None)
             d = PROBE * self.t1_threshold
             for _ in range(PROBE_HALVINGS):
                 dyn.update_geometry(verts + (d / vmax) * v)
                 bad = dyn.bad_cells()
-                if not np.any(np.isin(bad if ids is None else ids[bad], blocking)):
-                    out = d
+                free = (out == 0) & ~np.isin(blocking, bad if ids is None else ids[bad])
+                out[free] = d
+                if np.all(out > 0):
                     break
                 d *= 0.5
         dyn.update_geometry(verts)
@@ -388,8 +389,13 @@ class _Run:
         if ok and probe:
             # the run was blocked: the event must let the blocking cells move on further than
             # before (a free distance is a length, so the gauge cannot change the verdict)
-            blocking, before = probe
-            ok = self._free_distance(verts, time, blocking) > max(PROBE_GAIN * before, 0.0)
+            # cells about to pinch elsewhere at the same time are the next rescue's business
+            blocking, watch, before = probe
+            after = self._free_distance(verts, time, watch)
+            gone = ~np.isin(watch, getattr(self.dyn.tissue, "cell_ids", watch))  # removed by a T2
+            mine = np.isin(watch, blocking)
+            ok = bool(np.all((PROBE_GAIN * after >= before) | gone)
+                      and np.any((after > PROBE_GAIN * before) & mine | gone & mine))
         return ok
 
     def rescue_t1(self, verts, bad, time, recorder, forces=None, probe=None):
@@ -429,9 +435,13 @@ class _Run:
         order = np.lexsort((lengths[keep], ~own[keep]))
         cand = edges[keep][order]
         if probe is not None:
+            # a blocking cell must get PROBE_GAIN times further, and no cell around it that
+            # much less far (else two rescues can undo each other for ever)
             ids = getattr(dyn.tissue, "cell_ids", None)
+            near = np.unique(topo.he_cell[np.isin(topo.idx, topo.idx[np.isin(topo.he_cell, ring)])])
             blocking = cells if ids is None else ids[cells]
-            probe = (blocking, self._free_distance(verts, time, blocking))
+            watch = near if ids is None else ids[near]
+            probe = (blocking, watch, self._free_distance(verts, time, watch))
         new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder, probe)
         if new_verts is not None:
             self.n_rescues += 1
