@@ -194,3 +194,18 @@ def test_netcdf_keeps_changing_counts(tmp_path, scene):
         assert np.allclose(a.vertices, b.vertices) and np.array_equal(a.topology.idx, b.topology.idx)
         assert np.allclose(a.K_A, b.K_A) and np.allclose(a.line_tension, b.line_tension)
         _check_mesh(b)
+
+
+def test_gauge_equivalent_fluid_tissues_make_the_same_events():
+    """A raw heterogeneous Voronoi tissue near the transition (T1s and rescues); over long
+    fluid runs round-off differences between the two gauges grow, as any perturbation does,
+    so the comparison is over a span where the trajectories agree."""
+    t = generate.periodic_voronoi(36, seed=1, lloyd=2, p0=3.9)
+    rng = np.random.default_rng(1001)
+    t = t.replace(K_A=rng.lognormal(0.0, 0.5, t.n_cells), A0=1.0, K_L=1.0, L0=3.9)
+    a = vmenv.integrate(t, 5.0)
+    b = vmenv.integrate(gauge.transform(t, 0.7), 5.0)
+    assert a.n_t1 > 0
+    assert [(e.vertices, e.lost, e.gained, e.kind) for e in a.t1_events] == \
+        [(e.vertices, e.lost, e.gained, e.kind) for e in b.t1_events]
+    assert np.allclose([e.time for e in a.t1_events], [e.time for e in b.t1_events], rtol=1e-6, atol=1e-9)
