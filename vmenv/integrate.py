@@ -237,6 +237,7 @@ class _Run:
         self.t2_area = (T2_AREA * ell * ell if t2_area is None else float(t2_area)) if self.t2 else 0.0
         self.events: list = []  # T1Event and T2Event, in the order they happened
         self.n_rescues = 0
+        self._last_rescue = None  # (time, vertices) of the last rescue T1
         self._ineligible = (None, np.zeros(0, np.int64))  # (topology, short edges that cannot T1)
         self._ineligible_tri = (None, np.zeros(0, np.int64))  # (topology, small triangles that cannot T2)
         self._triangles = (None, np.zeros(0, np.int64))  # (topology, its three-sided cells)
@@ -390,12 +391,19 @@ class _Run:
             # the run was blocked: the event must let the blocking cells move on further than
             # before (a free distance is a length, so the gauge cannot change the verdict)
             # cells about to pinch elsewhere at the same time are the next rescue's business
-            blocking, watch, before = probe
+            blocking, watch, before, strict = probe
             after = self._free_distance(verts, time, watch)
             gone = ~np.isin(watch, getattr(self.dyn.tissue, "cell_ids", watch))  # removed by a T2
             mine = np.isin(watch, blocking)
-            ok = bool(np.all((PROBE_GAIN * after >= before) | gone)
-                      and np.any((after > PROBE_GAIN * before) & mine | gone & mine))
+            ok = bool(np.any((after > PROBE_GAIN * before) & mine | gone & mine))
+            if strict:
+                ok = ok and bool(np.all((PROBE_GAIN * after >= before) | gone))
+            elif ok and self._last_rescue is not None:
+                # the lenient pass must not undo the rescue just done (two rescues undoing
+                # each other for ever)
+                ev = self.events[-1]
+                ok = (getattr(ev, "vertices", None) is None or time != self._last_rescue[0]
+                      or set(ev.vertices) != self._last_rescue[1])
         return ok
 
     def rescue_t1(self, verts, bad, time, recorder, forces=None, probe=None):
@@ -441,10 +449,19 @@ class _Run:
             near = np.unique(topo.he_cell[np.isin(topo.idx, topo.idx[np.isin(topo.he_cell, ring)])])
             blocking = cells if ids is None else ids[cells]
             watch = near if ids is None else ids[near]
-            probe = (blocking, watch, self._free_distance(verts, time, watch))
-        new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder, probe)
+            before = self._free_distance(verts, time, watch)
+            # strict first (no cell around blocked instead), then lenient
+            for strict in (True, False):
+                new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder,
+                                                    (blocking, watch, before, strict))
+                if new_verts is not None:
+                    break
+        else:
+            new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder)
         if new_verts is not None:
             self.n_rescues += 1
+            ev = self.events[-1]
+            self._last_rescue = (time, set(getattr(ev, "vertices", ())))
             return new_verts, True
         self.dyn.update_geometry(verts)
         return verts, False
