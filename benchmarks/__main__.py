@@ -1,40 +1,26 @@
 """``python -m benchmarks [--quick] [--out DIR] [--peers] [--only NAME ...] [--soak N]``.
 
-Writes one PNG per figure and ``results.json`` with every number into DIR
-(default ``benchmarks/results``).
+Writes one PNG per figure and ``results.json`` with every number into DIR (default
+``bench-out/`` at the repository root, untracked; ``--out benchmarks/results`` only to
+refresh the committed reference figures).
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import platform
 import time
 from pathlib import Path
 
+from . import common
+
 PIECES = ("engine", "work_precision", "scaling", "peers", "skips", "soak", "ordinary_scenes")
-
-
-def _jsonable(x):
-    import math
-
-    import numpy as np
-
-    if isinstance(x, dict):
-        return {str(k): _jsonable(v) for k, v in x.items()}
-    if isinstance(x, (list, tuple)):
-        return [_jsonable(v) for v in x]
-    if isinstance(x, (np.floating, float)):
-        return float(x) if math.isfinite(x) else None
-    if isinstance(x, np.integer):
-        return int(x)
-    return x
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m benchmarks", description=__doc__)
     p.add_argument("--quick", action="store_true", help="small sizes and sweeps (a few minutes)")
-    p.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    p.add_argument("--out", type=Path, default=common.DEFAULT_OUT, help=common.OUT_HELP)
     p.add_argument("--peers", action="store_true", help="create benchmarks/.venv-tyssue if missing and measure tyssue")
     p.add_argument("--only", nargs="+", choices=PIECES, help="run only these pieces")
     p.add_argument("--soak", type=int, default=None, help="scenes in the soak piece (default 1000, --quick 100; "
@@ -80,7 +66,9 @@ def main(argv=None):
         res.setdefault("wall_s", {})[name] = time.perf_counter() - t
     res["total_wall_s"] = time.perf_counter() - t0
     path = a.out / "results.json"
-    path.write_text(json.dumps(_jsonable(res), indent=1))
+    from vmenv.data.jsonio import write_json
+
+    write_json(path, res, indent=1)
     print(f"wrote {path}")
     return res
 

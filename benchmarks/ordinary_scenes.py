@@ -48,7 +48,7 @@ def patch_scene(seed, p0, n=80, tension=0.5):
 def shear_scene(seed, p0=3.8, n=80, rate=0.05):
     from vmenv import AffineFlow, relax
 
-    t = relax(patch_scene(seed, p0, n))
+    t = relax(patch_scene(seed, p0, n)).tissue
     c = t.vertices[t.border_vertices].mean(axis=0)
     flow = AffineFlow([[rate, 0.0], [0.0, -rate]], v0=(-rate * c[0], rate * c[1]))
     return t.replace(border="driven", border_velocity=flow)
@@ -82,7 +82,7 @@ def run_one(spec):
     t0 = time.perf_counter()
     try:
         if kind == "relax_floppy":
-            r = relax(floppy_scene(seed), full_output=True, ftol=1e-9)
+            r = relax(floppy_scene(seed), ftol=1e-9)
             e = vmenv.energy(r.tissue) / r.tissue.n_cells
             ok = r.converged and e < 1e-10
             _valid(r.tissue)
@@ -92,7 +92,7 @@ def run_one(spec):
         if kind == "periodic_raw":
             t = periodic_scene(seed, p0)
         elif kind == "periodic_relaxed":
-            t = relax(periodic_scene(seed, p0))
+            t = relax(periodic_scene(seed, p0)).tissue
         elif kind == "patch_tension":
             t = patch_scene(seed, p0)
         else:

@@ -1,8 +1,8 @@
-"""The long numerical stress test: run seeded hard scenes (:mod:`vmenv.stress`) and count
+"""The long numerical stress test: run seeded hard scenes (:mod:`benchmarks.stress`) and count
 outcomes.  ``python -m benchmarks.soak --n 10000 [--seed0 0] [--out DIR]``.
 
 NaN escapes, invalid meshes and unexpected exceptions must be 0; every such scene is listed
-with its seed (``vmenv.stress.make_scene(seed)`` rebuilds it).
+with its seed (``benchmarks.stress.make_scene(seed)`` rebuilds it).
 """
 
 from __future__ import annotations
@@ -13,7 +13,10 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from vmenv.stress import FAILURES, completion, count, make_scene, run_scene
+from benchmarks.stress import FAILURES, completion, count, make_scene, run_scene
+from vmenv.data.jsonio import write_json
+
+from . import common
 
 
 def run(n=10_000, seed0=0, progress=True, checkpoint=None):
@@ -26,7 +29,7 @@ def run(n=10_000, seed0=0, progress=True, checkpoint=None):
         if progress and (k + 1) % 200 == 0:
             print(f"  soak {k + 1}/{n}: {count(outcomes)}", flush=True)
         if checkpoint is not None and (k + 1) % 200 == 0:
-            Path(checkpoint).write_text(json.dumps(_summary(outcomes, n, seed0, t0), indent=1))
+            write_json(checkpoint, _summary(outcomes, n, seed0, t0), indent=1)
     return _summary(outcomes, n, seed0, t0)
 
 
@@ -56,12 +59,12 @@ def main(argv=None):
     p = argparse.ArgumentParser(description=__doc__)
     p.add_argument("--n", type=int, default=10_000)
     p.add_argument("--seed0", type=int, default=0)
-    p.add_argument("--out", type=Path, default=Path("benchmarks/results"))
+    p.add_argument("--out", type=Path, default=common.DEFAULT_OUT, help=common.OUT_HELP)
     a = p.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     path = a.out / f"soak_{a.seed0}.json"
     res = run(a.n, a.seed0, checkpoint=path)
-    path.write_text(json.dumps(res, indent=1))
+    write_json(path, res, indent=1)
     print(json.dumps({k: res[k] for k in ("n_scenes", "counts", "wall_s")}, indent=1))
     for kind, c in res["completion"].items():
         rate = "-" if c["rate"] is None else f"{100 * c['rate']:.1f}%"

@@ -2,28 +2,11 @@
 
 import numpy as np
 import pytest
-from conftest import global_error_bound
+from conftest import global_error_bound, heterogeneous
 
 import vmenv
 from vmenv import gauge, generate, integrate
 from vmenv import observables as obs
-
-
-def heterogeneous(n=30, seed=3, border=None):
-    rng = np.random.default_rng(seed)
-    if border is None:
-        t = generate.periodic_voronoi(n, seed=rng, lloyd=3)
-    else:
-        t = generate.voronoi_patch(n, seed=rng, lloyd=3)
-    a0 = rng.uniform(0.8, 1.2, n)
-    t = t.replace(K_A=rng.uniform(0.5, 2.0, n), A0=a0, K_L=rng.uniform(0.5, 1.5, n),
-                  L0=3.5 * np.sqrt(a0) * rng.uniform(0.95, 1.05, n))
-    if border in ("fixed", "driven"):
-        kw = {}
-        if border == "driven":
-            kw["border_velocity"] = lambda r, time: 0.05 * r  # a slow dilation
-        t = t.replace(border=border, **kw)
-    return t
 
 
 @pytest.fixture(scope="module")
@@ -63,10 +46,10 @@ def test_transform_shifts_pressures_and_gauge_pressure(periodic):
     for target in (-1.0, 0.0, 2.5):
         assert gauge.gauge_pressure(gauge.regauge(t2, target)) == pytest.approx(target, abs=1e-13)
         assert np.allclose(gauge.regauge(t2, target).A0, gauge.regauge(periodic, target).A0, atol=1e-13)
-    # eq. targetAreaFGP: A0c = A0c_ini + (P_fix - <K_A A0_ini>)/K_Ac, written out
-    P_fix = 1.3
-    expected = periodic.A0 + (P_fix - np.mean(periodic.K_A * periodic.A0)) / periodic.K_A
-    assert np.allclose(gauge.fixed(periodic, P_fix).A0, expected, atol=1e-14)
+    # eq. targetAreaFGP: A0c = A0c_ini + (P_g - <K_A A0_ini>)/K_Ac, written out
+    P_g = 1.3
+    expected = periodic.A0 + (P_g - np.mean(periodic.K_A * periodic.A0)) / periodic.K_A
+    assert np.allclose(gauge.fixed(periodic, P_g).A0, expected, atol=1e-14)
 
 
 def test_zpg_gives_zero_mean_pressure_from_any_gauge(periodic):
@@ -171,7 +154,7 @@ def test_zpg_run_equals_fixed_target_run():
     da0 = np.mean(t.K_A * t.perimeters()) * dx / t.K_A
     assert np.all(np.abs(b.A0 - gauge.zpg_target_history(a)) <= da0 + 1e-13)
     for k in (0, len(b.times) - 1):
-        assert abs(np.mean(obs.pressure(b.tissue_at(k)))) < 1e-12
+        assert abs(np.mean(obs.pressure(b.frame(k)))) < 1e-12
 
 
 def test_zpg_run_fixed_border():

@@ -26,7 +26,7 @@ def _patch(seed, p0, n=30):
 
 
 def _sheared(seed, n=30, rate=0.05):
-    t = relax(_patch(seed, 3.8, n))
+    t = relax(_patch(seed, 3.8, n)).tissue
     c = t.vertices[t.border_vertices].mean(axis=0)
     flow = AffineFlow([[rate, 0.0], [0.0, -rate]], v0=(-rate * c[0], rate * c[1]))
     return t.replace(border="driven", border_velocity=flow)
@@ -44,7 +44,7 @@ def _completes(t, t_end):
 
 def test_ordinary_scenes_complete():
     runs = [(_periodic(s, p0), 5.0) for s in (1, 2) for p0 in (3.7, 3.9, 4.1)]
-    runs += [(relax(_periodic(3, p0)), 5.0) for p0 in (3.7, 4.1)]
+    runs += [(relax(_periodic(3, p0)).tissue, 5.0) for p0 in (3.7, 4.1)]
     runs += [(_patch(s, p0), 5.0) for s in (1, 2) for p0 in (3.7, 4.0)]
     runs += [(_sheared(1), 3.0)]
     done = [_completes(t, t_end) for t, t_end in runs]
@@ -54,7 +54,7 @@ def test_ordinary_scenes_complete():
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_relax_floppy_tissue_reaches_zero_energy(seed):
     t = generate.periodic_voronoi(64, seed=seed).replace(K_A=1.0, A0=1.0, K_L=0.1, L0=4.7)
-    r = relax(t, full_output=True, ftol=1e-9)
+    r = relax(t, ftol=1e-9)
     assert r.converged, r.reason
     r.tissue.validate()
     assert vmenv.energy(r.tissue) / r.tissue.n_cells < 1e-10
@@ -62,14 +62,14 @@ def test_relax_floppy_tissue_reaches_zero_energy(seed):
 
 def test_relax_reports_why_it_stops():
     t = generate.periodic_voronoi(36, seed=1)
-    r = relax(t, full_output=True, max_iter=50)
+    r = relax(t, max_iter=50)
     assert not r.converged and "max_iter" in r.reason
 
 
 def test_relax_detects_a_stall_early():
     # a floppy tissue that may not change its topology pinches its cells: no way down is left
     t = generate.periodic_voronoi(64, seed=1).replace(K_A=1.0, A0=1.0, K_L=0.1, L0=4.7)
-    r = relax(t, t1=False, full_output=True)
+    r = relax(t, t1=False)
     assert not r.converged and r.n_iter < 5_000
     assert "stalled" in r.reason or "downhill" in r.reason
     r.tissue.validate()

@@ -112,8 +112,8 @@ def test_t2_removes_a_small_triangle_and_cells_keep_ids_and_parameters():
     _check_mesh(out)
     assert out.n_vertices == t.n_vertices - 2 * tr.n_t2
     for k in range(len(tr.times)):  # every frame, before and after the T2, is a valid tissue
-        _check_mesh(tr.tissue_at(k))
-    assert tr.tissue_at(0).n_cells == t.n_cells
+        _check_mesh(tr.frame(k))
+    assert tr.frame(0).n_cells == t.n_cells
     assert tr.cell_ids_at(-1).size == out.n_cells
 
 
@@ -132,7 +132,7 @@ def test_t2_in_zpg_gauge_keeps_columns_of_starting_cells():
     assert tr.n_t2 >= 1
     assert tr.A0.shape == (len(tr.times), t.n_cells)
     assert np.isnan(tr.A0[-1, 44]) and np.all(np.isfinite(tr.A0[0]))
-    _check_mesh(tr.tissue_at(-1))
+    _check_mesh(tr.frame(-1))
 
 
 @pytest.mark.parametrize("compiled", [True, False])
@@ -189,7 +189,7 @@ def test_netcdf_keeps_changing_counts(tmp_path, scene):
     else:
         assert any(e.kind != "bulk" for e in tr.t1_events)
     for k in range(len(tr.times)):
-        a, b = tr.tissue_at(k), back.tissue_at(k)
+        a, b = tr.frame(k), back.frame(k)
         assert np.array_equal(a.cell_ids, b.cell_ids)
         assert np.allclose(a.vertices, b.vertices) and np.array_equal(a.topology.idx, b.topology.idx)
         assert np.allclose(a.K_A, b.K_A) and np.allclose(a.line_tension, b.line_tension)

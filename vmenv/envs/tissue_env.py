@@ -1,4 +1,4 @@
-"""Layer 4: single Gymnasium environments acting on a vertex-model tissue through K_A and A0."""
+"""Layer 7: single Gymnasium environments acting on a vertex-model tissue through K_A and A0."""
 
 from __future__ import annotations
 
@@ -22,7 +22,7 @@ _COMMON_DOC = """
     | 0..k-1   | change of log K_A of the target, at fixed B | -1  | 1   | ``kappa_step`` per step    |
     | k..2k-1  | additive change of B of the target          | -1  | 1   | ``B_step * b_scale`` per step |
 
-    Both moves commute with the gauge ``A0c -> A0c + P0/K_Ac`` (see :mod:`vmenv.envs.actions`);
+    Both moves commute with the gauge ``A0c -> A0c + dP/K_Ac`` (see :mod:`vmenv.envs.actions`);
     ``gauge_fixed=True`` removes the common shift of B (pure gauge: it changes nothing) and
     ``info["pure_gauge_fraction"]`` reports its share of every action.
 
@@ -157,8 +157,8 @@ class TissueEnv(gym.Env):
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        from .. import observables
-        from ..render import to_rgb_array
+        from ..physics import observables
+        from ..data.render import to_rgb_array
 
         t = self.tissue
         values = observables.relative_pressure(t) if self.render_values == "pressure" else observables.cell_shape_index(t)

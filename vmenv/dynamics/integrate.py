@@ -1,0 +1,911 @@
+"""Layer 5: drivers. Overdamped dynamics ``dr/dt = F/gamma`` and FIRE energy minimisation.
+
+Methods (see ``benchmarks/`` for the work-precision measurements behind the defaults):
+
+==========  ========  ================================================================
+method      order     notes
+==========  ========  ================================================================
+euler       1         fixed step ``dt`` (compiled loop where dopri5's is)
+rk4         4         fixed step ``dt`` (compiled loop where dopri5's is)
+dopri5      5(4)      adaptive Dormand-Prince, FSAL, PI step control; the default; its step
+                      loop is compiled (vmenv.kernels.stepper) for planar tissues whose border
+                      velocity is an array or an AffineFlow, 4-10x faster than the Python loop
+rosenbrock  2(3)      linearly implicit W-method on the sparse Hessian (vmenv.dynamics.stiff), for stiff
+                      tissues (K_A over decades, long horizons, moderate accuracy)
+bdf         1-5       scipy's variable-order BDF stepper with the sparse analytic Jacobian
+                      (vmenv.dynamics.stiff), for stiff tissues at tight tolerances
+==========  ========  ================================================================
+
+Error control of ``dopri5``: the local error of every vertex coordinate is kept below
+``atol + rtol * ell``, where ``ell = sqrt(<A_c>)`` is the tissue's cell length.  Positions
+are not scaled by their own magnitude (as ``solve_ivp`` does) because a vertex's distance
+from the origin carries no meaning: the tolerance must not change when the tissue is
+translated.
+
+Every accepted step is checked: finite positions and forces, every cell counter-clockwise
+and simple (the force pass flags cells for free; only non-convex ones get the full
+self-intersection test).  Topological events (:mod:`vmenv.surgery`) are applied between
+steps: T1s on edges below ``t1_threshold`` (in the bulk and at free, fixed and driven
+borders) and T2s of triangles below ``t2_area``.  An adaptive method rejects a failing step
+and shrinks it; when the step has shrunk 1e4-fold against a cell that keeps pinching (an
+edge next to a recent T1 buckling, a vertex pushed onto an edge of its own cell), it tries
+the event that unblocks it (a "rescue", listed with the others): a T2 of a small blocking
+triangle, or a T1 on an edge of the blocking cell or of its neighbours, with the new edge in
+one of several geometries; it is kept if the mesh is valid and the blocking cell can then
+move on further than before.  A fixed-step method raises :class:`vmenv.SimulationError`
+naming the step, the time and the cells, with the last valid tissue and the trajectory so
+far attached; so does an adaptive one whose step underflows.  Every such decision uses
+lengths and areas only, so gauge-equivalent tissues make the same ones.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import NamedTuple
+
+import numpy as np
+
+from ..errors import SimulationError, warn_deprecated
+from ..kernels import step_control as ctl
+from ..physics import gauge as _gauge
+from ..kernels import stepper
+from ..tissue.tissue import AffineFlow, Tissue
+from ..tissue.surgery import T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, T1Event, T2Event, short_edges, t1_moves
+
+METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.dynamics.stiff
+RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
+RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
+PROBE = 0.25  # a rescue must let the fastest vertex move further (up to this many t1_threshold) than before
+PROBE_HALVINGS = 16  # ... measured down to PROBE * 2^-16 t1_threshold
+PROBE_GAIN = 4.0  # ... by this factor at least
+T2_AREA = 0.01  # default T2 threshold: a triangle below this fraction of the initial <A> is removed
+
+
+class StepOptions(NamedTuple):
+    """What every step loop is given besides the state: the method, the step or first trial
+    step ``dt``, the tolerances, the step budget and the gauge (for the error messages)."""
+
+    method: str
+    dt: float | None
+    rtol: float
+    atol: float
+    max_steps: int
+    gauge: str | float
+FIXED_STEP = ("euler", "rk4")
+
+
+@dataclass
+class Trajectory:
+    """What a run produced.
+
+    times : (n_saved,) ; vertices : (n_saved, Nv, 2) saved positions (periodic positions are
+    not wrapped, so displacements are continuous; Nv is the starting tissue's count: the two
+    vertices each T2 frees stay as rows no cell uses, frozen where they merged) ;
+    tissue : the final Tissue (without freed vertices) ; t1_events : list of T1Event ;
+    t2_events : list of T2Event (removed cells) ; n_steps, n_rejected, n_force_evals : counters ;
+    A0 : (n_saved, Nc) target areas at each save when gauge="zpg", else None; its columns are
+    the starting tissue's cells, NaN once a cell is removed ;
+    mean_pressure : (n_saved,) <P_c> at each save in the gauge of the run.
+    Cells are named by their ids (``Tissue.cell_ids``) in events; :meth:`cell_ids_at` gives
+    the cells of a frame, :meth:`frame` the whole tissue.
+    """
+
+    times: np.ndarray
+    vertices: np.ndarray
+    tissue: Tissue
+    t1_events: list
+    n_steps: int
+    n_rejected: int
+    n_force_evals: int
+    method: str
+    gauge: str | float  # "raw", "zpg" or the gauge pressure P_g of a fixed gauge
+    mean_pressure: np.ndarray
+    A0: np.ndarray | None = None
+    topologies: list = field(default_factory=list)  # (first frame index, Topology)
+    t2_events: list = field(default_factory=list)
+    tissues: list = field(default_factory=list)  # (first frame index, Tissue of that topology), vertices not compacted
+
+    @property
+    def n_t1(self) -> int:
+        return len(self.t1_events)
+
+    @property
+    def n_t2(self) -> int:
+        return len(self.t2_events)
+
+    def tissue_at(self, k: int) -> Tissue:
+        """Deprecated name of :meth:`frame`."""
+        warn_deprecated("Trajectory.tissue_at(k)", "Trajectory.frame(k)")
+        return self.frame(k)
+
+    def _template(self, k):
+        k = int(range(len(self.times))[k])
+        entries = self.tissues or [(s, self.tissue.with_topology(t, self.tissue.vertices)) for s, t in self.topologies]
+        if not entries:
+            return k, self.tissue
+        out = entries[0][1]
+        for start, t in entries:
+            if start <= k:
+                out = t
+        return k, out
+
+    def cell_ids_at(self, k: int):
+        """Ids of the cells of saved frame k, in that frame's cell order."""
+        return self._template(k)[1].cell_ids
+
+    def frame(self, k: int) -> Tissue:
+        """The tissue of saved frame k (with the topology and cells in force at that frame)."""
+        k, template = self._template(k)
+        # frames read from a file after a T2 have NaN rows past their vertex count
+        tissue = template.with_topology(template.topology, self.vertices[k][:template.n_vertices])
+        if self.A0 is not None:
+            first = self.tissues[0][1] if self.tissues else tissue
+            a0 = self.A0[k]
+            if hasattr(tissue, "cell_ids"):
+                a0 = a0[_columns(first.cell_ids, tissue.cell_ids)]
+            tissue = tissue.replace(A0=a0)
+        compact = getattr(tissue, "compacted", None)
+        return tissue if compact is None else compact()
+
+
+def _columns(first_ids, ids):
+    """Column of each cell id of ids among the starting cells first_ids."""
+    order = np.argsort(first_ids)
+    return order[np.searchsorted(first_ids, ids, sorter=order)]
+
+
+class _Recorder:
+    def __init__(self, save_times, tissue, zpg):
+        n = save_times.size
+        self.times = save_times
+        self.vertices = np.empty((n,) + tissue.vertices.shape)  # (Nv, 2), or (Nv, 3) on a sphere
+        self.mean_pressure = np.empty(n)
+        self.A0 = np.empty((n, tissue.n_cells)) if zpg else None
+        self.first_ids = getattr(tissue, "cell_ids", None)
+        self.count = 0
+        self.on_save = None  # optional callback(k, time, tissue) after each saved frame
+        self.topologies = [(0, tissue.topology)]
+        self.tissues = [(0, tissue)]
+
+    def save(self, verts, dyn):
+        """Save a frame; dyn must have been evaluated at verts."""
+        k = self.count
+        self.vertices[k] = verts
+        self.mean_pressure[k] = dyn.mean_pressure()
+        if self.A0 is not None:
+            a0 = dyn.target_areas()
+            if a0.size == self.A0.shape[1]:
+                self.A0[k] = a0
+            else:  # T2s removed cells: columns stay the starting cells'
+                self.A0[k] = np.nan
+                self.A0[k, _columns(self.first_ids, dyn.tissue.cell_ids)] = a0
+        self.count += 1
+        if self.on_save is not None:
+            self.on_save(k, float(self.times[k]), dyn.tissue_with(verts))
+
+    def new_topology(self, dyn):
+        self.topologies.append((self.count, dyn.topo))
+        self.tissues.append((self.count, dyn.tissue))
+
+    def trim(self, n):
+        del self.topologies[n:]
+        del self.tissues[n:]
+
+    def trajectory(self, tissue, events, counts, method, gauge):
+        n = self.count
+        return Trajectory(
+            times=self.times[:n].copy(), vertices=self.vertices[:n].copy(), tissue=tissue,
+            t1_events=[e for e in events if not isinstance(e, T2Event)], n_steps=counts[0], n_rejected=counts[1],
+            n_force_evals=counts[2], method=method, gauge=gauge, mean_pressure=self.mean_pressure[:n].copy(),
+            A0=None if self.A0 is None else self.A0[:n].copy(), topologies=list(self.topologies),
+            t2_events=[e for e in events if isinstance(e, T2Event)], tissues=list(self.tissues),
+        )
+
+
+def _cell_edges(topo, cells):
+    """Edge ids of the given cells."""
+    if len(cells) == 0:
+        return np.zeros(0, np.int64)
+    he = np.concatenate([np.arange(topo.ptr[c], topo.ptr[c + 1]) for c in cells])
+    return np.unique(topo.he_edge[he])
+
+
+def _save_times(t_start, t_end, save_every, save_at):
+    if save_at is not None:
+        s = np.asarray(save_at, dtype=np.float64).ravel()
+        if s.size == 0 or np.any(np.diff(s) <= 0) or s[0] < t_start or s[-1] > t_end + 1e-12 * max(1.0, abs(t_end)):
+            raise ValueError("save_at must be increasing times inside [t_start, t_end]")
+        return s
+    if save_every is None:
+        return np.array([t_start, t_end]) if t_end > t_start else np.array([t_start])
+    if not save_every > 0:
+        raise ValueError(f"save_every must be > 0, got {save_every}")
+    n = int(math.floor((t_end - t_start) / save_every + 1e-9))
+    s = t_start + save_every * np.arange(n + 1)
+    if t_end - s[-1] > 1e-9 * save_every:
+        s = np.append(s, t_end)
+    return s
+
+
+class _Run:
+    """State shared by the steppers: current tissue, dynamics, T1 handling, validation."""
+
+    def __init__(self, tissue, *, t1, t1_threshold, t1_length, gauge, check_simple, t2=True, t2_area=None):
+        if not (gauge in ("raw", "zpg") or isinstance(gauge, float)):
+            raise ValueError(f"gauge must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
+        self.tissue = tissue
+        self.zpg = gauge == "zpg"
+        self.dyn = tissue.dynamics(zpg=self.zpg)
+        self.t1 = bool(t1) and self.dyn.supports_t1  # a geometry without neighbour exchange runs without
+        ell = math.sqrt(abs(float(np.mean(tissue.areas()))))
+        self.ell = ell
+        self.t1_threshold = 0.02 * ell if t1_threshold is None else float(t1_threshold)
+        self.t1_length = 2.0 * self.t1_threshold if t1_length is None else float(t1_length)
+        if self.t1 and not (self.t1_length > self.t1_threshold > 0):
+            raise ValueError("T1 needs 0 < t1_threshold < t1_length")
+        self.check_simple = check_simple
+        # vmenv.surgery's events where the dynamics can do them (planar tissues; a sphere has
+        # the bulk T1 only); T2 only with T1s on
+        self.surgery = hasattr(self.dyn, "apply_events")
+        self.t2 = bool(t2) and self.t1 and self.surgery
+        self.t2_area = (T2_AREA * ell * ell if t2_area is None else float(t2_area)) if self.t2 else 0.0
+        self.events: list = []  # T1Event and T2Event, in the order they happened
+        self.n_rescues = 0
+        self._last_rescue = None  # (time, vertices) of the last rescue T1
+        self._ineligible = (None, np.zeros(0, np.int64))  # (topology, short edges that cannot T1)
+        self._ineligible_tri = (None, np.zeros(0, np.int64))  # (topology, small triangles that cannot T2)
+        self._triangles = (None, np.zeros(0, np.int64))  # (topology, its three-sided cells)
+        self.n_evals_before = 0
+
+    @property
+    def n_evals(self):
+        return self.n_evals_before + self.dyn.n_evals
+
+    def evaluate(self, verts, time):
+        """Velocity at verts and the cells that make verts invalid (empty when valid)."""
+        k = self.dyn.velocity(verts, time)
+        bad = self.dyn.bad_cells(self.check_simple)
+        if bad.size == 0 and not np.all(np.isfinite(k)):
+            bad = np.array([-1])
+        return k, bad
+
+    def start(self, verts, time, save_times, recorder, method, gauge):
+        """(state as a fresh array, its velocity, index of the next frame to save): fails if
+        the initial state is invalid, and saves the first frame when it is at the start."""
+        y = np.array(verts, dtype=np.float64)
+        k1, bad = self.evaluate(y, time)
+        if bad.size:
+            self.fail("the initial state is invalid", 0, time, bad, y, recorder, (0, 0, self.n_evals), method, gauge)
+        if save_times[0] <= time + 1e-12:
+            recorder.save(y, self.dyn)  # before any step-size probe moves the dynamics' state
+            return y, k1, 1
+        return y, k1, 0
+
+    def project(self, y):
+        """y put back on the dynamics' constraint manifold (e.g. a sphere), if it has one."""
+        return self.dyn.project(y)
+
+    def tissue_now(self, verts):
+        return self.dyn.tissue_with(verts)
+
+    def triangles(self):
+        """The three-sided cells that may still T2 in this topology (none without T2)."""
+        if not self.t2:
+            return np.zeros(0, np.int64)
+        topo = self.dyn.topo
+        if self._triangles[0] is not topo:  # once per topology, not per step
+            self._triangles = (topo, np.flatnonzero(np.diff(topo.ptr) == 3))
+        tri = self._triangles[1]
+        if tri.size and self._ineligible_tri[0] is topo:
+            tri = tri[~np.isin(tri, self._ineligible_tri[1])]
+        return tri
+
+    def _cache_ineligible(self, cand, tri):
+        topo = self.dyn.topo
+        known = self._ineligible[1] if self._ineligible[0] is topo else np.zeros(0, np.int64)
+        self._ineligible = (topo, np.union1d(known, cand))
+        known = self._ineligible_tri[1] if self._ineligible_tri[0] is topo else np.zeros(0, np.int64)
+        self._ineligible_tri = (topo, np.union1d(known, tri))
+
+    def maybe_t1(self, verts, time, recorder):
+        """Apply due T1s (edges below t1_threshold) and T2s (triangles below t2_area);
+        returns (verts, changed)."""
+        if not self.t1:
+            return verts, False
+        cand = short_edges(self.dyn.ev[:, 2], self.t1_threshold)
+        if cand.size and self._ineligible[0] is self.dyn.topo:
+            cand = cand[~np.isin(cand, self._ineligible[1])]  # known not to allow a T1
+        tri = self.triangles()
+        tri = tri[self.dyn.area[tri] < self.t2_area] if tri.size else tri
+        if cand.size == 0 and tri.size == 0:
+            return verts, False
+        new_verts, changed = self._apply(verts, cand, time, recorder, tri)
+        if not changed:  # topologically ineligible (border bridge, triangle, 4-fold): cache it
+            self._cache_ineligible(cand, tri)
+            return verts, False
+        if self._valid_after(new_verts):
+            return new_verts, True
+        self._undo()
+        return self._apply_one_valid(verts, cand, time, recorder, tri)
+
+    def _apply_one_valid(self, verts, cand, time, recorder, tri=()):
+        """The first event among tri (T2s) and cand (T1s) that leaves every cell simple, each
+        T1 tried with its new edge t1_length long, then shorter (a rotated edge can cut
+        through a thin neighbour cell).  Events not done now are tried again later; events
+        that fail in every form are cached as ineligible so the loop does not stop on them."""
+        done, refused_e, refused_t = self._first_valid(verts, cand, tri, time, recorder)
+        if done is not None:
+            return done, True
+        self._cache_ineligible(refused_e, refused_t)
+        self.dyn.update_geometry(verts)
+        return verts, False
+
+    def _first_valid(self, verts, cand, tri, time, recorder, probe=None):
+        """(new verts or None, edges and triangles whose event was impossible or invalid).
+
+        probe: a distance; an event is then kept only if the Euler step from the new state
+        that moves the fastest vertex that far is valid too (a rescue must unblock the run)."""
+        refused_t = []
+        for c in tri:
+            trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, np.array([c]))
+            if ok and self._valid_after(trial, probe, time):
+                return trial, None, None
+            if ok:
+                self._undo()
+            refused_t.append(int(c))
+        refused_e = []
+        box, periodic = self.dyn.box, self.dyn.periodic
+        for e in cand:
+            trial, ok = self._apply(verts, np.array([e]), time, recorder)
+            if not ok:
+                refused_e.append(int(e))
+                continue
+            if self._valid_after(trial, probe, time):
+                return trial, None, None
+            ev = self.events[-1]
+            others = T1_GEOMETRIES[1:] if self.surgery and ev.kind != "corner" else ()
+            for f, centre, angle in others:  # same topology, the new edge in other places
+                length = max(f * self.t1_length, T1_MIN_OVER_THRESHOLD * self.t1_threshold)
+                moves = t1_moves(verts, box, periodic, ev.kind, *ev.vertices, length, centre, angle)
+                for v, r in moves.items():
+                    trial[v] = r
+                if self._valid_after(trial, probe, time):
+                    return trial, None, None
+            self._undo()
+            refused_e.append(int(e))
+        return None, np.array(refused_e, np.int64), np.array(refused_t, np.int64)
+
+    def _free_distance(self, verts, time, blocking):
+        """How far (the largest vertex displacement, PROBE * t1_threshold halved down to
+        2^-PROBE_HALVINGS of it) an Euler move along the velocity at verts keeps each cell
+        with an id in blocking valid (0 if not even the shortest), one entry per id."""
+        dyn = self.dyn
+        out = np.zeros(len(blocking))
+        v = dyn.velocity(verts, time)
+        vmax = float(np.max(np.hypot(v[:, 0], v[:, 1]))) if v.size else 0.0
+        if vmax > 0 and math.isfinite(vmax):
+            ids = getattr(dyn.tissue, "cell_ids", None)
+            d = PROBE * self.t1_threshold
+            for _ in range(PROBE_HALVINGS):
+                dyn.update_geometry(verts + (d / vmax) * v)
+                bad = dyn.bad_cells()
+                free = (out == 0) & ~np.isin(blocking, bad if ids is None else ids[bad])
+                out[free] = d
+                if np.all(out > 0):
+                    break
+                d *= 0.5
+        dyn.update_geometry(verts)
+        return out
+
+    def _valid_after(self, verts, probe=None, time=0.0):
+        self.dyn.update_geometry(verts)
+        ok = self.dyn.bad_cells().size == 0 and bool(np.all(np.isfinite(verts)))
+        if ok and probe:
+            # the run was blocked: the event must let the blocking cells move on further than
+            # before (a free distance is a length, so the gauge cannot change the verdict)
+            # cells about to pinch elsewhere at the same time are the next rescue's business
+            blocking, watch, before, strict = probe
+            after = self._free_distance(verts, time, watch)
+            gone = ~np.isin(watch, getattr(self.dyn.tissue, "cell_ids", watch))  # removed by a T2
+            mine = np.isin(watch, blocking)
+            ok = bool(np.any((after > PROBE_GAIN * before) & mine | gone & mine))
+            if strict:
+                ok = ok and bool(np.all((PROBE_GAIN * after >= before) | gone))
+            elif ok and self._last_rescue is not None:
+                # the lenient pass must not undo the rescue just done (two rescues undoing
+                # each other for ever)
+                ev = self.events[-1]
+                ok = (getattr(ev, "vertices", None) is None or time != self._last_rescue[0]
+                      or set(ev.vertices) != self._last_rescue[1])
+        return ok
+
+    def rescue_t1(self, verts, bad, time, recorder, forces=None, probe=None):
+        """The topological event that unblocks a run held at a mesh barrier.
+
+        A cell gets pinched when an edge next to a recent T1 rotates instead of shrinking
+        (negative-tension buckling), or a vertex is pushed onto a non-adjacent edge of its own
+        cell: no step keeps the mesh valid, yet no edge is below the threshold.  Candidates,
+        around the blocking cells ``bad`` (and the cells at the vertex with the largest force):
+        a T2 of a blocking triangle smaller than ``RESCUE_FACTOR`` times the T2 area, then T1s
+        on the edges shorter than ``RESCUE_FACTOR * t1_length`` of the blocking cells and of
+        their neighbours, shortest first.  The first that leaves every cell simple is done.
+        Lengths and areas only decide, so gauge-equivalent tissues pick the same one.
+        """
+        if not self.t1:
+            return verts, False
+        dyn = self.dyn
+        topo = dyn.topo
+        cells = [int(c) for c in np.asarray(bad if bad is not None else [], dtype=np.int64) if c >= 0]
+        if forces is not None:
+            worst = int(np.argmax(np.hypot(forces[:, 0], forces[:, 1])))
+            cells += [int(c) for c in topo.he_cell[topo.idx == worst]]
+        if not cells:
+            return verts, False
+        dyn.update_geometry(verts)
+        cells = np.unique(cells)
+        tri = cells[np.diff(topo.ptr)[cells] == 3] if self.t2 else np.zeros(0, np.int64)
+        tri = tri[dyn.area[tri] < RESCUE_FACTOR * self.t2_area]
+        ring = np.unique(np.concatenate([cells, topo.edge_cells[_cell_edges(topo, cells)].ravel()]))
+        ring = ring[ring >= 0]
+        edges = _cell_edges(topo, ring)
+        lengths = dyn.ev[edges, 2]
+        own = np.isin(edges, _cell_edges(topo, cells))
+        # a blocking cell's own edges at any length up to half a cell (a zero-width spike can be
+        # long), its neighbours' short ones; the blocking cells' edges first, shortest first
+        keep = (lengths < RESCUE_FACTOR * self.t1_length) | (own & (lengths < 0.5 * self.ell))
+        order = np.lexsort((lengths[keep], ~own[keep]))
+        cand = edges[keep][order]
+        if probe is not None:
+            # a blocking cell must get PROBE_GAIN times further, and no cell around it that
+            # much less far (else two rescues can undo each other for ever)
+            ids = getattr(dyn.tissue, "cell_ids", None)
+            near = np.unique(topo.he_cell[np.isin(topo.idx, topo.idx[np.isin(topo.he_cell, ring)])])
+            blocking = cells if ids is None else ids[cells]
+            watch = near if ids is None else ids[near]
+            before = self._free_distance(verts, time, watch)
+            # strict first (no cell around blocked instead), then lenient
+            for strict in (True, False):
+                new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder,
+                                                    (blocking, watch, before, strict))
+                if new_verts is not None:
+                    break
+        else:
+            new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder)
+        if new_verts is not None:
+            self.n_rescues += 1
+            ev = self.events[-1]
+            self._last_rescue = (time, set(getattr(ev, "vertices", ())))
+            return new_verts, True
+        self.dyn.update_geometry(verts)
+        return verts, False
+
+    def _undo(self):
+        self.dyn, n_events, n_topo, rec, self.n_evals_before = self._before
+        del self.events[n_events:]
+        if rec is not None:
+            rec.trim(n_topo)
+
+    def _apply(self, verts, cand, time, recorder, tri=(), length=None):
+        before = (self.dyn, len(self.events), len(recorder.topologies) if recorder is not None else 0, recorder,
+                  self.n_evals_before)
+        length = self.t1_length if length is None else length
+        if len(tri):
+            new_verts, new_dyn, events = self.dyn.apply_events(verts, cand, tri, length, time)
+        else:
+            new_verts, new_dyn, events = self.dyn.apply_t1(verts, cand, length, time)
+        if new_dyn is None:
+            return verts, False
+        self._before = before
+        self.n_evals_before += self.dyn.n_evals
+        self.dyn = new_dyn
+        self.events.extend(events)
+        if recorder is not None:
+            recorder.new_topology(new_dyn)
+        return new_verts, True
+
+    def fail(self, message, step, time, cells, verts_valid, recorder, counts, method, gauge):
+        last = self.tissue_now(verts_valid)
+        traj = recorder.trajectory(last, self.events, counts, method, gauge) if recorder else None
+        cells = [int(c) for c in np.asarray(cells).ravel()[:20] if c >= 0]
+        where = f" (cells {cells})" if cells else ""
+        raise SimulationError(f"{message} at step {step}, time {time:.6g}{where}", step=step, time=time,
+                              cells=cells, last_valid=last, trajectory=traj)
+
+
+def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | None = None,
+              rtol: float = 1e-6, atol: float = 0.0, t1: bool = True, t1_threshold: float | None = None,
+              t1_length: float | None = None, save_every: float | None = None, save_at=None,
+              t_start: float = 0.0, gauge: str | float = "raw", check_simple: bool = True,
+              max_steps: int = 10_000_000, progress: bool = False, on_save=None,
+              compiled: bool = True, t2: bool = True, t2_area: float | None = None) -> Trajectory:
+    """Integrate ``dr/dt = F/gamma`` from ``t_start`` to ``t_end``.
+
+    Parameters
+    ----------
+    method : "dopri5" (adaptive explicit Runge-Kutta, default), "rk4" or "euler" (fixed step
+        ``dt``), or the stiff ones of :mod:`vmenv.dynamics.stiff`: "rosenbrock" (adaptive
+        W-method on the sparse Hessian) and "bdf" (scipy's BDF with the sparse Jacobian); these
+        two need a geometry with a Hessian (ValueError otherwise, e.g. on a sphere).
+    dt : fixed step size; for dopri5 the first trial step (estimated if None).
+    rtol, atol : dopri5 local error bound per coordinate, ``atol + rtol * sqrt(<A>)``.
+    t1 : apply T1 transitions after each accepted step (see :mod:`vmenv.tissue.surgery`).
+    t1_threshold, t1_length : T1 edge-length threshold (default ``0.02 sqrt(<A>)``) and
+        the new edge length (default twice the threshold).  T1s also act on and next to
+        free, fixed and driven borders (:mod:`vmenv.surgery`).
+    t2, t2_area : remove a three-sided cell whose area falls below ``t2_area`` (default
+        ``T2_AREA * <A>`` of the starting tissue), merging its vertices (a T2; needs ``t1``).
+        ``Trajectory.t2_events`` lists them; the other cells keep their parameters and ids.
+    save_every, save_at : save frames every ``save_every`` or at the times ``save_at``; steps
+        are shortened to land on them, so frames are at exact times.  Default: start and end.
+    gauge : "raw" (the target areas as given, the default), "zpg" to let the target areas
+        follow the zero-average-pressure gauge (paper eq. timeDependentTargetArea): ``<P_c> = 0``
+        at all times, or a number ``P_g``: the fixed gauge of that gauge pressure (the run starts
+        from :func:`vmenv.gauge.regauge`'s target areas).  Vertex trajectory unchanged for
+        periodic, fixed and driven borders.  (``None`` is the deprecated spelling of "raw".)
+    check_simple : also reject steps that make a cell self-intersecting (default True).
+    progress : show a tqdm progress bar.
+    on_save : optional callable ``on_save(k, time, tissue)`` called as soon as frame ``k`` is
+        saved (e.g. :class:`vmenv.io.TrajectoryWriter`, so an interrupted run keeps its frames).
+    compiled : dopri5, rk4 and euler: run the step loop compiled (:mod:`vmenv.kernels.stepper`)
+        where the scene allows (planar tissue; border velocity an array or an AffineFlow); False
+        runs the Python loop, the reference the compiled one is tested against.  Same steps
+        either way.
+
+    Returns
+    -------
+    Trajectory
+    """
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {METHODS}, got {method!r}")
+    if not (math.isfinite(t_end) and t_end >= t_start):
+        raise ValueError(f"t_end must be finite and >= t_start, got t_end={t_end}, t_start={t_start}")
+    if method in FIXED_STEP and (dt is None or not dt > 0):
+        raise ValueError(f"method {method!r} needs a step dt > 0")
+    if not (rtol >= 0 and atol >= 0 and rtol + atol > 0):
+        raise ValueError("rtol and atol must be >= 0 and not both 0")
+    gauge = _gauge.as_gauge(gauge)
+    if not isinstance(gauge, str):
+        t = _gauge.regauge(t, gauge)
+    run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=gauge,
+               check_simple=check_simple, t2=t2, t2_area=t2_area)
+    save_times = _save_times(t_start, t_end, save_every, save_at)
+    rec = _Recorder(save_times, t, run.zpg)
+    rec.on_save = on_save
+    bar = _progress(progress, t_end - t_start)
+    opts = StepOptions(method, dt, rtol, atol, max_steps, gauge)
+    try:
+        if method in FIXED_STEP:
+            loop = _fixed_compiled if compiled and compiled_covers(run.dyn) else _fixed_steps
+        elif method == "rosenbrock":
+            from .stiff import rosenbrock_steps as loop
+
+            run.dyn.require("has_hessian", "integrate(method='rosenbrock')")
+        elif method == "bdf":
+            from .stiff import bdf_steps as loop
+
+            run.dyn.require("has_hessian", "integrate(method='bdf')")
+        else:
+            loop = _adaptive_compiled if compiled and compiled_covers(run.dyn) else _adaptive
+        counts, verts = loop(run, rec, t.vertices, t_start, save_times, opts, bar)
+    finally:
+        if bar is not None:
+            bar.close()
+    return rec.trajectory(run.tissue_now(verts), run.events, counts, method, gauge)
+
+
+def _progress(enabled, total):
+    if not enabled:
+        return None
+    from tqdm.auto import tqdm
+
+    return tqdm(total=float(total), unit="t", desc="integrate", bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} [{elapsed}<{remaining}]")
+
+
+def _fixed_steps(run, rec, verts, time, save_times, opts, bar):
+    """euler / rk4 in Python: the reference path of :func:`_fixed_compiled`, and the path of
+    scenes the compiled loop does not cover."""
+    method, dt, max_steps, gauge = opts.method, opts.dt, opts.max_steps, opts.gauge
+    step = 0
+    y, k1, k = run.start(verts, time, save_times, rec, method, gauge)
+    advance = _rk4 if method == "rk4" else _euler
+    for target in save_times[k:]:
+        n = max(1, int(math.ceil((target - time) / dt - 1e-9)))
+        h = (target - time) / n
+        for _ in range(n):
+            if step >= max_steps:
+                run.fail("max_steps exceeded", step, time, [], y, rec, (step, 0, run.n_evals), method, gauge)
+            y_new = run.project(advance(run.dyn, y, time, h, k1))
+            k_new, bad = run.evaluate(y_new, time + h)
+            if bad.size:
+                run.dyn.update_geometry(y)
+                run.fail(f"{method} step of size {h:.3g} gave an invalid mesh (non-finite, inverted or "
+                         "self-intersecting cells); reduce dt or use method='dopri5'",
+                         step, time, bad, y, rec, (step, 0, run.n_evals), method, gauge)
+            y, k1 = y_new, k_new
+            time += h
+            step += 1
+            y, changed = run.maybe_t1(y, time, rec)
+            if changed:
+                k1, _ = run.evaluate(y, time)
+            if bar is not None:
+                bar.update(h)
+        time = target
+        rec.save(y, run.dyn)
+    return (step, 0, run.n_evals), y
+
+
+def _euler(dyn, y, t, h, k1):
+    return y + h * k1
+
+
+def _rk4(dyn, y, t, h, k1):
+    k2 = dyn.velocity(y + 0.5 * h * k1, t + 0.5 * h)
+    k3 = dyn.velocity(y + 0.5 * h * k2, t + 0.5 * h)
+    k4 = dyn.velocity(y + h * k3, t + h)
+    return y + (h / 6.0) * (k1 + 2.0 * k2 + 2.0 * k3 + k4)
+
+
+# Dormand-Prince 5(4) tableau: one copy, shared with the compiled loop
+_C = stepper.C
+_A = [list(stepper.A[s, :s]) for s in range(7)]
+_E = stepper.E  # b5 - b4
+
+
+def _dopri_step(dyn, y, t, h, k1):
+    ks = [k1]
+    for s in range(1, 7):
+        ys = y.copy()
+        for j, a in enumerate(_A[s]):
+            if a != 0.0:
+                ys += (h * a) * ks[j]
+        ks.append(dyn.velocity(ys, t + _C[s] * h))
+    y_new = ys  # stage 7 is evaluated at the 5th-order solution (FSAL)
+    err = h * sum(e * k for e, k in zip(_E, ks) if e != 0.0)
+    return y_new, ks[6], err
+
+
+def _initial_step(dyn, y, t, scale, k1):
+    """Hairer's starting-step heuristic, with the length-based error scale."""
+    d0 = 1.0  # positions are measured in units of the error scale, not their magnitude
+    d1 = np.sqrt(np.mean((k1 / scale) ** 2))
+    h0 = 1e-6 if d1 < 1e-10 else 0.01 * d0 / d1
+    y1 = y + h0 * k1
+    k2 = dyn.velocity(y1, t + h0)
+    d2 = np.sqrt(np.mean(((k2 - k1) / scale) ** 2)) / h0
+    h1 = max(1e-6, h0 * 1e-3) if max(d1, d2) <= 1e-15 else (0.01 / max(d1, d2)) ** (1 / 5)
+    return min(100 * h0, h1)
+
+
+def _dopri5_start(run, rec, verts, time, save_times, opts):
+    """Checked initial state, its velocity, the error scale, the first frame saved (index of
+    the next frame to save) and the first trial step."""
+    y, k1, k = run.start(verts, time, save_times, rec, "dopri5", opts.gauge)
+    scale = opts.atol + opts.rtol * run.ell
+    h = opts.dt if opts.dt is not None else _initial_step(run.dyn, y, time, scale, k1)
+    return y, k1, scale, k, h
+
+
+def _adaptive(run, rec, verts, time, save_times, opts, bar):
+    """dopri5 in Python: the reference path of the compiled loop, and the path of scenes it
+    does not cover (a sphere, a border velocity given as a general function)."""
+    y, k1, scale, k, h = _dopri5_start(run, rec, verts, time, save_times, opts)
+    max_steps, gauge = opts.max_steps, opts.gauge
+    steps = rejected = 0
+    err_prev = ctl.ERR_PREV_FLOOR
+    h_good = h
+    for target in save_times[k:]:
+        while time < target:
+            if steps + rejected >= max_steps:
+                run.fail("max_steps exceeded", steps, time, [], y, rec, (steps, rejected, run.n_evals), "dopri5", gauge)
+            last = target - time <= h * (1 + 1e-9)
+            h_try = target - time if last else h
+            y_new, k_new, err = _dopri_step(run.dyn, y, time, h_try, k1)
+            with np.errstate(over="ignore", invalid="ignore"):  # an overflowing trial step is rejected below
+                en = math.sqrt(float(np.mean((err / scale) ** 2))) if err.size else 0.0
+            ok = math.isfinite(en) and en <= 1.0
+            bad = run.dyn.bad_cells(run.check_simple)  # stage 7 was evaluated at y_new
+            if ok and bad.size == 0 and np.all(np.isfinite(k_new)):
+                time = target if last else time + h_try
+                y = run.project(y_new)
+                k1 = k_new
+                steps += 1
+                h_good = max(0.98 * h_good, h_try)
+                h_next = h_try * ctl.step_factor(en, err_prev, ctl.DOPRI5_ALPHA, ctl.DOPRI5_BETA)
+                h = h_next if not last else max(h, h_next)
+                err_prev = ctl.err_memory(en)
+                y, changed = run.maybe_t1(y, time, rec)
+                if changed:
+                    k1, _ = run.evaluate(y, time)
+                if bar is not None:
+                    bar.update(h_try)
+            else:
+                rejected += 1
+                if bad.size and h_try < RESCUE_STEP_RATIO * h_good:
+                    # crawling into a mesh barrier (a pinched cell): try the event it needs
+                    y, changed = run.rescue_t1(y, bad, time, rec, probe=True)
+                    if changed:
+                        k1, _ = run.evaluate(y, time)
+                        h = h_good
+                        continue
+                h = h_try * ctl.reject_factor(en, ctl.DOPRI5_ORDER)
+                if ctl.underflow(h, time, steps, rejected):
+                    run.fail("dopri5 step size underflow: the state cannot be advanced with a valid mesh",
+                             steps, time, bad, y, rec, (steps, rejected, run.n_evals),
+                             "dopri5", gauge)
+        rec.save(y, run.dyn)
+    return (steps, rejected, run.n_evals), y
+
+
+def compiled_covers(dyn) -> bool:
+    """Whether the compiled loops (:mod:`vmenv.kernels.stepper`) can run this dynamics: a
+    geometry that supports them, with a border velocity constant or an
+    :class:`vmenv.tissue.AffineFlow`."""
+    if not dyn.supports_compiled_loop:
+        return False
+    field = dyn.velocity_field
+    return not (dyn.border == "driven" and callable(field) and not isinstance(field, AffineFlow))
+
+
+class _Compiled:
+    """The arrays the compiled loops (:mod:`vmenv.kernels.stepper`) work on, rebuilt when a
+    T1 changes the dynamics."""
+
+    def __init__(self, run, y, time):
+        dyn = run.dyn
+        self.dyn = dyn
+        self.ks = np.empty((7,) + y.shape)
+        self.ys = np.empty_like(y)
+        self.mesh, self.params, self.scratch = dyn.kernel_tables()
+        cons = dyn.constrained if dyn.constrained is not None else np.zeros(0, dtype=np.int64)
+        self.cons = np.array(cons, dtype=np.int64)  # writable copies: one compiled signature
+        field = dyn.velocity_field
+        self.grad = np.zeros((2, 2))
+        if isinstance(field, AffineFlow) and dyn.border == "driven":
+            self.grad[:] = field.G
+            vb = np.tile(field.v0, (self.cons.size, 1))
+        else:
+            vb = dyn.border_velocity(y, time) if self.cons.size else np.zeros((0, 2))
+        self.vb = np.array(vb, dtype=np.float64)
+        self.skip = np.zeros(dyn.edges.shape[0], dtype=np.bool_)
+        self.t2_area = float(run.t2_area)
+        self.update_skip(run)
+
+    def update_skip(self, run):
+        """Short edges and small triangles known not to allow a T1 or T2 in this topology do
+        not stop the loop."""
+        topo, edges = run._ineligible
+        self.skip[:] = False
+        if topo is self.dyn.topo and edges.size:
+            self.skip[edges] = True
+        self.tri = np.array(run.triangles(), dtype=np.int64)
+
+    def scene(self):
+        """What the compiled force pass reads (the loops' ``scene`` tuple)."""
+        return self.mesh, self.params, self.scratch, self.cons, self.vb, self.grad, float(self.dyn.gamma)
+
+    def ctrl(self, run, scale, max_steps, rescue_ratio):
+        """The loops' ``ctrl`` tuple: (scale, max_steps, check_simple, t1_threshold, skip,
+        rescue_ratio, tri, t2_area)."""
+        threshold = run.t1_threshold if run.t1 else 0.0
+        return (float(scale), int(max_steps), bool(run.check_simple), float(threshold), self.skip,
+                float(rescue_ratio), self.tri, self.t2_area)
+
+
+def _compiled_start(run, y, time, k1):
+    """The compiled loop's arrays for the state y (velocity k1) of run's current dynamics."""
+    kern = _Compiled(run, y, time)
+    kern.ks[0] = k1
+    return kern
+
+
+def _compiled_restart(run, y_new, time):
+    """After a T1: the new state as a fresh array, and the loop's arrays for the new dynamics."""
+    y = np.array(y_new, dtype=np.float64)
+    k1, _ = run.evaluate(y, time)
+    return y, _compiled_start(run, y, time, k1)
+
+
+def _after_kernel(run, evals, bar, advanced):
+    """Bring the dynamics up to date with what the compiled loop did to its scratch arrays
+    (and the progress bar with the time it advanced)."""
+    dyn = run.dyn
+    dyn.n_evals += int(evals)
+    dyn.n_flagged = int(np.count_nonzero(dyn.flags))  # the flags of the last state tried
+    if bar is not None:
+        bar.update(advanced)
+    return dyn
+
+
+def _due_t1s(run, y, time, rec, kern):
+    """The compiled loop stopped on a short edge: apply the T1s due, or learn that the edge
+    cannot T1 in this topology.  Returns the state and the loop's arrays to go on with."""
+    y_t1, changed = run.maybe_t1(y, time, rec)
+    if changed:
+        return _compiled_restart(run, y_t1, time)
+    kern.update_skip(run)
+    return y, kern
+
+
+def _adaptive_compiled(run, rec, verts, time, save_times, opts, bar):
+    """dopri5 with the step loop compiled; T1s, rescues, saves and failures stay here.
+
+    The steps are those of :func:`_adaptive` (tests compare the two paths)."""
+    y, k1, scale, k, h = _dopri5_start(run, rec, verts, time, save_times, opts)
+    max_steps, gauge = opts.max_steps, opts.gauge
+    st = np.array([time, h, ctl.ERR_PREV_FLOOR, h, 0.0])
+    cnt = np.zeros(3, dtype=np.int64)
+    rescue_ratio = RESCUE_STEP_RATIO if run.t1 else 0.0
+    kern = _compiled_start(run, y, time, k1)
+
+    def counts():
+        return int(cnt[0]), int(cnt[1]), run.n_evals
+
+    for target in save_times[k:]:
+        while st[0] < target:
+            t_before, evals_before = st[0], cnt[2]
+            status = stepper.dopri5(y, kern.ks, kern.ys, float(target), st, cnt,
+                                    kern.ctrl(run, scale, max_steps, rescue_ratio), kern.scene())
+            dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before)
+            time = float(st[0])
+            if status == stepper.T1_DUE:
+                y, kern = _due_t1s(run, y, time, rec, kern)
+            bad = dyn.bad_cells(run.check_simple) if status in (stepper.RESCUE, stepper.UNDERFLOW) else None
+            if status == stepper.RESCUE:
+                # crawling into a mesh barrier (a pinched cell): try the T1 it needs
+                y_r, changed = run.rescue_t1(y, bad, time, rec, probe=True)
+                if changed:
+                    y, kern = _compiled_restart(run, y_r, time)
+                    st[1] = st[3]
+                elif ctl.underflow(st[1], time, cnt[0], cnt[1]):
+                    status = stepper.UNDERFLOW
+            if status == stepper.UNDERFLOW:
+                run.fail("dopri5 step size underflow: the state cannot be advanced with a valid mesh",
+                         int(cnt[0]), time, bad, y, rec, counts(), "dopri5", gauge)
+            if status == stepper.MAX_STEPS:
+                run.fail("max_steps exceeded", int(cnt[0]), time, [], y, rec, counts(), "dopri5", gauge)
+        rec.save(y, run.dyn)
+    return counts(), y
+
+
+def _fixed_compiled(run, rec, verts, time, save_times, opts, bar):
+    """euler / rk4 with the step loop compiled: the steps of :func:`_fixed_steps`."""
+    method, dt, max_steps, gauge = opts.method, opts.dt, opts.max_steps, opts.gauge
+    y, k1, k = run.start(verts, time, save_times, rec, method, gauge)
+    st = np.array([time, 0.0, 0.0, 0.0, 0.0])
+    cnt = np.zeros(3, dtype=np.int64)
+    kern = _compiled_start(run, y, time, k1)
+    for target in save_times[k:]:
+        n = max(1, int(math.ceil((target - st[0]) / dt - 1e-9)))
+        h = (target - st[0]) / n
+        while n > 0:
+            t_before, evals_before = st[0], cnt[2]
+            status, done = stepper.fixed(y, kern.ks, kern.ys, n, h, method == "rk4", st, cnt,
+                                         kern.ctrl(run, 0.0, max_steps, 0.0), kern.scene())
+            n -= done
+            dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before)
+            time = float(st[0])
+            counts = (int(cnt[0]), 0, run.n_evals)
+            if status == stepper.T1_DUE:
+                y, kern = _due_t1s(run, y, time, rec, kern)
+            elif status == stepper.INVALID_STEP:
+                bad = dyn.bad_cells(run.check_simple)
+                dyn.update_geometry(y)
+                run.fail(f"{method} step of size {h:.3g} gave an invalid mesh (non-finite, inverted or "
+                         "self-intersecting cells); reduce dt or use method='dopri5'",
+                         counts[0], time, bad, y, rec, counts, method, gauge)
+            elif status == stepper.MAX_STEPS:
+                run.fail("max_steps exceeded", counts[0], time, [], y, rec, counts, method, gauge)
+        st[0] = target
+        rec.save(y, run.dyn)
+    return (int(cnt[0]), 0, run.n_evals), y
+
+
+def __getattr__(name):
+    """``RelaxResult`` and ``relax`` live in :mod:`vmenv.dynamics.relax`; the old import path
+    ``from vmenv.dynamics.integrate import relax`` still finds them."""
+    if name in ("relax", "RelaxResult"):
+        from . import relax as _relax
+
+        return getattr(_relax, name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
