@@ -5,7 +5,8 @@ import numpy as np
 import pytest
 
 import vmenv
-from vmenv import gauge, generate, surgery
+from vmenv import gauge, generate
+from vmenv.tissue import surgery
 from vmenv.tissue import Tissue
 
 
