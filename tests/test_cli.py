@@ -216,7 +216,8 @@ def test_example_scene_runs_and_its_frames_change(scene, tmp_path):
     if first.box is not None:
         box = np.asarray(first.box, dtype=float)
         d -= box * np.round(d / box)  # nearest periodic image
-    assert np.linalg.norm(d, axis=1).max() > 0.05 * np.sqrt(np.mean(first.areas()))
+    # rows of vertices freed by topological events (border corner merges, T2s) are NaN
+    assert np.nanmax(np.linalg.norm(d, axis=1)) > 0.05 * np.sqrt(np.mean(first.areas()))
 
 
 @pytest.mark.parametrize("argv, code", [

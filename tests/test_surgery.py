@@ -191,7 +191,7 @@ def test_netcdf_keeps_changing_counts(tmp_path, scene):
         assert any(e.kind != "bulk" for e in tr.t1_events)
     for k in range(len(tr.times)):
         a, b = tr.frame(k), back.frame(k)
-        assert np.array_equal(a.cell_ids, b.cell_ids)
+        assert np.array_equal(a.cell_ids, b.cell_ids) and np.array_equal(a.vertex_ids, b.vertex_ids)
         assert np.allclose(a.vertices, b.vertices) and np.array_equal(a.topology.idx, b.topology.idx)
         assert np.allclose(a.K_A, b.K_A) and np.allclose(a.line_tension, b.line_tension)
         _check_mesh(b)
@@ -210,3 +210,12 @@ def test_gauge_equivalent_fluid_tissues_make_the_same_events():
     assert [(e.vertices, e.lost, e.gained, e.kind) for e in a.t1_events] == \
         [(e.vertices, e.lost, e.gained, e.kind) for e in b.t1_events]
     assert np.allclose([e.time for e in a.t1_events], [e.time for e in b.t1_events], rtol=1e-6, atol=1e-9)
+
+
+def test_vertex_ids_survive_compaction():
+    t = _shrinking_triangle()
+    tr = vmenv.integrate(t, 3.0)
+    out = tr.tissue
+    assert out.n_vertices == t.n_vertices - 2 * tr.n_t2
+    # each surviving vertex is where the run's array has it
+    assert np.array_equal(out.vertices, tr.vertices[-1][out.vertex_ids])

@@ -110,6 +110,7 @@ def tissue_arrays(t: Tissue) -> dict:
     if t.cell_types is not None:
         out["cell_types"] = np.asarray(t.cell_types, dtype=np.int64)
     out["cell_ids"] = np.asarray(t.cell_ids, dtype=np.int64)
+    out["vertex_ids"] = np.asarray(t.vertex_ids, dtype=np.int64)
     return out
 
 
@@ -148,7 +149,8 @@ def tissue_from_arrays(a, *, source="arrays") -> Tissue:
             K_L=a["K_L"], L0=a["L0"], border=str(a["border"]), line_tension=a.get("line_tension", 0.0),
             border_velocity=_affine_or(a.get("border_velocity_gradient"), a.get("border_velocity_offset"),
                                        a.get("border_velocity")), gamma=float(a.get("gamma", 1.0)),
-            cell_types=a.get("cell_types"), cell_ids=a.get("cell_ids"))
+            cell_types=a.get("cell_types"), cell_ids=a.get("cell_ids"),
+            vertex_ids=a.get("vertex_ids"))
     except ValueError as exc:
         raise ValueError(f"{source}: {exc}") from None
 
@@ -225,6 +227,8 @@ def _static_variables(t: Tissue):
         out.append(("cell_types", ("cell",), np.asarray(t.cell_types, dtype=np.int64), {"long_name": "cell type"}))
     out.append(("cell_ids", ("cell",), np.asarray(t.cell_ids, dtype=np.int64),
                 {"long_name": "persistent id of each starting cell (the columns of every (cell) variable)"}))
+    out.append(("vertex_ids", ("vertex",), np.asarray(t.vertex_ids, dtype=np.int64),
+                {"long_name": "persistent id of each starting vertex (the rows of vertices)"}))
     if t.border_segments.shape[0]:
         out.append(("line_tension", ("border_edge",), np.asarray(t.line_tension, dtype=np.float64),
                     {"units": "energy / length", "long_name": "external tension of each border edge"}))
@@ -321,6 +325,7 @@ class TrajectoryWriter:
         if self._velocity_rows:
             f.dimensions["border_vertex"] = None
         self._first_ids = np.asarray(tissue.cell_ids, dtype=np.int64)
+        self._first_vids = np.asarray(tissue.vertex_ids, dtype=np.int64)
         f.attrs.update(_global_attrs(tissue, gauge=gauge, method=method, units=units, attrs=attrs))
         u = {k: f.attrs[f"units_{k}"] for k in ("length", "time", "energy")}
         self._var("time", ("time",), np.float64, units=u["time"], long_name="time")
@@ -338,6 +343,7 @@ class TrajectoryWriter:
                   long_name="vertex indices of the cells, counter-clockwise, concatenated (CSR)")
         self._var("topology_start", ("topology",), np.int64, long_name="first frame with this topology")
         self._var("topology_cell_id", ("topology", "cell"), np.int64, long_name="id of each cell (-1: none)")
+        self._var("topology_vertex_id", ("topology", "vertex"), np.int64, long_name="id of each vertex (-1: none)")
         self._var("topology_counts", ("topology", "count"), np.int64,
                   long_name="cells, vertices, half-edges, border edges, border vertices of each topology")
         if self._border_rows:
@@ -391,7 +397,8 @@ class TrajectoryWriter:
             ``<P_c>``; computed from ``tissue`` if not given.
         """
         if tissue.n_vertices > self._n_vertices or tissue.n_cells > self._n_cells \
-                or not np.all(np.isin(tissue.cell_ids, self._first_ids)):
+                or not np.all(np.isin(tissue.cell_ids, self._first_ids)) \
+                or not np.all(np.isin(tissue.vertex_ids, self._first_vids)):
             raise ValueError(f"{self.path}: frame has {tissue.n_vertices} vertices and {tissue.n_cells} cells; "
                              "the file was created for a different tissue")
         if mean_pressure is None:
@@ -408,8 +415,8 @@ class TrajectoryWriter:
     def _write_frame(self, f, k, time, tissue, mean_pressure):
         f.resize_dimension("time", k + 1)
         f["time"][k] = float(time)
-        v = np.full((self._n_vertices, 2), np.nan)
-        v[:tissue.n_vertices] = tissue.vertices
+        v = np.full((self._n_vertices, 2), np.nan)  # each vertex in its own row; freed ones NaN
+        v[_rows(self._first_vids, tissue.vertex_ids)] = tissue.vertices
         f["vertices"][k] = v
         f["mean_pressure"][k] = float(mean_pressure)
         f["frame_topology"][k] = self.n_topologies - 1
@@ -426,7 +433,8 @@ class TrajectoryWriter:
     def _maybe_new_topology(self, tissue, k):
         sizes, idx = _topology_arrays(tissue.topology)
         if self._last_idx is not None and np.array_equal(idx, self._last_idx[1]) \
-                and np.array_equal(sizes, self._last_idx[0]) and np.array_equal(tissue.cell_ids, self._last_idx[2]):
+                and np.array_equal(sizes, self._last_idx[0]) and np.array_equal(tissue.cell_ids, self._last_idx[2]) \
+                and np.array_equal(tissue.vertex_ids, self._last_idx[3]):
             return
         f = self._f
         j = self.n_topologies
@@ -442,6 +450,9 @@ class TrajectoryWriter:
         ids = np.full(self._n_cells, -1, dtype=np.int64)
         ids[:tissue.n_cells] = tissue.cell_ids
         f["topology_cell_id"][j] = ids
+        vids = np.full(self._n_vertices, -1, dtype=np.int64)
+        vids[:tissue.n_vertices] = tissue.vertex_ids
+        f["topology_vertex_id"][j] = vids
         nb, nbv = tissue.border_segments.shape[0], tissue.border_vertices.size
         f["topology_counts"][j] = [tissue.n_cells, tissue.n_vertices, idx.size, nb, nbv]
         if self._border_rows:
@@ -458,7 +469,7 @@ class TrajectoryWriter:
             f["topology_border_velocity"][j] = bv
         f["topology_start"][j] = k
         self.n_topologies = j + 1
-        self._last_idx = (sizes, idx, np.array(tissue.cell_ids))
+        self._last_idx = (sizes, idx, np.array(tissue.cell_ids), np.array(tissue.vertex_ids))
 
     def finish(self, trajectory=None):
         """Mark the run complete and record its counters and T1 events; closes the file.
@@ -600,6 +611,12 @@ def to_dataset(trajectory, *, initial=None, units=None, attrs=None):
     return out
 
 
+def _rows(first_ids, ids):
+    """Row of each id of ids among first_ids (the starting tissue's)."""
+    order = np.argsort(first_ids)
+    return order[np.searchsorted(first_ids, ids, sorter=order)]
+
+
 def _counts(ds, j):
     """(cells, vertices, half-edges, border edges, border vertices) of topology j."""
     if "topology_counts" in ds:
@@ -674,7 +691,13 @@ def read_frame(ds, k: int = -1) -> Tissue:
         kw["border_velocity"] = np.asarray(ds["topology_border_velocity"].values[j][:nbv], dtype=np.float64)
     if "target_area" in ds:
         kw["A0"] = np.asarray(ds["target_area"].values[k], dtype=np.float64)[cols]
-    verts = np.asarray(ds["vertices"].values[k], dtype=np.float64)[:nv]
+    verts = np.asarray(ds["vertices"].values[k], dtype=np.float64)
+    if "topology_vertex_id" in ds:
+        vids = np.asarray(ds["topology_vertex_id"].values[j][:nv], dtype=np.int64)
+        verts = verts[_rows(np.asarray(ds["vertex_ids"].values, dtype=np.int64), vids)]
+        kw["vertex_ids"] = vids
+    else:
+        verts = verts[:nv]
     cells = [idx[ptr[c]:ptr[c + 1]] for c in range(ptr.size - 1)]
     return Tissue(verts, cells, **kw)
 

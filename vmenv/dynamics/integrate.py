@@ -137,8 +137,11 @@ class Trajectory:
     def frame(self, k: int) -> Tissue:
         """The tissue of saved frame k (with the topology and cells in force at that frame)."""
         k, template = self._template(k)
-        # frames read from a file after a T2 have NaN rows past their vertex count
-        tissue = template.with_topology(template.topology, self.vertices[k][:template.n_vertices])
+        # each vertex has its own row (by id) through the run; freed ones are NaN in files
+        first = self.tissues[0][1] if self.tissues else template
+        ids = getattr(template, "vertex_ids", None)
+        rows = _columns(first.vertex_ids, ids) if ids is not None else slice(0, template.n_vertices)
+        tissue = template.with_topology(template.topology, self.vertices[k][rows])
         if self.A0 is not None:
             first = self.tissues[0][1] if self.tissues else tissue
             a0 = self.A0[k]

@@ -349,11 +349,15 @@ class Tissue(CellTissueBase):
         Persistent identity of each cell (default ``0 .. Nc-1``): kept through T1s, and a
         cell removed by a T2 takes its id with it, so ids name the same cells before and
         after topological events while cell indices may shift.
+    vertex_ids : array of int (Nv,), optional
+        Persistent identity of each vertex (default ``0 .. Nv-1``): the vertices a T2 or a
+        border corner merge frees disappear with their ids when a tissue leaves a run
+        (:meth:`compacted`), so files can keep each vertex's trajectory in its own column.
     """
 
     def __init__(self, vertices, cells, *, box=None, K_A=1.0, A0=1.0, K_L=DEFAULT_K_L, L0=DEFAULT_L0,
                  border=None, line_tension=0.0, border_velocity=None, gamma=1.0, cell_types=None,
-                 cell_ids=None, _topology=None, _validate=True):
+                 cell_ids=None, vertex_ids=None, _topology=None, _validate=True):
         v = _as_vertices(vertices)
         if _topology is None:
             ptr, idx = _as_cell_table(cells, v.shape[0])
@@ -380,6 +384,7 @@ class Tissue(CellTissueBase):
         self._border_velocity = self._as_border_velocity(border_velocity)
         self._types = None if cell_types is None else _as_types(cell_types, nc)
         self._ids = _as_ids(cell_ids, nc)
+        self._vids = _as_ids(vertex_ids, v.shape[0], "vertex_ids")
         if _validate:
             self._validate_mesh()
 
@@ -511,6 +516,10 @@ class Tissue(CellTissueBase):
         return self._ids
 
     @property
+    def vertex_ids(self):
+        return self._vids
+
+    @property
     def edge_shifts(self):
         """(Ne, 2) periodic image shift of each edge: its vector is r_j - r_i + shift."""
         return self._shifts
@@ -538,7 +547,7 @@ class Tissue(CellTissueBase):
         """A copy with some of vertices, K_A, A0, K_L, L0, line_tension, border, border_velocity,
         gamma, cell_types changed; the topology tables are shared, not copied."""
         allowed = {"vertices", "K_A", "A0", "K_L", "L0", "line_tension", "border", "border_velocity",
-                   "gamma", "cell_types", "box", "cell_ids"}
+                   "gamma", "cell_types", "box", "cell_ids", "vertex_ids"}
         unknown = set(changes) - allowed
         if unknown:
             raise ValueError(f"replace(): unknown field(s) {sorted(unknown)}; allowed: {sorted(allowed)}")
@@ -546,6 +555,7 @@ class Tissue(CellTissueBase):
             box=self.box, K_A=self.K_A, A0=self.A0, K_L=self.K_L, L0=self.L0, border=self._border,
             line_tension=self._line_tension, border_velocity=self._border_velocity, gamma=self._gamma,
             cell_types=self._types, cell_ids=self._ids,
+            vertex_ids=self._vids if np.shape(changes.get("vertices", self._v))[0] == self._v.shape[0] else None,
         )
         if "border" in changes and changes["border"] != "driven" and "border_velocity" not in changes:
             kw["border_velocity"] = None
@@ -560,7 +570,7 @@ class Tissue(CellTissueBase):
         return Tissue(vertices, None, _topology=topology, _validate=False, box=self.box, K_A=self.K_A,
                       A0=self.A0, K_L=self.K_L, L0=self.L0, border=self._border, line_tension=lt,
                       border_velocity=self._border_velocity, gamma=self._gamma, cell_types=self._types,
-                      cell_ids=self._ids)
+                      cell_ids=self._ids, vertex_ids=self._vids if np.shape(vertices)[0] == self._v.shape[0] else None)
 
     def after_surgery(self, topology: Topology, vertices, keep, line_tension, border_velocity) -> "Tissue":
         """A copy on a topology from :mod:`vmenv.surgery`: ``keep`` is the old index of each
@@ -570,7 +580,7 @@ class Tissue(CellTissueBase):
         types = None if self._types is None else self._types[keep]
         return Tissue(vertices, None, _topology=topology, _validate=False, box=self.box, border=self._border,
                       line_tension=line_tension, border_velocity=border_velocity, gamma=self._gamma,
-                      cell_types=types, cell_ids=self._ids[keep], **p)
+                      cell_types=types, cell_ids=self._ids[keep], vertex_ids=self._vids, **p)
 
     def compacted(self) -> "Tissue":
         """This tissue without vertices that no cell uses (left by T2s during a run), the
@@ -584,7 +594,7 @@ class Tissue(CellTissueBase):
         return Tissue(self._v[used], None, _topology=new_topo, _validate=False, box=self.box, K_A=self.K_A,
                       A0=self.A0, K_L=self.K_L, L0=self.L0, border=self._border, line_tension=self._line_tension,
                       border_velocity=self._border_velocity, gamma=self._gamma, cell_types=self._types,
-                      cell_ids=self._ids)
+                      cell_ids=self._ids, vertex_ids=self._vids[used])
 
     def renumbered(self) -> "Tissue":
         """The same tissue with cells, vertices and edges renumbered for memory locality.
@@ -614,7 +624,7 @@ class Tissue(CellTissueBase):
             bv = np.asarray(bv)[order]
         out = Tissue(self._v[vorder], [new_id[c] for c in cells], box=self.box, K_A=self.K_A[corder],
                      A0=self.A0[corder], K_L=self.K_L[corder], L0=self.L0[corder], border=self._border,
-                     border_velocity=bv, gamma=self._gamma, cell_types=types, cell_ids=self._ids[corder],
+                     border_velocity=bv, gamma=self._gamma, cell_types=types, cell_ids=self._ids[corder], vertex_ids=self._vids[vorder],
                      _validate=False)
         changes = {}
         if np.ndim(self._line_tension):
@@ -693,14 +703,14 @@ def _as_border(border, periodic):
     return border
 
 
-def _as_ids(ids, n_cells):
+def _as_ids(ids, n, name="cell_ids"):
     if ids is None:
-        return _readonly(np.arange(n_cells, dtype=np.int64))
+        return _readonly(np.arange(n, dtype=np.int64))
     a = np.asarray(ids)
-    if a.shape != (n_cells,) or not np.issubdtype(a.dtype, np.integer):
-        raise ValueError(f"cell_ids must be {n_cells} integers, got shape {a.shape} dtype {a.dtype}")
-    if np.unique(a).size != n_cells:
-        raise ValueError("cell_ids must be distinct")
+    if a.shape != (n,) or not np.issubdtype(a.dtype, np.integer):
+        raise ValueError(f"{name} must be {n} integers, got shape {a.shape} dtype {a.dtype}")
+    if np.unique(a).size != n:
+        raise ValueError(f"{name} must be distinct")
     return _readonly(a.astype(np.int64))
 
 
