@@ -1,8 +1,11 @@
 """Cost of the per-step topology checks (due T1s and T2s) against one force evaluation at
 1,600 cells: ``python -m benchmarks.topology_cost``."""
-import time, numpy as np, vmenv
+import time
+
+import numpy as np
+
 from vmenv import generate
-from vmenv.kernels import stepper, mesh as km
+from vmenv.kernels import stepper
 t = generate.periodic_voronoi(1600, seed=1, lloyd=2)
 d = t.dynamics(); x = t.vertices.copy(); out = np.empty_like(x)
 mesh, params, scratch = d.kernel_tables()
@@ -12,7 +15,8 @@ def bench(f, n=2000):
     return (time.perf_counter() - t0) / n
 skip = np.zeros(t.n_edges, np.bool_); tri = np.flatnonzero(np.diff(t.topology.ptr) == 3)
 cons = np.zeros(0, np.int64); vb = np.zeros((0, 2)); g = np.zeros((2, 2))
-te = bench(lambda: stepper._velocity(x, out, mesh, params, scratch, cons, vb, g, 1.0, True))
+scene = (mesh, params, scratch, cons, vb, g, 1.0)
+te = bench(lambda: stepper._velocity(x, out, scene, True))
 t1 = bench(lambda: stepper._t1_due(scratch[0], 0.02, skip))
 t2 = bench(lambda: stepper._event_due(scratch[0], scratch[1], 0.02, skip, tri, 0.01))
 nv = t.n_vertices
