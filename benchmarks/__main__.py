@@ -14,7 +14,7 @@ from pathlib import Path
 
 from . import common
 
-PIECES = ("engine", "work_precision", "scaling", "peers", "skips", "soak", "fuzz")
+PIECES = ("engine", "work_precision", "scaling", "peers", "skips", "soak", "ordinary_scenes", "fuzz")
 
 
 def main(argv=None):
@@ -58,6 +58,11 @@ def main(argv=None):
             n = a.soak if a.soak is not None else (100 if a.quick else 1000)
             res[name] = m.run(n, progress=False)
             print(f"  soak: {res[name]['counts']}")
+            for kind, c in res[name]["completion"].items():
+                print(f"  soak {kind}: {c['completed']}/{c['n']} completed")
+        elif name == "ordinary_scenes":
+            from . import ordinary_scenes as m
+            res[name] = m.run(a.quick, a.out)
         elif name == "fuzz":
             from . import fuzz as m
             res[name] = m.run(3 if a.quick else 10)

@@ -29,7 +29,9 @@ Each scene is small (9-64 cells) and short, built from one seed, of one of these
 ``invalid_mesh``     a returned (final or last-valid) tissue that fails validation;
 ``unexpected``       any other exception.
 
-The last three must never happen.
+The last three must never happen.  :func:`completion` counts completions per kind and tells
+the kinds built to fail (``PROVOKED``: ``large_dt``, ``nan_param``), whose clean errors are
+the right answer, from the ordinary ones, which should complete.
 """
 
 from __future__ import annotations
@@ -49,8 +51,14 @@ KINDS = ("stiff", "tiny_cells", "short_edges", "t1_storm", "large_dt", "aspect",
 OUTCOMES = ("completed", "clean_error", "rejected_input", "inaccurate", "outgrew_box", "nan_escape", "invalid_mesh",
             "unexpected")
 FAILURES = ("nan_escape", "invalid_mesh", "unexpected")
+# kinds built to make a run fail (a dt far above the stability limit, a NaN put in): their
+# clean errors are the right answer; every other kind is a scene that should complete
+PROVOKED = ("large_dt", "nan_param")
 ERROR_FACTOR = 100.0  # global error allowed, in units of rtol * sqrt(<A>) (rtol bounds the local error)
-MAX_STEPS = 3_000  # steps + rejections per run: a crawling scene ends as a clean "max_steps" error
+# steps + rejections per run: a crawling scene ends as a clean "max_steps" error (3,000 before
+# topological rescues, which cost a few rejections each; fluid scenes with hundreds of T1s
+# need more)
+MAX_STEPS = 20_000
 
 
 @dataclass
@@ -252,7 +260,7 @@ def _run(scene):
 
 def run_scene(scene: Scene) -> Outcome:
     """Run one scene and classify what came back (see the module docstring)."""
-    out = Outcome(scene.seed, scene.kind, "unexpected")
+    out = Outcome(scene.seed, scene.kind, "unexpected", details={"t1": bool(scene.t1)})
     try:
         traj, bad = _run(scene)
     except SimulationError as exc:
@@ -308,6 +316,30 @@ def _global_error(scene, traj):
         return None
     ell = math.sqrt(float(np.mean(scene.tissue.areas())))
     return float(np.max(np.abs(ref.vertices[-1] - traj.vertices[-1])) / ell)
+
+
+def completion(outcomes) -> dict:
+    """Per kind: scenes, completed, rate, and whether the kind is built to fail (PROVOKED);
+    ``ordinary`` and ``provoked`` pool the kinds of each sort, and ``ordinary_t1_on`` /
+    ``_off`` split the ordinary scenes by whether topological events were allowed (without
+    them a cell that pinches cannot be resolved)."""
+    out = {}
+    for kind in KINDS:
+        mine = [o for o in outcomes if o.kind == kind]
+        done = sum(o.status == "completed" for o in mine)
+        out[kind] = {"n": len(mine), "completed": done, "rate": done / len(mine) if mine else None,
+                     "provoked": kind in PROVOKED}
+    sorts = (("ordinary", lambda o: o.kind not in PROVOKED),
+             ("ordinary_t1_on", lambda o: o.kind not in PROVOKED and o.details.get("t1", True)),
+             ("ordinary_t1_off", lambda o: o.kind not in PROVOKED and not o.details.get("t1", True)),
+             ("provoked", lambda o: o.kind in PROVOKED))
+    for name, keep in sorts:
+        mine = [o for o in outcomes if keep(o)]
+        done = sum(o.status == "completed" for o in mine)
+        out[name] = {"n": len(mine), "completed": done, "rate": done / len(mine) if mine else None,
+                     "clean_error": sum(o.status == "clean_error" for o in mine),
+                     "rejected_input": sum(o.status == "rejected_input" for o in mine)}
+    return out
 
 
 def count(outcomes) -> dict:

@@ -24,14 +24,18 @@ translated.
 
 Every accepted step is checked: finite positions and forces, every cell counter-clockwise
 and simple (the force pass flags cells for free; only non-convex ones get the full
-self-intersection test).  An adaptive method rejects a failing step and shrinks it; when the
-step has shrunk 1e4-fold against a cell that keeps pinching (typically an edge next to a
-recent T1 buckling under negative tension), it tries the T1 that cell needs on its shortest
-edge below ``5 * t1_length`` (a "rescue" T1, listed with the others) before giving up.  A
-fixed-step method raises :class:`vmenv.SimulationError` naming the step, the time and the
-cells, with the last valid tissue and the trajectory so far attached; so does an adaptive
-one whose step underflows.  Fluid tissues (target shape index above ~3.81) can pinch cells in
-ways no step avoids: such runs stop with that error, never with an invalid mesh.
+self-intersection test).  Topological events (:mod:`vmenv.surgery`) are applied between
+steps: T1s on edges below ``t1_threshold`` (in the bulk and at free, fixed and driven
+borders) and T2s of triangles below ``t2_area``.  An adaptive method rejects a failing step
+and shrinks it; when the step has shrunk 1e4-fold against a cell that keeps pinching (an
+edge next to a recent T1 buckling, a vertex pushed onto an edge of its own cell), it tries
+the event that unblocks it (a "rescue", listed with the others): a T2 of a small blocking
+triangle, or a T1 on an edge of the blocking cell or of its neighbours, with the new edge in
+one of several geometries; it is kept if the mesh is valid and the blocking cell can then
+move on further than before.  A fixed-step method raises :class:`vmenv.SimulationError`
+naming the step, the time and the cells, with the last valid tissue and the trajectory so
+far attached; so does an adaptive one whose step underflows.  Every such decision uses
+lengths and areas only, so gauge-equivalent tissues make the same ones.
 """
 
 from __future__ import annotations
@@ -48,11 +52,15 @@ from ..kernels import step_control as ctl
 from ..physics import gauge as _gauge
 from ..kernels import stepper
 from ..tissue.tissue import AffineFlow, Tissue
-from ..tissue.surgery import T1Event, short_edges
+from ..tissue.surgery import T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, T1Event, T2Event, short_edges, t1_moves
 
 METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.dynamics.stiff
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
 RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
+PROBE = 0.25  # a rescue must let the fastest vertex move further (up to this many t1_threshold) than before
+PROBE_HALVINGS = 16  # ... measured down to PROBE * 2^-16 t1_threshold
+PROBE_GAIN = 4.0  # ... by this factor at least
+T2_AREA = 0.01  # default T2 threshold: a triangle below this fraction of the initial <A> is removed
 
 
 class StepOptions(NamedTuple):
@@ -73,10 +81,15 @@ class Trajectory:
     """What a run produced.
 
     times : (n_saved,) ; vertices : (n_saved, Nv, 2) saved positions (periodic positions are
-    not wrapped, so displacements are continuous) ; tissue : the final Tissue ;
-    t1_events : list of T1Event ; n_steps, n_rejected, n_force_evals : counters ;
-    A0 : (n_saved, Nc) target areas at each save when gauge="zpg", else None ;
+    not wrapped, so displacements are continuous; Nv is the starting tissue's count: the two
+    vertices each T2 frees stay as rows no cell uses, frozen where they merged) ;
+    tissue : the final Tissue (without freed vertices) ; t1_events : list of T1Event ;
+    t2_events : list of T2Event (removed cells) ; n_steps, n_rejected, n_force_evals : counters ;
+    A0 : (n_saved, Nc) target areas at each save when gauge="zpg", else None; its columns are
+    the starting tissue's cells, NaN once a cell is removed ;
     mean_pressure : (n_saved,) <P_c> at each save in the gauge of the run.
+    Cells are named by their ids (``Tissue.cell_ids``) in events; :meth:`cell_ids_at` gives
+    the cells of a frame, :meth:`frame` the whole tissue.
     """
 
     times: np.ndarray
@@ -91,27 +104,59 @@ class Trajectory:
     mean_pressure: np.ndarray
     A0: np.ndarray | None = None
     topologies: list = field(default_factory=list)  # (first frame index, Topology)
+    t2_events: list = field(default_factory=list)
+    tissues: list = field(default_factory=list)  # (first frame index, Tissue of that topology), vertices not compacted
 
     @property
     def n_t1(self) -> int:
         return len(self.t1_events)
+
+    @property
+    def n_t2(self) -> int:
+        return len(self.t2_events)
 
     def tissue_at(self, k: int) -> Tissue:
         """Deprecated name of :meth:`frame`."""
         warn_deprecated("Trajectory.tissue_at(k)", "Trajectory.frame(k)")
         return self.frame(k)
 
-    def frame(self, k: int) -> Tissue:
-        """The tissue of saved frame k (with the topology in force at that frame)."""
+    def _template(self, k):
         k = int(range(len(self.times))[k])
-        topo = self.topologies[0][1]
-        for start, t in self.topologies:
+        entries = self.tissues or [(s, self.tissue.with_topology(t, self.tissue.vertices)) for s, t in self.topologies]
+        if not entries:
+            return k, self.tissue
+        out = entries[0][1]
+        for start, t in entries:
             if start <= k:
-                topo = t
-        tissue = self.tissue.with_topology(topo, self.vertices[k])
+                out = t
+        return k, out
+
+    def cell_ids_at(self, k: int):
+        """Ids of the cells of saved frame k, in that frame's cell order."""
+        return self._template(k)[1].cell_ids
+
+    def frame(self, k: int) -> Tissue:
+        """The tissue of saved frame k (with the topology and cells in force at that frame)."""
+        k, template = self._template(k)
+        # each vertex has its own row (by id) through the run; freed ones are NaN in files
+        first = self.tissues[0][1] if self.tissues else template
+        ids = getattr(template, "vertex_ids", None)
+        rows = _columns(first.vertex_ids, ids) if ids is not None else slice(0, template.n_vertices)
+        tissue = template.with_topology(template.topology, self.vertices[k][rows])
         if self.A0 is not None:
-            tissue = tissue.replace(A0=self.A0[k])
-        return tissue
+            first = self.tissues[0][1] if self.tissues else tissue
+            a0 = self.A0[k]
+            if hasattr(tissue, "cell_ids"):
+                a0 = a0[_columns(first.cell_ids, tissue.cell_ids)]
+            tissue = tissue.replace(A0=a0)
+        compact = getattr(tissue, "compacted", None)
+        return tissue if compact is None else compact()
+
+
+def _columns(first_ids, ids):
+    """Column of each cell id of ids among the starting cells first_ids."""
+    order = np.argsort(first_ids)
+    return order[np.searchsorted(first_ids, ids, sorter=order)]
 
 
 class _Recorder:
@@ -121,9 +166,11 @@ class _Recorder:
         self.vertices = np.empty((n,) + tissue.vertices.shape)  # (Nv, 2), or (Nv, 3) on a sphere
         self.mean_pressure = np.empty(n)
         self.A0 = np.empty((n, tissue.n_cells)) if zpg else None
+        self.first_ids = getattr(tissue, "cell_ids", None)
         self.count = 0
         self.on_save = None  # optional callback(k, time, tissue) after each saved frame
         self.topologies = [(0, tissue.topology)]
+        self.tissues = [(0, tissue)]
 
     def save(self, verts, dyn):
         """Save a frame; dyn must have been evaluated at verts."""
@@ -131,22 +178,41 @@ class _Recorder:
         self.vertices[k] = verts
         self.mean_pressure[k] = dyn.mean_pressure()
         if self.A0 is not None:
-            self.A0[k] = dyn.target_areas()
+            a0 = dyn.target_areas()
+            if a0.size == self.A0.shape[1]:
+                self.A0[k] = a0
+            else:  # T2s removed cells: columns stay the starting cells'
+                self.A0[k] = np.nan
+                self.A0[k, _columns(self.first_ids, dyn.tissue.cell_ids)] = a0
         self.count += 1
         if self.on_save is not None:
             self.on_save(k, float(self.times[k]), dyn.tissue_with(verts))
 
-    def new_topology(self, topo):
-        self.topologies.append((self.count, topo))
+    def new_topology(self, dyn):
+        self.topologies.append((self.count, dyn.topo))
+        self.tissues.append((self.count, dyn.tissue))
+
+    def trim(self, n):
+        del self.topologies[n:]
+        del self.tissues[n:]
 
     def trajectory(self, tissue, events, counts, method, gauge):
         n = self.count
         return Trajectory(
             times=self.times[:n].copy(), vertices=self.vertices[:n].copy(), tissue=tissue,
-            t1_events=list(events), n_steps=counts[0], n_rejected=counts[1], n_force_evals=counts[2],
-            method=method, gauge=gauge, mean_pressure=self.mean_pressure[:n].copy(),
+            t1_events=[e for e in events if not isinstance(e, T2Event)], n_steps=counts[0], n_rejected=counts[1],
+            n_force_evals=counts[2], method=method, gauge=gauge, mean_pressure=self.mean_pressure[:n].copy(),
             A0=None if self.A0 is None else self.A0[:n].copy(), topologies=list(self.topologies),
+            t2_events=[e for e in events if isinstance(e, T2Event)], tissues=list(self.tissues),
         )
+
+
+def _cell_edges(topo, cells):
+    """Edge ids of the given cells."""
+    if len(cells) == 0:
+        return np.zeros(0, np.int64)
+    he = np.concatenate([np.arange(topo.ptr[c], topo.ptr[c + 1]) for c in cells])
+    return np.unique(topo.he_edge[he])
 
 
 def _save_times(t_start, t_end, save_every, save_at):
@@ -169,7 +235,7 @@ def _save_times(t_start, t_end, save_every, save_at):
 class _Run:
     """State shared by the steppers: current tissue, dynamics, T1 handling, validation."""
 
-    def __init__(self, tissue, *, t1, t1_threshold, t1_length, gauge, check_simple):
+    def __init__(self, tissue, *, t1, t1_threshold, t1_length, gauge, check_simple, t2=True, t2_area=None):
         if not (gauge in ("raw", "zpg") or isinstance(gauge, float)):
             raise ValueError(f"gauge must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
         self.tissue = tissue
@@ -183,9 +249,17 @@ class _Run:
         if self.t1 and not (self.t1_length > self.t1_threshold > 0):
             raise ValueError("T1 needs 0 < t1_threshold < t1_length")
         self.check_simple = check_simple
-        self.events: list[T1Event] = []
+        # vmenv.surgery's events where the dynamics can do them (planar tissues; a sphere has
+        # the bulk T1 only); T2 only with T1s on
+        self.surgery = hasattr(self.dyn, "apply_events")
+        self.t2 = bool(t2) and self.t1 and self.surgery
+        self.t2_area = (T2_AREA * ell * ell if t2_area is None else float(t2_area)) if self.t2 else 0.0
+        self.events: list = []  # T1Event and T2Event, in the order they happened
         self.n_rescues = 0
+        self._last_rescue = None  # (time, vertices) of the last rescue T1
         self._ineligible = (None, np.zeros(0, np.int64))  # (topology, short edges that cannot T1)
+        self._ineligible_tri = (None, np.zeros(0, np.int64))  # (topology, small triangles that cannot T2)
+        self._triangles = (None, np.zeros(0, np.int64))  # (topology, its three-sided cells)
         self.n_evals_before = 0
 
     @property
@@ -219,50 +293,148 @@ class _Run:
     def tissue_now(self, verts):
         return self.dyn.tissue_with(verts)
 
+    def triangles(self):
+        """The three-sided cells that may still T2 in this topology (none without T2)."""
+        if not self.t2:
+            return np.zeros(0, np.int64)
+        topo = self.dyn.topo
+        if self._triangles[0] is not topo:  # once per topology, not per step
+            self._triangles = (topo, np.flatnonzero(np.diff(topo.ptr) == 3))
+        tri = self._triangles[1]
+        if tri.size and self._ineligible_tri[0] is topo:
+            tri = tri[~np.isin(tri, self._ineligible_tri[1])]
+        return tri
+
+    def _cache_ineligible(self, cand, tri):
+        topo = self.dyn.topo
+        known = self._ineligible[1] if self._ineligible[0] is topo else np.zeros(0, np.int64)
+        self._ineligible = (topo, np.union1d(known, cand))
+        known = self._ineligible_tri[1] if self._ineligible_tri[0] is topo else np.zeros(0, np.int64)
+        self._ineligible_tri = (topo, np.union1d(known, tri))
+
     def maybe_t1(self, verts, time, recorder):
-        """Apply due T1s; returns (verts, changed)."""
+        """Apply due T1s (edges below t1_threshold) and T2s (triangles below t2_area);
+        returns (verts, changed)."""
         if not self.t1:
             return verts, False
         cand = short_edges(self.dyn.ev[:, 2], self.t1_threshold)
         if cand.size and self._ineligible[0] is self.dyn.topo:
             cand = cand[~np.isin(cand, self._ineligible[1])]  # known not to allow a T1
-        if cand.size == 0:
+        tri = self.triangles()
+        tri = tri[self.dyn.area[tri] < self.t2_area] if tri.size else tri
+        if cand.size == 0 and tri.size == 0:
             return verts, False
-        new_verts, changed = self._apply(verts, cand, time, recorder)
-        if not changed:  # topologically ineligible (border, triangle, 4-fold): cache it
-            known = self._ineligible[1] if self._ineligible[0] is self.dyn.topo else np.zeros(0, np.int64)
-            self._ineligible = (self.dyn.topo, np.union1d(known, cand))
+        new_verts, changed = self._apply(verts, cand, time, recorder, tri)
+        if not changed:  # topologically ineligible (border bridge, triangle, 4-fold): cache it
+            self._cache_ineligible(cand, tri)
             return verts, False
         if self._valid_after(new_verts):
             return new_verts, True
         self._undo()
-        return self._apply_one_valid(verts, cand, time, recorder)
+        return self._apply_one_valid(verts, cand, time, recorder, tri)
 
-    def _apply_one_valid(self, verts, cand, time, recorder):
-        """The first T1 among cand that leaves every cell simple (a rotated edge can cut
-        through a thin neighbour cell: that T1 is not done now, and is tried again later)."""
-        for e in cand:
-            trial, ok = self._apply(verts, np.array([e]), time, recorder)
-            if not ok:
-                continue
-            if self._valid_after(trial):
-                return trial, True  # the other short edges are looked at after the next step
-            self._undo()
+    def _apply_one_valid(self, verts, cand, time, recorder, tri=()):
+        """The first event among tri (T2s) and cand (T1s) that leaves every cell simple, each
+        T1 tried with its new edge t1_length long, then shorter (a rotated edge can cut
+        through a thin neighbour cell).  Events not done now are tried again later; events
+        that fail in every form are cached as ineligible so the loop does not stop on them."""
+        done, refused_e, refused_t = self._first_valid(verts, cand, tri, time, recorder)
+        if done is not None:
+            return done, True
+        self._cache_ineligible(refused_e, refused_t)
         self.dyn.update_geometry(verts)
         return verts, False
 
-    def _valid_after(self, verts):
-        self.dyn.update_geometry(verts)
-        return self.dyn.bad_cells().size == 0 and bool(np.all(np.isfinite(verts)))
+    def _first_valid(self, verts, cand, tri, time, recorder, probe=None):
+        """(new verts or None, edges and triangles whose event was impossible or invalid).
 
-    def rescue_t1(self, verts, bad, time, recorder, forces=None):
-        """T1 on the shortest eligible edge near where the run is blocked.
+        probe: a distance; an event is then kept only if the Euler step from the new state
+        that moves the fastest vertex that far is valid too (a rescue must unblock the run)."""
+        refused_t = []
+        for c in tri:
+            trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, np.array([c]))
+            if ok and self._valid_after(trial, probe, time):
+                return trial, None, None
+            if ok:
+                self._undo()
+            refused_t.append(int(c))
+        refused_e = []
+        box, periodic = self.dyn.box, self.dyn.periodic
+        for e in cand:
+            trial, ok = self._apply(verts, np.array([e]), time, recorder)
+            if not ok:
+                refused_e.append(int(e))
+                continue
+            if self._valid_after(trial, probe, time):
+                return trial, None, None
+            ev = self.events[-1]
+            others = T1_GEOMETRIES[1:] if self.surgery and ev.kind != "corner" else ()
+            for f, centre, angle in others:  # same topology, the new edge in other places
+                length = max(f * self.t1_length, T1_MIN_OVER_THRESHOLD * self.t1_threshold)
+                moves = t1_moves(verts, box, periodic, ev.kind, *ev.vertices, length, centre, angle)
+                for v, r in moves.items():
+                    trial[v] = r
+                if self._valid_after(trial, probe, time):
+                    return trial, None, None
+            self._undo()
+            refused_e.append(int(e))
+        return None, np.array(refused_e, np.int64), np.array(refused_t, np.int64)
+
+    def _free_distance(self, verts, time, blocking):
+        """How far (the largest vertex displacement, PROBE * t1_threshold halved down to
+        2^-PROBE_HALVINGS of it) an Euler move along the velocity at verts keeps each cell
+        with an id in blocking valid (0 if not even the shortest), one entry per id."""
+        dyn = self.dyn
+        out = np.zeros(len(blocking))
+        v = dyn.velocity(verts, time)
+        vmax = float(np.max(np.hypot(v[:, 0], v[:, 1]))) if v.size else 0.0
+        if vmax > 0 and math.isfinite(vmax):
+            ids = getattr(dyn.tissue, "cell_ids", None)
+            d = PROBE * self.t1_threshold
+            for _ in range(PROBE_HALVINGS):
+                dyn.update_geometry(verts + (d / vmax) * v)
+                bad = dyn.bad_cells()
+                free = (out == 0) & ~np.isin(blocking, bad if ids is None else ids[bad])
+                out[free] = d
+                if np.all(out > 0):
+                    break
+                d *= 0.5
+        dyn.update_geometry(verts)
+        return out
+
+    def _valid_after(self, verts, probe=None, time=0.0):
+        self.dyn.update_geometry(verts)
+        ok = self.dyn.bad_cells().size == 0 and bool(np.all(np.isfinite(verts)))
+        if ok and probe:
+            # the run was blocked: the event must let the blocking cells move on further than
+            # before (a free distance is a length, so the gauge cannot change the verdict)
+            # cells about to pinch elsewhere at the same time are the next rescue's business
+            blocking, watch, before, strict = probe
+            after = self._free_distance(verts, time, watch)
+            gone = ~np.isin(watch, getattr(self.dyn.tissue, "cell_ids", watch))  # removed by a T2
+            mine = np.isin(watch, blocking)
+            ok = bool(np.any((after > PROBE_GAIN * before) & mine | gone & mine))
+            if strict:
+                ok = ok and bool(np.all((PROBE_GAIN * after >= before) | gone))
+            elif ok and self._last_rescue is not None:
+                # the lenient pass must not undo the rescue just done (two rescues undoing
+                # each other for ever)
+                ev = self.events[-1]
+                ok = (getattr(ev, "vertices", None) is None or time != self._last_rescue[0]
+                      or set(ev.vertices) != self._last_rescue[1])
+        return ok
+
+    def rescue_t1(self, verts, bad, time, recorder, forces=None, probe=None):
+        """The topological event that unblocks a run held at a mesh barrier.
 
         A cell gets pinched when an edge next to a recent T1 rotates instead of shrinking
-        (negative-tension buckling): no step keeps the mesh valid, yet no edge is below the
-        threshold.  Exchanging neighbours across the shortest edge (if shorter than
-        ``RESCUE_FACTOR * t1_length``) of the blocking cells ``bad`` and of the cells at the
-        vertex with the largest force is the topological change the dynamics is asking for.
+        (negative-tension buckling), or a vertex is pushed onto a non-adjacent edge of its own
+        cell: no step keeps the mesh valid, yet no edge is below the threshold.  Candidates,
+        around the blocking cells ``bad`` (and the cells at the vertex with the largest force):
+        a T2 of a blocking triangle smaller than ``RESCUE_FACTOR`` times the T2 area, then T1s
+        on the edges shorter than ``RESCUE_FACTOR * t1_length`` of the blocking cells and of
+        their neighbours, shortest first.  The first that leaves every cell simple is done.
+        Lengths and areas only decide, so gauge-equivalent tissues pick the same one.
         """
         if not self.t1:
             return verts, False
@@ -275,19 +447,40 @@ class _Run:
         if not cells:
             return verts, False
         dyn.update_geometry(verts)
-        he = np.concatenate([np.arange(topo.ptr[c], topo.ptr[c + 1]) for c in set(cells)])
-        edges = np.unique(topo.he_edge[he])
+        cells = np.unique(cells)
+        tri = cells[np.diff(topo.ptr)[cells] == 3] if self.t2 else np.zeros(0, np.int64)
+        tri = tri[dyn.area[tri] < RESCUE_FACTOR * self.t2_area]
+        ring = np.unique(np.concatenate([cells, topo.edge_cells[_cell_edges(topo, cells)].ravel()]))
+        ring = ring[ring >= 0]
+        edges = _cell_edges(topo, ring)
         lengths = dyn.ev[edges, 2]
-        keep = lengths < RESCUE_FACTOR * self.t1_length
-        cand = edges[keep][np.argsort(lengths[keep])]
-        for e in cand:
-            new_verts, changed = self._apply(verts, np.array([e]), time, recorder)
-            if changed:
-                self.dyn.update_geometry(new_verts)
-                if self.dyn.bad_cells().size == 0:
-                    self.n_rescues += 1
-                    return new_verts, True
-                self._undo()
+        own = np.isin(edges, _cell_edges(topo, cells))
+        # a blocking cell's own edges at any length up to half a cell (a zero-width spike can be
+        # long), its neighbours' short ones; the blocking cells' edges first, shortest first
+        keep = (lengths < RESCUE_FACTOR * self.t1_length) | (own & (lengths < 0.5 * self.ell))
+        order = np.lexsort((lengths[keep], ~own[keep]))
+        cand = edges[keep][order]
+        if probe is not None:
+            # a blocking cell must get PROBE_GAIN times further, and no cell around it that
+            # much less far (else two rescues can undo each other for ever)
+            ids = getattr(dyn.tissue, "cell_ids", None)
+            near = np.unique(topo.he_cell[np.isin(topo.idx, topo.idx[np.isin(topo.he_cell, ring)])])
+            blocking = cells if ids is None else ids[cells]
+            watch = near if ids is None else ids[near]
+            before = self._free_distance(verts, time, watch)
+            # strict first (no cell around blocked instead), then lenient
+            for strict in (True, False):
+                new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder,
+                                                    (blocking, watch, before, strict))
+                if new_verts is not None:
+                    break
+        else:
+            new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder)
+        if new_verts is not None:
+            self.n_rescues += 1
+            ev = self.events[-1]
+            self._last_rescue = (time, set(getattr(ev, "vertices", ())))
+            return new_verts, True
         self.dyn.update_geometry(verts)
         return verts, False
 
@@ -295,12 +488,16 @@ class _Run:
         self.dyn, n_events, n_topo, rec, self.n_evals_before = self._before
         del self.events[n_events:]
         if rec is not None:
-            del rec.topologies[n_topo:]
+            rec.trim(n_topo)
 
-    def _apply(self, verts, cand, time, recorder):
+    def _apply(self, verts, cand, time, recorder, tri=(), length=None):
         before = (self.dyn, len(self.events), len(recorder.topologies) if recorder is not None else 0, recorder,
                   self.n_evals_before)
-        new_verts, new_dyn, events = self.dyn.apply_t1(verts, cand, self.t1_length, time)
+        length = self.t1_length if length is None else length
+        if len(tri):
+            new_verts, new_dyn, events = self.dyn.apply_events(verts, cand, tri, length, time)
+        else:
+            new_verts, new_dyn, events = self.dyn.apply_t1(verts, cand, length, time)
         if new_dyn is None:
             return verts, False
         self._before = before
@@ -308,7 +505,7 @@ class _Run:
         self.dyn = new_dyn
         self.events.extend(events)
         if recorder is not None:
-            recorder.new_topology(new_dyn.topo)
+            recorder.new_topology(new_dyn)
         return new_verts, True
 
     def fail(self, message, step, time, cells, verts_valid, recorder, counts, method, gauge):
@@ -325,7 +522,7 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
               t1_length: float | None = None, save_every: float | None = None, save_at=None,
               t_start: float = 0.0, gauge: str | float = "raw", check_simple: bool = True,
               max_steps: int = 10_000_000, progress: bool = False, on_save=None,
-              compiled: bool = True) -> Trajectory:
+              compiled: bool = True, t2: bool = True, t2_area: float | None = None) -> Trajectory:
     """Integrate ``dr/dt = F/gamma`` from ``t_start`` to ``t_end``.
 
     Parameters
@@ -338,7 +535,11 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     rtol, atol : dopri5 local error bound per coordinate, ``atol + rtol * sqrt(<A>)``.
     t1 : apply T1 transitions after each accepted step (see :mod:`vmenv.tissue.surgery`).
     t1_threshold, t1_length : T1 edge-length threshold (default ``0.02 sqrt(<A>)``) and
-        the new edge length (default twice the threshold).
+        the new edge length (default twice the threshold).  T1s also act on and next to
+        free, fixed and driven borders (:mod:`vmenv.surgery`).
+    t2, t2_area : remove a three-sided cell whose area falls below ``t2_area`` (default
+        ``T2_AREA * <A>`` of the starting tissue), merging its vertices (a T2; needs ``t1``).
+        ``Trajectory.t2_events`` lists them; the other cells keep their parameters and ids.
     save_every, save_at : save frames every ``save_every`` or at the times ``save_at``; steps
         are shortened to land on them, so frames are at exact times.  Default: start and end.
     gauge : "raw" (the target areas as given, the default), "zpg" to let the target areas
@@ -378,7 +579,7 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     if not isinstance(gauge, str):
         t = _gauge.regauge(t, gauge)
     run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=gauge,
-               check_simple=check_simple)
+               check_simple=check_simple, t2=t2, t2_area=t2_area)
     save_times = _save_times(t_start, t_end, save_every, save_at)
     rec = _Recorder(save_times, t, run.zpg)
     rec.on_save = on_save
@@ -532,8 +733,8 @@ def _adaptive(run, rec, verts, time, save_times, opts, bar):
             else:
                 rejected += 1
                 if bad.size and h_try < RESCUE_STEP_RATIO * h_good:
-                    # crawling into a mesh barrier (a pinched cell): try the T1 it needs
-                    y, changed = run.rescue_t1(y, bad, time, rec)
+                    # crawling into a mesh barrier (a pinched cell): try the event it needs
+                    y, changed = run.rescue_t1(y, bad, time, rec, probe=True)
                     if changed:
                         k1, _ = run.evaluate(y, time)
                         h = h_good
@@ -578,14 +779,17 @@ class _Compiled:
             vb = dyn.border_velocity(y, time) if self.cons.size else np.zeros((0, 2))
         self.vb = np.array(vb, dtype=np.float64)
         self.skip = np.zeros(dyn.edges.shape[0], dtype=np.bool_)
+        self.t2_area = float(run.t2_area)
         self.update_skip(run)
 
     def update_skip(self, run):
-        """Short edges known not to allow a T1 in this topology do not stop the loop."""
+        """Short edges and small triangles known not to allow a T1 or T2 in this topology do
+        not stop the loop."""
         topo, edges = run._ineligible
         self.skip[:] = False
         if topo is self.dyn.topo and edges.size:
             self.skip[edges] = True
+        self.tri = np.array(run.triangles(), dtype=np.int64)
 
     def scene(self):
         """What the compiled force pass reads (the loops' ``scene`` tuple)."""
@@ -593,9 +797,10 @@ class _Compiled:
 
     def ctrl(self, run, scale, max_steps, rescue_ratio):
         """The loops' ``ctrl`` tuple: (scale, max_steps, check_simple, t1_threshold, skip,
-        rescue_ratio)."""
+        rescue_ratio, tri, t2_area)."""
         threshold = run.t1_threshold if run.t1 else 0.0
-        return float(scale), int(max_steps), bool(run.check_simple), float(threshold), self.skip, float(rescue_ratio)
+        return (float(scale), int(max_steps), bool(run.check_simple), float(threshold), self.skip,
+                float(rescue_ratio), self.tri, self.t2_area)
 
 
 def _compiled_start(run, y, time, k1):
@@ -659,7 +864,7 @@ def _adaptive_compiled(run, rec, verts, time, save_times, opts, bar):
             bad = dyn.bad_cells(run.check_simple) if status in (stepper.RESCUE, stepper.UNDERFLOW) else None
             if status == stepper.RESCUE:
                 # crawling into a mesh barrier (a pinched cell): try the T1 it needs
-                y_r, changed = run.rescue_t1(y, bad, time, rec)
+                y_r, changed = run.rescue_t1(y, bad, time, rec, probe=True)
                 if changed:
                     y, kern = _compiled_restart(run, y_r, time)
                     st[1] = st[3]

@@ -5,14 +5,15 @@
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
 from .. import validate
 from ..errors import SimulationError
+from ..tissue.surgery import T2Event
 from ..tissue.tissue import Tissue
-from .integrate import _progress, _Run
+from .integrate import RESCUE_STEP_RATIO, _progress, _Run
 
 ENERGY_NOISE = 1e-14  # relative round-off of E: near the minimum E cannot resolve |F|^2 dt
 SIMPLE_CHECK_EVERY = 50  # FIRE keeps the last fully valid (simple) state this often
@@ -35,6 +36,8 @@ class RelaxResult:
     max_force: float
     energies: np.ndarray
     t1_events: list
+    reason: str = ""  # why it stopped short of ftol ("" when converged)
+    t2_events: list = field(default_factory=list)
 
     def __getattr__(self, name):
         if name.startswith("__") or name == "tissue":
@@ -49,19 +52,20 @@ class RelaxResult:
 
 def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100_000, dt: float | None = None,
           t1_threshold: float | None = None, t1_length: float | None = None, full_output: bool | None = None,
-          progress: bool = False) -> RelaxResult:
+          progress: bool = False, t2: bool = True, t2_area: float | None = None) -> RelaxResult:
     """Minimise the energy with FIRE (Bitzek et al. 2006) until max |F| < ftol.
 
     The energy never rises under a FIRE step (beyond its round-off, 1e-14 relative): a step
-    that would raise it, or invert a cell, is undone (velocities zeroed, step halved).  A
-    transient self-intersection on the way down is allowed (blocking it stalls FIRE in fluid
-    tissues, p0 > 3.81); the last fully valid state is kept every few iterations, and if the
-    result is not a valid mesh a :class:`SimulationError` carries that state.  T1 transitions
-    (when ``t1``) are applied between steps as in :func:`integrate`; each may change the energy
-    by about ``T_k * t1_threshold``, and ``RelaxResult.t1_events`` lists them.  When progress
-    stalls against a cell about to pinch, a rescue T1 (as in :func:`integrate`) is tried;
-    when no valid downhill step is left it stops with ``converged=False``.  Fixed and driven
-    border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed Tissue
+    that would raise it, invert a cell or make one self-intersecting is undone (velocities
+    zeroed, step halved).  Topological events (when ``t1``) are applied between steps as in
+    :func:`integrate` (T1s, and T2s unless ``t2=False``); each may change the energy by about
+    ``T_k * t1_threshold``, and ``RelaxResult.t1_events`` / ``t2_events`` list them.  When
+    the way down runs into a mesh barrier (the step halved 1e4-fold against a cell about to
+    pinch), or progress stalls over ``STALL_WINDOW`` steps, the rescue event of
+    :func:`integrate` is tried; when none helps it stops early with ``converged=False`` and
+    ``RelaxResult.reason`` says why (a floppy tissue, p0 above ~3.81 with its degenerate
+    zero-energy manifold, converges to E ~ 0 and |F| ~ 0).  Fixed and driven
+border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed Tissue
     is its ``.tissue``); ``full_output`` is deprecated and ignored (it chose between the two).
     """
     if full_output is not None:
@@ -73,7 +77,8 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
     ftol = validate.positive("ftol", ftol, where="relax")
     max_iter = validate.integer("max_iter", max_iter, where="relax", minimum=1)
     dt = None if dt is None else validate.positive("dt", dt, where="relax")
-    run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge="raw", check_simple=True)
+    run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge="raw", check_simple=True, t2=t2,
+               t2_area=t2_area)
     x = np.array(t.vertices, dtype=np.float64)
     held = run.dyn.constrained if run.dyn.constrained is not None else np.zeros(0, dtype=np.int64)
 
@@ -98,6 +103,7 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
     f_window = math.inf
     last_simple = (x.copy(), run.dyn, 0)
     fmax = float(np.max(np.linalg.norm(f, axis=1)))  # 2D or 3D vertices
+    reason = ""
     bar = _progress(progress, 1.0) if progress else None
     while fmax >= ftol and it < max_iter:
         it += 1
@@ -118,9 +124,9 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
         v_try = v + h * f
         x_try = run.project(x + h * v_try)
         e_try = run.dyn.energy(x_try)
-        # only inverted/degenerate cells block a step: a transient self-intersection on the way
-        # down resolves itself (rejecting it stalls FIRE at p0 > 3.81); the result is checked
-        bad = run.dyn.bad_cells(check_simple=False)
+        # a step may not invert a cell nor make one self-intersecting: where the way down
+        # runs into such a barrier, the topological event it needs is done (a rescue)
+        bad = run.dyn.bad_cells(check_simple=True)
         if bad.size:
             e_try = math.inf
             last_bad = bad
@@ -129,7 +135,17 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
             h *= 0.5
             n_pos = 0
             alpha = 0.1
+            if bad.size and run.t1 and h < RESCUE_STEP_RATIO * h_max:
+                x_r, changed = run.rescue_t1(x, bad, 0.0, None, probe=True)
+                run.dyn.update_geometry(x_r)
+                if changed:
+                    x, e = x_r, run.dyn.energy(x_r)
+                    f = force(x)
+                    fmax = float(np.max(np.linalg.norm(f, axis=1)))
+                    h = h_max / 10
+                    continue
             if h < h_floor:  # no valid downhill step left (e.g. an edge collapsing with t1=False)
+                reason = "no valid downhill step left" + (f" (cells {bad[:10].tolist()} block it)" if bad.size else "")
                 break
             continue
         x, v, e = x_try, v_try, e_try
@@ -144,6 +160,8 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
                 # stalled: pressed against a mesh barrier (a cell about to pinch)? take the T1 it needs
                 x_r, changed = run.rescue_t1(x, last_bad, 0.0, None, forces=f)
                 if not changed:
+                    reason = (f"stalled: energy and max |F| did not fall over {STALL_WINDOW} steps "
+                              f"(E = {e:.3g}, max |F| = {fmax:.3g})")
                     break
                 x, e = x_r, run.dyn.energy(x_r)
                 v[:] = 0.0
@@ -171,4 +189,8 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
         run.fail("relax ended on a self-intersecting mesh; the last valid state is attached", it, 0.0,
                  bad, x_ok, None, (it, 0, run.n_evals), "fire", "raw")
     relaxed = run.tissue_now(x)
-    return RelaxResult(relaxed, fmax < ftol, it, fmax, np.array(energies), list(run.events))
+    if fmax >= ftol and not reason:
+        reason = f"max_iter ({max_iter}) reached with max |F| = {fmax:.3g}"
+    return RelaxResult(relaxed, fmax < ftol, it, fmax, np.array(energies),
+                       [ev for ev in run.events if not isinstance(ev, T2Event)], reason,
+                       [ev for ev in run.events if isinstance(ev, T2Event)])

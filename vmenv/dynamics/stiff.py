@@ -31,6 +31,7 @@ from scipy.sparse.linalg import splu
 
 from ..kernels import step_control as ctl
 from ..physics.hessian import HessianBuilder
+from .integrate import RESCUE_STEP_RATIO
 
 D = 1.0 / (2.0 + math.sqrt(2.0))
 E32 = 6.0 + math.sqrt(2.0)
@@ -125,6 +126,7 @@ def rosenbrock_steps(run, rec, verts, time, save_times, opts, bar, reuse_lu=True
     lin = WOperator(reuse=reuse_lu)
     h = opts.dt if opts.dt is not None else _first_step(f0, scale, save_times[-1] - time)
     steps = rejected = 0
+    h_good = h
     for target in save_times[k:]:
         while time < target:
             if steps + rejected >= max_steps:
@@ -145,6 +147,7 @@ def rosenbrock_steps(run, rec, verts, time, save_times, opts, bar, reuse_lu=True
                 y = y_new
                 f0 = f_new
                 steps += 1
+                h_good = max(0.98 * h_good, h_try)
                 # error estimate is O(h^3): the I controller (no PI memory)
                 h_next = h_try * ctl.step_factor(en, 1.0, 1.0 / ORDER, 0.0)
                 h = h_next if not last else max(h, h_next)
@@ -159,6 +162,14 @@ def rosenbrock_steps(run, rec, verts, time, save_times, opts, bar, reuse_lu=True
                 if not lin.fresh:  # the rejection may be W's stale Jacobian: rebuild it at y
                     run.dyn.update_geometry(y)
                 h = h_try * ctl.reject_factor(en, ORDER)
+                if bad.size and h_try < RESCUE_STEP_RATIO * h_good:
+                    # crawling into a mesh barrier (a pinched cell): the event it needs, as dopri5
+                    y, changed = run.rescue_t1(y, bad, time, rec, probe=True)
+                    if changed:
+                        f0, _ = run.evaluate(y, time)
+                        lin.stale()
+                        h = h_good
+                        continue
                 if ctl.underflow(h, time, steps, rejected):
                     run.fail(f"{NAME} step size underflow: the state cannot be advanced with a valid mesh",
                              steps, time, bad, y, rec, (steps, rejected, run.n_evals), NAME, gauge)
@@ -193,6 +204,7 @@ def bdf_steps(run, rec, verts, time, save_times, opts, bar):
     scale = opts.atol + opts.rtol * run.ell
     t_end = float(save_times[-1])
     steps = rejected = 0
+    h_good = 0.0  # the longest step lately accepted: no rescue before the first
 
     def stepper(y0, t0, first_step):
         """scipy's BDF from (t0, y0) on the current dynamics; the first step is capped by what
@@ -227,12 +239,21 @@ def bdf_steps(run, rec, verts, time, save_times, opts, bar):
             h = ctl.SHRINK_INVALID * (h_tried if singular else solver.t - t_prev)
             if not singular:
                 run.dyn.update_geometry(y)
+                if h < RESCUE_STEP_RATIO * h_good:
+                    # crawling into a mesh barrier (a pinched cell): the event it needs, as dopri5
+                    y_r, changed = run.rescue_t1(y, bad, time, rec, probe=True)
+                    if changed:
+                        y = y_r
+                        run.evaluate(y, time)
+                        solver = stepper(y, time, h_good)
+                        continue
             if ctl.underflow(h, t_prev, steps, rejected):
                 run.fail("bdf step size underflow: the state cannot be advanced with a valid mesh", steps, time,
                          [] if singular else bad, y, rec, (steps, rejected, run.n_evals), BDF_NAME, gauge)
             solver = stepper(y, time, h)
             continue
         steps += 1
+        h_good = max(0.98 * h_good, float(solver.t - t_prev))
         dense = None
         while k < save_times.size and save_times[k] <= solver.t + 1e-12 * max(1.0, abs(solver.t)):
             if save_times[k] < solver.t:

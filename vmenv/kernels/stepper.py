@@ -9,7 +9,8 @@ returns to Python only for what needs Python: a saved frame, a due T1, a rescue 
 failure.  What it leaves to its caller:
 
 - it stops *after* an accepted step that left an edge shorter than ``t1_threshold`` which is
-  not marked in ``skip`` (edges known not to allow a T1): the caller applies the T1s;
+  not marked in ``skip`` (edges known not to allow a T1), or a triangle of ``tri`` with an
+  area below ``t2_area``: the caller applies the T1s and T2s (status T1_DUE for both);
 - it stops after a step rejected on an invalid mesh once the step has shrunk
   ``rescue_ratio``-fold (0 disables): the caller may try a rescue T1, then checks
   :func:`~vmenv.kernels.step_control.underflow` itself;
@@ -104,13 +105,25 @@ def _t1_due(ev, threshold, skip):
 
 
 @njit(cache=True, error_model="numpy")
+def _event_due(ev, area, threshold, skip, tri, t2_area):
+    """A T1 (an edge below threshold not in skip) or a T2 (a triangle of tri, the ones that
+    may T2, below t2_area) is due; lengths and areas only, so the gauge cannot move it."""
+    if threshold > 0.0 and _t1_due(ev, threshold, skip):
+        return True
+    for k in range(tri.shape[0]):
+        if area[tri[k]] < t2_area:
+            return True
+    return False
+
+
+@njit(cache=True, error_model="numpy")
 def dopri5(y, ks, ys, t_target, st, cnt, ctrl, scene):
     """Adaptive steps from (st[0], y) towards t_target; ks[0] must hold dr/dt at y.
 
     Returns REACHED (st[0] == t_target), T1_DUE, RESCUE, UNDERFLOW or MAX_STEPS; y, ks[0],
     st and cnt are updated in place.
     """
-    scale, max_steps, check_simple, t1_threshold, skip, rescue_ratio = ctrl
+    scale, max_steps, check_simple, t1_threshold, skip, rescue_ratio, tri, t2_area = ctrl
     mesh, scratch = scene[0], scene[2]
     ev = scratch[0]
     nv = y.shape[0]
@@ -165,7 +178,7 @@ def dopri5(y, ks, ys, t_target, st, cnt, ctrl, scene):
             h_next = h_try * step_factor(en, err_prev, DOPRI5_ALPHA, DOPRI5_BETA)
             h = h_next if not last else max(h, h_next)
             err_prev = err_memory(en)
-            if t1_threshold > 0.0 and _t1_due(ev, t1_threshold, skip):
+            if _event_due(ev, scratch[1], t1_threshold, skip, tri, t2_area):
                 status = T1_DUE
                 break
         else:
@@ -194,7 +207,7 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, ctrl, scene):
     edge), INVALID_STEP (the step's end state is invalid; y is left at the last valid state,
     the scratch at the invalid one) or MAX_STEPS.
     """
-    max_steps, check_simple, t1_threshold, skip = ctrl[1], ctrl[2], ctrl[3], ctrl[4]
+    max_steps, check_simple, t1_threshold, skip, tri, t2_area = ctrl[1], ctrl[2], ctrl[3], ctrl[4], ctrl[6], ctrl[7]
     mesh, scratch = scene[0], scene[2]
     ev = scratch[0]
     nv = y.shape[0]
@@ -242,6 +255,6 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, ctrl, scene):
         st[0] = t + h
         cnt[0] += 1
         done += 1
-        if t1_threshold > 0.0 and _t1_due(ev, t1_threshold, skip):
+        if _event_due(ev, scratch[1], t1_threshold, skip, tri, t2_area):
             return T1_DUE, done
     return REACHED, done
