@@ -35,6 +35,7 @@ class SummarySimulator:
     """
 
     def __init__(self, param, model, sigma, groups):
+        param.check_tissue(model.tissue0, f"SummarySimulator in {type(param).__name__} coordinates")
         self.param = param
         self.model = model
         self.sigma = float(sigma)
@@ -42,6 +43,8 @@ class SummarySimulator:
 
     def __call__(self, task):
         theta, seed = task
+        if not self.param.in_domain(theta):
+            return None
         K, A0 = self.param.cell_parameters(np.asarray(theta, dtype=float))
         try:
             x = self.model.run(K, A0)

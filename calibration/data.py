@@ -21,7 +21,17 @@ K_L, L0        () or (Nc,)      known perimeter stiffness and target perimeter
 sigma          ()               position noise (same units as the vertices)
 truth_K_A,     (G,)             optional: the true per-group parameters
 truth_A0
+tissue_*       (see below)      optional: every field of the initial tissue, as
+                                :func:`vmenv.data.io.tissue_arrays` writes it (border
+                                kind, line tension, border velocity, gamma, K_A, A0,
+                                cell types, ...); when present it is the initial tissue
 =============  ===============  ==========================================================
+
+:func:`save_dataset` writes the ``tissue_*`` keys, so a data set round-trips exactly (a
+free-border tissue with line tension keeps both, and so its log-likelihood); a file
+without them (a user's own) gets the defaults above (periodic with a box, else a free
+border without line tension, ``gamma = 1``).  The file is written atomically (a temporary
+file in the same folder, then ``os.replace``): a reader never sees half a file.
 
 ``.json``: an object ``{"box": [Lx, Ly] or null, "cells": [[i, ...], ...], "frames":
 [{"time": t, "vertices": [[x, y], ...]}, ...], "sigma": s, "groups": [...], "K_L": ..,
@@ -156,8 +166,17 @@ def synthetic_dataset(n_cells=24, n_types=2, *, K_A=(1.0, 3.0), A0=(0.8, 1.3), t
 # --------------------------------------------------------------------------------------
 
 
+TISSUE_PREFIX = "tissue_"
+
+
 def save_dataset(ds: Dataset, path):
-    """Write ``ds`` as ``.npz`` in the documented layout (frame 0 = ``tissue0``)."""
+    """Write ``ds`` as ``.npz`` in the documented layout (frame 0 = ``tissue0``), with every
+    field of ``tissue0`` under ``tissue_*`` keys; atomic (temporary file + ``os.replace``)."""
+    import os
+    import tempfile
+
+    from vmenv.data.io import tissue_arrays
+
     topo = ds.tissue0.topology
     verts = np.concatenate([ds.tissue0.vertices[None], ds.frames], axis=0)
     out = dict(vertices=verts, times=np.concatenate([[0.0], ds.times]), cell_ptr=topo.ptr, cell_idx=topo.idx,
@@ -166,8 +185,17 @@ def save_dataset(ds: Dataset, path):
     if ds.truth is not None:
         out["truth_K_A"] = np.asarray(ds.truth["K_A"], float)
         out["truth_A0"] = np.asarray(ds.truth["A0"], float)
-    np.savez(path, **out)
-    return Path(path)
+    out.update({TISSUE_PREFIX + k: v for k, v in tissue_arrays(ds.tissue0).items()})
+    path = Path(path)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            np.savez(f, **out)
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
 
 
 def _unwrap(frames, box):
@@ -181,7 +209,7 @@ def _unwrap(frames, box):
     return out
 
 
-def _build(verts, times, cells, box, groups, K_L, L0, sigma, truth, source):
+def _build(verts, times, cells, box, groups, K_L, L0, sigma, truth, source, tissue=None):
     verts = np.asarray(verts, dtype=float)
     times = np.asarray(times, dtype=float).ravel()
     if verts.ndim != 3 or verts.shape[-1] != 2:
@@ -198,7 +226,12 @@ def _build(verts, times, cells, box, groups, K_L, L0, sigma, truth, source):
     if groups is None:
         groups = np.zeros(len(cells), dtype=np.int64)
     groups = np.asarray(groups)
-    t0 = vmenv.Tissue(verts[0], cells, box=box, K_L=K_L, L0=L0, cell_types=groups)
+    if tissue is None:
+        t0 = vmenv.Tissue(verts[0], cells, box=box, K_L=K_L, L0=L0, cell_types=groups)
+    else:
+        if tissue.n_vertices != verts.shape[1] or not np.array_equal(tissue.vertices, verts[0]):
+            raise ValueError(f"{source}: the stored tissue does not match frame 0 of the vertices")
+        t0 = tissue
     return Dataset(t0, times[1:] - times[0], verts[1:], sigma, groups, truth=truth, meta={"source": source})
 
 
@@ -213,8 +246,14 @@ def load_dataset(path):
             if "truth_K_A" in z:
                 truth = {"K_A": z["truth_K_A"].tolist(), "A0": z["truth_A0"].tolist()}
             groups = z["groups"] if "groups" in z else None
+            tissue = None
+            stored = {k[len(TISSUE_PREFIX):]: z[k] for k in z.files if k.startswith(TISSUE_PREFIX)}
+            if stored:
+                from vmenv.data.io import tissue_from_arrays
+
+                tissue = tissue_from_arrays(stored, source=str(path))
             return _build(z["vertices"], z["times"], cells, z["box"], groups, z["K_L"], z["L0"], float(z["sigma"]),
-                          truth, str(path))
+                          truth, str(path), tissue=tissue)
     if path.suffix == ".json":
         d = json.loads(path.read_text())
         for key in ("cells", "frames", "sigma"):

@@ -49,6 +49,8 @@ class RelaxationModel:
         self.rtol = float(rtol)
         self.t1 = bool(t1)
         self.gauge = vmenv.gauge.as_gauge(gauge)
+        if self.gauge != "raw":  # gauge fixing in the engine needs the symmetry too
+            vmenv.gauge.require_symmetry(tissue0, f"RelaxationModel(gauge={self.gauge!r})")
         self.n_evals = 0
 
     @property

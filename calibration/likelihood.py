@@ -65,6 +65,13 @@ class GaussianLikelihood:
     def from_dataset(cls, ds, *, rtol=1e-5):
         return cls(RelaxationModel(ds.tissue0, ds.times, rtol=rtol), ds.frames, ds.sigma)
 
+    def pointwise(self, x):
+        """Log-likelihood of each observed coordinate ``(n_obs, Nv, 2)`` for a simulated
+        trajectory ``x`` (they sum to :meth:`from_prediction`): the ``log_likelihood``
+        group of a DataTree, for PSIS-LOO."""
+        r = (np.asarray(x, dtype=float) - self.frames) / self.sigma
+        return -0.5 * r * r - math.log(self.sigma * math.sqrt(2 * math.pi))
+
     def from_prediction(self, x):
         """Log-likelihood of a simulated trajectory ``x`` (no forward run)."""
         r = (x - self.frames) / self.sigma
@@ -167,6 +174,9 @@ class Posterior:
     def __init__(self, param, prior, loglike, *, warn=True):
         if prior.param is not param:
             raise ValueError("the prior was built for a different parameterisation object")
+        model = getattr(loglike, "model", None)
+        if model is not None and hasattr(model, "tissue0"):
+            param.check_tissue(model.tissue0, f"Posterior in {type(param).__name__} coordinates")
         self.param = param
         self.prior = prior
         self.loglike = loglike
@@ -190,6 +200,9 @@ class Posterior:
 
     def _evaluate(self, theta):
         self.n_calls += 1
+        # outside the parameterisation's domain (e.g. a raw K_A <= 0): outside the support
+        if not self.param.in_domain(theta):
+            return -np.inf, 0.0
         lp = self.prior.logpdf(theta)
         if not np.isfinite(lp):
             return -np.inf, 0.0
@@ -219,9 +232,23 @@ class Posterior:
         return self._evaluate(np.asarray(theta, dtype=float))
 
     def log_likelihood(self, theta):
-        """Log-likelihood only (no prior); -inf on failure."""
-        K, A0 = self.param.cell_parameters(np.asarray(theta, dtype=float))
-        try:
-            return float(self.loglike(K, A0))
-        except vmenv.SimulationError:
+        """Log-likelihood only (no prior); -inf on failure, which is counted in
+        ``n_failed`` (and warned about unless silenced) like in :meth:`log_prob`."""
+        theta = np.asarray(theta, dtype=float)
+        if not self.param.in_domain(theta):
             return -np.inf
+        K, A0 = self.param.cell_parameters(theta)
+        try:
+            ll = float(self.loglike(K, A0))
+        except vmenv.SimulationError as exc:
+            ll, why = -np.inf, str(exc)
+        else:
+            why = "non-finite log-likelihood"
+        if not np.isfinite(ll):
+            self.n_failed += 1
+            if self.warn:
+                warnings.warn(f"forward model failed at theta={np.round(theta, 4).tolist()} ({why}); "
+                              f"log-likelihood set to -inf ({self.n_failed} failures so far in this process)",
+                              ForwardModelWarning, stacklevel=2)
+            return -np.inf
+        return ll

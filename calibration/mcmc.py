@@ -25,6 +25,46 @@ from .parallel import as_pool
 __all__ = ["EmceeRun", "run_ensembles", "initial_ball", "initial_from_prior", "load_run", "GaussianIndependenceMove"]
 
 
+class _WriterBackend(emcee.backends.HDFBackend):
+    """emcee's HDF5 backend, but opening the file waits (up to ``wait_s``) for a reader that
+    holds an HDF5 lock instead of failing at once with ``BlockingIOError: unable to lock
+    file``: emcee opens the file at every step, and ``HDFBackend.initialized`` would even
+    take the error for an empty file (and the run would start afresh)."""
+
+    wait_s = 30.0
+
+    def open(self, mode="r"):
+        t_end = time.monotonic() + self.wait_s
+        delay = 0.01
+        while True:
+            try:
+                return super().open(mode)
+            except BlockingIOError:
+                if time.monotonic() > t_end:
+                    raise
+                time.sleep(delay)
+                delay = min(2 * delay, 0.5)
+
+
+class _ReaderBackend(emcee.backends.HDFBackend):
+    """Read-only view of a run's HDF5 file that takes no HDF5 file lock (h5py
+    ``locking=False``), so reading a run that is sampling never stops it."""
+
+    def __init__(self, filename, name):
+        super().__init__(filename, name=name, read_only=True)
+
+    def open(self, mode="r"):
+        if mode != "r":
+            raise RuntimeError("a run opened for reading cannot be changed")
+        f = h5py.File(self.filename, "r", locking=False)
+        if not self.dtype_set and self.name in f:
+            g = f[self.name]
+            if "chain" in g:
+                self.dtype = g["chain"].dtype
+                self.dtype_set = True
+        return f
+
+
 class GaussianIndependenceMove(emcee.moves.MHMove):
     """Metropolis-Hastings independence proposal ``x' ~ N(mean, cov)`` (exact for any target:
     the acceptance carries ``q(x) / q(x')``).
@@ -113,10 +153,40 @@ def initial_ball(center, scale, n_ensembles, n_walkers, seed):
     return center + scale * rng.standard_normal((n_ensembles, n_walkers, center.size))
 
 
-def initial_from_prior(prior, n_ensembles, n_walkers, seed):
-    """Walkers drawn from the prior."""
+def initial_from_prior(prior, n_ensembles, n_walkers, seed, *, posterior=None, max_draws=None):
+    """Walkers drawn from the prior.
+
+    With ``posterior``, every draw is evaluated and a draw whose log-probability is -inf is
+    replaced by a new prior draw (up to ``max_draws`` draws in all, default 10 x the number
+    of walkers).  The two reasons are told apart and counted: outside the support (the
+    prior density or the parameterisation's domain, e.g. ``K_A <= 0``) and forward-model
+    failure (the engine could not simulate the draw); if not enough walkers can be placed,
+    the ValueError gives both counts.  Returns the array ``(n_ensembles, n_walkers, ndim)``;
+    with ``posterior`` also a dict ``{"n_draws", "outside_support", "forward_failed"}``.
+    """
     rng = np.random.default_rng(seed)
-    return prior.sample(rng, n_ensembles * n_walkers).reshape(n_ensembles, n_walkers, -1)
+    n = n_ensembles * n_walkers
+    if posterior is None:
+        return prior.sample(rng, n).reshape(n_ensembles, n_walkers, -1)
+    max_draws = 10 * n if max_draws is None else int(max_draws)
+    post = posterior.silenced() if isinstance(posterior, Posterior) else posterior
+    kept, outside, failed, drawn = [], 0, 0, 0
+    while len(kept) < n and drawn < max_draws:
+        for th in prior.sample(rng, min(n - len(kept), max_draws - drawn)):
+            drawn += 1
+            lp, bad = post(th)
+            if np.isfinite(lp):
+                kept.append(th)
+            elif bad:
+                failed += 1
+            else:
+                outside += 1
+    stats = {"n_draws": drawn, "outside_support": outside, "forward_failed": failed}
+    if len(kept) < n:
+        raise ValueError(f"placed only {len(kept)} of {n} walkers from {drawn} prior draws: {outside} were outside "
+                         f"the support (prior density or parameter domain) and {failed} hit a forward-model "
+                         "failure (the engine could not simulate them); narrow the prior or raise max_draws")
+    return np.array(kept).reshape(n_ensembles, n_walkers, -1), stats
 
 
 def _check(initial, n_steps, names):
@@ -143,8 +213,14 @@ def _initial_state(log_prob_fn, x, rstate, k):
         lp[w], blobs[w] = log_prob_fn(th)
     bad = np.flatnonzero(~np.isfinite(lp))
     if bad.size:
-        raise ValueError(f"ensemble {k}: initial walker {int(bad[0])} at {np.round(x[bad[0]], 5).tolist()} has "
-                         f"log-probability {lp[bad[0]]} ({bad.size} of {x.shape[0]} walkers outside the support)")
+        failed = bad[blobs[bad] != 0]
+        outside = bad[blobs[bad] == 0]
+        first = int(bad[0])
+        why = "a forward-model failure" if blobs[first] else "outside the support"
+        raise ValueError(f"ensemble {k}: initial walker {first} at {np.round(x[first], 5).tolist()} has "
+                         f"log-probability {lp[first]} ({why}); of {x.shape[0]} walkers, {outside.size} are outside "
+                         f"the support (prior density or parameter domain) and {failed.size} hit a forward-model "
+                         "failure (the engine could not simulate them)")
     return emcee.State(x, log_prob=lp, blobs=blobs, random_state=rstate)
 
 
@@ -252,7 +328,7 @@ def _backend(path, k, n_walk, ndim, seed):
         be = emcee.backends.Backend()
         be.reset(n_walk, ndim)
         return be
-    be = emcee.backends.HDFBackend(str(path), name=f"ensemble_{k}")
+    be = _WriterBackend(str(path), name=f"ensemble_{k}")
     if _iteration(be) > 0:
         if be.shape != (n_walk, ndim):
             raise ValueError(f"{path}: ensemble_{k} holds {be.shape} (walkers, ndim); this run has "
@@ -290,11 +366,24 @@ def _collect(backends, n_steps, names, runtime, seed):
     return EmceeRun(np.array(chains), np.array(lps), np.array(failed), np.array(acc), runtime, list(names), seed)
 
 
-def load_run(path, names=None):
-    """Read every ``ensemble_*`` group of an HDF5 file written by :func:`run_ensembles`."""
-    with h5py.File(path, "r") as f:
-        groups = sorted((g for g in f if g.startswith("ensemble_")), key=lambda s: int(s.split("_")[1]))
-    bes = [emcee.backends.HDFBackend(str(path), name=g, read_only=True) for g in groups]
-    n = min(be.iteration for be in bes)
-    ndim = bes[0].shape[1]
-    return _collect(bes, n, names or [f"x{i}" for i in range(ndim)], 0.0, None)
+def load_run(path, names=None, *, retries=20):
+    """Read every ``ensemble_*`` group of an HDF5 file written by :func:`run_ensembles`.
+
+    Safe while the run is sampling: the file is opened without HDF5 file locks (h5py
+    ``locking=False``), so the writer is never blocked, and the steps read are the first
+    ``n`` every ensemble holds.  A read that meets the writer half-way through a step
+    (an HDF5 error) is retried up to ``retries`` times."""
+    for attempt in range(retries + 1):
+        try:
+            with h5py.File(path, "r", locking=False) as f:
+                groups = sorted((g for g in f if g.startswith("ensemble_")), key=lambda s: int(s.split("_")[1]))
+            if not groups:
+                raise ValueError(f"{path}: no ensemble_* group; not a file written by run_ensembles")
+            bes = [_ReaderBackend(str(path), g) for g in groups]
+            n = min(be.iteration for be in bes)
+            ndim = bes[0].shape[1]
+            return _collect(bes, n, names or [f"x{i}" for i in range(ndim)], 0.0, None)
+        except (OSError, KeyError, RuntimeError):
+            if attempt == retries:
+                raise
+            time.sleep(0.05)

@@ -17,11 +17,14 @@ single cell (``groups = arange(Nc)``).  ``P_g = <K_Ac A0c>`` over cells is
 ``sum_g f_g B_g`` with ``f_g`` the fraction of cells in group ``g``.
 
 Priors are products of proper 1-D distributions stated in one coordinate system
-(``"native"`` = the parameterisation's own, ``"raw"`` or ``"logkb"``); the density in the
-sampling coordinates carries the Jacobian (:meth:`Parameterisation.log_jacobian`).  Between
-raw and log-K/B coordinates the Jacobian determinant is exactly 1 (``dK/du = K``,
-``dA0/dB = 1/K``, triangular), and the gauge-fixed slice is a linear embedding of
-log-K/B (constant Jacobian), so stating a prior in any of them is cheap.
+(``"native"`` = the parameterisation's own, ``"raw"`` = ``(K_A_g, A0_g)``, ``"logkb"`` =
+``(logK_g, B_g)`` or ``"logk_a0"`` = ``(logK_g, A0_g)``, the modeller's common "log-normal
+stiffness, uniform target area"); the density in the sampling coordinates carries the
+Jacobian (:meth:`Parameterisation.log_jacobian`, derived there).  In short, with
+``u = log K``: raw <-> logkb has determinant exactly 1, every map to ``logk_a0`` has
+``log|det| = -sum_g u_g`` (``dA0/dB = 1/K``), and a gauge-fixed slice inherits these
+(the gauge condition is imposed along the orbit, whose coordinate ``P_g`` enters ``B``
+linearly).
 
 A run without gauge fixing samples along the orbit, where the likelihood is exactly flat:
 its posterior is proper only if the prior is bounded along the orbit.  :class:`Prior`
@@ -38,8 +41,10 @@ import numpy as np
 
 __all__ = [
     "Uniform", "Normal", "Flat", "Prior", "RawParams", "LogKB", "GaugeFixed",
-    "group_fractions", "check_groups",
+    "group_fractions", "check_groups", "COORDS",
 ]
+
+COORDS = ("native", "raw", "logkb", "logk_a0")
 
 
 # --------------------------------------------------------------------------------------
@@ -187,6 +192,17 @@ class Parameterisation:
             raise ValueError(f"theta must have shape ({self.ndim},) for parameters {self.names}, got {th.shape}")
         return th
 
+    def in_domain(self, theta):
+        """Can theta be mapped to the engine's parameters (finite, ``K_A > 0``)?  Outside
+        it the posterior is -inf (outside the support), never an exception."""
+        th = np.asarray(theta, dtype=float)
+        if th.shape != (self.ndim,) or not np.all(np.isfinite(th)):
+            return False
+        with np.errstate(all="ignore"):
+            u, B = self.to_logkb(th)
+            K = np.exp(u)
+        return bool(np.all(np.isfinite(u)) and np.all(np.isfinite(B)) and np.all(K > 0) and np.all(np.isfinite(K)))
+
     def to_raw(self, theta):
         """``(K_A_g, A0_g)`` per group."""
         u, B = self.to_logkb(theta)
@@ -224,12 +240,44 @@ class Parameterisation:
         return out.reshape(s.shape[:-1] + out.shape[1:])
 
     def log_jacobian(self, theta, coords):
-        """``log |d x / d theta|`` for a density stated in ``coords`` ("native", "raw",
-        "logkb").  Exactly 0 (up to a constant on the gauge-fixed slice): see the module
-        docstring; tests check it against finite differences."""
-        if coords not in ("native", "raw", "logkb"):
-            raise ValueError(f"coords must be 'native', 'raw' or 'logkb', got {coords!r}")
-        return 0.0
+        """``log |det d x / d theta|`` for a prior density stated in ``coords``, so that
+        ``p_theta(theta) = p_x(x(theta)) |det dx/dtheta|``.
+
+        Derivation (per group ``g``, ``u = log K``, ``B = K A0``; the maps are block
+        triangular, so each determinant is a product over groups):
+
+        * theta -> "native": the identity, 0.
+        * RawParams ``(K, A0)`` -> "logkb" ``(u, B)``: ``du/dK = 1/K``, ``dB/dA0 = K``,
+          ``du/dA0 = 0``: determinant ``(1/K) K = 1``, log 0.  LogKB -> "raw": the
+          inverse, also 1.
+        * any -> "logk_a0" ``(u, A0 = B e^{-u})``: from ``(u, B)``, ``dA0/dB = e^{-u}``,
+          ``du/dB = 0``: ``log|det| = -sum_g u_g``; RawParams -> logk_a0 directly:
+          ``du/dK = 1/K``, ``dA0/dA0 = 1``: the same ``-sum_g log K_g``.
+        * GaugeFixed ``theta = (u, c)`` (``c_g = dB_g``, g >= 1) has one coordinate fewer
+          than x: a 2G-dimensional prior is read as its conditional on the gauge
+          condition, with the gauge orbit as the transverse direction (the only
+          physically meaningful one: the data cannot see along it).  Complete theta with
+          ``s``, the position along the orbit, ``B = B*(u, c) + s (1,..,1)``, where
+          ``B*_g = P*(u) - f.c + c_g`` and ``P*(u)`` is the fixed gauge pressure (a
+          constant, or ``<K_Ac A_c>`` in the ZPG).  Then ``dB/du = dP*/du (1,..,1)`` is
+          parallel to ``dB/ds`` and drops out of the determinant; ``(c, s) -> B`` is linear
+          with determinant ``+-1``.  So ``(u, c, s) -> (u, B)`` has ``|det| = 1`` even in
+          the ZPG, where ``B_0`` depends on ``exp(u)``; the conditional density at ``s = 0``
+          is ``p_x(x(theta))`` times the Jacobian of ``(u, B) -> x`` above (0 for raw and
+          logkb, ``-sum u`` for logk_a0).  (The surface measure of the slice in the
+          Euclidean metric of x would add ``1/2 log det(J^T J)``, which depends on
+          ``exp(u)`` in the ZPG, but it conditions on the distance to the slice in mixed
+          units of log K and B, not on the gauge, and it is not what a re-gauged run
+          without gauge fixing gives.)
+
+        Tests check each by sampling a known density through the transform.
+        """
+        if coords not in COORDS:
+            raise ValueError(f"coords must be one of {COORDS}, got {coords!r}")
+        if coords in ("native", "raw", "logkb"):
+            return 0.0
+        u, _ = self.to_logkb(theta)
+        return float(-np.sum(u))
 
     def coords_of(self, theta, coords):
         """theta expressed in ``coords`` (for evaluating a prior stated there)."""
@@ -241,7 +289,19 @@ class Parameterisation:
         if coords == "raw":
             K = np.exp(u)
             return np.concatenate([K, B / K])
-        raise ValueError(f"coords must be 'native', 'raw' or 'logkb', got {coords!r}")
+        if coords == "logk_a0":
+            return np.concatenate([u, B * np.exp(-u)])
+        raise ValueError(f"coords must be one of {COORDS}, got {coords!r}")
+
+    def check_tissue(self, tissue, what=None):
+        """Raise if this parameterisation cannot describe ``tissue``: gauge fixing needs the
+        gauge symmetry (:func:`vmenv.gauge.require_symmetry`).  No-op for RawParams and LogKB,
+        which are right on every tissue (on a free border their P_g is identifiable)."""
+        if self.gauge_fixed:
+            from vmenv.gauge import require_symmetry
+
+            require_symmetry(tissue, what or f"{type(self).__name__}(gauge={self.gauge!r})")
+        return self
 
     def orbit_tangent(self, theta):
         """Unit tangent of the gauge orbit at theta in these coordinates (None if fixed)."""
@@ -335,17 +395,29 @@ class GaugeFixed(Parameterisation):
         spelling ``gauge="fixed", P_fix=...`` still works one release (DeprecationWarning).
     ref_areas : (Nc,) array
         Cell areas of the reference frame for ``gauge="zpg"``.
+    tissue : vmenv.Tissue, optional
+        The tissue these parameters will drive.  Checked: gauge fixing is only right where
+        the gauge symmetry holds, so a free border (with or without line tension) or a
+        sphere in the planar approximation raises
+        :class:`vmenv.gauge.GaugeSymmetryBroken` (a ValueError) naming the reason; sample
+        in :class:`RawParams` or :class:`LogKB` there, where ``P_g`` is identifiable.
+        The forward models and :class:`calibration.likelihood.Posterior` make the same
+        check, so leaving it out here does not skip it.
     """
 
     kind = "gauge_fixed"
     gauge_fixed = True
 
-    def __init__(self, groups, *, gauge=0.0, P_fix=None, ref_areas=None):
+    def __init__(self, groups, *, gauge=0.0, P_fix=None, ref_areas=None, tissue=None):
         super().__init__(groups)
         gauge = _as_gauge(gauge, P_fix)
         if gauge == "raw":
             raise ValueError("gauge must be 'zpg' or a gauge pressure P_g (a number), got 'raw'")
         self.gauge = gauge
+        if tissue is not None:
+            self.check_tissue(tissue)
+            if ref_areas is None and gauge == "zpg":
+                ref_areas = tissue.areas()
         if gauge == "zpg":
             if ref_areas is None:
                 raise ValueError("gauge='zpg' needs ref_areas (the cell areas of the reference frame)")
@@ -409,7 +481,7 @@ class Prior:
     components : sequence of distributions
         One per coordinate of ``coords`` (``len == param.ndim`` for "native", ``2 G`` for
         "raw"/"logkb"), in that system's order.
-    coords : "native", "raw" or "logkb"
+    coords : "native", "raw", "logkb" or "logk_a0"
 
     Raises
     ------
@@ -421,8 +493,8 @@ class Prior:
     """
 
     def __init__(self, param: Parameterisation, components, coords="native"):
-        if coords not in ("native", "raw", "logkb"):
-            raise ValueError(f"coords must be 'native', 'raw' or 'logkb', got {coords!r}")
+        if coords not in COORDS:
+            raise ValueError(f"coords must be one of {COORDS}, got {coords!r}")
         self.param = param
         self.coords = coords
         self.components = list(components)
@@ -451,6 +523,8 @@ class Prior:
             return list(p.names)
         if self.coords == "raw":
             return [f"K_A_{g}" for g in range(G)] + [f"A0_{g}" for g in range(G)]
+        if self.coords == "logk_a0":
+            return [f"logK_{g}" for g in range(G)] + [f"A0_{g}" for g in range(G)]
         return [f"logK_{g}" for g in range(G)] + [f"B_{g}" for g in range(G)]
 
     def logpdf(self, theta):
@@ -481,6 +555,8 @@ class Prior:
         G = self.param.n_groups
         if self.coords == "raw":
             return np.array([self.param.from_raw(r[:G], r[G:]) for r in cols])
+        if self.coords == "logk_a0":
+            return np.array([self.param.from_logkb(r[:G], np.exp(r[:G]) * r[G:]) for r in cols])
         return np.array([self.param.from_logkb(r[:G], r[G:]) for r in cols])
 
     def bounds(self):

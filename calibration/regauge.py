@@ -16,20 +16,25 @@ from .params import GaugeFixed, Parameterisation
 __all__ = ["regauge_samples", "to_gauge_fixed", "orbit_coordinates"]
 
 
-def to_gauge_fixed(param: Parameterisation, samples, *, gauge=0.0, P_fix=None, ref_areas=None):
+def to_gauge_fixed(param: Parameterisation, samples, *, gauge=0.0, P_fix=None, ref_areas=None, tissue=None):
     """Samples ``(..., ndim)`` in ``param`` -> the same points in GaugeFixed coordinates
-    ``(logK_g, dB_g)``; returns ``(target_param, samples_gf)``."""
-    target = GaugeFixed(param.groups, gauge=gauge, P_fix=P_fix, ref_areas=ref_areas)
+    ``(logK_g, dB_g)``; returns ``(target_param, samples_gf)``.
+
+    ``tissue`` (recommended): the tissue the samples describe; re-gauging moves samples to
+    other dynamics where the gauge symmetry is broken (free border, planar sphere), so it
+    then raises :class:`vmenv.gauge.GaugeSymmetryBroken`.  With ``gauge="zpg"`` its areas
+    are the default ``ref_areas``."""
+    target = GaugeFixed(param.groups, gauge=gauge, P_fix=P_fix, ref_areas=ref_areas, tissue=tissue)
     s = np.asarray(samples, dtype=float)
     out = param.many(lambda th: target.from_logkb(*param.to_logkb(th)), s)
     return target, out
 
 
-def regauge_samples(param: Parameterisation, samples, *, gauge=0.0, P_fix=None, ref_areas=None):
+def regauge_samples(param: Parameterisation, samples, *, gauge=0.0, P_fix=None, ref_areas=None, tissue=None):
     """Samples ``(..., ndim)`` moved to the gauge ``gauge`` (a gauge pressure P_g, or "zpg"),
     expressed in the same coordinates ``param`` (e.g. raw (K_A, A0) stays raw).  ``P_fix=``
-    is the deprecated name of a numeric ``gauge``."""
-    target, gf = to_gauge_fixed(param, samples, gauge=gauge, P_fix=P_fix, ref_areas=ref_areas)
+    is the deprecated name of a numeric ``gauge``; ``tissue`` as in :func:`to_gauge_fixed`."""
+    target, gf = to_gauge_fixed(param, samples, gauge=gauge, P_fix=P_fix, ref_areas=ref_areas, tissue=tissue)
     return param.many(lambda th: param.from_logkb(*target.to_logkb(th)), gf)
 
 

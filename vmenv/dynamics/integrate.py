@@ -345,6 +345,10 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
         at all times, or a number ``P_g``: the fixed gauge of that gauge pressure (the run starts
         from :func:`vmenv.gauge.regauge`'s target areas).  Vertex trajectory unchanged for
         periodic, fixed and driven borders.  (``None`` is the deprecated spelling of "raw".)
+        Where the symmetry does not hold (a free border, with or without line tension; a
+        sphere in the planar approximation with gradient forces) "zpg" and a number would
+        change the dynamics, so they raise :class:`vmenv.gauge.GaugeSymmetryBroken` (a
+        ValueError) naming the reason; use "raw" there.
     check_simple : also reject steps that make a cell self-intersecting (default True).
     progress : show a tqdm progress bar.
     on_save : optional callable ``on_save(k, time, tissue)`` called as soon as frame ``k`` is
@@ -367,6 +371,8 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     if not (rtol >= 0 and atol >= 0 and rtol + atol > 0):
         raise ValueError("rtol and atol must be >= 0 and not both 0")
     gauge = _gauge.as_gauge(gauge)
+    if gauge != "raw":
+        _gauge.require_symmetry(t, f"integrate(gauge={gauge!r})")
     if not isinstance(gauge, str):
         t = _gauge.regauge(t, gauge)
     run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=gauge,

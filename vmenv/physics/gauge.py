@@ -130,3 +130,42 @@ def zpg_target_history(traj) -> np.ndarray:
         frame = traj.frame(k)
         out[k] = zpg_target_areas(frame.K_A, frame.A0, frame.areas())
     return out
+
+
+class GaugeSymmetryBroken(ValueError):
+    """The tissue breaks the symmetry ``A0c -> A0c + dP/K_Ac``, so gauge fixing would change
+    the dynamics (a ValueError: the request does not fit the tissue)."""
+
+
+def symmetry_breaking(t) -> str | None:
+    """Why the gauge symmetry does not hold for ``t``, or None where it is exact.
+
+    Exact: periodic, fixed and driven borders (paper, section "Finite tissues": border
+    vertices feel no model force), a sphere with Girard areas and gradient forces or with
+    quasi-spherical pressure forces.  Broken: a free border, with or without an external
+    line tension (the cells' areas at a border vertex do not sum to a constant; a change of
+    line tension cannot compensate, 2 N_b - 3 independent equations for N_b tensions), and
+    a sphere in the local planar approximation with gradient forces (by ~ (3 dP/2)(D/R)).
+    """
+    border = getattr(t, "border", None)
+    if border == "free":
+        lt = " with an external line tension" if getattr(t, "has_line_tension", False) else ""
+        return (f"the tissue has a free border{lt}: the symmetry A0c -> A0c + dP/K_Ac holds at bulk vertices "
+                "only, a change of P_g moves the border vertices (a line tension cannot compensate), so P_g is "
+                "physical and identifiable there")
+    if getattr(t, "area_method", None) == "planar" and getattr(t, "pressure_force", None) == "gradient":
+        return ("the sphere uses the local planar approximation with gradient forces, which breaks the symmetry "
+                "A0c -> A0c + dP/K_Ac by ~ (3 dP/2)(D/R); use area='girard' or pressure_force='quasi_spherical' "
+                "for an exact symmetry")
+    return None
+
+
+def require_symmetry(t, what: str) -> None:
+    """Raise :class:`GaugeSymmetryBroken` naming ``what`` and the alternative if ``t`` breaks
+    the gauge symmetry (see :func:`symmetry_breaking`)."""
+    why = symmetry_breaking(t)
+    if why is not None:
+        raise GaugeSymmetryBroken(
+            f"{what} needs the gauge symmetry, but {why}. Gauge fixing would change the dynamics "
+            "(a confident, wrong answer); use the raw target areas instead (gauge='raw' in vmenv; "
+            "RawParams or LogKB coordinates in calibration, in which P_g is then identifiable).")
