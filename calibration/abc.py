@@ -25,7 +25,7 @@ import vmenv
 from .forward import add_noise, invariant_summaries
 from .parallel import as_map
 
-__all__ = ["SummarySimulator", "ABCResult", "abc_rejection", "abc_smc"]
+__all__ = ["SummarySimulator", "ABCResult", "ABCEarlyStopWarning", "abc_rejection", "abc_smc"]
 
 
 class SummarySimulator:
@@ -54,8 +54,19 @@ class SummarySimulator:
         return invariant_summaries(self.model.tissue0, x, self.groups)
 
 
+class ABCEarlyStopWarning(RuntimeWarning):
+    """abc_smc stopped before its last generation (acceptance collapsed or the simulation
+    budget ran out); the result holds the last complete generation and says why."""
+
+
 @dataclass
 class ABCResult:
+    """Particles ``(N, ndim)`` with normalised ``weights`` and their ``distances``; per
+    generation the threshold ``epsilons`` (inf for the prior one), ``ess``, ``acceptance``
+    and ``scales`` (the distance's per-summary scale used); ``n_sims`` simulations, of which
+    ``n_failed`` failed; ``stopped_early`` / ``stop_reason`` when fewer than the requested
+    generations completed (``n_generations_done`` after the prior one)."""
+
     particles: np.ndarray
     weights: np.ndarray
     distances: np.ndarray
@@ -67,6 +78,11 @@ class ABCResult:
     runtime_s: float = 0.0
     scale: np.ndarray | None = None
     history: list = field(default_factory=list)  # (particles, weights) per generation
+    scales: list = field(default_factory=list)
+    n_sims_per_generation: list = field(default_factory=list)
+    stopped_early: bool = False
+    stop_reason: str = ""
+    n_generations_done: int = 0
 
     def resample(self, n, seed=0):
         rng = np.random.default_rng(seed)
@@ -88,8 +104,20 @@ def _distances(summaries, observed, scale):
     return d
 
 
+def _good(summaries):
+    return [s for s in summaries if s is not None and np.all(np.isfinite(s))]
+
+
+def _all_failed(n, what):
+    return RuntimeError(f"every simulation of {what} failed ({n} of {n}): the simulator returned None or "
+                        "non-finite summaries for all of them, so there is nothing to compare with the data. "
+                        "Check the simulator on a point you trust (e.g. simulator((theta, 0))) and the prior's range")
+
+
 def _robust_scale(summaries):
-    good = np.array([s for s in summaries if s is not None])
+    """Per-summary MAD (scaled to a normal sd) of the successful summaries; the sd where the
+    MAD is 0 (Prangle 2017: an adaptive distance scales each summary by its spread)."""
+    good = np.array(_good(summaries))
     mad = np.median(np.abs(good - np.median(good, axis=0)), axis=0) * 1.4826
     return np.where(mad > 0, mad, np.maximum(np.std(good, axis=0), 1e-12))
 
@@ -108,6 +136,8 @@ def abc_rejection(simulator, prior, observed, *, n_sims, quantile=0.05, scale=No
     theta = prior.sample(rng, int(n_sims))
     seeds = rng.integers(0, 2**63 - 1, int(n_sims))
     summaries = _map_progress(as_map(pool), simulator, list(zip(theta, seeds)), progress, "ABC rejection")
+    if not _good(summaries):
+        raise _all_failed(int(n_sims), "the prior draws")
     scale = _robust_scale(summaries) if scale is None else np.asarray(scale, dtype=float)
     d = _distances(summaries, observed, scale)
     keep = np.argsort(d, kind="stable")[: max(1, int(round(quantile * n_sims)))]
@@ -142,26 +172,48 @@ def _kernel_logpdf(x, centres, log_w, cov):
 
 
 def abc_smc(simulator, prior, observed, *, n_particles=200, n_generations=5, alpha=0.5, seed, pool=None,
-            batch=None, scale=None, min_acceptance=0.01, progress=True):
-    """ABC-SMC with an adaptive quantile threshold.
+            batch=None, scale=None, min_acceptance=0.01, progress=True, adaptive_scale=True, max_sims=None,
+            eps_target=None, warn=True):
+    """ABC-SMC with an adaptive distance and an adaptive threshold schedule.
+
+    Each generation's threshold is the ``alpha`` quantile of the previous generation's
+    distances (Del Moral et al. 2012).  With ``adaptive_scale`` (default) the distance is
+    re-scaled every generation by the MAD of the summaries simulated in the previous
+    generation (Prangle 2017), and the previous distances are recomputed with it before the
+    quantile is taken: as the population contracts, summaries that the data pin down get
+    the weight they deserve and the threshold keeps falling to the scale of simulations at
+    the truth instead of stalling on the prior's scale.
 
     Parameters
     ----------
     simulator : callable ``(theta, seed) -> summaries or None`` (e.g. :class:`SummarySimulator`)
     prior : :class:`calibration.params.Prior` (sampled in its parameterisation's coordinates)
     observed : observed summaries
-    n_particles, n_generations : population size, number of generations after the prior one
+    n_particles, n_generations : population size, the most generations after the prior one
     alpha : quantile of the previous distances used as the next threshold
     seed : int; pool : None, Pool/Executor or dask Client
     batch : proposals simulated per map call (default ``n_particles``); part of the seed
         contract: results are reproducible for a fixed (seed, batch)
-    scale : per-summary scale of the distance (default: MAD of the prior generation)
+    scale : per-summary scale of the distance (default: MAD of the prior generation; with
+        ``adaptive_scale`` only the starting scale)
     min_acceptance : stop when a generation's acceptance rate falls below this
+    max_sims : stop when this many simulations have been made (None: no budget)
+    eps_target : stop once the threshold is at or below it (e.g. the distance of
+        simulations at a known truth)
+    warn : warn (:class:`ABCEarlyStopWarning`, once) if the run stopped before
+        ``n_generations`` for a reason other than reaching ``eps_target``
 
     Returns
     -------
-    ABCResult
+    ABCResult (``stopped_early``, ``stop_reason``, ``n_generations_done`` say how it ended)
+
+    Raises
+    ------
+    RuntimeError
+        If every simulation of the prior generation fails.
     """
+    import warnings
+
     observed = _check_observed(observed)
     if int(n_particles) < 2:
         raise ValueError(f"n_particles must be >= 2, got {n_particles}")
@@ -180,24 +232,37 @@ def abc_smc(simulator, prior, observed, *, n_particles=200, n_generations=5, alp
     theta = prior.sample(rng, N)
     seeds = rng.integers(0, 2**63 - 1, N)
     summaries = _map_progress(mapper, simulator, list(zip(theta, seeds)), progress, "ABC-SMC gen 0")
+    good = [s is not None and np.all(np.isfinite(s)) for s in summaries]
+    if not any(good):
+        raise _all_failed(N, "the prior generation")
     scale = _robust_scale(summaries) if scale is None else np.asarray(scale, dtype=float)
     dist = _distances(summaries, observed, scale)
+    sims_prev = _good(summaries)  # everything simulated in the last generation: the next scale
+    part_summ = [s if ok else None for s, ok in zip(summaries, good)]
     n_sims = N
     n_failed = int(np.sum(~np.isfinite(dist)))
     w = np.where(np.isfinite(dist), 1.0, 0.0)
     w /= w.sum()
     res = ABCResult(theta, w, dist, epsilons=[float("inf")], ess=[1.0 / float(np.sum(w * w))], acceptance=[1.0],
-                    scale=scale, history=[(theta.copy(), w.copy())])
+                    scale=scale, history=[(theta.copy(), w.copy())], scales=[scale.copy()],
+                    n_sims_per_generation=[N])
+    stop = ""
     for gen in range(1, int(n_generations) + 1):
-        eps = float(np.quantile(dist[np.isfinite(dist)], alpha))
+        if adaptive_scale and gen > 1 and len(sims_prev) >= 2:
+            scale = _robust_scale(sims_prev)
+            dist = _distances(part_summ, observed, scale)
+        fin = dist[np.isfinite(dist)]
+        eps = float(np.quantile(fin, alpha))
         cov = 2.0 * np.atleast_2d(np.cov(theta, rowvar=False, aweights=w))
         cov += 1e-12 * np.eye(cov.shape[0]) * max(np.trace(cov), 1e-300)
-        new_t, new_d, tried = [], [], 0
+        new_t, new_d, new_s, sims_gen, tried = [], [], [], [], 0
+        n_sims_gen = 0
         bar = None
         if progress:
             from tqdm.auto import tqdm
 
             bar = tqdm(total=N, desc=f"ABC-SMC gen {gen} eps={eps:.3g}")
+        collapsed = budget = False
         while len(new_t) < N:
             idx = rng.choice(N, batch, p=w)
             prop = theta[idx] + rng.multivariate_normal(np.zeros(theta.shape[1]), cov, batch)
@@ -205,33 +270,58 @@ def abc_smc(simulator, prior, observed, *, n_particles=200, n_generations=5, alp
             inside = np.array([np.isfinite(prior.logpdf(p)) for p in prop])
             tasks = [(p, s) for p, s, ok in zip(prop, sim_seeds, inside) if ok]
             out = mapper(simulator, tasks) if tasks else []
+            sims_gen.extend(_good(out))
             d = np.full(batch, np.inf)
             d[inside] = _distances(out, observed, scale)
+            summ = [None] * batch
+            for i, o in zip(np.flatnonzero(inside), out):
+                summ[i] = o
             n_sims += len(tasks)
+            n_sims_gen += len(tasks)
             n_failed += int(np.sum(inside)) - int(np.sum(np.isfinite(d)))
             for i in range(batch):
                 tried += 1
                 if d[i] <= eps and len(new_t) < N:
                     new_t.append(prop[i])
                     new_d.append(d[i])
+                    new_s.append(summ[i])
                     if bar is not None:
                         bar.update(1)
             if len(new_t) / tried < min_acceptance and tried >= 5 * N:
+                collapsed = True
+                break
+            if max_sims is not None and n_sims >= max_sims and len(new_t) < N:
+                budget = True
                 break
         if bar is not None:
             bar.close()
-        if len(new_t) < N:  # acceptance collapsed: keep the last complete generation
+        if len(new_t) < N:  # keep the last complete generation
+            stop = (f"generation {gen}: acceptance {len(new_t)}/{tried} fell below min_acceptance={min_acceptance} "
+                    f"at epsilon {eps:.4g}" if collapsed else
+                    f"generation {gen}: the simulation budget max_sims={max_sims} ran out at epsilon {eps:.4g}")
             break
         new_t = np.array(new_t)
         log_prior = np.array([prior.logpdf(p) for p in new_t])
         log_w = log_prior - _kernel_logpdf(new_t, theta, np.log(np.maximum(w, 1e-300)), cov)
         w = np.exp(log_w - logsumexp(log_w))
-        theta, dist = new_t, np.array(new_d)
+        theta, dist, part_summ, sims_prev = new_t, np.array(new_d), new_s, sims_gen
         res.epsilons.append(eps)
         res.ess.append(1.0 / float(np.sum(w * w)))
         res.acceptance.append(N / tried)
         res.history.append((theta.copy(), w.copy()))
+        res.scales.append(scale.copy())
+        res.n_sims_per_generation.append(n_sims_gen)
+        res.n_generations_done = gen
+        if eps_target is not None and eps <= eps_target:
+            break
     res.particles, res.weights, res.distances = theta, w, dist
     res.n_sims, res.n_failed = n_sims, n_failed
+    res.scale = scale
     res.runtime_s = time.perf_counter() - t0
+    if stop:
+        res.stopped_early = True
+        res.stop_reason = (f"stopped after {res.n_generations_done} of {int(n_generations)} generations: {stop}; "
+                           "the result is the last complete generation")
+        if warn:
+            warnings.warn(f"abc_smc {res.stop_reason}", ABCEarlyStopWarning, stacklevel=2)
     return res

@@ -54,7 +54,7 @@ from vmenv import generate
 
 from .params import check_groups
 
-__all__ = ["Dataset", "default_tissue", "synthetic_dataset", "save_dataset", "load_dataset",
+__all__ = ["Dataset", "default_tissue", "free_border_tissue", "synthetic_dataset", "save_dataset", "load_dataset",
            "DEFAULT", "QUICK"]
 
 # The built-in default: a periodic Voronoi tissue of 24 cells of two types, relaxing from the
@@ -135,13 +135,35 @@ def default_tissue(n_cells=24, n_types=2, *, seed=1, fractions=None, lloyd=5, p0
     return relaxed.tissue.replace(cell_types=types)
 
 
+def free_border_tissue(n_cells=16, n_types=2, *, seed=1, line_tension=0.0, p0=3.6, lloyd=3):
+    """Initial geometry with a free border: a Voronoi patch (:func:`vmenv.generate.voronoi_patch`)
+    relaxed as a homogeneous tissue (``K_A = 1``, ``A0 = 1``, ``L0 = p0``) with the given
+    border ``line_tension``, then random cell types.  Tissues from segmentation masks look
+    like this: on them the gauge symmetry is broken and ``P_g`` is identifiable."""
+    t = generate.voronoi_patch(n_cells, seed=seed, lloyd=lloyd, p0=p0)
+    if line_tension:
+        t = t.replace(line_tension=line_tension)
+    relaxed = vmenv.relax(t, ftol=1e-8, t1=False)
+    for _ in range(3):  # FIRE restarts until the minimum is reached
+        if relaxed.max_force < 1e-6:
+            break
+        relaxed = vmenv.relax(relaxed.tissue, ftol=1e-8, t1=False)
+    if not relaxed.max_force < 1e-5:
+        raise ValueError(f"the free-border tissue (n_cells={n_cells}, seed={seed}) did not relax "
+                         f"(max |F| = {relaxed.max_force:.3g}); try another seed")
+    types = generate.assign_types(n_cells, n_types, seed=seed)
+    return relaxed.tissue.replace(cell_types=types)
+
+
 def synthetic_dataset(n_cells=24, n_types=2, *, K_A=(1.0, 3.0), A0=(0.8, 1.3), times=(0.25, 0.5, 1.0, 2.0),
-                      sigma=0.01, seed=1, p0=3.6, rtol=1e-7, fractions=None):
+                      sigma=0.01, seed=1, p0=3.6, rtol=1e-7, fractions=None, tissue=None):
     """Synthetic "experimental" data from known per-type parameters.
 
     ``L0`` of each type is ``p0 * sqrt(A0_true)`` (a known constant, target shape index
     ``p0`` < 3.81: a solid tissue), ``K_L = 1``.  The trajectory is computed at a tighter
     tolerance than the forward model uses, then Gaussian noise of ``sigma`` is added.
+    ``tissue``: the initial geometry (with ``cell_types``; e.g. :func:`free_border_tissue`)
+    instead of :func:`default_tissue`'s periodic one; its border and line tension are kept.
     """
     from .forward import RelaxationModel, add_noise
 
@@ -149,7 +171,13 @@ def synthetic_dataset(n_cells=24, n_types=2, *, K_A=(1.0, 3.0), A0=(0.8, 1.3), t
     A0 = np.asarray(A0, dtype=float)
     if K_A.shape != (n_types,) or A0.shape != (n_types,):
         raise ValueError(f"K_A and A0 need one value per type ({n_types}), got {K_A.shape}, {A0.shape}")
-    t0 = default_tissue(n_cells, n_types, seed=seed, fractions=fractions, p0=p0)
+    if tissue is None:
+        t0 = default_tissue(n_cells, n_types, seed=seed, fractions=fractions, p0=p0)
+    else:
+        if tissue.cell_types is None:
+            raise ValueError("tissue= needs cell_types (one type label per cell)")
+        t0 = tissue
+        n_cells = t0.n_cells
     types = t0.cell_types
     t0 = t0.replace(K_L=1.0, L0=p0 * np.sqrt(A0[types]))
     model = RelaxationModel(t0, times, rtol=rtol)

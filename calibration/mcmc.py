@@ -381,9 +381,11 @@ def load_run(path, names=None, *, retries=20):
                 raise ValueError(f"{path}: no ensemble_* group; not a file written by run_ensembles")
             bes = [_ReaderBackend(str(path), g) for g in groups]
             n = min(be.iteration for be in bes)
+            if n == 0:
+                raise ValueError(f"{path}: the run has not stored a step yet")
             ndim = bes[0].shape[1]
             return _collect(bes, n, names or [f"x{i}" for i in range(ndim)], 0.0, None)
-        except (OSError, KeyError, RuntimeError):
+        except (OSError, KeyError, RuntimeError, AttributeError) as exc:  # the writer is mid-step
             if attempt == retries:
-                raise
+                raise ValueError(f"{path}: could not read a consistent state of the run ({exc})") from exc
             time.sleep(0.05)
