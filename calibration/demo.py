@@ -41,9 +41,9 @@ from .forward import RelaxationModel, invariant_summaries
 from .problem import B_RANGE, LOGK_RANGE, build_problem, find_map, laplace_cov
 
 FULL_BUDGET = dict(rtol=1e-5, gf=(4, 12, 400, 100), logkb=(4, 12, 300, 50), raw=(4, 12, 200, 50),
-                   abc=(300, 5), sl_trials=10)
+                   abc=(300, 12, 40000), sl_trials=10)
 QUICK_BUDGET = dict(rtol=1e-4, gf=(4, 8, 200, 30), logkb=(4, 10, 60, 10), raw=(4, 10, 40, 10),
-                    abc=(60, 3), sl_trials=5)
+                    abc=(60, 10, 8000), sl_trials=5)
 
 # ABC samples the prior directly; stiffnesses near the edges of LOGK_RANGE with extreme B make
 # many meshes fail, so its prior on log K_A is narrower (stated in the report).
@@ -183,10 +183,29 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True):
                                            progress=progress, moves=moves, names=pars[key].names,
                                            label=RUN_LABELS[key], warn_failures=False)
             failures[key] = {"n_evaluations": runs[key].n_evaluations, "n_failed": runs[key].n_failed}
-            dts[key] = diag.to_datatree(runs[key], pars[key], burn=burn)
+            if key == "gauge_fixed":
+                # the modeller's groups (log_likelihood, posterior_predictive, observed_data,
+                # prior) for az.loo / az.plot_ppc; thinned to at most ~3000 draws to keep the
+                # file small (every walker stays a chain)
+                draws = n_ens * n_walk * (n_steps - burn)
+                dts[key] = diag.to_datatree(runs[key], pars[key], burn=burn, thin=max(1, -(-draws // 3000)),
+                                            posterior=posts[key].silenced(), prior=priors[key], seed=seed)
+            else:
+                dts[key] = diag.to_datatree(runs[key], pars[key], burn=burn, prior=priors[key], seed=seed)
             diag.save_netcdf(dts[key], out / f"posterior_{key}.nc")
+        # the along-orbit spread from a small start: one ensemble started in a tight ball at
+        # the MAP's point of the ZPG slice, so its growth is the walk along the flat ridge
+        # (the main run starts spread across the prior, which sets its spread from step 0)
+        n_ens, n_walk, n_steps, _ = budget["logkb"]
+        u_map, B_map = gf.to_logkb(x_map)
+        centre = pars["logkb"].from_logkb(u_map, B_map)
+        small = mcmc.run_ensembles(posts["logkb"], mcmc.initial_ball(centre, 0.01, 1, n_walk, seed + 30), n_steps,
+                                   seed=seed + 31, pool=pool, progress=False,
+                                   moves=[(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)],
+                                   names=pars["logkb"].names, label="log K-B small start", warn_failures=False)
+        failures["logkb_small_start"] = {"n_evaluations": small.n_evaluations, "n_failed": small.n_failed}
         _stage(6, "diagnostics (R-hat, ESS, the ridge and its collapse), tables and figures", t_start)
-        report.update(_mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt))
+        report.update(_mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt, small))
         for key, run in runs.items():
             notes = [run.failure_summary(RUN_LABELS[key])] if run.n_failed else []
             chk = report["coordinate_systems"][key]["chain_length"]
@@ -194,16 +213,26 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True):
                 notes.append(_chain_note(chk) if notes else f"{RUN_LABELS[key]} run: {_chain_note(chk)}")
             if notes:
                 _note("; ".join(notes))
-        n_part, n_gen = budget["abc"]
-        _stage(7, f"ABC-SMC on gauge-invariant summaries ({n_part} particles, {n_gen} generations)", t_start)
-        report.update(_abc_report(ds, pars, budget, seed, pool, progress, out, plt, like))
+        n_part, n_gen, _ = budget["abc"]
+        _stage(7, f"ABC-SMC on gauge-invariant summaries ({n_part} particles, up to {n_gen} generations, adaptive "
+                  "distance)", t_start)
+        gfc = report["coordinate_systems"]["gauge_fixed"]
+        lkc = report["coordinate_systems"]["logkb"]
+        emcee_cost = {"emcee_gauge_fixed_evals_per_ess": gfc["n_evals"] / min(gfc["ess_tau"].values()),
+                      "emcee_logkb_evals_per_ess": lkc["n_evals"] / min(lkc["ess_tau"].values())}
+        report.update(_abc_report(ds, pars, budget, seed, pool, progress, out, plt, like, emcee_cost))
         failures["abc"] = {"n_evaluations": report["abc"]["n_sims"], "n_failed": report["abc"]["n_failed"]}
+        notes = []
         if report["abc"]["n_failed"]:
-            _note(_failure_note("ABC", report["abc"]["n_failed"], report["abc"]["n_sims"], "simulations",
-                                "counted as rejected (distance inf)"))
+            notes.append(_failure_note("ABC", report["abc"]["n_failed"], report["abc"]["n_sims"], "simulations",
+                                       "counted as rejected (distance inf)"))
+        if report["abc"]["stopped_early"]:
+            notes.append(("it " if notes else "ABC run: ") + report["abc"]["stop_reason"])
+        if notes:
+            _note("; ".join(notes))
         _stage(8, "synthetic likelihood and likelihood slices", t_start)
         report["synthetic_likelihood"] = _sl_report(ds, budget, seed)
-        report["likelihood_slices"] = _slices(posts["logkb"], runs["logkb"], budget, out, plt)
+        report["likelihood_slices"] = _slices(posts["logkb"], ds, out, plt)
     finally:
         if pool is not None:
             pool.close()
@@ -214,7 +243,7 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True):
     return report
 
 
-def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt):
+def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt, small=None):
     gf = pars["gauge_fixed"]
     lk = pars["logkb"]
     rep = {}
@@ -226,9 +255,18 @@ def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt):
         ess, tau, tau_ens = diag.ess_tau(run, pars[key], burn=burn[key], per_ensemble=True)
         eps = float(ess.min() / run.runtime_s)
         rh, _ = diag.convergence(dts[key])
+        n_draws = int(dts[key]["posterior"].sizes["chain"] * dts[key]["posterior"].sizes["draw"])
         ess_ps[key] = {"ess_per_s_min": eps, "ess_tau": dict(zip(pars[key].identifiable_names, ess.tolist())),
                        "tau_steps": tau.tolist(), "ess_bulk_arviz": ess_az, "runtime_s": run.runtime_s,
-                       "rhat": rh, "acceptance": run.acceptance.tolist(),
+                       "ess_method": "arviz: every walker a chain, draw = step (DataTree attrs ess_method); "
+                                     "ess_tau: n_ensembles n_walkers n_steps / tau (emcee)",
+                       "n_draws_datatree": n_draws,
+                       "ess_arviz_over_tau": {n: ess_az[v] / e for n, v, e in
+                                              zip(pars[key].identifiable_names, _identifiable_vars(pars[key]),
+                                                  ess.tolist())},
+                       "rhat_walkers": rh,
+                       "rhat": diag.rhat_between_ensembles(run, pars[key], burn=burn[key]),
+                       "acceptance": run.acceptance.tolist(),
                        "n_evals": int(run.chains.shape[0] * run.chains.shape[1] * run.chains.shape[2]),
                        "n_failed": run.n_failed,
                        "chain_length": diag.chain_length_check(_check_taus(run, key, tau_ens, burn[key]),
@@ -238,8 +276,10 @@ def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt):
         table.to_csv(out / f"summary_{key}.csv")
     rep["ess_per_second"] = {k: v["ess_per_s_min"] for k, v in ess_ps.items()}
     rep["coordinate_systems"] = ess_ps
-    gf_rh = {k: v for k, v in ess_ps["gauge_fixed"]["rhat"].items() if k in gf.names}
-    rep["rhat_max"] = max(gf_rh.values())
+    # R-hat between the independent ensembles (the walkers of one ensemble are not
+    # independent chains; their R-hat is in rhat_walkers)
+    rep["rhat_max"] = max(ess_ps["gauge_fixed"]["rhat"].values())
+    rep["rhat_walkers_max"] = max(v for k, v in ess_ps["gauge_fixed"]["rhat_walkers"].items() if k in gf.names)
     rep["ess_min"] = min(ess_ps["gauge_fixed"]["ess_tau"].values())
     gf_samples = runs["gauge_fixed"].flat(burn["gauge_fixed"])
     inside, lo, hi = diag.interval_contains(gf_samples, truth_id)
@@ -260,19 +300,24 @@ def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt):
     rep["collapse_ratio"] = along / after
     rep["collapse_ratio_vs_gauge_fixed_run"] = along / direct
     steps, growth = diag.spread_growth(runs["logkb"], lk, burn=0)
+    small_growth = None if small is None else diag.spread_growth(small, lk, burn=0, n_points=8)
     raw_samples = runs["raw"].flat(burn["raw"])
     rep["gauge_diagnostics"] = {
         "spread_along_orbit": along, "spread_across_orbit": across, "spread_after_regauge": after,
         "spread_gauge_fixed_run": direct,
-        "spread_growth": {"steps": steps.tolist(), "along": growth.tolist()},
+        "spread_growth": {"steps": steps.tolist(), "along": growth.tolist(),
+                          "small_start": None if small_growth is None else
+                          {"steps": small_growth[0].tolist(), "along": small_growth[1].tolist(),
+                           "start_sd": 0.01}},
         "fraction_at_prior_bound": {"logkb": priors["logkb"].at_bound_fraction(lk_samples),
                                     "gauge_fixed": priors["gauge_fixed"].at_bound_fraction(gf_samples)},
         "posterior_to_prior_width_along_orbit": diag.prior_width_ratio(lk, lk_samples, priors["logkb"]),
         "raw_ridge_spread_ratio": float(np.divide(*diag.orbit_spread(pars["raw"], raw_samples))),
-        "rhat_gauge_pressure_logkb": ess_ps["logkb"]["rhat"].get("P_g"),
+        "rhat_gauge_pressure_logkb": ess_ps["logkb"]["rhat_walkers"].get("P_g"),
         "autocorr_time_logkb": runs["logkb"].autocorr_time(burn["logkb"]).mean(axis=0).tolist(),
     }
-    _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, steps, growth, out, plt)
+    _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, steps, growth, out, plt,
+             small_growth)
     return rep
 
 
@@ -298,7 +343,8 @@ def _in_joint_region(samples, truth, level):
     return m2, bool(m2 <= chi2.ppf(level, samples.shape[1]))
 
 
-def _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, steps, growth, out, plt):
+def _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, steps, growth, out, plt,
+             small_growth=None):
     lk, gf = pars["logkb"], pars["gauge_fixed"]
     K = np.asarray(ds.truth["K_A"])
     A0 = np.asarray(ds.truth["A0"])
@@ -322,46 +368,90 @@ def _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, s
     before = lk.many(lambda th: raw.from_logkb(*lk.to_logkb(th)), lk_samples)
     after = lk.many(lambda th: raw.from_logkb(*lk.to_logkb(th)), regauged)
     fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
-    diag.ridge_plot(before, after, K, A0, ax=axes[0])
+    u_z, B_z = gf.to_logkb(truth_id)  # the truth's orbit meets the ZPG slice here
+    diag.ridge_plot(before, after, K, A0, ax=axes[0], zpg_point=B_z / np.exp(u_z))
     axes[0].set_title("the ridge on the (A0_0, A0_1) plane")
-    axes[1].plot(steps, growth, "o-")
+    axes[1].plot(steps, growth, "o-", label="started across the prior (main run)")
+    if small_growth is not None:
+        s_steps, s_growth = small_growth
+        axes[1].plot(s_steps, s_growth, "s-", color="C3", label="started in a ball of sd 0.01")
+        ref = s_growth[0] * np.sqrt(s_steps / s_steps[0])
+        axes[1].plot(s_steps, ref, "k:", lw=1, label="random walk, ~ sqrt(steps)")
+        axes[1].set_yscale("log")
+        axes[1].set_xscale("log")
     axes[1].set_xlabel("chain length (steps)")
-    axes[1].set_ylabel("spread along the orbit")
+    axes[1].set_ylabel("spread along the orbit (sd of <B>)")
     axes[1].set_title("along-orbit spread vs chain length")
+    axes[1].legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(out / "ridge_A0_plane.png", dpi=100)
     plt.close(fig)
 
 
-def _abc_report(ds, pars, budget, seed, pool, progress, out, plt, like):
+def _abc_truth_distances(sim, ds, lk, scale, obs, n, seed):
+    """Distances to the data of ``n`` simulations at the truth (fresh noise each), with the
+    distance's final scale: the floor that ABC's epsilon can reach."""
+    K = np.asarray(ds.truth["K_A"])
+    theta = lk.from_logkb(np.log(K), K * np.asarray(ds.truth["A0"]))
+    out = [sim((theta, int(s))) for s in np.random.default_rng(seed).integers(0, 2**63 - 1, n)]
+    return abcmod._distances(out, obs, scale)
+
+
+def _abc_report(ds, pars, budget, seed, pool, progress, out, plt, like, emcee_cost=None):
     lk = pars["logkb"]
     G = ds.n_groups
     prior = params.Prior(lk, [params.Uniform(*ABC_LOGK_RANGE)] * G + [params.Uniform(*B_RANGE)] * G)
     model = like.model
     sim = abcmod.SummarySimulator(lk, model, ds.sigma, ds.groups)
     obs = invariant_summaries(ds.tissue0, ds.frames, ds.groups)
-    n_part, n_gen = budget["abc"]
+    n_part, n_gen, max_sims = budget["abc"]
+    # the floor epsilon can reach: the median distance of simulations at the truth, with the
+    # distance scale of the prior generation (recomputed below with the final scale)
     res = abcmod.abc_smc(sim, prior, obs, n_particles=n_part, n_generations=n_gen, seed=seed + 100, pool=pool,
-                         progress=progress)
+                         progress=progress, max_sims=max_sims, min_acceptance=0.003, warn=False)
+    d_truth = _abc_truth_distances(sim, ds, lk, res.scale, obs, 20, seed + 101)
+    truth_scale = float(np.median(d_truth[np.isfinite(d_truth)]))
     draws = res.resample(4000, seed=seed)
     along, across = diag.orbit_spread(lk, draws)
-    reg = regauge.regauge_samples(lk, draws, gauge="zpg", ref_areas=ds.tissue0.areas())
+    reg = regauge.regauge_samples(lk, draws, gauge="zpg", ref_areas=ds.tissue0.areas(), tissue=ds.tissue0)
     after = diag.total_spread(lk, reg)
-    fig, ax = plt.subplots(figsize=(5, 4.5))
+    dt = diag.abc_to_datatree(res, lk, seed=seed)
+    diag.save_netcdf(dt, out / "posterior_abc.nc")
+    K = np.asarray(ds.truth["K_A"])
+    B_true = K * np.asarray(ds.truth["A0"])
+    gf = pars["gauge_fixed"]
+    u_z, B_z = gf.to_logkb(ds.truth_identifiable())
+    fig, ax = plt.subplots(figsize=(5.5, 5))
     B = np.array([lk.to_logkb(t)[1] for t in draws])
     Br = np.array([lk.to_logkb(t)[1] for t in reg])
     ax.plot(B[:, 0], B[:, 1], ".", ms=2, alpha=0.4, label="ABC-SMC, no gauge fixing")
     ax.plot(Br[:, 0], Br[:, 1], ".", ms=2, alpha=0.4, color="C3", label="re-gauged (ZPG)")
+    P = np.linspace(B_RANGE[0] - B_true.min(), B_RANGE[1] - B_true.max(), 20)
+    ax.plot(B_true[0] + P, B_true[1] + P, "k--", lw=1, label="gauge orbit of the truth")
+    ax.plot(B_true[0], B_true[1], "k*", ms=10, label="truth")
+    ax.plot(B_z[0], B_z[1], "D", mfc="none", mec="C2", ms=9, mew=2, label="truth in the ZPG")
     ax.set_xlabel("B_0 = K_A A0 (type 0)")
     ax.set_ylabel("B_1 = K_A A0 (type 1)")
-    ax.legend(fontsize=8)
-    ax.set_title("(d) ABC-SMC on invariant summaries")
+    ax.legend(fontsize=7)
+    ax.set_title(f"(d) ABC-SMC: ridge {along / across:.0f}, final eps / truth-scale "
+                 f"{res.epsilons[-1] / truth_scale:.1f}", fontsize=9)
     fig.tight_layout()
     fig.savefig(out / "abc_ridge.png", dpi=100)
     plt.close(fig)
-    return {"abc": {"ridge_spread_ratio": along / across, "collapse_ratio": along / after,
-                    "epsilons": res.epsilons, "ess": res.ess, "acceptance": res.acceptance, "n_sims": res.n_sims,
-                    "n_failed": res.n_failed, "runtime_s": res.runtime_s}}
+    rep = {"ridge_spread_ratio": along / across, "collapse_ratio": along / after,
+           "epsilons": res.epsilons, "ess": res.ess, "acceptance": res.acceptance, "n_sims": res.n_sims,
+           "n_failed": res.n_failed, "runtime_s": res.runtime_s,
+           "n_sims_per_generation": res.n_sims_per_generation,
+           "adaptive_scale": True, "truth_distance_median": truth_scale,
+           "final_epsilon_over_truth_distance": res.epsilons[-1] / truth_scale,
+           "stopped_early": res.stopped_early, "stop_reason": res.stop_reason,
+           "n_generations_done": res.n_generations_done,
+           "ess_final": res.ess[-1], "sims_per_ess": res.n_sims / res.ess[-1]}
+    if emcee_cost is not None:
+        rep["cost_vs_emcee"] = {"abc_sims_per_ess": res.n_sims / res.ess[-1], **emcee_cost,
+                                "note": "forward runs per effective draw; ABC's effective draws are of an "
+                                        "approximate posterior (epsilon > 0), emcee's of the exact one"}
+    return {"abc": rep}
 
 
 def _sl_report(ds, budget, seed):
@@ -373,20 +463,28 @@ def _sl_report(ds, budget, seed):
     return {"n_rep": n, "loglike_sd": sd, "tried": table}
 
 
-def _slices(post, run, budget, out, plt):
-    ref = np.median(run.flat(budget["logkb"][3]), axis=0)
+def _slices(post, ds, out, plt):
+    """Log-likelihood slices through the truth: along the orbit (flat to the integrator's
+    round-off) and across it."""
+    K = np.asarray(ds.truth["K_A"])
+    ref = post.param.from_logkb(np.log(K), K * np.asarray(ds.truth["A0"]))
     sl = diag.likelihood_slices(post, ref, along=(-1.5, 1.5), across=(-0.1, 0.1), n=7)
+    dev = float(np.max(np.abs(sl["ll_along"] - sl["ll_along"][len(sl["ll_along"]) // 2])))
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
     axes[0].plot(sl["s_along"], sl["ll_along"] - sl["ll_along"].max(), "o-")
-    axes[0].set_title("log-likelihood along <B> (the orbit)")
+    axes[0].set_title(f"along <B> (the orbit): flat to round-off\nmax |log L - log L(truth)| = {dev:.1e}", fontsize=9)
+    axes[0].set_ylim(-1, 1)
     axes[1].plot(sl["s_across"], sl["ll_across"] - sl["ll_across"].max(), "o-", color="C3")
-    axes[1].set_title("log-likelihood across it")
+    axes[1].axvline(0.0, color="k", lw=1, ls=":")
+    axes[1].set_title("across it (contrast of B), centred at the truth", fontsize=9)
     for ax in axes:
-        ax.set_xlabel("shift")
+        ax.set_xlabel("shift from the truth")
+        ax.set_ylabel("log-likelihood - max")
     fig.tight_layout()
     fig.savefig(out / "likelihood_slices.png", dpi=100)
     plt.close(fig)
     return {"range_along": float(np.ptp(sl["ll_along"])), "range_across": float(np.ptp(sl["ll_across"])),
+            "max_deviation_along_from_truth": dev, "centre": "truth",
             **{k: v.tolist() for k, v in sl.items()}}
 
 
@@ -398,7 +496,11 @@ def _print_report(r, out):
     print(f"  gauge-fixed: R-hat max = {r['rhat_max']:.4f}, ESS min = {r['ess_min']:.0f}, truth in the joint 95% region: "
           f"{r['truth_in_95ci']} (every marginal 95% interval: {r['truth_in_95ci_marginal']})")
     print("  ESS/s (identifiable quantities): " + ", ".join(f"{k} {v:.2f}" for k, v in eps.items()))
-    print(f"  ABC-SMC: ridge {r['abc']['ridge_spread_ratio']:.1f}, collapse {r['abc']['collapse_ratio']:.1f}")
+    a = r["abc"]
+    print(f"  ABC-SMC: ridge {a['ridge_spread_ratio']:.1f}, collapse {a['collapse_ratio']:.1f}; final epsilon "
+          f"{a['final_epsilon_over_truth_distance']:.1f} x the distance of simulations at the truth; "
+          f"{a['sims_per_ess']:.0f} simulations per effective draw (emcee gauge-fixed: "
+          f"{a.get('cost_vs_emcee', {}).get('emcee_gauge_fixed_evals_per_ess', float('nan')):.0f} evaluations)")
     print(f"  wrote {out / 'report.json'} and figures")
 
 

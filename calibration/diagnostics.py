@@ -139,7 +139,8 @@ def to_datatree(run, param, *, burn=0, thin=1, derived=True, posterior=None, pri
         if derived:
             pri.update(_derived(param, pr, pri))
         groups["prior"] = pri
-    dt = from_dict(groups, dims=dims)
+    # check_conventions=False: many walkers and few steps (chain longer than draw) is normal here
+    dt = from_dict(groups, dims=dims, check_conventions=False)
     chain_ens = np.repeat(np.arange(n_ens), n_walk)
     chain_walk = np.tile(np.arange(n_walk), n_ens)
     steps = np.arange(n_steps)[burn::thin]
@@ -199,7 +200,8 @@ def abc_to_datatree(res, param, *, n_draws=None, seed=0):
     s = res.particles[idx][None]
     post = {name: s[..., i] for i, name in enumerate(param.names)}
     post.update(_derived(param, s, post))
-    dt = from_dict({"posterior": post, "sample_stats": {"distance": res.distances[idx][None]}})
+    dt = from_dict({"posterior": post, "sample_stats": {"distance": res.distances[idx][None]}},
+                   check_conventions=False)
     import xarray as xr
 
     dt["particles"] = xr.Dataset({"theta": (("particle", "parameter"), res.particles),
@@ -392,9 +394,10 @@ def pair_plot(samples, names, *, truth=None, title=None, max_points=4000, seed=0
     return fig
 
 
-def ridge_plot(raw_before, raw_after, truth_K, truth_A0, *, ax=None, max_points=4000, seed=0):
+def ridge_plot(raw_before, raw_after, truth_K, truth_A0, *, ax=None, max_points=4000, seed=0, zpg_point=None):
     """Samples on the ``(A0_0, A0_1)`` plane before and after re-gauging, with the exact
-    gauge orbit through the truth, ``A0_g = A0_g* + P0 / K_g*``."""
+    gauge orbit through the truth, ``A0_g = A0_g* + P0 / K_g*``, and (``zpg_point``, the
+    truth's target areas in the ZPG) where that orbit meets the ZPG slice."""
     import matplotlib.pyplot as plt
 
     if ax is None:
@@ -413,6 +416,9 @@ def ridge_plot(raw_before, raw_after, truth_K, truth_A0, *, ax=None, max_points=
     P0 = np.linspace(np.quantile(p0, 0.0), np.quantile(p0, 1.0), 50)
     ax.plot(truth_A0[0] + P0 / truth_K[0], truth_A0[1] + P0 / truth_K[1], "k--", lw=1, label="gauge orbit of the truth")
     ax.plot(truth_A0[0], truth_A0[1], "k*", ms=10, label="truth")
+    if zpg_point is not None:
+        ax.plot(zpg_point[0], zpg_point[1], "D", mfc="none", mec="C2", ms=9, mew=2,
+                label="truth's orbit in the ZPG (where re-gauged samples go)")
     ax.set_xlabel("$A_{0}$ of type 0")
     ax.set_ylabel("$A_{0}$ of type 1")
     ax.legend(fontsize=8)
