@@ -34,7 +34,7 @@ ENSEMBLE_ESS_NOTE = (
     "emcee's integrated autocorrelation time is (Goodman & Weare 2010; emcee docs, 'Autocorrelation "
     "analysis'), so ESS ~ n_steps * n_walkers * n_ensembles / tau and it cannot exceed the number of draws. "
     "Walkers of one ensemble are not independent (each move uses the others), so R-hat over walkers is a "
-    "between-walker mixing check; R-hat between ensembles (independent) is in attrs rhat_between_ensembles.")
+    "between-walker mixing check; R-hat between the independent ensembles: calibration.diagnostics.rhat_between_ensembles.")
 
 
 def _accepted(run, burn, thin):

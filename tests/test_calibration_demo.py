@@ -115,11 +115,36 @@ def test_quick_demo_files(quick):
         assert (out / name).stat().st_size > 0, name
     import arviz as az
     dt = az.from_netcdf(out / "posterior_gauge_fixed.nc")
-    assert dt["posterior"]["logK_0"].shape[0] == 4  # one chain per ensemble
+    n_ens, n_walk = r["config"]["budget"]["gf"][:2]
+    assert dt["posterior"]["logK_0"].shape[0] == n_ens * n_walk  # every walker of every ensemble a chain
+    for g in ("log_likelihood", "posterior_predictive", "observed_data", "prior", "sample_stats"):
+        assert g in dt.children, g
+    assert "accepted" in dt["sample_stats"] and "lp" in dt["sample_stats"]
+    assert az.from_netcdf(out / "posterior_abc.nc")["particles"]["weight"].size == r["config"]["budget"]["abc"][0]
     # ABC-SMC ran with an adaptive, decreasing threshold
     eps = r["abc"]["epsilons"]
     assert len(eps) >= 2 and all(a > b for a, b in zip(eps[1:], eps[2:]))
     assert r["abc"]["collapse_ratio"] > 1
+
+
+def test_quick_demo_ess_is_bounded_by_draws_and_matches_tau(quick):
+    """arviz's ESS from the saved DataTree (walkers as chains) is at most the number of
+    draws and within 3x of emcee's tau-based ESS (it was 20-30x above it when walkers were
+    flattened into draws)."""
+    import arviz as az
+
+    out, r = quick
+    dt = az.from_netcdf(out / "posterior_gauge_fixed.nc")
+    n_draws = dt["posterior"].sizes["chain"] * dt["posterior"].sizes["draw"]
+    ess = az.ess(dt, var_names=["logK_0", "logK_1", "dB_1"])
+    tau_ess = r["coordinate_systems"]["gauge_fixed"]["ess_tau"]
+    for k in ("logK_0", "logK_1", "dB_1"):
+        e = float(ess[k])
+        assert e <= n_draws, (k, e, n_draws)
+        assert tau_ess[k] / 3 <= e <= 3 * tau_ess[k], (k, e, tau_ess[k])
+    # and the report's arviz figures obey the bound in every coordinate system
+    for key, c in r["coordinate_systems"].items():
+        assert all(v <= c["n_draws_datatree"] for v in c["ess_bulk_arviz"].values()), key
 
 
 def test_notebook_executes_on_the_saved_run(quick):
