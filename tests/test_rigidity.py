@@ -69,3 +69,32 @@ def test_pure_shear_preserves_area_and_bad_input():
         rg.homogeneous_tissue(3.7, a0_factor=0.0)
     with pytest.raises(ValueError, match="strain"):
         rg.shear_modulus(t, strain=0.0)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 17])
+def test_transition_exactly_doubled_in_quarter_gauge_on_three_seeds(seed):
+    """The relaxations run on the gauge-invariant representative, so the two gauges relax
+    the same tissues: p0* doubles to 1e-3 (to round-off in fact), with both estimators, and
+    no point converges in one gauge and not the other."""
+    sc = rg.scan_both_gauges(P0, n_cells=36, seed=seed, shear=True)
+    usual, quarter = sc["A_total/Nc"], sc["A_total/(4 Nc)"]
+    assert usual.estimator == quarter.estimator == "shear"  # the default estimator
+    np.testing.assert_array_equal(usual.converged, quarter.converged)
+    assert quarter.p0_star / usual.p0_star == pytest.approx(2.0, abs=1e-3)
+    assert quarter.p0_star_energy / usual.p0_star_energy == pytest.approx(2.0, abs=1e-3)
+    assert np.allclose(usual.q, quarter.q, atol=1e-12)
+    assert 3.7 < usual.p0_star < 3.95
+
+
+def test_gauge_invariant_representative_keeps_forces_and_refuses_free_borders():
+    import vmenv
+    from vmenv.gauge import GaugeSymmetryBroken
+    from vmenv.tissue import generate
+
+    t = rg.homogeneous_tissue(3.7, n_cells=20, seed=0)
+    a = rg.gauge_invariant_representative(t)
+    b = rg.gauge_invariant_representative(t.replace(A0=0.25 * t.A0))
+    np.testing.assert_array_equal(a.A0, b.A0)
+    assert np.max(np.abs(vmenv.forces(a) - vmenv.forces(t))) < 1e-12
+    with pytest.raises(GaugeSymmetryBroken, match="free border"):
+        rg.gauge_invariant_representative(generate.voronoi_patch(10, seed=0))

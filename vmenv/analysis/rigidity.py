@@ -13,10 +13,23 @@ is gauge dependent, by a constant in a periodic box; the ZPG energy is not); opt
 shear modulus from finite area-preserving pure shears of the box (+-s) followed by
 relaxation without T1s.
 
-Locating p0*: in the solid the cells cannot reach their target perimeter, the residual
+Gauge-independent relaxation: every relaxation here runs on the tissue's representative in
+the zero-average-pressure gauge (:func:`gauge_invariant_representative`: the same forces,
+and, for uniform ``K_A`` and ``A0``, target areas that do not depend on the gauge at all),
+then gives the result its own target areas back.  FIRE's stopping and acceptance read the
+energy (and its round-off), which a gauge shifts by a constant; on the representative they
+read the same numbers in every gauge, so the two gauges' scans relax the same tissues step
+for step and ``p0*`` of the quarter gauge is 2 x ``p0*`` to round-off.
+
+Locating p0*: the default estimator is the shear modulus (:func:`shear_transition_point`,
+``RigidityScan.p0_star``): the linear response of the relaxed network, which vanishes in
+the fluid.  The residual-energy estimator is kept beside it (``p0_star_energy``): in the
+solid the cells cannot reach their target perimeter, the residual
 energy per cell is ``~ K_L/2 <A> (q* - p0 sqrt(A0/<A>))^2``, so ``sqrt(2 e / (K_L <A>))`` is
 linear in p0 and vanishes at the transition; :func:`transition_point` fits that line over
-the solid points and returns its root.
+the solid points and returns its root.  It is biased when a frustrated cell leaves residual
+energy in the fluid phase (then a fluid point looks solid), which the shear modulus does
+not see.
 """
 
 from __future__ import annotations
@@ -36,8 +49,10 @@ class RigidityScan:
     p0 : target shape index L0/sqrt(A0) in this gauge ; q : geometric shape index ;
     energy : residual energy per cell in the ZPG ; shear_modulus : or None ; converged :
     relaxations reached max |F| < 10 ftol (see :func:`relax_robust`) ; t1_thresholds : the
-    T1 threshold used ; a0_factor : A0 = a0_factor * A_total/Nc ; p0_star : transition from
-    the residual energy ; p0_star_shear : from the shear modulus ; max_force : after relaxing.
+    T1 threshold used ; a0_factor : A0 = a0_factor * A_total/Nc ; p0_star : the transition,
+    from the shear modulus when it was measured (the default estimator), else from the
+    residual energy ; p0_star_energy : from the residual energy ; p0_star_shear : from the
+    shear modulus ; estimator : which one p0_star is ; max_force : after relaxing.
     """
 
     p0: np.ndarray
@@ -52,10 +67,13 @@ class RigidityScan:
     seed: int
     p0_star_shear: float = float("nan")
     max_force: np.ndarray | None = None
+    p0_star_energy: float = float("nan")
+    estimator: str = "energy"
 
     def summary(self) -> dict:
         g = None if self.shear_modulus is None else [float(x) for x in self.shear_modulus]
-        return {"a0_factor": self.a0_factor, "p0_star": self.p0_star, "p0_star_shear": self.p0_star_shear,
+        return {"a0_factor": self.a0_factor, "p0_star": self.p0_star, "estimator": self.estimator,
+                "p0_star_shear": self.p0_star_shear, "p0_star_energy": self.p0_star_energy,
                 "n_cells": self.n_cells, "seed": self.seed,
                 "p0": [float(x) for x in self.p0], "q": [float(x) for x in self.q],
                 "energy_per_cell_zpg": [float(x) for x in self.energy], "shear_modulus": g,
@@ -77,6 +95,23 @@ def homogeneous_tissue(p0: float, *, n_cells: int = 48, seed: int = 0, a0_factor
     return t.replace(K_A=1.0, A0=a0, K_L=1.0, L0=p0 * math.sqrt(a0))
 
 
+def gauge_invariant_representative(t):
+    """The tissue with its target areas moved along the gauge orbit to the ZPG,
+    ``A0c -> A0c + (<K_A A> - <K_A A0>)/K_Ac``: the same forces (periodic, fixed or driven
+    borders), an energy that does not depend on the gauge.  For uniform ``K_A`` and ``A0``
+    the new targets are computed as ``<K_A A>/K_A`` directly, which does not involve the old
+    ``A0`` at all: the representatives of two gauges are then identical to the bit."""
+    from ..physics.gauge import require_symmetry
+
+    require_symmetry(t, "a gauge-independent relaxation")
+    K, A0, A = t.K_A, t.A0, t.areas()
+    if np.ptp(K) == 0 and np.ptp(A0) == 0:
+        a0 = np.full_like(A0, float(np.mean(K * A)) / K[0])
+    else:
+        a0 = A0 + (float(np.mean(K * A)) - float(np.mean(K * A0))) / K
+    return t.replace(A0=a0)
+
+
 def relax_robust(t, *, ftol: float = 1e-7, thresholds=(0.1, 0.15, 0.2), max_iter: int = 30_000, t1: bool = True,
                  accept: float = 10.0):
     """FIRE relaxation, retried with larger T1 thresholds (in units of sqrt(<A>)) when it
@@ -88,16 +123,27 @@ def relax_robust(t, *, ftol: float = 1e-7, thresholds=(0.1, 0.15, 0.2), max_iter
     A0 = A_total/(4 Nc)), so it may stop just above ftol in one gauge and not in another;
     the forces, which do not see the gauge, decide.  The last attempt is returned when none
     is ok.
+
+    Every attempt relaxes :func:`gauge_invariant_representative` of ``t`` (FIRE's own
+    decisions read the energy, whose round-off a gauge changes), so the relaxation, its
+    T1s, the convergence and the threshold chosen are the same in every gauge; the
+    returned tissue has ``t``'s target areas back (the energies of the result are those of
+    the ZPG representative).
     """
+    import dataclasses
+
     from ..dynamics.relax import relax
 
+    rep = gauge_invariant_representative(t)
     ell = math.sqrt(float(np.mean(t.areas())))
     res = None
     for thr in thresholds if t1 else thresholds[:1]:
-        res = relax(t, ftol=ftol, max_iter=max_iter, t1=t1, t1_threshold=thr * ell)
-        if res.max_force < accept * ftol:
-            return res, thr, True
-    return res, thr, False
+        res = relax(rep, ftol=ftol, max_iter=max_iter, t1=t1, t1_threshold=thr * ell)
+        ok = res.max_force < accept * ftol
+        if ok or thr == (thresholds if t1 else thresholds[:1])[-1]:
+            break
+    res = dataclasses.replace(res, tissue=res.tissue.replace(A0=t.A0))
+    return res, thr, bool(ok)
 
 
 def pure_shear(t, strain: float):
@@ -113,16 +159,18 @@ def shear_modulus(t, *, strain: float = 0.01, ftol: float = 1e-7):
     relaxed without T1s (the linear response of the network; T1s would let it flow
     plastically).  ``t`` must be relaxed.  Energies in the ZPG; the shear preserves the total
     area, so the result is the same in every gauge.  Returns (G, converged)."""
-    from ..physics.observables import zpg_energy
+    from ..physics.energy import energy
 
     if not 0 < abs(strain) < 0.2:
         raise ValueError(f"strain must be small and non-zero, got {strain}")
-    e0 = zpg_energy(t)
+    # energies of the gauge-invariant representative (the ZPG energy, the same in every gauge
+    # to the bit for uniform K_A and A0); a pure shear keeps every area sum, so its ZPG is t's
+    e0 = energy(gauge_invariant_representative(t))
     e = []
     ok = True
     for s in (strain, -strain):
         res, _, converged = relax_robust(pure_shear(t, s), ftol=ftol, t1=False)
-        e.append(zpg_energy(res.tissue))
+        e.append(energy(gauge_invariant_representative(res.tissue)))
         ok &= converged
     area = float(np.prod(t.box))
     return (e[0] + e[1] - 2 * e0) / (4 * strain ** 2 * area), ok
@@ -164,7 +212,7 @@ def shear_transition_point(p0, G, converged=None, *, floor: float = 1e-6) -> flo
 
 
 def scan(p0_values, *, n_cells: int = 48, seed: int = 0, a0_factor: float = 1.0, lloyd: int = 2,
-         shear: bool = False, strain: float = 0.01, ftol: float = 1e-7, progress: bool = False) -> RigidityScan:
+         shear: bool = True, strain: float = 0.01, ftol: float = 1e-7, progress: bool = False) -> RigidityScan:
     """Relax one disordered homogeneous tissue (same seed) at every p0 and measure q, the
     ZPG residual energy per cell and optionally the shear modulus.
 
@@ -197,10 +245,13 @@ def scan(p0_values, *, n_cells: int = 48, seed: int = 0, a0_factor: float = 1.0,
         if shear:
             g[k], ok = shear_modulus(res.tissue, strain=strain, ftol=ftol)
             conv[k] &= ok
-    p_star = transition_point(p0_values, e, conv, mean_area=1.0)
+    p_star_e = transition_point(p0_values, e, conv, mean_area=1.0)
     p_star_g = shear_transition_point(p0_values, g, conv) if shear else float("nan")
-    return RigidityScan(p0_values, q, e, g, conv, thr, float(a0_factor), p_star, int(n_cells), int(seed), p_star_g,
-                        fmax)
+    # the shear modulus is the default estimator where it was measured (it does not see the
+    # residual energy a frustrated cell leaves in the fluid phase); the energy one beside it
+    use_shear = shear and math.isfinite(p_star_g)
+    return RigidityScan(p0_values, q, e, g, conv, thr, float(a0_factor), p_star_g if use_shear else p_star_e,
+                        int(n_cells), int(seed), p_star_g, fmax, p_star_e, "shear" if use_shear else "energy")
 
 
 def scan_both_gauges(p0_values, **options) -> dict:
