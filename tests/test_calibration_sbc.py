@@ -55,3 +55,49 @@ def test_synthetic_likelihood_noise_rule_and_invariance(cheap):
     B = K * A0
     A0_c = np.where(ds.groups == 1, (B + 0.3) / K, A0)
     assert sl(K, A0_c) < base - 1.0
+
+
+def _demo_sbc_problem():
+    """The quick demo's own configuration: its tissue, times, noise and ZPG coordinates, with
+    a prior around the range the demo explores (stiffness ratio and contrast of B)."""
+    from calibration.forward import RelaxationModel as RM
+
+    ds = data.synthetic_dataset(**data.QUICK)
+    gf = params.GaugeFixed(ds.groups, gauge="zpg", tissue=ds.tissue0)
+    prior = params.Prior(gf, [params.Uniform(np.log(0.5), np.log(5.0))] * 2 + [params.Uniform(1.0, 5.0)])
+    model = RM(ds.tissue0, ds.times, rtol=1e-4)
+
+    def factory(frames, s):
+        return likelihood.Posterior(gf, prior, likelihood.GaussianLikelihood(model, frames, s))
+
+    return ds, gf, prior, model, factory
+
+
+def _sbc_check(n_rep, seed, *, n_steps=150, burn=50, misfit=5.0):
+    ds, gf, prior, model, factory = _demo_sbc_problem()
+    kw = dict(n_rep=n_rep, seed=seed, n_steps=n_steps, burn=burn)
+    res = sbc.sbc_emcee(factory, gf, prior, model, ds.sigma, **kw)
+    print("SBC (emcee, demo config) p-values", res["pvalues"], "median ESS", np.median(res["ess"]),
+          "failed prior draws", res["n_failed"])
+    assert res["n_low_ess"] == 0
+    level = 0.01 / 6  # 3 coordinates x 2 tests, Bonferroni at 1%
+    assert min(res["pvalues"]["ks"]) > level and min(res["pvalues"]["chi2"]) > level
+    # negative control: the posterior assumes a smaller noise (overconfident): caught
+    bad = sbc.sbc_emcee(factory, gf, prior, model, ds.sigma, sigma_fit=ds.sigma / misfit, **kw)
+    print("misspecified p-values", bad["pvalues"])
+    assert min(bad["pvalues"]["ks"] + bad["pvalues"]["chi2"]) < level
+
+
+def test_sbc_emcee_on_the_demo_configuration_small():
+    _sbc_check(20, seed=3, n_steps=100, burn=30, misfit=8.0)
+
+
+@pytest.mark.slow
+def test_sbc_emcee_on_the_demo_configuration_200():
+    _sbc_check(200, seed=5)
+
+
+def test_sbc_importance_warns_when_the_bank_cannot_resolve_the_posterior(cheap):
+    ds, gf, prior, model = cheap
+    with pytest.warns(sbc.SBCWarning, match="ESS"):  # 20x less noise: posteriors far narrower than the bank
+        sbc.sbc_importance(gf, prior, model, ds.sigma / 20, n_rep=10, n_bank=60, seed=0)
