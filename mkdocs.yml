@@ -50,5 +50,6 @@ nav:
       - Fit your own data: howto/fit-your-data.md
       - Write and test an energy term: howto/energy-term.md
       - Run on a dask cluster: howto/dask.md
+      - Check a calibration with SBC: howto/sbc.md
   - Benchmarks: benchmarks.md
   - Architecture: architecture.md
