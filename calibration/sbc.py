@@ -179,14 +179,17 @@ def sbc_emcee(posterior_factory, param, prior, model, sigma, *, n_rep=20, n_walk
                 moves = [(GaussianIndependenceMove(x_map, 1.5 ** 2 * cov), 0.7), (emcee.moves.DEMove(), 0.3)]
                 init = x_map + rng.standard_normal((1, nw, param.ndim)) @ (1.5 * np.linalg.cholesky(cov)).T
             except np.linalg.LinAlgError:
+                cov = 1e-6 * np.eye(param.ndim)
                 moves = [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
                 init = initial_ball(x_map, 1e-3, 1, nw, rng.integers(2**32))
             # near a prior bound part of the ball falls outside: pull those walkers in
             for w in range(nw):
-                for shrink in (0.3, 0.1, 0.01, 1e-4, 0.0):
+                for shrink in (0.3, 0.1, 0.01, 1e-3, 1e-4, 1e-5, 1e-6):
                     if np.isfinite(post.log_prob(init[0, w])):
                         break
-                    init[0, w] = x_map + shrink * (init[0, w] - x_map)
+                    # shrink towards the MAP, with a fresh direction (walkers stay independent)
+                    step = rng.standard_normal(param.ndim) @ np.linalg.cholesky(cov).T
+                    init[0, w] = x_map + shrink * step
         else:
             init, _ = initial_from_prior(prior, 1, nw, int(rng.integers(2**32)), posterior=post)
             moves = [(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)]
