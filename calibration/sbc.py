@@ -184,11 +184,17 @@ def sbc_emcee(posterior_factory, param, prior, model, sigma, *, n_rep=20, n_walk
                 init = initial_ball(x_map, 1e-3, 1, nw, rng.integers(2**32))
             # near a prior bound part of the ball falls outside: pull those walkers in
             for w in range(nw):
-                for shrink in (0.3, 0.1, 0.01, 1e-3, 1e-4, 1e-5, 1e-6):
+                for shrink in (0.3, 0.1, 0.01, 1e-3, 1e-4, 1e-5, 1e-6) * 3:
                     if np.isfinite(post.log_prob(init[0, w])):
                         break
-                    # shrink towards the MAP, with a fresh direction (walkers stay independent)
+                    # shrink towards the MAP, with a fresh direction (walkers stay independent);
+                    # a MAP on a prior bound has the inside on one side: |step| per coordinate
+                    # pointing away from the nearest bound
                     step = rng.standard_normal(param.ndim) @ np.linalg.cholesky(cov).T
+                    b = prior.bounds()
+                    toward_inside = np.where(x_map - b[:, 0] < b[:, 1] - x_map, 1.0, -1.0)
+                    if shrink <= 1e-3:
+                        step = np.abs(step) * toward_inside
                     init[0, w] = x_map + shrink * step
         else:
             init, _ = initial_from_prior(prior, 1, nw, int(rng.integers(2**32)), posterior=post)
