@@ -21,7 +21,17 @@ K_L, L0        () or (Nc,)      known perimeter stiffness and target perimeter
 sigma          ()               position noise (same units as the vertices)
 truth_K_A,     (G,)             optional: the true per-group parameters
 truth_A0
+tissue_*       (see below)      optional: every field of the initial tissue, as
+                                :func:`vmenv.data.io.tissue_arrays` writes it (border
+                                kind, line tension, border velocity, gamma, K_A, A0,
+                                cell types, ...); when present it is the initial tissue
 =============  ===============  ==========================================================
+
+:func:`save_dataset` writes the ``tissue_*`` keys, so a data set round-trips exactly (a
+free-border tissue with line tension keeps both, and so its log-likelihood); a file
+without them (a user's own) gets the defaults above (periodic with a box, else a free
+border without line tension, ``gamma = 1``).  The file is written atomically (a temporary
+file in the same folder, then ``os.replace``): a reader never sees half a file.
 
 ``.json``: an object ``{"box": [Lx, Ly] or null, "cells": [[i, ...], ...], "frames":
 [{"time": t, "vertices": [[x, y], ...]}, ...], "sigma": s, "groups": [...], "K_L": ..,
@@ -45,7 +55,7 @@ from vmenv.data import atomic
 
 from .params import check_groups
 
-__all__ = ["Dataset", "default_tissue", "synthetic_dataset", "save_dataset", "load_dataset",
+__all__ = ["Dataset", "default_tissue", "free_border_tissue", "synthetic_dataset", "save_dataset", "load_dataset",
            "DEFAULT", "QUICK"]
 
 # The built-in default: a periodic Voronoi tissue of 24 cells of two types, relaxing from the
@@ -126,13 +136,35 @@ def default_tissue(n_cells=24, n_types=2, *, seed=1, fractions=None, lloyd=5, p0
     return relaxed.tissue.replace(cell_types=types)
 
 
+def free_border_tissue(n_cells=16, n_types=2, *, seed=1, line_tension=0.0, p0=3.6, lloyd=3):
+    """Initial geometry with a free border: a Voronoi patch (:func:`vmenv.generate.voronoi_patch`)
+    relaxed as a homogeneous tissue (``K_A = 1``, ``A0 = 1``, ``L0 = p0``) with the given
+    border ``line_tension``, then random cell types.  Tissues from segmentation masks look
+    like this: on them the gauge symmetry is broken and ``P_g`` is identifiable."""
+    t = generate.voronoi_patch(n_cells, seed=seed, lloyd=lloyd, p0=p0)
+    if line_tension:
+        t = t.replace(line_tension=line_tension)
+    relaxed = vmenv.relax(t, ftol=1e-8, t1=False)
+    for _ in range(3):  # FIRE restarts until the minimum is reached
+        if relaxed.max_force < 1e-6:
+            break
+        relaxed = vmenv.relax(relaxed.tissue, ftol=1e-8, t1=False)
+    if not relaxed.max_force < 1e-5:
+        raise ValueError(f"the free-border tissue (n_cells={n_cells}, seed={seed}) did not relax "
+                         f"(max |F| = {relaxed.max_force:.3g}); try another seed")
+    types = generate.assign_types(n_cells, n_types, seed=seed)
+    return relaxed.tissue.replace(cell_types=types)
+
+
 def synthetic_dataset(n_cells=24, n_types=2, *, K_A=(1.0, 3.0), A0=(0.8, 1.3), times=(0.25, 0.5, 1.0, 2.0),
-                      sigma=0.01, seed=1, p0=3.6, rtol=1e-7, fractions=None):
+                      sigma=0.01, seed=1, p0=3.6, rtol=1e-7, fractions=None, tissue=None):
     """Synthetic "experimental" data from known per-type parameters.
 
     ``L0`` of each type is ``p0 * sqrt(A0_true)`` (a known constant, target shape index
     ``p0`` < 3.81: a solid tissue), ``K_L = 1``.  The trajectory is computed at a tighter
     tolerance than the forward model uses, then Gaussian noise of ``sigma`` is added.
+    ``tissue``: the initial geometry (with ``cell_types``; e.g. :func:`free_border_tissue`)
+    instead of :func:`default_tissue`'s periodic one; its border and line tension are kept.
     """
     from .forward import RelaxationModel, add_noise
 
@@ -140,7 +172,13 @@ def synthetic_dataset(n_cells=24, n_types=2, *, K_A=(1.0, 3.0), A0=(0.8, 1.3), t
     A0 = np.asarray(A0, dtype=float)
     if K_A.shape != (n_types,) or A0.shape != (n_types,):
         raise ValueError(f"K_A and A0 need one value per type ({n_types}), got {K_A.shape}, {A0.shape}")
-    t0 = default_tissue(n_cells, n_types, seed=seed, fractions=fractions, p0=p0)
+    if tissue is None:
+        t0 = default_tissue(n_cells, n_types, seed=seed, fractions=fractions, p0=p0)
+    else:
+        if tissue.cell_types is None:
+            raise ValueError("tissue= needs cell_types (one type label per cell)")
+        t0 = tissue
+        n_cells = t0.n_cells
     types = t0.cell_types
     t0 = t0.replace(K_L=1.0, L0=p0 * np.sqrt(A0[types]))
     model = RelaxationModel(t0, times, rtol=rtol)
@@ -157,8 +195,14 @@ def synthetic_dataset(n_cells=24, n_types=2, *, K_A=(1.0, 3.0), A0=(0.8, 1.3), t
 # --------------------------------------------------------------------------------------
 
 
+TISSUE_PREFIX = "tissue_"
+
+
 def save_dataset(ds: Dataset, path):
-    """Write ``ds`` as ``.npz`` in the documented layout (frame 0 = ``tissue0``)."""
+    """Write ``ds`` as ``.npz`` in the documented layout (frame 0 = ``tissue0``), with every
+    field of ``tissue0`` under ``tissue_*`` keys; atomic (temporary file + ``os.replace``)."""
+    from vmenv.data.io import tissue_arrays
+
     topo = ds.tissue0.topology
     verts = np.concatenate([ds.tissue0.vertices[None], ds.frames], axis=0)
     out = dict(vertices=verts, times=np.concatenate([[0.0], ds.times]), cell_ptr=topo.ptr, cell_idx=topo.idx,
@@ -167,6 +211,7 @@ def save_dataset(ds: Dataset, path):
     if ds.truth is not None:
         out["truth_K_A"] = np.asarray(ds.truth["K_A"], float)
         out["truth_A0"] = np.asarray(ds.truth["A0"], float)
+    out.update({TISSUE_PREFIX + k: v for k, v in tissue_arrays(ds.tissue0).items()})
     atomic.savez(path, **out)  # atomic: a killed writer leaves the old file or the new one
     return Path(path)
 
@@ -182,7 +227,7 @@ def _unwrap(frames, box):
     return out
 
 
-def _build(verts, times, cells, box, groups, K_L, L0, sigma, truth, source):
+def _build(verts, times, cells, box, groups, K_L, L0, sigma, truth, source, tissue=None):
     verts = np.asarray(verts, dtype=float)
     times = np.asarray(times, dtype=float).ravel()
     if verts.ndim != 3 or verts.shape[-1] != 2:
@@ -199,7 +244,12 @@ def _build(verts, times, cells, box, groups, K_L, L0, sigma, truth, source):
     if groups is None:
         groups = np.zeros(len(cells), dtype=np.int64)
     groups = np.asarray(groups)
-    t0 = vmenv.Tissue(verts[0], cells, box=box, K_L=K_L, L0=L0, cell_types=groups)
+    if tissue is None:
+        t0 = vmenv.Tissue(verts[0], cells, box=box, K_L=K_L, L0=L0, cell_types=groups)
+    else:
+        if tissue.n_vertices != verts.shape[1] or not np.array_equal(tissue.vertices, verts[0]):
+            raise ValueError(f"{source}: the stored tissue does not match frame 0 of the vertices")
+        t0 = tissue
     return Dataset(t0, times[1:] - times[0], verts[1:], sigma, groups, truth=truth, meta={"source": source})
 
 
@@ -214,8 +264,14 @@ def load_dataset(path):
             if "truth_K_A" in z:
                 truth = {"K_A": z["truth_K_A"].tolist(), "A0": z["truth_A0"].tolist()}
             groups = z["groups"] if "groups" in z else None
+            tissue = None
+            stored = {k[len(TISSUE_PREFIX):]: z[k] for k in z.files if k.startswith(TISSUE_PREFIX)}
+            if stored:
+                from vmenv.data.io import tissue_from_arrays
+
+                tissue = tissue_from_arrays(stored, source=str(path))
             return _build(z["vertices"], z["times"], cells, z["box"], groups, z["K_L"], z["L0"], float(z["sigma"]),
-                          truth, str(path))
+                          truth, str(path), tissue=tissue)
     if path.suffix == ".json":
         d = json.loads(path.read_text())
         for key in ("cells", "frames", "sigma"):
