@@ -124,11 +124,11 @@ def default_tissue(n_cells=24, n_types=2, *, seed=1, fractions=None, lloyd=5, p0
     relaxation observed afterwards is driven by the types' own parameters.
     """
     t = generate.periodic_voronoi(n_cells, seed=seed, lloyd=lloyd, p0=p0)
-    relaxed = vmenv.relax(t, ftol=1e-8)
+    relaxed = vmenv.relax(t, ftol=1e-8, warn=False)
     for _ in range(3):  # FIRE may stop after a T1; restart it until the minimum is reached
         if relaxed.max_force < 1e-6:
             break
-        relaxed = vmenv.relax(relaxed.tissue, ftol=1e-8)
+        relaxed = vmenv.relax(relaxed.tissue, ftol=1e-8, warn=False)
     if not relaxed.max_force < 1e-6:
         raise ValueError(f"the initial tissue (n_cells={n_cells}, seed={seed}) did not relax "
                          f"(max |F| = {relaxed.max_force:.3g}); try another seed")
@@ -144,11 +144,11 @@ def free_border_tissue(n_cells=16, n_types=2, *, seed=1, line_tension=0.0, p0=3.
     t = generate.voronoi_patch(n_cells, seed=seed, lloyd=lloyd, p0=p0)
     if line_tension:
         t = t.replace(line_tension=line_tension)
-    relaxed = vmenv.relax(t, ftol=1e-8, t1=False)
+    relaxed = vmenv.relax(t, ftol=1e-8, t1=False, warn=False)
     for _ in range(3):  # FIRE restarts until the minimum is reached
         if relaxed.max_force < 1e-6:
             break
-        relaxed = vmenv.relax(relaxed.tissue, ftol=1e-8, t1=False)
+        relaxed = vmenv.relax(relaxed.tissue, ftol=1e-8, t1=False, warn=False)
     if not relaxed.max_force < 1e-5:
         raise ValueError(f"the free-border tissue (n_cells={n_cells}, seed={seed}) did not relax "
                          f"(max |F| = {relaxed.max_force:.3g}); try another seed")

@@ -120,8 +120,9 @@ def _chain_note(chk):
             "its ESS is approximate")
 
 
-def run_demo(out, *, quick=False, seed=0, workers=1, progress=True):
-    """Run the demonstration; returns the report dict (also written to out/report.json)."""
+def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
+    """Run the demonstration; returns the report dict (also written to out/report.json).
+    ``shown`` is the folder that messages name (where ``out`` ends up, if the caller moves it)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -241,7 +242,7 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True):
             pool.join()
     report["runtime_s"] = time.perf_counter() - t_start
     write_json(out / "report.json", report)
-    _print_report(report, out)
+    _print_report(report, Path(shown) if shown is not None else out)
     return report
 
 
@@ -507,8 +508,9 @@ def _print_report(r, out):
 
 
 def add_arguments(p):
-    p.add_argument("--out", default="demo-out",
-                   help="output folder (default: demo-out; vmenv demo writes to vmenv-demo-out)")
+    from vmenv.cli import add_out_arguments
+
+    add_out_arguments(p, "demo-out", "output folder (vmenv demo writes to vmenv-demo-out)")
     p.add_argument("--quick", action="store_true", help="small budget (for tests)")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--workers", type=int, default=None,
@@ -520,5 +522,10 @@ def run(args):
     workers = args.workers if args.workers is not None else (1 if args.quick else 2)
     if workers < 1:
         raise InputError(f"--workers must be >= 1, got {workers}")
-    run_demo(args.out, quick=args.quick, seed=args.seed, workers=workers, progress=not args.no_progress)
+    from vmenv.cli import OutputDir
+
+    # a non-empty folder only with --overwrite, and then swapped in whole at the end
+    with OutputDir(args.out, overwrite=args.overwrite) as outdir:
+        run_demo(outdir.path, quick=args.quick, seed=args.seed, workers=workers, progress=not args.no_progress,
+                 shown=outdir.target)
     return 0

@@ -218,8 +218,12 @@ def abc_to_datatree(res, param, *, n_draws=None, seed=0):
 
 
 def save_netcdf(dt, path):
-    """Write a DataTree to netCDF (h5netcdf engine: no netCDF C library needed)."""
-    dt.to_netcdf(str(path), engine="h5netcdf")
+    """Write a DataTree to netCDF (h5netcdf engine: no netCDF C library needed), atomically
+    (a temporary file in the same folder, then ``os.replace``)."""
+    from vmenv.data.atomic import atomic_path
+
+    with atomic_path(path) as tmp:
+        dt.to_netcdf(str(tmp), engine="h5netcdf")
     return path
 
 

@@ -18,7 +18,7 @@ export MPLBACKEND="${MPLBACKEND:-Agg}"
 export OPENBLAS_NUM_THREADS="${OPENBLAS_NUM_THREADS:-1}" OMP_NUM_THREADS="${OMP_NUM_THREADS:-1}"  # see test.sh
 
 if [[ -f calibration/cli.py ]]; then
-    exec .venv/bin/vmcal demo --out "$OUT" "$@"
+    exec .venv/bin/vmcal demo --out "$OUT" --overwrite "$@"   # a re-run replaces the earlier demo whole
 else
-    exec .venv/bin/python -m vmenv demo --out "$OUT" "$@"
+    exec .venv/bin/python -m vmenv demo --out "$OUT" --overwrite "$@"
 fi

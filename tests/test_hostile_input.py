@@ -288,3 +288,24 @@ def test_periodic_voronoi_denormal_aspect_is_named():
     """Found by the fuzz test: aspect=5e-324 made the box inf x 0 and Qhull saw NaN points."""
     with pytest.raises(InputError, match=r"periodic_voronoi: aspect must be in \[1e-06, 1e\+06\]"):
         generate.periodic_voronoi(3, aspect=5e-324)
+
+
+def test_relax_short_of_ftol_warns_with_its_reason():
+    t = generate.periodic_voronoi(30, seed=3, lloyd=2)
+    with pytest.warns(vmenv.ConvergenceWarning, match="max_iter"):
+        r = vmenv.relax(t, ftol=1e-10, max_iter=5)
+    assert not r.converged and "max_iter" in r.reason
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert not vmenv.relax(t, ftol=1e-10, max_iter=5, warn=False).converged  # the caller reads it
+
+
+def test_vmcal_demo_refuses_a_non_empty_out_unless_overwrite(tmp_path, capsys):
+    from calibration import cli as vmcal
+
+    out = tmp_path / "d"
+    out.mkdir()
+    (out / "report.json").write_text("{}")
+    rc = vmcal.main(["demo", "--out", str(out), "--quick", "--no-progress"])
+    err = capsys.readouterr().err
+    assert rc == 2 and "--overwrite" in err and (out / "report.json").read_text() == "{}"

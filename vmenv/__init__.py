@@ -22,7 +22,7 @@ environment ids are registered as soon as Gymnasium is imported (:mod:`vmenv._gy
 from . import _compat, _gym
 from .dynamics.integrate import Trajectory, integrate
 from .dynamics.relax import RelaxResult, relax
-from .errors import SimulationError, VmenvError
+from .errors import ConvergenceWarning, InputError, SimulationError, VmenvError
 from .physics.energy import energy, forces
 from .physics import gauge, observables
 from .tissue import generate
@@ -42,5 +42,5 @@ def __getattr__(name):
 
 __all__ = [
     "Tissue", "AffineFlow", "SphereTissue", "energy", "forces", "integrate", "relax", "Trajectory", "RelaxResult", "T1Event",
-    "SimulationError", "VmenvError", "generate", "observables", "gauge",
+    "SimulationError", "VmenvError", "InputError", "ConvergenceWarning", "generate", "observables", "gauge",
 ]

@@ -24,6 +24,11 @@ class PrecisionWarning(UserWarning):
     gauge shift much larger than the target areas)."""
 
 
+class ConvergenceWarning(UserWarning):
+    """An iterative method stopped short of the tolerance it was asked for (e.g. ``relax``
+    reaching ``max_iter`` or stalling); the result says why (``RelaxResult.reason``)."""
+
+
 class SimulationError(VmenvError, RuntimeError):
     """A run could not continue: a step gave non-finite positions or an invalid mesh.
 

@@ -140,7 +140,7 @@ def relax_robust(t, *, ftol: float = 1e-7, thresholds=(0.1, 0.15, 0.2), max_iter
     ell = math.sqrt(float(np.mean(t.areas())))
     res = None
     for thr in thresholds if t1 else thresholds[:1]:
-        res = relax(rep, ftol=ftol, max_iter=max_iter, t1=t1, t1_threshold=thr * ell)
+        res = relax(rep, ftol=ftol, max_iter=max_iter, t1=t1, t1_threshold=thr * ell, warn=False)
         ok = res.max_force < accept * ftol
         if ok or thr == (thresholds if t1 else thresholds[:1])[-1]:
             break

@@ -9,10 +9,10 @@ columns; pressure, stress and the target shape index ``p0`` do not.
 
 from __future__ import annotations
 
-import json
 
 import numpy as np
 
+from ..data.jsonio import dumps
 from . import UserError
 
 
@@ -68,8 +68,8 @@ def run(args) -> int:
         raise UserError(f"{path}: not a tissue")
     rows = observables_in_gauges(t)
     if args.json:
-        print(json.dumps({k: {"raw": r, "zpg": z, "gauge_invariant": inv} for k, (r, z, inv) in rows.items()},
-                         indent=2))
+        # standard JSON (a non-finite value is null), like every JSON the project writes
+        print(dumps({k: {"raw": r, "zpg": z, "gauge_invariant": inv} for k, (r, z, inv) in rows.items()}))
         return 0
     print(f"{path}: {t.n_cells} cells, {t.n_vertices} vertices, border {t.border}")
     print("per-cell quantities: mean ± std over cells; tensors: mean components")

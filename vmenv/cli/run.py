@@ -459,7 +459,7 @@ def _relaxed(scene, tissue, relax):
     from ..errors import SimulationError
 
     try:
-        result = relax(tissue, ftol=ftol, max_iter=max_iter)
+        result = relax(tissue, ftol=ftol, max_iter=max_iter, warn=False)
     except SimulationError as exc:
         raise scene.error("relax", None, f"the relaxation failed: {exc}") from None
     if not result.converged:

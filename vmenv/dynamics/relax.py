@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from .. import validate
-from ..errors import SimulationError
+from ..errors import ConvergenceWarning, SimulationError
 from ..tissue.surgery import T2Event
 from ..tissue.tissue import Tissue
 from .integrate import RESCUE_STEP_RATIO, _progress, _Run
@@ -52,7 +52,7 @@ class RelaxResult:
 
 def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100_000, dt: float | None = None,
           t1_threshold: float | None = None, t1_length: float | None = None, full_output: bool | None = None,
-          progress: bool = False, t2: bool = True, t2_area: float | None = None) -> RelaxResult:
+          progress: bool = False, t2: bool = True, t2_area: float | None = None, warn: bool = True) -> RelaxResult:
     """Minimise the energy with FIRE (Bitzek et al. 2006) until max |F| < ftol.
 
     The energy never rises under a FIRE step (beyond its round-off, 1e-14 relative): a step
@@ -67,6 +67,9 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
     zero-energy manifold, converges to E ~ 0 and |F| ~ 0).  Fixed and driven
 border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed Tissue
     is its ``.tissue``); ``full_output`` is deprecated and ignored (it chose between the two).
+    A result short of ``ftol`` is never silent: it warns with a
+    :class:`~vmenv.errors.ConvergenceWarning` naming the reason, unless ``warn=False`` (for
+    callers that read ``converged`` themselves).
     """
     if full_output is not None:
         import warnings
@@ -191,6 +194,11 @@ border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed 
     relaxed = run.tissue_now(x)
     if fmax >= ftol and not reason:
         reason = f"max_iter ({max_iter}) reached with max |F| = {fmax:.3g}"
-    return RelaxResult(relaxed, fmax < ftol, it, fmax, np.array(energies),
-                       [ev for ev in run.events if not isinstance(ev, T2Event)], reason,
-                       [ev for ev in run.events if isinstance(ev, T2Event)])
+    result = RelaxResult(relaxed, fmax < ftol, it, fmax, np.array(energies),
+                         [ev for ev in run.events if not isinstance(ev, T2Event)], reason,
+                         [ev for ev in run.events if isinstance(ev, T2Event)])
+    if warn and not result.converged:
+        import warnings
+
+        warnings.warn(f"relax did not reach ftol={ftol:g}: {reason}", ConvergenceWarning, stacklevel=2)
+    return result
