@@ -112,3 +112,15 @@ def test_observables_have_one_home(tissue):
     assert gauge.pressure is obs.pressure and gauge.stress_tensor is obs.stress_tensor
     assert obs.energy is vmenv.energy
     np.testing.assert_allclose(obs.pressure(tissue, "zpg"), obs.relative_pressure(tissue), atol=1e-12)
+
+
+def test_rigidity_shear_modulus_is_renamed_and_warns():
+    from vmenv import hessian, rigidity
+
+    t = rigidity.homogeneous_tissue(3.6, n_cells=16, seed=1)
+    res = vmenv.relax(t, ftol=1e-9)
+    with pytest.warns(DeprecationWarning, match="finite_strain_shear_modulus"):
+        old = rigidity.shear_modulus(res.tissue)
+    new = rigidity.finite_strain_shear_modulus(res.tissue)
+    assert old == new and isinstance(new.G, float) and new.converged
+    assert isinstance(hessian.shear_modulus(res.tissue), float)  # the linear-response one: a float

@@ -68,7 +68,7 @@ def test_pure_shear_preserves_area_and_bad_input():
     with pytest.raises(ValueError, match="a0_factor"):
         rg.homogeneous_tissue(3.7, a0_factor=0.0)
     with pytest.raises(ValueError, match="strain"):
-        rg.shear_modulus(t, strain=0.0)
+        rg.finite_strain_shear_modulus(t, strain=0.0)
 
 
 @pytest.mark.parametrize("seed", [1, 2, 17])

@@ -36,10 +36,11 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from typing import NamedTuple
 
 import numpy as np
 
-from ..errors import InputError
+from ..errors import InputError, deprecated_alias
 
 A0_GAUGES = {"A_total/Nc": 1.0, "A_total/(4 Nc)": 0.25}
 
@@ -156,11 +157,21 @@ def pure_shear(t, strain: float):
     return t.replace(vertices=t.vertices * m, box=t.box * m)
 
 
-def shear_modulus(t, *, strain: float = 0.01, ftol: float = 1e-7):
+class FiniteStrainModulus(NamedTuple):
+    """A shear modulus from finite strains, and whether its relaxations converged."""
+
+    G: float
+    converged: bool
+
+
+def finite_strain_shear_modulus(t, *, strain: float = 0.01, ftol: float = 1e-7) -> FiniteStrainModulus:
     """G = (E(s) + E(-s) - 2 E(0)) / (4 s^2 A_total) from finite pure shears +-s, each
     relaxed without T1s (the linear response of the network; T1s would let it flow
     plastically).  ``t`` must be relaxed.  Energies in the ZPG; the shear preserves the total
-    area, so the result is the same in every gauge.  Returns (G, converged)."""
+    area, so the result is the same in every gauge.  Returns ``(G, converged)``.
+
+    The linear-response modulus of a relaxed state, from the Hessian without finite strains,
+    is :func:`vmenv.hessian.shear_modulus` (a float)."""
     from ..physics.energy import energy
 
     if not 0 < abs(strain) < 0.2:
@@ -175,7 +186,12 @@ def shear_modulus(t, *, strain: float = 0.01, ftol: float = 1e-7):
         e.append(energy(gauge_invariant_representative(res.tissue)))
         ok &= converged
     area = float(np.prod(t.box))
-    return (e[0] + e[1] - 2 * e0) / (4 * strain ** 2 * area), ok
+    return FiniteStrainModulus(float((e[0] + e[1] - 2 * e0) / (4 * strain ** 2 * area)), bool(ok))
+
+
+# the old name clashed with vmenv.hessian.shear_modulus, which returns a float
+shear_modulus = deprecated_alias(finite_strain_shear_modulus, "vmenv.rigidity.shear_modulus",
+                                 "vmenv.rigidity.finite_strain_shear_modulus")
 
 
 def transition_point(p0, energy, converged=None, *, K_L: float = 1.0, mean_area: float = 1.0,
@@ -245,7 +261,7 @@ def scan(p0_values, *, n_cells: int = 48, seed: int = 0, a0_factor: float = 1.0,
         q[k] = shape_index(res.tissue)
         e[k] = zpg_energy(res.tissue) / n_cells
         if shear:
-            g[k], ok = shear_modulus(res.tissue, strain=strain, ftol=ftol)
+            g[k], ok = finite_strain_shear_modulus(res.tissue, strain=strain, ftol=ftol)
             conv[k] &= ok
     p_star_e = transition_point(p0_values, e, conv, mean_area=1.0)
     p_star_g = shear_transition_point(p0_values, g, conv) if shear else float("nan")

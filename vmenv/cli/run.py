@@ -249,27 +249,27 @@ def build_tissue(scene: Scene):
     return _apply_border(scene, t)
 
 
+def _scene_file(scene, key, what):
+    """The existing file that [tissue] ``key`` names (relative to the scene), or an error."""
+    name = scene.get("tissue", key)
+    if name is None:
+        raise scene.error("tissue", "generator", f'generator = "{key}" needs tissue.{key}{what}')
+    path = scene.resolve(name)
+    if not path.exists():
+        raise scene.error("tissue", key, f"{path}: no such file")
+    return path
+
+
 def _from_file(scene):
     from ..data.io import load_tissue
 
-    name = scene.get("tissue", "file")
-    if name is None:
-        raise scene.error("tissue", "generator", 'generator = "file" needs tissue.file')
-    path = scene.resolve(name)
-    if not path.exists():
-        raise scene.error("tissue", "file", f"{path}: no such file")
-    return load_tissue(path, frame=scene.get("tissue", "frame"))
+    return load_tissue(_scene_file(scene, "file", ""), frame=scene.get("tissue", "frame"))
 
 
 def _from_mask(scene):
     from ..data.segmentation import from_mask
 
-    name = scene.get("tissue", "mask")
-    if name is None:
-        raise scene.error("tissue", "generator", 'generator = "mask" needs tissue.mask (a .npy label image)')
-    path = scene.resolve(name)
-    if not path.exists():
-        raise scene.error("tissue", "mask", f"{path}: no such file")
+    path = _scene_file(scene, "mask", " (a .npy label image)")
     try:
         mask = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:
