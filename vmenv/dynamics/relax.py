@@ -48,8 +48,11 @@ class RelaxResult:
 
 def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100_000, dt: float | None = None,
           t1_threshold: float | None = None, t1_length: float | None = None, full_output: bool | None = None,
-          progress: bool = False) -> RelaxResult:
+          progress: bool = False, method: str = "fire") -> RelaxResult:
     """Minimise the energy with FIRE (Bitzek et al. 2006) until max |F| < ftol.
+
+    ``method="lbfgs"`` (compiled L-BFGS) or ``"newton"`` (damped Newton on the sparse
+    Hessian) run :func:`vmenv.dynamics.minimize.minimize` instead (``dt`` does not apply).
 
     The energy never rises under a FIRE step (beyond its round-off, 1e-14 relative): a step
     that would raise it, or invert a cell, is undone (velocities zeroed, step halved).  A
@@ -63,6 +66,11 @@ def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100
     border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed Tissue
     is its ``.tissue``); ``full_output`` is deprecated and ignored (it chose between the two).
     """
+    if method != "fire":
+        from .minimize import minimize
+
+        return minimize(t, method=method, ftol=ftol, t1=t1, max_iter=max_iter, t1_threshold=t1_threshold,
+                        t1_length=t1_length, progress=progress)
     if full_output is not None:
         import warnings
 

@@ -1,0 +1,262 @@
+"""Layer 5: :func:`minimize`, quasi-static relaxation by a damped Newton method on the sparse
+analytic Hessian, inside the engine's validity checks; ``relax(t, method="newton")``.
+
+FIRE (:func:`vmenv.relax`) needs thousands of force evaluations to reach max |F| < 1e-8 and
+L-BFGS a few thousand more; the energy is a sum of small per-cell terms whose Hessian is
+sparse and cheap (:class:`vmenv.physics.hessian.HessianBuilder`), so a Newton step costs one
+sparse LU (SuperLU, minimum degree on A^T + A) and converges quadratically near a minimum.
+
+The iteration (Levenberg-Marquardt damping with a backtracking line search)::
+
+    (H + mu I) p = F                       F = -dE/dr, held border vertices removed
+    x <- x + alpha p,  alpha = 1, 1/2, ...  until the step is accepted
+
+- **Zero modes.** The Hessian is singular: the two translations of a periodic tissue, three
+  rigid motions of a free one, and the floppy modes of a fluid tissue (p0 > 3.81).  The
+  damping ``mu >= MU_MIN * s`` (s: the median |diagonal| of H) keeps ``H + mu I`` regular;
+  F is orthogonal to the rigid motions, so they get no step.
+- **Indefinite Hessians** far from a minimum: when ``p`` is not a descent direction
+  (``F . p <= 0``), or no step along it is accepted, mu grows tenfold and the system is
+  solved again; it shrinks threefold after every full step, so Newton's quadratic
+  convergence returns near the minimum.
+- **Acceptance:** the step may not invert or degenerate a cell (the same check as FIRE's;
+  a transient self-intersection is allowed and the result is checked), and it must lower the
+  energy (Armijo), or, once the energy change is below its round-off (1e-14 relative), keep
+  the energy within round-off and lower max |F|.  A step moves no vertex by more than
+  ``MAX_STEP`` sqrt(<A>).
+- **T1s** (``t1=True``) as in :func:`vmenv.relax`: applied between steps; the Hessian is
+  rebuilt on the new topology.
+- **Geometries:** those with ``has_hessian`` (planar: periodic, free, with border line
+  tension, fixed and driven borders, whose border vertices are held).  Others (the sphere)
+  are refused with a ValueError naming the method and the geometry.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.linalg import splu
+
+from ..kernels import lbfgs as kl
+from ..kernels import mesh as km
+from ..physics.hessian import HessianBuilder
+from ..tissue.tissue import Tissue
+from .integrate import _progress, _Run
+from .relax import ENERGY_NOISE, RelaxResult
+
+METHODS = ("lbfgs", "newton")
+LBFGS_MEMORY = 10
+MU_MIN = 1e-12  # relative to the median |diagonal| of H: keeps H + mu I regular on its zero modes
+MU_START = 1e-3
+MU_MAX = 1e12
+MAX_STEP = 0.25  # largest vertex displacement of one step, in sqrt(<A>)
+ARMIJO = 1e-4
+MAX_HALVINGS = 12
+
+
+def _energy_forces(dyn, x, held, out):
+    """(E, F = -dE/dr with held vertices zeroed, cells made invalid) at x: one force pass."""
+    f = dyn.raw_forces(x, out)
+    f[held] = 0.0
+    e = km.energy_from(dyn.area, dyn.perim, dyn.ka, dyn.target_areas(), dyn.kl, dyn.l0, dyn.ev, dyn.ext,
+                       dyn.use_ext)
+    bad = dyn.bad_cells(check_simple=False)
+    if bad.size == 0 and not (math.isfinite(e) and np.all(np.isfinite(f))):
+        bad = np.array([-1])
+    return e, f, bad
+
+
+class _Newton:
+    """The linear algebra of one topology: the Hessian's CSR pattern, its diagonal slots and
+    the free degrees of freedom."""
+
+    def __init__(self, dyn):
+        self.builder = HessianBuilder(dyn)
+        b = self.builder
+        n = b.n
+        free = np.ones(n, dtype=bool)
+        free[b.held_dofs] = False
+        self.free = np.flatnonzero(free)
+        self.all_free = self.free.size == n
+        rows = np.repeat(np.arange(n), np.diff(b.indptr))
+        self.diag_slot = np.flatnonzero(rows == b.indices)
+
+    def hessian(self, x):
+        """H at x (the dynamics must have been evaluated at x) on the free dofs, CSC."""
+        h = self.builder.hessian(x, evaluated=True)
+        if not self.all_free:
+            h = h[self.free][:, self.free]
+        return h.tocsc()
+
+    def solve(self, h, mu, rhs):
+        a = h.copy()
+        a.setdiag(a.diagonal() + mu)
+        lu = splu(a, permc_spec="MMD_AT_PLUS_A", diag_pivot_thresh=0.0,
+                  options={"SymmetricMode": True})
+        p = np.zeros(self.builder.n)
+        p[self.free] = lu.solve(rhs.ravel()[self.free])
+        return p.reshape(rhs.shape)
+
+
+def _lbfgs(run, x, ftol, max_iter, max_step, memory):
+    """relax(method="lbfgs"): the compiled loop (:mod:`vmenv.kernels.lbfgs`), returning to
+    Python for T1s.  Returns (x, converged, iterations, max |F|, energies, last valid state)."""
+    energies = [run.dyn.energy(x)]
+    it = 0
+    last_valid = (x.copy(), run.dyn, 0)
+    watch_topo = None
+    while True:
+        dyn = run.dyn
+        if watch_topo is not dyn.topo:
+            watch_topo = dyn.topo
+            watch = np.ones(dyn.edges.shape[0], dtype=np.bool_)
+            held = dyn.constrained if dyn.constrained is not None else np.zeros(0, dtype=np.int64)
+            nv = x.shape[0]
+            mem = (np.zeros((memory, 2 * nv)), np.zeros((memory, 2 * nv)), np.zeros(memory), np.zeros(memory))
+        if run._ineligible[0] is dyn.topo:
+            watch[run._ineligible[1]] = False
+        mesh, params, scratch = dyn.kernel_tables()
+        left = max_iter - it
+        e_buf = np.empty(max(left, 1))
+        ctrl = (float(ftol), int(left), float(max_step), float(ENERGY_NOISE),
+                float(run.t1_threshold) if run.t1 else 0.0)
+        status, k, fmax, n_eval = kl.lbfgs_loop(x, mesh, params, scratch, held, mem, ctrl, watch, e_buf)
+        dyn.n_evals += n_eval
+        it += k
+        energies.extend(e_buf[:k].tolist())
+        if status == kl.INVALID_START:
+            run.fail("relax(method='lbfgs'): the state is invalid", it, 0.0, dyn.bad_cells(False), last_valid[0],
+                     None, (it, 0, run.n_evals), "lbfgs", "raw")
+        if status != kl.T1_DUE:
+            return x, status == kl.CONVERGED, it, fmax, energies, last_valid
+        if dyn.bad_cells().size == 0:
+            last_valid = (x.copy(), dyn, len(run.events))
+        x_new, changed = run.maybe_t1(x, 0.0, None)
+        if changed:
+            x = np.ascontiguousarray(x_new)
+
+
+def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool = True, max_iter: int = 10_000,
+             t1_threshold: float | None = None, t1_length: float | None = None,
+             progress: bool = False) -> RelaxResult:
+    """Minimise the energy until max |F| < ftol by damped Newton steps on the sparse analytic
+    Hessian (module docstring), inside the engine's validity checks.
+
+    Returns a :class:`vmenv.RelaxResult` like :func:`vmenv.relax` (``n_iter`` counts Newton
+    iterations, ``energies`` the energy after each).  ``relax(t, method="newton", ...)`` calls
+    this.  Raises ValueError on a geometry without an analytic Hessian (the sphere) and a
+    :class:`SimulationError` (with the last valid state) if the result is not a valid mesh.
+    """
+    if method not in METHODS:
+        raise ValueError(f"relax: method must be 'fire' or one of {METHODS}, got {method!r}")
+    if not ftol > 0:
+        raise ValueError(f"ftol must be > 0, got {ftol}")
+    run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge="raw", check_simple=True)
+    x = np.array(t.vertices, dtype=np.float64)
+    if method == "lbfgs":
+        run.dyn.require("supports_compiled_loop", f"relax(method={method!r})")
+        x, converged, it, fmax, energies, (x_ok, dyn_ok, n_ev) = _lbfgs(run, x, ftol, max_iter, MAX_STEP * run.ell,
+                                                                         LBFGS_MEMORY)
+        run.dyn.update_geometry(x)
+        bad = run.dyn.bad_cells()
+        if bad.size:
+            run.dyn = dyn_ok
+            del run.events[n_ev:]
+            run.fail("relax(method='lbfgs') ended on a self-intersecting mesh; the last valid state is attached",
+                     it, 0.0, bad, x_ok, None, (it, 0, run.n_evals), method, "raw")
+        return RelaxResult(run.tissue_now(x), converged, it, fmax, np.array(energies), list(run.events))
+    run.dyn.require("has_hessian", f"relax(method={method!r})")
+
+    def held_of(dyn):
+        return dyn.constrained if dyn.constrained is not None else np.zeros(0, dtype=np.int64)
+
+    held = held_of(run.dyn)
+    out = np.empty_like(x)
+    e, f, bad = _energy_forces(run.dyn, x, held, out)
+    if bad.size:
+        run.fail("relax(method='newton'): the initial state is invalid", 0, 0.0, bad, x, None, (0, 0, run.n_evals),
+                 method, "raw")
+    f = f.copy()
+    fmax = float(np.max(np.linalg.norm(f, axis=1)))
+    energies = [e]
+    lin = _Newton(run.dyn)
+    mu_rel = MU_START
+    max_step = MAX_STEP * run.ell
+    it = 0
+    bar = _progress(progress, 1.0) if progress else None
+    stuck = False
+    last_simple = (x.copy(), run.dyn, 0)
+    while fmax >= ftol and it < max_iter and not stuck:
+        it += 1
+        h = lin.hessian(x)  # the dynamics was last evaluated at x
+        scale = float(np.median(np.abs(h.diagonal()))) or 1.0
+        accepted = False
+        while not accepted:
+            mu = max(mu_rel, MU_MIN) * scale
+            try:
+                p = lin.solve(h, mu, f)
+                slope = float(np.sum(f * p))
+            except RuntimeError:  # exactly singular: more damping
+                slope = -1.0
+            if not (slope > 0 and math.isfinite(slope)):
+                mu_rel *= 10.0
+                if mu_rel > MU_MAX:
+                    stuck = True
+                    break
+                continue
+            big = float(np.max(np.linalg.norm(p, axis=1)))
+            alpha = min(1.0, max_step / big) if big > 0 else 1.0
+            full = alpha == 1.0
+            for _ in range(MAX_HALVINGS):
+                x_try = x + alpha * p
+                e_try, f_try, bad = _energy_forces(run.dyn, x_try, held, out)
+                if bad.size == 0:
+                    if e_try <= e - ARMIJO * alpha * slope:
+                        accepted = True
+                    elif e_try <= e + ENERGY_NOISE * abs(e):
+                        fmax_try = float(np.max(np.linalg.norm(f_try, axis=1)))
+                        accepted = fmax_try < fmax
+                if accepted:
+                    break
+                alpha *= 0.5
+                full = False
+            if not accepted:
+                mu_rel *= 10.0
+                if mu_rel > MU_MAX:
+                    stuck = True
+                    break
+        if not accepted:
+            run.dyn.update_geometry(x)
+            break
+        mu_rel = mu_rel / 3.0 if full else mu_rel * 2.0
+        x, e = x_try, e_try
+        f = f_try.copy()
+        if run.dyn.n_flagged == 0 or run.dyn.bad_cells().size == 0:  # evaluated at x
+            last_simple = (x.copy(), run.dyn, len(run.events))
+        if run.t1:
+            x_new, changed = run.maybe_t1(x, 0.0, None)
+            if changed:
+                x = x_new
+                held = held_of(run.dyn)
+                out = np.empty_like(x)
+                e, f, _ = _energy_forces(run.dyn, x, held, out)
+                f = f.copy()
+                lin = _Newton(run.dyn)
+                mu_rel = max(mu_rel, MU_START)
+        energies.append(e)
+        fmax = float(np.max(np.linalg.norm(f, axis=1)))
+        if bar is not None:
+            bar.set_postfix(fmax=f"{fmax:.2e}")
+    if bar is not None:
+        bar.close()
+    run.dyn.update_geometry(x)
+    bad = run.dyn.bad_cells()
+    if bad.size:
+        x_ok, run.dyn, n_ev = last_simple
+        del run.events[n_ev:]
+        run.fail(f"relax(method={method!r}) ended on a self-intersecting mesh; the last valid state is attached",
+                 it, 0.0, bad, x_ok, None,
+                 (it, 0, run.n_evals), method, "raw")
+    return RelaxResult(run.tissue_now(x), fmax < ftol, it, fmax, np.array(energies), list(run.events))

@@ -1,0 +1,208 @@
+"""Layer 1: the compiled L-BFGS loop of ``relax(method="lbfgs")`` (numba, arrays in / out).
+
+Limited-memory BFGS (Nocedal 1980; two-loop recursion, initial inverse Hessian
+``gamma I`` with ``gamma = s.y / y.y``) on the planar energy with the force kernel
+:func:`vmenv.kernels.mesh.evaluate`, with a backtracking line search that keeps the mesh
+valid:
+
+- a trial state with an inverted or degenerate cell (``INVALID`` flag) is never accepted;
+  a transient non-convexity is, as in FIRE (the driver checks the result);
+- the step is accepted on the Armijo condition on the energy, or, when the energy change is
+  below its round-off (``noise`` relative), if the energy stays within round-off and |F|
+  falls: this is what lets it reach max |F| of 1e-8 and below, where scipy's L-BFGS-B stops
+  ("relative reduction of f") because the energy no longer resolves its steps;
+- no vertex moves by more than ``max_step`` in one step;
+- a pair with ``s.y <= 0`` is not stored; when no step along the L-BFGS direction is accepted
+  the memory is dropped and steepest descent is tried before giving up.
+
+It returns to Python (status) when converged, when a watched edge gets shorter than the T1
+threshold, when the line search fails and at ``max_iter``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+from .mesh import FASTMATH, INVALID, energy_from, evaluate
+
+CONVERGED, MAX_ITER, T1_DUE, STUCK, INVALID_START = 0, 1, 2, 3, 4
+ARMIJO = 1e-4
+MAX_HALVINGS = 30
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _state(x, mesh, params, scratch, held, f):
+    """(E, max |F|^2, |F|^2, any cell INVALID) at x; f = -dE/dr with held vertices zeroed."""
+    edges, shifts, edge_cells, ptr, he_edge, he_sign = mesh
+    ka, a0, kl, l0, ext, use_ext, zpg = params
+    ev, area, perim, flags, hp, tc = scratch
+    nflag = evaluate(x, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
+                     ev, area, perim, flags, hp, tc, f)
+    for k in range(held.shape[0]):
+        f[held[k], 0] = 0.0
+        f[held[k], 1] = 0.0
+    invalid = False
+    if nflag > 0:
+        for c in range(flags.shape[0]):
+            if flags[c] == INVALID:
+                invalid = True
+                break
+    e = energy_from(area, perim, ka, a0, kl, l0, ev, ext, use_ext)
+    fm = 0.0
+    f2 = 0.0
+    for i in range(f.shape[0]):
+        q = f[i, 0] * f[i, 0] + f[i, 1] * f[i, 1]
+        f2 += q
+        fm = max(fm, q)
+    if not (math.isfinite(e) and math.isfinite(f2)):
+        invalid = True
+    return e, fm, f2, invalid
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _dot(a, b):
+    s = 0.0
+    for i in range(a.shape[0]):
+        s += a[i, 0] * b[i, 0] + a[i, 1] * b[i, 1]
+    return s
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _min_watched(ev, watch):
+    m = math.inf
+    for e in range(ev.shape[0]):
+        if watch[e] and ev[e, 2] < m:
+            m = ev[e, 2]
+    return m
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies):
+    """Minimise from x (overwritten with the result) until max |F| < ftol.
+
+    ``memory = (S, Y, rho, alpha_k)``: (m, 2 Nv), (m, 2 Nv), (m,), (m,) work arrays;
+    ``ctrl = (ftol, max_iter, max_step, noise, t1_threshold)`` (t1_threshold <= 0: no T1
+    watch); ``watch[e]``: edge e may stop the loop for a T1; ``energies``: the energy after
+    each iteration (its length bounds max_iter).  Returns (status, iterations, max |F|,
+    force evaluations).
+    """
+    S, Y, rho, ak = memory
+    ftol, max_iter, max_step, noise, t1_threshold = ctrl
+    m = S.shape[0]
+    n = x.shape[0]
+    nd = 2 * n
+    f = np.empty((n, 2))
+    f_try = np.empty((n, 2))
+    x_try = np.empty((n, 2))
+    p = np.empty((n, 2))
+    ev = scratch[0]
+    e, fm, f2, invalid = _state(x, mesh, params, scratch, held, f)
+    n_eval = 1
+    if invalid:
+        return INVALID_START, 0, math.sqrt(fm), n_eval
+    ftol2 = ftol * ftol
+    n_mem = 0
+    newest = -1
+    gamma = 0.0
+    it = 0
+    while fm >= ftol2:
+        if it >= max_iter:
+            return MAX_ITER, it, math.sqrt(fm), n_eval
+        # two-loop recursion on flat views: p = H_k F (a descent direction, F = -grad E)
+        pf = p.reshape(-1)
+        ff = f.reshape(-1)
+        for i in range(nd):
+            pf[i] = ff[i]
+        for k in range(n_mem):
+            j = (newest - k) % m
+            sj = S[j]
+            yj = Y[j]
+            a = 0.0
+            for i in range(nd):
+                a += sj[i] * pf[i]
+            a *= rho[j]
+            ak[j] = a
+            for i in range(nd):
+                pf[i] -= a * yj[i]
+        if n_mem > 0:
+            for i in range(nd):
+                pf[i] *= gamma
+        for k in range(n_mem - 1, -1, -1):
+            j = (newest - k) % m
+            sj = S[j]
+            yj = Y[j]
+            b = 0.0
+            for i in range(nd):
+                b += yj[i] * pf[i]
+            b = ak[j] - rho[j] * b
+            for i in range(nd):
+                pf[i] += b * sj[i]
+        slope = _dot(f, p)  # -dE/dalpha at alpha = 0
+        if not (slope > 0.0) or n_mem == 0:
+            # no memory, or not a descent direction: steepest descent, scaled to max_step / 10
+            n_mem = 0
+            s_fd = gamma if gamma > 0.0 else 0.1 * max_step / math.sqrt(fm)
+            for i in range(n):
+                p[i, 0] = s_fd * f[i, 0]
+                p[i, 1] = s_fd * f[i, 1]
+            slope = s_fd * f2
+        big = 0.0
+        for i in range(n):
+            big = max(big, p[i, 0] * p[i, 0] + p[i, 1] * p[i, 1])
+        big = math.sqrt(big)
+        alpha = 1.0 if big <= max_step else max_step / big
+        accepted = False
+        for _ in range(MAX_HALVINGS):
+            for i in range(n):
+                x_try[i, 0] = x[i, 0] + alpha * p[i, 0]
+                x_try[i, 1] = x[i, 1] + alpha * p[i, 1]
+            e_t, fm_t, f2_t, inv_t = _state(x_try, mesh, params, scratch, held, f_try)
+            n_eval += 1
+            if not inv_t:
+                if e_t <= e - ARMIJO * alpha * slope:
+                    accepted = True
+                elif e_t <= e + noise * abs(e) and f2_t < f2:
+                    accepted = True
+            if accepted:
+                break
+            alpha *= 0.5
+        if not accepted:
+            if n_mem > 0:
+                n_mem = 0  # drop the memory, try steepest descent (f is still the force at x)
+                gamma = 0.0
+                continue
+            e, fm, f2, invalid = _state(x, mesh, params, scratch, held, f)  # leave scratch at x
+            return STUCK, it, math.sqrt(fm), n_eval + 1
+        it += 1
+        # s = x_try - x, y = grad_new - grad_old = f - f_try
+        nxt = (newest + 1) % m
+        sy = 0.0
+        yy = 0.0
+        sn = S[nxt]
+        yn = Y[nxt]
+        xf = x.reshape(-1)
+        xt = x_try.reshape(-1)
+        ft = f_try.reshape(-1)
+        ff = f.reshape(-1)
+        for i in range(nd):
+            s_ = xt[i] - xf[i]
+            y_ = ff[i] - ft[i]
+            sn[i] = s_
+            yn[i] = y_
+            sy += s_ * y_
+            yy += y_ * y_
+            xf[i] = xt[i]
+            ff[i] = ft[i]
+        if sy > 1e-300 and yy > 0.0:
+            rho[nxt] = 1.0 / sy
+            newest = nxt
+            n_mem = min(n_mem + 1, m)
+            gamma = sy / yy
+        e, fm, f2 = e_t, fm_t, f2_t
+        energies[it - 1] = e
+        if t1_threshold > 0.0 and _min_watched(ev, watch) < t1_threshold:
+            return T1_DUE, it, math.sqrt(fm), n_eval
+    return CONVERGED, it, math.sqrt(fm), n_eval
