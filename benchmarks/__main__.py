@@ -14,7 +14,7 @@ from pathlib import Path
 
 from . import common
 
-PIECES = ("engine", "work_precision", "scaling", "peers", "skips", "soak")
+PIECES = ("engine", "work_precision", "scaling", "relaxation", "peers", "skips", "soak")
 
 
 def main(argv=None):
@@ -46,6 +46,9 @@ def main(argv=None):
             res[name] = m.run(a.quick, a.out)
         elif name == "scaling":
             from . import scaling as m
+            res[name] = m.run(a.quick, a.out)
+        elif name == "relaxation":
+            from . import relaxation as m
             res[name] = m.run(a.quick, a.out)
         elif name == "peers":
             from . import peers as m

@@ -1,4 +1,6 @@
-"""Peers measured in the same run: tyssue's gradient at N = 1600 cells against our forces.
+"""Peers measured in the same run: tyssue's gradient at N = 1600 cells against our forces, and
+(:func:`same_tissue`) tyssue and ``relax`` side by side on the same tissue, per evaluation and
+per whole relaxation.
 
 tyssue (PyPI ``tyssue``) declares no dependencies, so it lives in its own virtual environment
 ``benchmarks/.venv-tyssue``, created on demand (``--peers``).  Which tyssue: 1.1.0, the newest,
@@ -112,6 +114,121 @@ def our_forces_time(n_cells):
     return median_time(lambda: d.raw_forces(x, out)), t.n_vertices
 
 
+# Runs inside the tyssue venv: tyssue's own noisy planar sheet (free border) with a model of
+# exactly our energy (PerimeterElasticity + FaceAreaElasticity: K_A/2 (A-A0)^2 + K_L/2 (L-L0)^2),
+# exported (vertices, each face's ordered vertices) so the engine builds the same tissue; timed
+# per evaluation (what QSSolver pays: geometry, energy, gradient) and relaxed by QSSolver
+# (scipy L-BFGS-B) with its default settings and with tight ones.
+_SAME_TISSUE_SCRIPT = r"""
+import json, sys, time, warnings
+warnings.filterwarnings("ignore")
+import numpy as np
+from tyssue import Sheet, PlanarGeometry
+from tyssue.dynamics import effectors, model_factory
+from tyssue.solvers.quasistatic import QSSolver
+model = model_factory([effectors.PerimeterElasticity, effectors.FaceAreaElasticity])
+n, p0 = int(sys.argv[1]), float(sys.argv[2])
+side = int(round(n ** 0.5))
+def build():
+    np.random.seed(3)
+    sheet = Sheet.planar_sheet_2d("same", side, side, 1.0, 1.0, noise=0.1)
+    sheet.sanitize(trim_borders=True, order_edges=True)
+    PlanarGeometry.update_all(sheet)
+    sheet.update_specs(model.specs, reset=True)
+    a0 = float(sheet.face_df.area.mean())
+    sheet.face_df["prefered_area"] = a0
+    sheet.face_df["area_elasticity"] = 1.0
+    sheet.face_df["perimeter_elasticity"] = 1.0
+    sheet.face_df["prefered_perimeter"] = p0 * a0 ** 0.5
+    PlanarGeometry.update_all(sheet)
+    return sheet
+sheet = build()
+faces = [sheet.edge_df[sheet.edge_df.face == f].srce.tolist() for f in sheet.face_df.index]
+vidx = {v: k for k, v in enumerate(sheet.vert_df.index)}
+export = {"vertices": sheet.vert_df[["x", "y"]].values.tolist(), "faces": [[vidx[v] for v in f] for f in faces],
+          "A0": sheet.face_df.prefered_area.tolist(), "L0": sheet.face_df.prefered_perimeter.tolist(),
+          "energy": float(model.compute_energy(sheet)),
+          "gradient": model.compute_gradient(sheet).loc[sheet.vert_df.index, ["gx", "gy"]].values.tolist()}
+def one_eval():
+    PlanarGeometry.update_all(sheet)
+    model.compute_energy(sheet)
+    model.compute_gradient(sheet)
+ts = []
+for r in range(5):
+    t0 = time.perf_counter()
+    for _ in range(3):
+        one_eval()
+    ts.append((time.perf_counter() - t0) / 3)
+ts.sort()
+out = {"export": export, "eval_s": ts[2], "relax": {}}
+for name, kw in (("default", {}), ("tight", {"options": {"gtol": 1e-8, "ftol": 0.0, "maxiter": 100000}})):
+    sheet = build()
+    t0 = time.perf_counter()
+    res = QSSolver().find_energy_min(sheet, PlanarGeometry, model, **kw)
+    out["relax"][name] = {"seconds": time.perf_counter() - t0, "nit": int(res.nit), "message": str(res.message),
+                          "vertices": sheet.vert_df[["x", "y"]].values.tolist()}
+print(json.dumps(out))
+"""
+
+
+def same_tissue(n_cells=1600, p0=3.6):
+    """tyssue and relax side by side on the same tissue (tyssue's noisy planar sheet, free
+    border, imported into the engine): per evaluation (tyssue's geometry + energy + gradient
+    against our forces) and per whole relaxation (QSSolver with its default and tight
+    settings; relax, lbfgs and FIRE, to the max |F| tyssue reached, measured by our kernel).
+    T1s off on both sides."""
+    import time
+
+    import vmenv
+
+    r = subprocess.run([str(python()), "-c", _SAME_TISSUE_SCRIPT, str(n_cells), str(p0)], capture_output=True,
+                       text=True, timeout=3600)
+    if r.returncode != 0:
+        return {"skipped": "tyssue same-tissue script failed: " + r.stderr.strip()[-400:]}
+    ty = json.loads(r.stdout.strip().splitlines()[-1])
+    ex = ty["export"]
+    cells = [f if _ccw(ex["vertices"], f) else f[::-1] for f in ex["faces"]]
+    t = vmenv.Tissue(np.array(ex["vertices"]), cells, K_A=1.0, A0=np.array(ex["A0"]), K_L=1.0,
+                     L0=np.array(ex["L0"]), border="free")
+    same_energy = abs(vmenv.energy(t) - ex["energy"]) / abs(ex["energy"])
+    same_gradient = float(np.max(np.abs(np.array(ex["gradient"]) + vmenv.forces(t))))
+    d = t.dynamics()
+    x = np.array(t.vertices)
+    ours_eval = median_time(lambda: d.raw_forces(x))
+    vmenv.relax(vmenv.generate.hexagonal(4, 4), ftol=1e-3, method="lbfgs")  # compile the loop before timing
+    res = {"n_cells": t.n_cells, "n_vertices": t.n_vertices, "energy_rel_diff": same_energy,
+           "gradient_max_abs_diff": same_gradient, "tyssue_eval_s": ty["eval_s"], "ours_eval_s": ours_eval,
+           "eval_ratio": ty["eval_s"] / ours_eval, "relax": {}}
+    print(f"  same tissue ({t.n_cells} cells, tyssue's sheet, free border): energies agree to {same_energy:.1e} "
+          f"(relative), tyssue's gradient = -our forces to {same_gradient:.1e}; per evaluation tyssue "
+          f"{ty['eval_s'] * 1e3:.2f} ms vs ours {ours_eval * 1e6:.1f} us: {res['eval_ratio']:.0f}x", flush=True)
+    for name, rel in ty["relax"].items():
+        fmax = float(np.max(np.linalg.norm(vmenv.forces(t.replace(vertices=np.array(rel["vertices"]))), axis=1)))
+        row = {"tyssue_s": rel["seconds"], "tyssue_nit": rel["nit"], "tyssue_max_force": fmax,
+               "tyssue_message": rel["message"]}
+        for method in ("lbfgs", "fire"):
+            t0 = time.perf_counter()
+            try:
+                rr = vmenv.relax(t, ftol=max(fmax, 1e-12), t1=False, method=method, max_iter=500_000)
+                row[f"{method}_max_force"] = rr.max_force
+            except vmenv.SimulationError as err:  # reported, not hidden
+                row[f"{method}_error"] = str(err)[:200]
+                row[f"{method}_max_force"] = None
+            row[f"{method}_s"] = time.perf_counter() - t0
+            row[f"tyssue_over_{method}"] = rel["seconds"] / row[f"{method}_s"]
+        res["relax"][name] = row
+        print(f"  relaxation, QSSolver {name}: tyssue {rel['seconds']:.2f} s ({rel['nit']} it, max|F| {fmax:.1e}) | "
+              f"relax lbfgs {row['lbfgs_s']:.3f} s ({row['tyssue_over_lbfgs']:.0f}x) | fire {row['fire_s']:.3f} s "
+              f"({row['tyssue_over_fire']:.0f}x), both to tyssue's max|F|"
+              + "".join(f" [{m}: {row[m + '_error']}]" for m in ("lbfgs", "fire") if m + "_error" in row), flush=True)
+    return res
+
+
+def _ccw(vertices, face):
+    p = np.asarray(vertices)[face]
+    return float(np.sum(p[:, 0] * np.roll(p[:, 1], -1) - np.roll(p[:, 0], -1) * p[:, 1])) > 0
+
+
 def run(quick=False, install=False, n_cells=1600):
     """{"tyssue_gradient_s", "ours_forces_s", "ratio", ...} or {"skipped": reason}."""
     if install:
@@ -137,6 +254,7 @@ def run(quick=False, install=False, n_cells=1600):
     }
     print(f"  peers: tyssue {ty['gradient_s'] * 1e3:.2f} ms/gradient ({ty['n_cells']} cells), ours "
           f"{ours * 1e6:.1f} us/forces ({n_cells} cells): ratio {res['ratio_tyssue_over_ours']:.0f}x")
+    res["same_tissue"] = same_tissue(400 if quick else n_cells)
     return res
 
 

@@ -71,3 +71,11 @@ def test_default_output_is_untracked_and_outside_the_reference_results(tmp_path,
     monkeypatch.setattr(common, "DEFAULT_OUT", tmp_path / "default")
     main(["--quick", "--only", "soak", "--soak", "2"])
     assert (tmp_path / "default" / "results.json").is_file()
+
+
+def test_relaxation_measure_small():
+    from benchmarks import relaxation
+
+    r = relaxation.measure("small", relaxation.scan_step(60, 3.6), 1, ("lbfgs",))
+    assert r["info"]["lbfgs"]["converged"] and r["info"]["lbfgs"]["max_force"] < relaxation.FTOL
+    assert r["scipy_over_lbfgs"] > 0 and _finite_numbers(r["seconds"])

@@ -49,7 +49,7 @@ from .relax import ENERGY_NOISE, RelaxResult
 METHODS = ("lbfgs", "newton")
 LBFGS_MEMORY = 10
 MU_MIN = 1e-12  # relative to the median |diagonal| of H: keeps H + mu I regular on its zero modes
-MU_START = 1e-3
+MU_START = 1e-8
 MU_MAX = 1e12
 MAX_STEP = 0.25  # largest vertex displacement of one step, in sqrt(<A>)
 ARMIJO = 1e-4
