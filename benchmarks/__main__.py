@@ -14,7 +14,7 @@ from pathlib import Path
 
 from . import common
 
-PIECES = ("engine", "work_precision", "scaling", "relaxation", "peers", "skips", "soak")
+PIECES = ("engine", "work_precision", "scaling", "relaxation", "stiff_scale", "peers", "skips", "soak")
 
 
 def main(argv=None):
@@ -49,6 +49,9 @@ def main(argv=None):
             res[name] = m.run(a.quick, a.out)
         elif name == "relaxation":
             from . import relaxation as m
+            res[name] = m.run(a.quick, a.out)
+        elif name == "stiff_scale":
+            from . import stiff_scale as m
             res[name] = m.run(a.quick, a.out)
         elif name == "peers":
             from . import peers as m

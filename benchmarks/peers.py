@@ -180,6 +180,7 @@ def same_tissue(n_cells=1600, p0=3.6):
     import time
 
     import vmenv
+    from vmenv.kernels import mesh as km
 
     r = subprocess.run([str(python()), "-c", _SAME_TISSUE_SCRIPT, str(n_cells), str(p0)], capture_output=True,
                        text=True, timeout=3600)
@@ -194,7 +195,7 @@ def same_tissue(n_cells=1600, p0=3.6):
     same_gradient = float(np.max(np.abs(np.array(ex["gradient"]) + vmenv.forces(t))))
     d = t.dynamics()
     x = np.array(t.vertices)
-    ours_eval = median_time(lambda: d.raw_forces(x))
+    ours_eval = median_time(lambda: d.raw_forces(x))  # forces with validity flags, as relax evaluates
     vmenv.relax(vmenv.generate.hexagonal(4, 4), ftol=1e-3, method="lbfgs")  # compile the loop before timing
     res = {"n_cells": t.n_cells, "n_vertices": t.n_vertices, "energy_rel_diff": same_energy,
            "gradient_max_abs_diff": same_gradient, "tyssue_eval_s": ty["eval_s"], "ours_eval_s": ours_eval,
@@ -203,9 +204,12 @@ def same_tissue(n_cells=1600, p0=3.6):
           f"(relative), tyssue's gradient = -our forces to {same_gradient:.1e}; per evaluation tyssue "
           f"{ty['eval_s'] * 1e3:.2f} ms vs ours {ours_eval * 1e6:.1f} us: {res['eval_ratio']:.0f}x", flush=True)
     for name, rel in ty["relax"].items():
-        fmax = float(np.max(np.linalg.norm(vmenv.forces(t.replace(vertices=np.array(rel["vertices"]))), axis=1)))
+        # tyssue's QSSolver has no validity check: its result may hold inverted cells, so it is
+        # evaluated without building a Tissue (which would refuse it), and they are counted
+        fmax = float(np.max(np.linalg.norm(d.raw_forces(np.array(rel["vertices"])), axis=1)))
+        n_inverted = int(np.count_nonzero(d.flags == km.INVALID))
         row = {"tyssue_s": rel["seconds"], "tyssue_nit": rel["nit"], "tyssue_max_force": fmax,
-               "tyssue_message": rel["message"]}
+               "tyssue_message": rel["message"], "tyssue_inverted_cells": n_inverted}
         for method in ("lbfgs", "fire"):
             t0 = time.perf_counter()
             try:
@@ -217,7 +221,8 @@ def same_tissue(n_cells=1600, p0=3.6):
             row[f"{method}_s"] = time.perf_counter() - t0
             row[f"tyssue_over_{method}"] = rel["seconds"] / row[f"{method}_s"]
         res["relax"][name] = row
-        print(f"  relaxation, QSSolver {name}: tyssue {rel['seconds']:.2f} s ({rel['nit']} it, max|F| {fmax:.1e}) | "
+        print(f"  relaxation, QSSolver {name}: tyssue {rel['seconds']:.2f} s ({rel['nit']} it, max|F| {fmax:.1e}, "
+              f"{n_inverted} inverted cells) | "
               f"relax lbfgs {row['lbfgs_s']:.3f} s ({row['tyssue_over_lbfgs']:.0f}x) | fire {row['fire_s']:.3f} s "
               f"({row['tyssue_over_fire']:.0f}x), both to tyssue's max|F|"
               + "".join(f" [{m}: {row[m + '_error']}]" for m in ("lbfgs", "fire") if m + "_error" in row), flush=True)
