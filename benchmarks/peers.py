@@ -127,11 +127,11 @@ from tyssue import Sheet, PlanarGeometry
 from tyssue.dynamics import effectors, model_factory
 from tyssue.solvers.quasistatic import QSSolver
 model = model_factory([effectors.PerimeterElasticity, effectors.FaceAreaElasticity])
-n, p0 = int(sys.argv[1]), float(sys.argv[2])
+n, p0, NOISE = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
 side = int(round(n ** 0.5))
 def build():
     np.random.seed(3)
-    sheet = Sheet.planar_sheet_2d("same", side, side, 1.0, 1.0, noise=0.1)
+    sheet = Sheet.planar_sheet_2d("same", side, side, 1.0, 1.0, noise=NOISE)
     sheet.sanitize(trim_borders=True, order_edges=True)
     PlanarGeometry.update_all(sheet)
     sheet.update_specs(model.specs, reset=True)
@@ -171,7 +171,7 @@ print(json.dumps(out))
 """
 
 
-def same_tissue(n_cells=1600, p0=3.6):
+def same_tissue(n_cells=1600, p0=3.6, noise=0.1):
     """tyssue and relax side by side on the same tissue (tyssue's noisy planar sheet, free
     border, imported into the engine): per evaluation (tyssue's geometry + energy + gradient
     against our forces) and per whole relaxation (QSSolver with its default and tight
@@ -182,7 +182,7 @@ def same_tissue(n_cells=1600, p0=3.6):
     import vmenv
     from vmenv.kernels import mesh as km
 
-    r = subprocess.run([str(python()), "-c", _SAME_TISSUE_SCRIPT, str(n_cells), str(p0)], capture_output=True,
+    r = subprocess.run([str(python()), "-c", _SAME_TISSUE_SCRIPT, str(n_cells), str(p0), str(noise)], capture_output=True,
                        text=True, timeout=3600)
     if r.returncode != 0:
         return {"skipped": "tyssue same-tissue script failed: " + r.stderr.strip()[-400:]}
