@@ -1,12 +1,17 @@
-"""Layer 5: :func:`minimize`, quasi-static relaxation by a damped Newton method on the sparse
-analytic Hessian, inside the engine's validity checks; ``relax(t, method="newton")``.
+"""Layer 5: :func:`minimize`, quasi-static relaxation inside the engine's validity checks:
+``relax(t, method="lbfgs")`` and ``relax(t, method="newton")``.
 
-FIRE (:func:`vmenv.relax`) needs thousands of force evaluations to reach max |F| < 1e-8 and
-L-BFGS a few thousand more; the energy is a sum of small per-cell terms whose Hessian is
-sparse and cheap (:class:`vmenv.physics.hessian.HessianBuilder`), so a Newton step costs one
-sparse LU (SuperLU, minimum degree on A^T + A) and converges quadratically near a minimum.
+- ``"lbfgs"``: the compiled L-BFGS loop of :mod:`vmenv.kernels.lbfgs` (its docstring has the
+  line search and acceptance rules), returning to Python for T1s.  It needs about as many
+  iterations as scipy's L-BFGS-B but pays only a force pass and the two-loop recursion per
+  iteration, and it reaches max |F| of 1e-8 where L-BFGS-B stops on the energy's round-off.
+  Geometries with ``supports_compiled_loop`` (planar).
+- ``"newton"``: damped Newton on the sparse analytic Hessian
+  (:class:`vmenv.physics.hessian.HessianBuilder`): tens of iterations instead of hundreds, but
+  each is a sparse LU (SuperLU), which costs more than the iterations it saves from a few
+  hundred cells on (``benchmarks/relaxation.py``).  Geometries with ``has_hessian``.
 
-The iteration (Levenberg-Marquardt damping with a backtracking line search)::
+Newton's iteration (Levenberg-Marquardt damping with a backtracking line search)::
 
     (H + mu I) p = F                       F = -dE/dr, held border vertices removed
     x <- x + alpha p,  alpha = 1, 1/2, ...  until the step is accepted
@@ -36,7 +41,6 @@ from __future__ import annotations
 import math
 
 import numpy as np
-import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
 from ..kernels import lbfgs as kl
@@ -107,6 +111,7 @@ def _lbfgs(run, x, ftol, max_iter, max_step, memory):
     it = 0
     last_valid = (x.copy(), run.dyn, 0)
     watch_topo = None
+    rearmed_at = -1
     while True:
         dyn = run.dyn
         if watch_topo is not dyn.topo:
@@ -129,20 +134,34 @@ def _lbfgs(run, x, ftol, max_iter, max_step, memory):
         if status == kl.INVALID_START:
             run.fail("relax(method='lbfgs'): the state is invalid", it, 0.0, dyn.bad_cells(False), last_valid[0],
                      None, (it, 0, run.n_evals), "lbfgs", "raw")
+        if status == kl.STUCK and run.t1 and not watch.all() and it > rearmed_at:
+            # stalled while short edges were set aside: look at them again (once per stall)
+            rearmed_at = it
+            watch[:] = True
+            if run._ineligible[0] is dyn.topo:
+                watch[run._ineligible[1]] = False
+            x_new, changed = run.maybe_t1(x, 0.0, None)
+            if changed:
+                x = np.ascontiguousarray(x_new)
+                continue
         if status != kl.T1_DUE:
             return x, status == kl.CONVERGED, it, fmax, energies, last_valid
         if dyn.bad_cells().size == 0:
             last_valid = (x.copy(), dyn, len(run.events))
+        short = np.flatnonzero(dyn.ev[:, 2] < run.t1_threshold)
         x_new, changed = run.maybe_t1(x, 0.0, None)
         if changed:
             x = np.ascontiguousarray(x_new)
+        else:  # no valid T1 on them now: do not stop for these edges again in this topology
+            watch[short] = False
 
 
 def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool = True, max_iter: int = 10_000,
              t1_threshold: float | None = None, t1_length: float | None = None,
              progress: bool = False) -> RelaxResult:
-    """Minimise the energy until max |F| < ftol by damped Newton steps on the sparse analytic
-    Hessian (module docstring), inside the engine's validity checks.
+    """Minimise the energy until max |F| < ftol inside the engine's validity checks:
+    ``method="lbfgs"`` (default) runs the compiled L-BFGS loop of :mod:`vmenv.kernels.lbfgs`,
+    ``"newton"`` damped Newton steps on the sparse analytic Hessian (module docstring).
 
     Returns a :class:`vmenv.RelaxResult` like :func:`vmenv.relax` (``n_iter`` counts Newton
     iterations, ``energies`` the energy after each).  ``relax(t, method="newton", ...)`` calls
