@@ -14,7 +14,8 @@ from pathlib import Path
 
 from . import common
 
-PIECES = ("engine", "work_precision", "scaling", "peers", "skips", "soak", "ordinary_scenes", "fuzz")
+PIECES = ("engine", "work_precision", "scaling", "relaxation", "stiff_scale", "peers", "skips", "soak",
+          "ordinary_scenes", "fuzz")
 
 
 def main(argv=None):
@@ -46,6 +47,12 @@ def main(argv=None):
             res[name] = m.run(a.quick, a.out)
         elif name == "scaling":
             from . import scaling as m
+            res[name] = m.run(a.quick, a.out)
+        elif name == "relaxation":
+            from . import relaxation as m
+            res[name] = m.run(a.quick, a.out)
+        elif name == "stiff_scale":
+            from . import stiff_scale as m
             res[name] = m.run(a.quick, a.out)
         elif name == "peers":
             from . import peers as m

@@ -52,8 +52,12 @@ class RelaxResult:
 
 def relax(t: Tissue, *, ftol: float = 1e-6, t1: bool = True, max_iter: int = 100_000, dt: float | None = None,
           t1_threshold: float | None = None, t1_length: float | None = None, full_output: bool | None = None,
-          progress: bool = False, t2: bool = True, t2_area: float | None = None, warn: bool = True) -> RelaxResult:
+          progress: bool = False, t2: bool = True, t2_area: float | None = None, warn: bool = True,
+          method: str = "fire") -> RelaxResult:
     """Minimise the energy with FIRE (Bitzek et al. 2006) until max |F| < ftol.
+
+    ``method="lbfgs"`` (compiled L-BFGS) or ``"newton"`` (damped Newton on the sparse
+    Hessian) run :func:`vmenv.dynamics.minimize.minimize` instead (``dt`` does not apply).
 
     The energy never rises under a FIRE step (beyond its round-off, 1e-14 relative): a step
     that would raise it, invert a cell or make one self-intersecting is undone (velocities
@@ -71,6 +75,11 @@ border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed 
     :class:`~vmenv.errors.ConvergenceWarning` naming the reason, unless ``warn=False`` (for
     callers that read ``converged`` themselves).
     """
+    if method != "fire":
+        from .minimize import minimize
+
+        return _reported(minimize(t, method=method, ftol=ftol, t1=t1, max_iter=max_iter, t1_threshold=t1_threshold,
+                                  t1_length=t1_length, progress=progress, t2=t2, t2_area=t2_area), ftol, warn)
     if full_output is not None:
         import warnings
 
@@ -197,8 +206,14 @@ border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed 
     result = RelaxResult(relaxed, fmax < ftol, it, fmax, np.array(energies),
                          [ev for ev in run.events if not isinstance(ev, T2Event)], reason,
                          [ev for ev in run.events if isinstance(ev, T2Event)])
+    return _reported(result, ftol, warn)
+
+
+def _reported(result, ftol, warn):
+    """``result``, with a ConvergenceWarning naming the reason when it stopped short of ftol."""
     if warn and not result.converged:
         import warnings
 
-        warnings.warn(f"relax did not reach ftol={ftol:g}: {reason}", ConvergenceWarning, stacklevel=2)
+        why = result.reason or f"max |F| = {result.max_force:.3g} after {result.n_iter} iterations"
+        warnings.warn(f"relax did not reach ftol={ftol:g}: {why}", ConvergenceWarning, stacklevel=3)
     return result
