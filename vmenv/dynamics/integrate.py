@@ -57,6 +57,9 @@ from ..tissue.surgery import T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, T1Event, T2Ev
 METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.dynamics.stiff
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
 RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
+UNDERFLOW_MESSAGE = ("dopri5 step size underflow: steps no longer advance the time (a mesh the state cannot be "
+                     "advanced through, or a problem too stiff for dopri5: try method='rosenbrock' or 'bdf', or "
+                     "rescale the parameters)")
 PROBE = 0.25  # a rescue must let the fastest vertex move further (up to this many t1_threshold) than before
 PROBE_HALVINGS = 16  # ... measured down to PROBE * 2^-16 t1_threshold
 PROBE_GAIN = 4.0  # ... by this factor at least
@@ -731,6 +734,9 @@ def _adaptive(run, rec, verts, time, save_times, opts, bar):
                 h_next = h_try * ctl.step_factor(en, err_prev, ctl.DOPRI5_ALPHA, ctl.DOPRI5_BETA)
                 h = h_next if not last else max(h, h_next)
                 err_prev = ctl.err_memory(en)
+                if not last and ctl.stalled(h_try, time, steps):
+                    run.fail(UNDERFLOW_MESSAGE, steps, time, run.dyn.bad_cells(run.check_simple), y, rec,
+                             (steps, rejected, run.n_evals), "dopri5", gauge)
                 y, changed = run.maybe_t1(y, time, rec)
                 if changed:
                     k1, _ = run.evaluate(y, time)
@@ -747,8 +753,7 @@ def _adaptive(run, rec, verts, time, save_times, opts, bar):
                         continue
                 h = h_try * ctl.reject_factor(en, ctl.DOPRI5_ORDER)
                 if ctl.underflow(h, time, steps, rejected):
-                    run.fail("dopri5 step size underflow: the state cannot be advanced with a valid mesh",
-                             steps, time, bad, y, rec, (steps, rejected, run.n_evals),
+                    run.fail(UNDERFLOW_MESSAGE, steps, time, bad, y, rec, (steps, rejected, run.n_evals),
                              "dopri5", gauge)
         rec.save(y, run.dyn)
     return (steps, rejected, run.n_evals), y
@@ -877,8 +882,7 @@ def _adaptive_compiled(run, rec, verts, time, save_times, opts, bar):
                 elif ctl.underflow(st[1], time, cnt[0], cnt[1]):
                     status = stepper.UNDERFLOW
             if status == stepper.UNDERFLOW:
-                run.fail("dopri5 step size underflow: the state cannot be advanced with a valid mesh",
-                         int(cnt[0]), time, bad, y, rec, counts(), "dopri5", gauge)
+                run.fail(UNDERFLOW_MESSAGE, int(cnt[0]), time, bad, y, rec, counts(), "dopri5", gauge)
             if status == stepper.MAX_STEPS:
                 run.fail("max_steps exceeded", int(cnt[0]), time, [], y, rec, counts(), "dopri5", gauge)
         rec.save(y, run.dyn)

@@ -11,6 +11,8 @@ are ``@njit`` and callable from Python and from compiled code alike.
 - rejected step: ``h_next = h * reject_factor(err, order)``: ``SAFETY err^(-1/order)``, at
   least ``SHRINK_MIN``, or ``SHRINK_INVALID`` when the error is not what failed (an invalid
   mesh, a non-finite force);
+- :func:`stalled`: an accepted step that no longer advances the time (the loops stop there,
+  long before max_steps);
 - :func:`underflow`: the step cannot get any shorter (``h < H_MIN_REL max(1, |t|)``) or the
   rejections swamp the accepted steps (``rejected > REJECT_SLACK + REJECT_PER_STEP steps``).
 """
@@ -61,7 +63,25 @@ def reject_factor(err, order):
     return max(SHRINK_MIN, SAFETY * err ** (-1.0 / order))
 
 
+STALL_AFTER = 100  # accepted steps before a too-short one counts as a stall (a first step may be tiny)
+
+
+@njit(cache=True)
+def too_short(h, t):
+    """A step too short to advance the time in float64 (below H_MIN_REL of it)."""
+    return h < H_MIN_REL * max(1.0, abs(t))
+
+
+@njit(cache=True)
+def stalled(h, t, steps):
+    """An accepted step too short to advance the time, once the start is behind (the first
+    steps of a tight-tolerance run may be that short and then grow, by up to FAC_MAX each):
+    the run crawls (too stiff for the method, or a mesh barrier) and would spend max_steps
+    without getting anywhere."""
+    return steps > STALL_AFTER and too_short(h, t)
+
+
 @njit(cache=True)
 def underflow(h, t, steps, rejected):
     """The step cannot get any shorter, or rejections swamp the accepted steps."""
-    return h < H_MIN_REL * max(1.0, abs(t)) or rejected > REJECT_SLACK + REJECT_PER_STEP * steps
+    return too_short(h, t) or rejected > REJECT_SLACK + REJECT_PER_STEP * steps

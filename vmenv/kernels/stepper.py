@@ -35,7 +35,8 @@ import numpy as np
 from numba import njit
 
 from .mesh import INVALID, bad_cells, evaluate, evaluate_unchecked
-from .step_control import DOPRI5_ALPHA, DOPRI5_BETA, DOPRI5_ORDER, err_memory, reject_factor, step_factor, underflow
+from .step_control import (DOPRI5_ALPHA, DOPRI5_BETA, DOPRI5_ORDER, err_memory, reject_factor, stalled, step_factor,
+                           underflow)
 
 REACHED, T1_DUE, RESCUE, UNDERFLOW, MAX_STEPS, INVALID_STEP = 0, 1, 2, 3, 4, 5
 
@@ -178,6 +179,9 @@ def dopri5(y, ks, ys, t_target, st, cnt, ctrl, scene):
             h_next = h_try * step_factor(en, err_prev, DOPRI5_ALPHA, DOPRI5_BETA)
             h = h_next if not last else max(h, h_next)
             err_prev = err_memory(en)
+            if not last and stalled(h_try, t, cnt[0]):
+                status = UNDERFLOW
+                break
             if _event_due(ev, scratch[1], t1_threshold, skip, tri, t2_area):
                 status = T1_DUE
                 break
