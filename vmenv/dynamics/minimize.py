@@ -48,7 +48,7 @@ from ..kernels import mesh as km
 from ..physics.hessian import HessianBuilder
 from ..tissue.tissue import Tissue
 from .integrate import _progress, _Run
-from .relax import ENERGY_NOISE, RelaxResult
+from .relax import ENERGY_NOISE, RelaxResult, finish
 
 METHODS = ("lbfgs", "newton")
 LBFGS_MEMORY = 10
@@ -179,14 +179,7 @@ def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool =
         run.dyn.require("supports_compiled_loop", f"relax(method={method!r})")
         x, converged, it, fmax, energies, (x_ok, dyn_ok, n_ev) = _lbfgs(run, x, ftol, max_iter, MAX_STEP * run.ell,
                                                                          LBFGS_MEMORY)
-        run.dyn.update_geometry(x)
-        bad = run.dyn.bad_cells()
-        if bad.size:
-            run.dyn = dyn_ok
-            del run.events[n_ev:]
-            run.fail("relax(method='lbfgs') ended on a self-intersecting mesh; the last valid state is attached",
-                     it, 0.0, bad, x_ok, None, (it, 0, run.n_evals), method, "raw")
-        return RelaxResult(run.tissue_now(x), converged, it, fmax, np.array(energies), list(run.events))
+        return finish(run, x, (x_ok, dyn_ok, n_ev), it, fmax, converged, energies, method)
     run.dyn.require("has_hessian", f"relax(method={method!r})")
 
     def held_of(dyn):
@@ -271,12 +264,4 @@ def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool =
             bar.set_postfix(fmax=f"{fmax:.2e}")
     if bar is not None:
         bar.close()
-    run.dyn.update_geometry(x)
-    bad = run.dyn.bad_cells()
-    if bad.size:
-        x_ok, run.dyn, n_ev = last_simple
-        del run.events[n_ev:]
-        run.fail(f"relax(method={method!r}) ended on a self-intersecting mesh; the last valid state is attached",
-                 it, 0.0, bad, x_ok, None,
-                 (it, 0, run.n_evals), method, "raw")
-    return RelaxResult(run.tissue_now(x), fmax < ftol, it, fmax, np.array(energies), list(run.events))
+    return finish(run, x, last_simple, it, fmax, fmax < ftol, energies, method)

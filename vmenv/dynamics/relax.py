@@ -192,21 +192,27 @@ border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed 
             bar.set_postfix(fmax=f"{fmax:.2e}")
     if bar is not None:
         bar.close()
+    if fmax >= ftol and not reason:
+        reason = f"max_iter ({max_iter}) reached with max |F| = {fmax:.3g}"
+    return _reported(finish(run, x, last_simple, it, fmax, fmax < ftol, energies, "fire", reason), ftol, warn)
+
+
+def finish(run, x, last_simple, it, fmax, converged, energies, method, reason=""):
+    """The RelaxResult of a minimiser that stopped at ``x`` (every method ends here): on a
+    valid mesh, or a SimulationError carrying the last valid state, ``last_simple`` =
+    (vertices, dynamics, number of events by then)."""
     run.dyn.update_geometry(x)
     bad = run.dyn.bad_cells()
     if bad.size:
         x_ok, dyn_ok, n_ev = last_simple
         run.dyn = dyn_ok
         del run.events[n_ev:]
-        run.fail("relax ended on a self-intersecting mesh; the last valid state is attached", it, 0.0,
-                 bad, x_ok, None, (it, 0, run.n_evals), "fire", "raw")
-    relaxed = run.tissue_now(x)
-    if fmax >= ftol and not reason:
-        reason = f"max_iter ({max_iter}) reached with max |F| = {fmax:.3g}"
-    result = RelaxResult(relaxed, fmax < ftol, it, fmax, np.array(energies),
-                         [ev for ev in run.events if not isinstance(ev, T2Event)], reason,
-                         [ev for ev in run.events if isinstance(ev, T2Event)])
-    return _reported(result, ftol, warn)
+        name = "relax" if method == "fire" else f"relax(method={method!r})"
+        run.fail(f"{name} ended on a self-intersecting mesh; the last valid state is attached", it, 0.0,
+                 bad, x_ok, None, (it, 0, run.n_evals), method, "raw")
+    t1s = [ev for ev in run.events if not isinstance(ev, T2Event)]
+    t2s = [ev for ev in run.events if isinstance(ev, T2Event)]
+    return RelaxResult(run.tissue_now(x), converged, it, fmax, np.array(energies), t1s, reason, t2s)
 
 
 def _reported(result, ftol, warn):
