@@ -1,11 +1,23 @@
 """The state and stepping shared by the single and the batched environments.
 
-:class:`TissueBatch` holds B tissues with tables of the same sizes as stacked arrays and
-advances them with one call of :func:`vmenv.kernels.batch.advance_batch` per control step;
-T1s (rare) are applied in Python with :func:`vmenv.tissue.surgery.apply_t1` and the kernel resumes
-the remaining substeps.  :class:`EnvCore` adds the action mapping, the task and the
-observation layout.  The single environment is an EnvCore with B = 1, the vector
-environment one with B = num_envs: the same code, so they agree step for step.
+:class:`TissueBatch` holds B tissues (of any sizes: tables padded to the largest) and
+advances them with one call of :func:`vmenv.envs.step_kernel.control_step` per control step,
+which runs the engine's own fixed-step loop (:func:`vmenv.kernels.stepper.fixed`, the loop of
+``vmenv.integrate(method="euler" | "rk4")``).  T1s (rare) are applied in Python by the
+engine's T1 handling (``integrate``'s ``_Run``: the one rule of
+:func:`vmenv.tissue.surgery.apply_t1`, its validity check and its cache of ineligible edges)
+and the kernel resumes the remaining substeps.  So an episode with zero actions is
+``integrate(tissue, ..., method=scene.method, dt=scene.dt)``, to round-off, on every border
+kind (tests/test_envs.py checks it).
+
+:class:`EnvCore` adds the action mapping, the task, the observation layout, the episode
+bookkeeping and the failure penalty.  The single environment is an EnvCore with B = 1, the
+vector environment one with B = num_envs: the same code, so they agree step for step.
+
+Failure never pays: every per-step reward lies in ``[-W, 0]`` with
+``W = reward_clip + action_cost``; a step that breaks the mesh ends the episode with reward
+``-W * (horizon - steps already taken)``, i.e. as if every remaining step had cost the worst,
+so no policy can end a costly episode early by breaking the tissue.
 """
 
 from __future__ import annotations
@@ -15,201 +27,252 @@ import math
 import numpy as np
 
 from ..errors import SimulationError
-from ..kernels import batch as kb
-from ..tissue.tissue import edge_shifts
-from ..tissue.surgery import apply_t1
+from ..tissue.tissue import AffineFlow
+from . import step_kernel as sk
 from .actions import ActionMap
 from .observations import ObservationLayout
 from .scene import Scene
 
 
 def table_sizes(tissue):
-    """(Nv, Ne, Nc, half-edges): tissues with equal sizes can share a batch."""
+    """(Nv, Ne, Nc, half-edges)."""
     return (tissue.n_vertices, tissue.n_edges, tissue.n_cells, int(tissue.topology.idx.size))
 
 
-class TissueBatch:
-    """B tissues of equal table sizes, advanced together by the fused kernel."""
+def _grown(a, axis, size):
+    if a.shape[axis] >= size:
+        return a
+    shape = list(a.shape)
+    shape[axis] = size
+    out = np.zeros(shape, dtype=a.dtype)
+    out[tuple(slice(0, s) for s in a.shape)] = a
+    return out
 
-    def __init__(self, n, scene: Scene, plan, sizes):
-        nv, ne, nc, m = sizes
+
+class TissueBatch:
+    """B tissues, each with its own tables, box, gamma, border and T1 state."""
+
+    # array name -> axis sized by (0: Nv, 1: Ne, 2: Nc, 3: Nc + 1, 4: half-edges, 5: border vertices)
+    _PADDED = {"verts": (1, 0), "edges": (1, 1), "shifts": (1, 1), "edge_cells": (1, 1), "ptr": (1, 3),
+               "he_edge": (1, 4), "he_sign": (1, 4), "params": (2, 2), "ext": (1, 1), "cons": (1, 5),
+               "vb": (1, 5), "ev": (1, 1), "cellw": (2, 2), "flags": (1, 2), "ks": (2, 0), "ys": (1, 0),
+               "skip": (1, 1), "groups": (1, 2)}
+
+    def __init__(self, n, scene: Scene, plan, layout: ObservationLayout, task, amap: ActionMap, action_cost):
         self.n = n
-        self.sizes = sizes
         self.scene = scene
         self.plan = plan
-        self.verts = np.zeros((n, nv, 2))
-        self.edges = np.zeros((n, ne, 2), dtype=np.int64)
-        self.shifts = np.zeros((n, ne, 2))
-        self.edge_cells = np.zeros((n, ne, 2), dtype=np.int64)
-        self.ptr = np.zeros((n, nc + 1), dtype=np.int64)
-        self.he_edge = np.zeros((n, m), dtype=np.int64)
-        self.he_sign = np.ones((n, m))
-        self.params = np.ones((n, 4, nc))
-        self.ext = np.zeros((n, ne))
-        self.fixed = np.zeros((n, nv), dtype=np.bool_)
-        self.t1_ok = np.zeros((n, nv), dtype=np.bool_)
-        self.t1_threshold = np.zeros(n)
-        self.t1_length = np.zeros(n)
-        self.t1_count = np.zeros(n)
-        self.groups = np.zeros((n, nc), dtype=np.int64)
-        self.n_stats = kb.N_BASE_STATS + scene.n_groups
-        self.icfg = np.array([kb.METHOD_CODES[scene.method], int(plan.border_terms), int(plan.zpg),
-                              int(plan.border_terms), plan.need, scene.n_groups, 0, 0, 0], dtype=np.int64)
-        self.fcfg = np.array([scene.dt, scene.control_time])
-        self.ev = np.zeros((n, ne, 4))
-        self.flags = np.zeros((n, nc), dtype=np.int8)
-        self.work_c = np.zeros((n, 6, nc))
-        self.work_v = np.zeros((n, 7, nv, 2))
-        self.stats = np.zeros((n, self.n_stats))
-        self.result = np.zeros((n, 3), dtype=np.int64)
-        self.n_sub = np.zeros(n, dtype=np.int64)
-        self.topos = [None] * n
-        self.templates = [None] * n
-        self.acfg = np.array([0.05, 0.02, np.log(0.1), np.log(10.0), 1.0])
-        self.b_scale = np.ones(n)
-        self.actions = np.zeros((n, 2))
-        self.frac = np.zeros(n)
-        self.box = None
-        self.periodic = scene.geometry == "periodic"
+        self.layout = layout
+        self.task = task
+        z = np.zeros
+        self.sizes = z((n, 6), dtype=np.int64)
+        self.fb = z((n, 4))
+        self.fb[:, sk.B_GAMMA] = 1.0
+        self.fb[:, sk.B_SCALE] = 1.0
+        self.verts = z((n, 0, 2))
+        self.edges = z((n, 0, 2), dtype=np.int64)
+        self.shifts = z((n, 0, 2))
+        self.edge_cells = z((n, 0, 2), dtype=np.int64)
+        self.ptr = z((n, 1), dtype=np.int64)
+        self.he_edge = z((n, 0), dtype=np.int64)
+        self.he_sign = z((n, 0))
+        self.params = z((n, 4, 0))
+        self.ext = z((n, 0))
+        self.cons = z((n, 0), dtype=np.int64)
+        self.vb = z((n, 0, 2))
+        self.grad = z((n, 2, 2))
+        self.ev = z((n, 0, 4))
+        self.cellw = z((n, 6, 0))
+        self.flags = z((n, 0), dtype=np.int8)
+        self.ks = z((n, 5, 0, 2))
+        self.ys = z((n, 0, 2))
+        self.skip = z((n, 0), dtype=np.bool_)
+        self.st = z((n, 5))
+        self.cnt = z((n, 3), dtype=np.int64)
+        self.result = z((n, 3), dtype=np.int64)
+        self.actions = z((n, 2 * amap.k))
+        self.groups = z((n, 0), dtype=np.int64)
+        self.stats = z((n, layout.n_stats))
+        self.obs = z((n, len(layout)), dtype=np.float32)
+        self.fout = z((n, 5))
+        self.icfg = np.array([{"global": 0, "group": 1, "cell": 2}[amap.mode], int(amap.gauge_fixed),
+                              sk.METHOD_CODES[scene.method], plan.need, scene.n_groups, sk.EVALUATE,
+                              scene.substeps, int(plan.zpg), 1], dtype=np.int64)
+        self.fcfg = np.array([scene.dt, scene.control_time, amap.kappa_step, amap.B_step, amap.log_bounds[0],
+                              amap.log_bounds[1], amap.B_contrast, action_cost, 1.0 / task.scale, task.reward_clip,
+                              task.tolerance])
+        self.runs = [None] * n
+        self.n_cells0 = np.zeros(n, dtype=np.int64)
+        self.topology_event = [""] * n
+        self._args = None
 
     # -- loading ------------------------------------------------------------------------------
-    def load(self, b, tissue, groups):
-        if table_sizes(tissue) != self.sizes:
-            raise ValueError(f"tissue has table sizes {table_sizes(tissue)} (Nv, Ne, Nc, half-edges); this batch "
-                             f"holds {self.sizes}")
-        topo = tissue.topology
-        self.box = tissue.box
-        self.verts[b] = tissue.vertices
-        self._load_topology(b, topo, tissue.vertices, tissue.line_tension)
-        self.params[b, 0] = tissue.K_A
-        self.params[b, 1] = tissue.A0
-        self.params[b, 2] = tissue.K_L
-        self.params[b, 3] = tissue.L0
-        self.fixed[b] = False
-        if tissue.border == "fixed":
-            self.fixed[b, topo.border_vertices] = True
-        self.groups[b] = groups
-        ell = math.sqrt(float(np.mean(tissue.areas())))
-        self.t1_threshold[b] = self.scene.t1_threshold * ell if self.plan.t1 else 0.0
-        self.t1_length[b] = 2.0 * self.t1_threshold[b]
-        self.templates[b] = tissue
+    def _reserve(self, need):
+        """Grow the padded tables so that a tissue of sizes need = (Nv, Ne, Nc, Nc+1, half-edges,
+        border vertices) fits."""
+        grown = False
+        for name, (axis, which) in self._PADDED.items():
+            a = getattr(self, name)
+            if a.shape[axis] < need[which]:
+                setattr(self, name, _grown(a, axis, need[which]))
+                grown = True
+        if grown:
+            self._args = None
 
-    def _load_topology(self, b, topo, verts, line_tension):
-        self.edges[b] = topo.edges
-        self.edge_cells[b] = topo.edge_cells
-        self.ptr[b] = topo.ptr
-        self.he_edge[b] = topo.he_edge
-        self.he_sign[b] = topo.he_sign
-        self.shifts[b] = edge_shifts(verts, topo.edges, self.box, self.periodic)
-        self.ext[b] = 0.0
-        if line_tension.size and np.any(line_tension != 0):
-            np.add.at(self.ext[b], topo.border_edge_ids, line_tension)
-        ok = topo.vertex_degree == 3
-        ok[topo.border_vertices] = False
-        self.t1_ok[b] = ok
-        self.topos[b] = topo
+    def args(self):
+        if self._args is None:
+            self._args = (self.icfg, self.fcfg, self.sizes, self.fb, self.verts, self.edges, self.shifts,
+                          self.edge_cells, self.ptr, self.he_edge, self.he_sign, self.params, self.ext, self.cons,
+                          self.vb, self.grad, self.ev, self.cellw, self.flags, self.ks, self.ys, self.skip, self.st,
+                          self.cnt, self.result, self.actions, self.groups, self.stats, self.layout.index,
+                          self.layout.affine, self.obs, self.task.achieved, self.task.desired, self.task.weights,
+                          self.fout)
+        return self._args
+
+    def load(self, b, tissue, groups):
+        """Start slot b from tissue (its own box, gamma, border, line tension)."""
+        from ..dynamics.integrate import _Run
+
+        dyn = tissue.dynamics()
+        if not dyn.supports_compiled_loop:
+            raise ValueError(f"the environments run planar tissues only (got a {dyn.name} tissue)")
+        field = tissue.border_velocity
+        if tissue.border == "driven" and callable(field) and not isinstance(field, AffineFlow):
+            raise ValueError("options['tissue'] has a driven border whose velocity is a general callable; the "
+                             "environments run a constant border velocity or a vmenv.AffineFlow (the compiled "
+                             "step loop's cases); use vmenv.integrate for other border velocities")
+        ell = math.sqrt(float(np.mean(tissue.areas())))
+        thr = self.scene.t1_threshold * ell
+        run = _Run(tissue, t1=self.plan.t1, t1_threshold=thr, t1_length=2.0 * thr,
+                   gauge="zpg" if self.plan.zpg else "raw", check_simple=True)
+        self.runs[b] = run
+        nc = tissue.n_cells
+        self._load_dyn(b, run.dyn, tissue.vertices)
+        self.params[b, 0, :nc] = tissue.K_A
+        self.params[b, 1, :nc] = tissue.A0
+        self.params[b, 2, :nc] = tissue.K_L
+        self.params[b, 3, :nc] = tissue.L0
+        self.groups[b, :nc] = groups
+        self.fb[b, sk.B_GAMMA] = tissue.gamma
+        self.fb[b, sk.B_THR] = thr if run.t1 else 0.0
+        self.fb[b, sk.B_T1] = 0.0
+        self.st[b] = 0.0
+        self.n_cells0[b] = nc
+        self.topology_event[b] = ""
+
+    def _load_dyn(self, b, dyn, verts):
+        """The tables of dyn (one topology) into slot b, as integrate's compiled loop gets them."""
+        (edges, shifts, edge_cells, ptr, he_edge, he_sign), (_, _, _, _, ext, use_ext, _), _ = dyn.kernel_tables()
+        cons = dyn.constrained if dyn.constrained is not None else np.zeros(0, dtype=np.int64)
+        nv, ne, nc, nh, nb = verts.shape[0], edges.shape[0], ptr.shape[0] - 1, he_edge.shape[0], cons.shape[0]
+        self._reserve((nv, ne, nc, nc + 1, nh, nb))
+        self.sizes[b] = (nv, ne, nc, nh, nb, int(use_ext))
+        self.verts[b, :nv] = verts
+        self.edges[b, :ne] = edges
+        self.shifts[b, :ne] = shifts
+        self.edge_cells[b, :ne] = edge_cells
+        self.ptr[b, :nc + 1] = ptr
+        self.he_edge[b, :nh] = he_edge
+        self.he_sign[b, :nh] = he_sign
+        self.ext[b, :ne] = ext
+        self.cons[b, :nb] = cons
+        self.grad[b] = 0.0
+        field = dyn.velocity_field
+        if isinstance(field, AffineFlow) and dyn.border == "driven":
+            self.grad[b] = field.G
+            self.vb[b, :nb] = field.v0
+        elif nb:
+            self.vb[b, :nb] = dyn.border_velocity(verts, 0.0)
+        self._update_skip(b)
+
+    def _update_skip(self, b):
+        """Short edges known not to allow a T1 in this topology do not stop the loop
+        (integrate's compiled loop does the same)."""
+        run = self.runs[b]
+        self.skip[b] = False
+        topo, edges = run._ineligible
+        if topo is run.dyn.topo and edges.size:
+            self.skip[b, edges] = True
 
     def tissue(self, b):
         """Tissue b now (a copy; parameters as currently set)."""
-        t = self.templates[b]
-        t = t.with_topology(self.topos[b], self.verts[b].copy())
-        return t.replace(K_A=self.params[b, 0].copy(), A0=self.params[b, 1].copy())
+        run = self.runs[b]
+        nv, nc = int(self.sizes[b, 0]), int(self.sizes[b, 2])
+        t = run.dyn.tissue.with_topology(run.dyn.topo, self.verts[b, :nv].copy())
+        return t.replace(K_A=self.params[b, 0, :nc].copy(), A0=self.params[b, 1, :nc].copy())
 
     # -- stepping -----------------------------------------------------------------------------
-    def configure_actions(self, amap, b_scale):
-        """Action mode and bounds for the fused kernel (see vmenv.kernels.batch.apply_action)."""
-        self.icfg[6] = {"global": 0, "group": 1, "cell": 2}[amap.mode]
-        self.icfg[7] = int(amap.gauge_fixed)
-        self.acfg = np.array([amap.kappa_step, amap.B_step, amap.log_bounds[0], amap.log_bounds[1], amap.B_contrast])
-        self.b_scale = b_scale
-        self.actions = np.zeros((self.n, 2 * amap.k))
-        self.frac = np.zeros(self.n)
-
-    def advance(self, active, n_sub, actions=None):
-        """Apply actions (if given) and n_sub substeps (0: just evaluate) to the active
-        tissues, in one kernel call plus one more per T1 round.  Returns (status, bad cell,
-        T1 count, pure-gauge fraction) arrays; the statistics are in self.stats."""
-        if actions is None:
-            self.icfg[8] = 2
-        else:
-            self.icfg[8] = 1
-            self.actions[...] = actions
-        self.n_sub[:] = n_sub
-        thr = self.t1_threshold
-        now = active
-        while True:
-            kb.advance_batch(now, self.n_sub, self.verts, self.edges, self.shifts, self.edge_cells, self.ptr,
-                             self.he_edge, self.he_sign, self.params, self.ext, self.fixed, self.t1_ok, thr,
-                             self.t1_count, self.groups, self.icfg, self.fcfg, self.ev, self.flags, self.work_c,
-                             self.work_v, self.stats, self.result, self.actions, self.acfg, self.b_scale, self.frac)
-            status = self.result[:, 0]
-            if self.icfg[8] == 1 and np.any(now & (status == kb.BAD_ACTION)):
-                raise ValueError("action has a non-finite entry")
-            due = now & (status == kb.T1_DUE)
-            if not due.any():
-                break
-            if thr is self.t1_threshold:
-                thr = thr.copy()
+    def advance(self, active, phase, n_sub=None):
+        """One kernel call (phase ACT with self.actions set, or EVALUATE), plus one more per
+        round of T1s.  Results in self.result, self.stats, self.obs, self.fout."""
+        self.icfg[sk.I_PHASE] = phase
+        self.icfg[sk.I_NSUB] = self.scene.substeps if n_sub is None else n_sub
+        args = self.args()
+        sk.control_step(active, *args)
+        status = self.result[:, 0]
+        if phase == sk.ACT and (status == sk.BAD_ACTION).any() and np.any(active & (status == sk.BAD_ACTION)):
+            raise ValueError("action has a non-finite entry")
+        due = status == sk.T1_DUE
+        while due.any():
+            due &= active
             for b in np.flatnonzero(due):
-                k = self._apply_t1(b, thr[b])
-                if k == 0:
-                    thr[b] = 0.0  # only ineligible short edges: no more T1 search this step
-                self.t1_count[b] += k
-                self.n_sub[b] = n_sub - self.result[b, 1]
-            now = due
-            self.icfg[8] = 0
-        return self.result[:, 0].copy(), self.result[:, 2].copy(), self.t1_count.copy(), self.frac.copy()
+                self._t1(b)
+            self.icfg[sk.I_PHASE] = sk.RESUME
+            sk.control_step(due, *self.args())
+            due = due & (self.result[:, 0] == sk.T1_DUE)
 
-    def _apply_t1(self, b, threshold):
-        topo = self.topos[b]
-        cand = np.flatnonzero(self.ev[b, :, 2] < threshold)
-        new_verts, new_topo, events = apply_t1(self.verts[b], topo, self.box, self.periodic, cand,
-                                               self.t1_length[b], 0.0)
-        if new_topo is None:
-            return 0
-        if (new_topo.edges.shape[0], int(new_topo.idx.size)) != (self.sizes[1], self.sizes[3]):
-            raise SimulationError(f"a T1 changed the table sizes of tissue {b}", cells=[])
-        self.verts[b] = new_verts
-        self._load_topology(b, new_topo, new_verts, self.templates[b].line_tension)
-        return len(events)
+    def _t1(self, b):
+        """The engine's T1 handling on slot b, at the state the kernel stopped at."""
+        run = self.runs[b]
+        nv, ne = int(self.sizes[b, 0]), int(self.sizes[b, 1])
+        run.dyn.ev[:] = self.ev[b, :ne]  # the geometry of y, which the loop left evaluated
+        y = self.verts[b, :nv].copy()
+        n_events = len(run.events)
+        y_new, changed = run.maybe_t1(y, float(self.st[b, 0]), None)
+        if not changed:
+            self._update_skip(b)
+            return
+        self.fb[b, sk.B_T1] += len(run.events) - n_events
+        nc = run.dyn.topo.n_cells
+        if nc != self.n_cells0[b]:
+            self.topology_event[b] = f"the cell count changed from {self.n_cells0[b]} to {nc}"
+        self._load_dyn(b, run.dyn, np.asarray(y_new, dtype=np.float64))
 
 
 class EnvCore:
     """Scene + task + action map + observation layout over a TissueBatch (B = 1 or many)."""
 
     def __init__(self, n, scene, task, *, action_mode="group", gauge_fixed=False, kappa_step=0.05, B_step=0.02,
-                 K_A_bounds=(0.1, 10.0), B_contrast=1.0, action_cost=0.01, failure_penalty=10.0):
+                 K_A_bounds=(0.1, 10.0), B_contrast=1.0, action_cost=0.01, horizon=200):
         if isinstance(scene, dict):
             scene = Scene(**scene)
         elif scene is None:
             scene = Scene()
         elif not isinstance(scene, Scene):
             raise ValueError(f"scene must be a Scene or a dict of Scene fields, got {type(scene).__name__}")
-        for name, v in (("action_cost", action_cost), ("failure_penalty", failure_penalty)):
-            if not (np.isfinite(v) and v >= 0):
-                raise ValueError(f"{name} must be finite and >= 0, got {v!r}")
+        if not (np.isfinite(action_cost) and action_cost >= 0):
+            raise ValueError(f"action_cost must be finite and >= 0, got {action_cost!r}")
         self.n = n
         self.scene = scene
         self.task = task
         self.plan = scene.plan(task.extra)
-        self.layout = ObservationLayout(set(scene.observables) | set(task.extra), scene.n_groups)
+        groups = set(scene.observables) | set(task.extra)
+        stat_names = ObservationLayout(groups, scene.n_groups).names
+        self.layout = ObservationLayout(groups, scene.n_groups, task.goal_names(stat_names, scene.n_groups))
         self.actions = ActionMap(action_mode, scene.n_cells, scene.n_groups, kappa_step=kappa_step, B_step=B_step,
                                  K_A_bounds=K_A_bounds, B_contrast=B_contrast, gauge_fixed=gauge_fixed)
         self.action_cost = float(action_cost)
-        self.failure_penalty = float(failure_penalty)
-        self.batch = None
-        self.b_scale = np.ones(n)
-        self.obs = None
+        self.worst_step = task.reward_clip + self.action_cost  # no step costs more
+        self.horizon = int(horizon)
+        self.steps = np.zeros(n, dtype=np.int64)
         self.failed = np.zeros(n, dtype=np.bool_)
-        self.time = np.zeros(n)
-        task.allocate(n, self)
+        self.ended = np.zeros(n, dtype=np.bool_)
+        self.task.allocate(n, self)
+        self.batch = TissueBatch(n, scene, self.plan, self.layout, task, self.actions, self.action_cost)
 
-    def _ensure_batch(self, tissue, resizable):
-        sizes = table_sizes(tissue)
-        if self.batch is None or (self.batch.sizes != sizes and resizable):
-            self.batch = TissueBatch(self.n, self.scene, self.plan, sizes)
-            self.batch.configure_actions(self.actions, self.b_scale)
-            self.obs = np.zeros((self.n, len(self.layout)))
+    @property
+    def time(self):
+        return self.batch.st[:, 0]
 
     def check_tissue(self, tissue):
         from ..tissue.tissue import Tissue
@@ -224,79 +287,96 @@ class EnvCore:
                              f"{self.scene.n_cells}")
         return tissue
 
-    def reset_env(self, b, rng, tissue=None, resizable=False):
-        """Start tissue b (drawn from rng, or the given one); returns its float64 observation."""
+    def reset_env(self, b, rng, tissue=None):
+        """Start tissue b (drawn from rng, or the given one); returns its reset info."""
         if tissue is None:
             tissue = self.scene.draw(rng)
         else:
             tissue = self.check_tissue(tissue)
         groups = self.scene.cell_groups(tissue, rng)
-        self._ensure_batch(tissue, resizable)
-        self.batch.load(b, tissue, groups)
+        tb = self.batch
+        tb.load(b, tissue, groups)
         # the B scale comes from gauge-invariant quantities only (K_A and areas)
-        self.b_scale[b] = float(np.mean(tissue.K_A)) * float(np.mean(tissue.areas()))
+        tb.fb[b, sk.B_SCALE] = float(np.mean(tissue.K_A)) * float(np.mean(tissue.areas()))
         self.failed[b] = False
-        self.time[b] = 0.0
+        self.ended[b] = False
+        self.steps[b] = 0
         mask = np.zeros(self.n, dtype=np.bool_)
         mask[b] = True
-        status, bad, _, _ = self.batch.advance(mask, 0)
-        if status[b] == kb.FAILED:
-            raise ValueError(f"the initial tissue is invalid (cell {bad[b]} inverted, degenerate or self-intersecting)")
-        self.obs[b] = self.layout.select(self.batch.stats[b])
         self.task.reset_target(b, rng, self)
-        return self.obs[b].copy()
+        tb.advance(mask, sk.EVALUATE)
+        if tb.result[b, 0] == sk.FAILED:
+            raise ValueError(f"the initial tissue is invalid (cell {tb.result[b, 2]} inverted, degenerate or "
+                             "self-intersecting)")
+        return {"time": 0.0, "n_cells": int(tissue.n_cells)}
 
     def simulate_stats(self, tissue, groups, n_steps):
         """Statistics (float64, full vector) of tissue after n_steps control steps without
         actions, with this core's scene and plan (used for hidden targets)."""
-        tb = TissueBatch(1, self.scene, self.plan, table_sizes(tissue))
+        tb = TissueBatch(1, self.scene, self.plan, self.layout, self.task, self.actions, 0.0)
         tb.load(0, tissue, groups)
-        tb.configure_actions(self.actions, np.ones(1))
         one = np.ones(1, dtype=np.bool_)
-        tb.advance(one, 0)
+        tb.advance(one, sk.EVALUATE)
+        tb.actions[:] = 0.0
         for _ in range(n_steps):
-            status, bad, _, _ = tb.advance(one, self.scene.substeps)
-            if status[0] == kb.FAILED:
-                raise SimulationError(f"the hidden target tissue failed (cell {bad[0]})", cells=[int(bad[0])])
+            tb.advance(one, sk.ACT)
+            if tb.result[0, 0] == sk.FAILED:
+                raise SimulationError(f"the hidden target tissue failed (cell {tb.result[0, 2]})",
+                                      cells=[int(tb.result[0, 2])])
         return tb.stats[0].copy()
 
     def step(self, action, active):
         """One control step of the active tissues.
 
-        Returns (obs float64 (B, n_obs), reward (B,), terminated (B,), pure-gauge fraction (B,),
-        T1 count (B,), failure messages (list of str, "" when none)).
+        Returns (obs float32 (B, n_obs), reward (B,), terminated (B,), truncated (B,) by a
+        topology event only, failed (B,)); the details are in :meth:`messages` and batch.fout.
         """
         tb = self.batch
-        act = np.asarray(action, dtype=np.float64).reshape(self.n, -1)
-        if act.shape[1] != 2 * self.actions.k:
-            raise ValueError(f"action has {act.shape[1]} entries per environment; expected {2 * self.actions.k}")
-        if self.failed.any() and np.any(self.failed & active):
-            raise SimulationError("step() after a numerical failure; call reset() first")
-        status, bad, t1, frac = tb.advance(active, self.scene.substeps, act)
-        obs = self.layout.select(tb.stats)
-        fail = active & (status == kb.FAILED)
-        if fail.any() or not np.isfinite(obs).all():
-            # a failed step is observed at its last valid state; if even that is not finite,
-            # the previous observation stands
-            good = active & np.all(np.isfinite(obs), axis=1)
-            self.obs[good] = obs[good]
-        else:
-            self.obs[active] = obs[active]
-        # plain ufuncs: np.clip and np.mean cost ~25 us of Python per call on these tiny arrays
-        clipped = np.minimum(np.maximum(act, -1.0), 1.0)
-        cost = (self.action_cost / act.shape[1]) * np.add.reduce(clipped * clipped, axis=1)
-        reward, success = self.task.reward(self.obs, cost, self)
-        any_fail = bool(fail.any())
-        if any_fail:
-            reward = np.where(fail, reward - self.failure_penalty, reward)
-        terminated = active & (success | fail)
-        self.failed |= fail
-        messages = [""] * self.n
-        for b in (np.flatnonzero(fail) if any_fail else ()):
-            done = int(tb.result[b, 1])
-            when = self.time[b] + done * self.scene.dt
-            messages[b] = (f"invalid mesh after substep {done + 1} of the control step (time {when:.6g}): "
-                           f"cell {int(bad[b])} inverted, degenerate or self-intersecting; state kept at the "
-                           "last valid substep")
-        self.time[active] += self.scene.control_time
-        return self.obs.copy(), reward, terminated, frac, t1, messages
+        act = np.asarray(action, dtype=np.float64)
+        if act.size != tb.actions.size:
+            raise ValueError(f"action has {act.size // self.n} entries per environment; expected "
+                             f"{tb.actions.shape[1]}")
+        if self.ended.any() and np.any(self.ended & active):
+            raise SimulationError("step() after the episode ended (numerical failure or topology event); call "
+                                  "reset() first")
+        tb.actions[...] = act.reshape(tb.actions.shape)
+        tb.advance(active, sk.ACT)
+        status = tb.result[:, 0]
+        fout = tb.fout
+        reward = fout[:, sk.O_REWARD].copy()
+        fail = active & (status == sk.FAILED)
+        terminated = active & ((fout[:, sk.O_SUCCESS] > 0) | fail)
+        truncated = np.zeros(self.n, dtype=np.bool_)
+        if fail.any():
+            # failure never pays: the remaining steps (this one included) at the worst cost
+            remaining = np.maximum(self.horizon - self.steps, 1)
+            reward = np.where(fail, -self.worst_step * remaining, reward)
+            self.failed |= fail
+            self.ended |= fail
+        if any(tb.topology_event):
+            for b in range(self.n):
+                if tb.topology_event[b] and active[b] and not terminated[b]:
+                    truncated[b] = True
+                    self.ended[b] = True
+        self.steps[active] += 1
+        return tb.obs, reward, terminated, truncated, fail
+
+    def failure_message(self, b):
+        tb = self.batch
+        done = int(tb.result[b, 1])
+        when = float(tb.st[b, 0])
+        return (f"invalid mesh after substep {done + 1} of the control step (time {when:.6g}): cell "
+                f"{int(tb.result[b, 2])} inverted, degenerate or self-intersecting; state kept at the last valid "
+                f"substep; reward = -{self.worst_step:g} x the {int(max(self.horizon - self.steps[b] + 1, 1))} "
+                "remaining steps")
+
+    def step_info(self, b, fail, truncated):
+        tb = self.batch
+        info = {"pure_gauge_fraction": float(tb.fout[b, sk.O_FRAC]), "t1_events": int(tb.fb[b, sk.B_T1]),
+                "time": float(tb.st[b, 0]), "error": float(tb.fout[b, sk.O_ERR]),
+                "is_success": bool(tb.fout[b, sk.O_SUCCESS] > 0 and not fail)}
+        if fail:
+            info["failure"] = self.failure_message(b)
+        if truncated:
+            info["topology_event"] = tb.topology_event[b]
+        return info

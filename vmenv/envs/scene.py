@@ -10,14 +10,15 @@ T1s are off, no border terms in a periodic scene, no picture unless rendering).
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..tissue import generate
-from ..kernels import batch as kb
+from . import step_kernel as kb
 
-GEOMETRIES = ("periodic", "free", "fixed")
+GEOMETRIES = ("periodic", "free", "fixed", "driven")
 GROUPINGS = ("types", "stripes")
 OBSERVABLE_GROUPS = ("shape", "area", "pressure", "stress", "elongation", "neighbours", "t1", "groups")
 DEFAULT_OBSERVABLES = ("shape", "area", "pressure", "stress", "elongation", "neighbours", "t1")
@@ -43,8 +44,14 @@ class Scene:
 
     Parameters
     ----------
-    geometry : "periodic", "free" or "fixed"
-        Periodic box, free-standing patch, or patch with its border vertices held in place.
+    geometry : "periodic", "free", "fixed" or "driven"
+        Periodic box, free-standing patch, patch with its border vertices held in place, or
+        patch whose border vertices move with the affine velocity field ``v = flow r``
+        (:class:`vmenv.tissue.AffineFlow`).
+    flow : 2x2 tuple
+        Velocity gradient of a driven border (default a slow pure shear).
+    gamma : float
+        Friction coefficient of ``dr/dt = F / gamma``.
     n_cells : int
         Number of cells (>= 12).
     lloyd : int
@@ -89,6 +96,8 @@ class Scene:
     p0: float = 3.7
     K_L: float = 1.0
     line_tension: float = 0.0
+    flow: tuple = ((0.01, 0.0), (0.0, -0.01))
+    gamma: float = 1.0
     t1: bool = True
     t1_threshold: float = 0.05
     method: str = "euler"
@@ -107,7 +116,7 @@ class Scene:
         _check_int("n_layouts", self.n_layouts, 1)
         _check_int("n_groups", self.n_groups, 1)
         _check_int("substeps", self.substeps, 1)
-        for name in ("dt", "K_L", "p0", "t1_threshold"):
+        for name in ("dt", "K_L", "p0", "t1_threshold", "gamma"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"Scene.{name} must be a finite number > 0, got {v!r}")
@@ -121,6 +130,9 @@ class Scene:
         if self.line_tension != 0.0 and self.geometry != "free":
             raise ValueError("Scene.line_tension acts on the border of a free patch; geometry is "
                              f"{self.geometry!r}")
+        g = np.asarray(self.flow, dtype=np.float64)
+        if g.shape != (2, 2) or not np.all(np.isfinite(g)):
+            raise ValueError(f"Scene.flow must be a finite 2x2 velocity gradient, got {self.flow!r}")
         bad = [o for o in self.observables if o not in OBSERVABLE_GROUPS]
         if bad or not self.observables:
             raise ValueError(f"Scene.observables: unknown group(s) {bad}; choose from {OBSERVABLE_GROUPS}")
@@ -155,10 +167,23 @@ class Scene:
     # -- drawing tissues ------------------------------------------------------------------
     def layouts(self):
         """The cached base layouts of this scene (tissues with unit mean area)."""
-        key = (self.geometry, self.n_cells, self.lloyd, self.n_layouts, self.layout_seed)
-        if key not in _LAYOUTS:
-            _LAYOUTS[key] = [self._make_layout(k) for k in range(self.n_layouts)]
-        return _LAYOUTS[key]
+        key = self.layout_key()
+        if key in _LAYOUTS:
+            _LAYOUTS.move_to_end(key)
+            return _LAYOUTS[key]
+        layouts = [self._make_layout(k) for k in range(self.n_layouts)]
+        _LAYOUTS[key] = layouts
+        while len(_LAYOUTS) > LAYOUT_CACHE_SIZE:
+            _LAYOUTS.popitem(last=False)  # least recently used
+        return layouts
+
+    def layout_key(self) -> tuple:
+        """Everything :meth:`_make_layout` reads: the key of the (bounded, LRU) layout cache.
+        The border kind enters only as periodic or patch: free, fixed and driven patches
+        relax the same way (held border for fixed and driven) and differ in what follows."""
+        kind = "periodic" if self.geometry == "periodic" else ("free" if self.geometry == "free" else "held")
+        return (kind, self.n_cells, self.lloyd, self.n_layouts, self.layout_seed, float(self.p0), float(self.K_L),
+                _LAYOUT_RELAX_TIME, _LAYOUT_T1)
 
     def _make_layout(self, k):
         """Layout k: a Voronoi tessellation relaxed briefly (adaptive steps, T1s on) with
@@ -174,7 +199,7 @@ class Scene:
                 t = generate.periodic_voronoi(self.n_cells, seed=rng, lloyd=self.lloyd)
             else:
                 t = generate.voronoi_patch(self.n_cells, seed=rng, lloyd=self.lloyd)
-                if self.geometry == "fixed":
+                if self.geometry in ("fixed", "driven"):
                     t = t.replace(border="fixed")
             a = float(np.mean(t.areas()))
             t = t.replace(K_A=1.0, A0=a, K_L=self.K_L, L0=self.p0 * math.sqrt(a))
@@ -212,10 +237,18 @@ class Scene:
         kw = dict(K_A=ka, A0=a0, K_L=self.K_L, L0=self.p0 * math.sqrt(mean_area), cell_types=groups)
         if self.line_tension:
             kw["line_tension"] = self.line_tension
+        if self.gamma != 1.0:
+            kw["gamma"] = float(self.gamma)
+        if self.geometry == "driven":
+            from ..tissue.tissue import AffineFlow
+
+            kw["border"] = "driven"
+            kw["border_velocity"] = AffineFlow(self.flow)
         return base.replace(**kw)
 
 
-_LAYOUTS: dict = {}
+_LAYOUTS: OrderedDict = OrderedDict()
+LAYOUT_CACHE_SIZE = 16  # scenes' layout sets kept per process (least recently used dropped)
 _LAYOUT_ATTEMPTS = 5
 _LAYOUT_RELAX_TIME = 5.0
 _LAYOUT_T1 = 0.1  # generous T1 threshold for the relaxation of a raw tessellation

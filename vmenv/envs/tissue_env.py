@@ -17,9 +17,9 @@ _COMMON_DOC = """
     ``B = K_A A0``, with k = 1 (``action_mode="global"``), the number of cell groups
     (``"group"``, aliases ``"type"``, ``"region"``) or the number of cells (``"cell"``).
 
-    | Num      | Action                                    | Min | Max | Unit                       |
-    |----------|-------------------------------------------|-----|-----|----------------------------|
-    | 0..k-1   | change of log K_A of the target, at fixed B | -1  | 1   | ``kappa_step`` per step    |
+    | Num      | Action                                      | Min | Max | Unit                          |
+    |----------|---------------------------------------------|-----|-----|-------------------------------|
+    | 0..k-1   | change of log K_A of the target, at fixed B | -1  | 1   | ``kappa_step`` per step       |
     | k..2k-1  | additive change of B of the target          | -1  | 1   | ``B_step * b_scale`` per step |
 
     Both moves commute with the gauge ``A0c -> A0c + dP/K_Ac`` (see :mod:`vmenv.envs.actions`);
@@ -28,53 +28,61 @@ _COMMON_DOC = """
 
     ## Observation Space
 
-    ``Box(float32)`` of gauge-invariant statistics, the groups of ``scene.observables`` plus
-    those of the task, in the order of the table in :mod:`vmenv.envs.observations`
-    (``env.unwrapped.observation_names`` lists them):
-
-    | Group      | Entries                                  | Unit  | Bounds      |
-    |------------|------------------------------------------|-------|-------------|
-    | shape      | q_mean, q_std (of L_c / sqrt(A_c))       | 1     | [0, inf)    |
-    | area       | area_cv = std(A) / <A>                   | 1     | [0, inf)    |
-    | pressure   | 5 quantiles of dP_c = P_c - <P_c>        | K_A A | (-inf, inf) |
-    | stress     | sigma_xx, sigma_yy, sigma_xy (dP gauge)  | K_A A | (-inf, inf) |
-    | elongation | mean cell elongation                     | 1     | [0, 1]      |
-    | neighbours | fractions with <=4, 5, 6, 7, >=8 sides   | 1     | [0, 1]      |
-    | t1         | T1 transitions per cell per unit time    | 1/t   | [0, inf)    |
-    | groups     | mean dP_c of each cell group             | K_A A | (-inf, inf) |
-
-    ``obs_mode="dict"`` gives ``{"stats": that Box, "cells": (n_cells, 5) per-cell q, A/<A>,
-    dP, elongation, sides (padded), "mask": MultiBinary(n_cells)}``.
+    ``Box(float32)`` with finite bounds: gauge-invariant statistics ``x`` of the tissue, the
+    groups of ``scene.observables`` plus those of the task, observed as
+    ``clip((x - offset) / scale, low, high)`` (order 1), then the episode's goal entries
+    ``goal_*`` scaled the same way.  One row per index: ``docs/environments.md`` and
+    :func:`vmenv.envs.observations.rows_table`; ``env.unwrapped.observation_names`` lists
+    them.  ``obs_mode="dict"`` gives ``{"stats": that Box, "cells": (n_cells, 5) per-cell q,
+    A/<A>, dP, elongation, sides (clipped to finite bounds), "mask": MultiBinary(n_cells)}``.
 
     ## Starting State
 
     One of ``scene.n_layouts`` Voronoi layouts (cached), with per-cell K_A and A0 drawn from
-    ``self.np_random`` as the scene says; or ``reset(options={"tissue": t})`` starts from t
-    (its ``cell_types`` give the groups, else the scene rule).
+    ``self.np_random`` as the scene says, and a goal drawn from it too; or
+    ``reset(options={"tissue": t})`` starts from t (its ``cell_types`` give the groups, else
+    the scene rule; its box, gamma, border and border velocity are its own; a driven border
+    must move with a constant velocity or a ``vmenv.AffineFlow``, else ``ValueError``).
+    Reset info: ``{"time": 0.0, "n_cells": Nc}``.
+
+    ## Dynamics
+
+    Each step applies the action, then ``scene.substeps`` steps of the engine's own
+    fixed-step loop (``scene.method``, ``scene.dt``: the steps of ``vmenv.integrate``, with
+    gamma, every border kind, line tension and T1s by the engine's one T1 rule).
 
     ## Episode End
 
     ### Termination
-    On success (task below), or on numerical failure: a substep made a cell inverted,
-    degenerate or self-intersecting.  Then the state and the (finite) observation are those
-    of the last valid substep, the reward carries ``-failure_penalty`` and
-    ``info["failure"]`` says what happened.
+    On success (``info["is_success"]``), or on numerical failure: a substep made a cell
+    inverted, degenerate or self-intersecting.  Then the state and the observation are those
+    of the last valid substep, ``info["failure"]`` says what happened and the reward is
+    ``-(reward_clip + action_cost) * (steps left in the episode, this one included)``: the
+    worst possible cost of every remaining step, so breaking the mesh never pays.
 
     ### Truncation
-    Only by the time limit (``max_episode_steps`` of the registration).
+    By the time limit (``max_episode_steps`` of the registration), and by a topology event
+    that changes the number of cells (``info["topology_event"]`` names it; the episode
+    cannot go on with the same action layout).
 
     ## Arguments
 
     ``gymnasium.make(id, scene=Scene(...) or dict, action_mode="group", gauge_fixed=False,
     obs_mode="vector", render_mode=None, render_values="pressure", kappa_step=0.05,
-    B_step=0.02, K_A_bounds=(0.1, 10), B_contrast=1.0, action_cost=0.01,
-    failure_penalty=10.0, **task_arguments)``; ``render_mode="rgb_array"`` draws the cells
-    coloured by relative pressure (``render_values="pressure"``) or shape index (``"shape"``).
+    B_step=0.02, K_A_bounds=(0.1, 10), B_contrast=1.0, action_cost=0.01, horizon=None,
+    **task_arguments)``; ``horizon`` (the failure penalty's episode length) defaults to the
+    time limit of ``gymnasium.make``.  ``render_mode="rgb_array"`` draws the cells coloured by
+    relative pressure (``render_values="pressure"``) or shape index (``"shape"``).
 
     ## Version History
 
-    * v0: initial version.
+    * v0 (issue 15): the engine's step loop (gamma, driven borders, per-tissue box), goals
+      drawn per episode and observed, scaled bounded observations, failure penalty that never
+      pays.  Before: a separate Euler/RK4 kernel, fixed goals, unbounded observations.
 """
+
+_CELL_LOW = np.array([0.0, 0.0, -50.0, 0.0, 0.0], np.float32)
+_CELL_HIGH = np.array([50.0, 50.0, 50.0, 1.0, 64.0], np.float32)
 
 
 class TissueEnv(gym.Env):
@@ -82,22 +90,26 @@ class TissueEnv(gym.Env):
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
     task_class = None
+    default_horizon = 200
 
     def __init__(self, scene=None, *, action_mode="group", gauge_fixed=False, obs_mode="vector", render_mode=None,
                  render_values="pressure", kappa_step=0.05, B_step=0.02, K_A_bounds=(0.1, 10.0), B_contrast=1.0,
-                 action_cost=0.01, failure_penalty=10.0, **task_kwargs):
+                 action_cost=0.01, horizon=None, **task_kwargs):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         if obs_mode not in ("vector", "dict"):
             raise ValueError(f"obs_mode must be 'vector' or 'dict', got {obs_mode!r}")
         if render_values not in ("pressure", "shape"):
             raise ValueError(f"render_values must be 'pressure' or 'shape', got {render_values!r}")
+        if horizon is not None and (int(horizon) != horizon or horizon < 1):
+            raise ValueError(f"horizon must be None or an integer >= 1, got {horizon!r}")
         self.render_mode = render_mode
         self.render_values = render_values
         self.obs_mode = obs_mode
+        self._horizon = horizon
         self.core = EnvCore(1, scene, self.task_class(**task_kwargs), action_mode=action_mode,
                             gauge_fixed=gauge_fixed, kappa_step=kappa_step, B_step=B_step, K_A_bounds=K_A_bounds,
-                            B_contrast=B_contrast, action_cost=action_cost, failure_penalty=failure_penalty)
+                            B_contrast=B_contrast, action_cost=action_cost, horizon=horizon or self.default_horizon)
         self.scene = self.core.scene
         self.action_space = self.core.actions.space()
         stats = self.core.layout.space()
@@ -105,30 +117,39 @@ class TissueEnv(gym.Env):
             n = self.scene.n_cells
             self.observation_space = spaces.Dict({
                 "stats": stats,
-                "cells": spaces.Box(-np.inf, np.inf, (n, len(CELL_FEATURES)), dtype=np.float32),
+                "cells": spaces.Box(np.tile(_CELL_LOW, (n, 1)), np.tile(_CELL_HIGH, (n, 1)), dtype=np.float32),
                 "mask": spaces.MultiBinary(n),
             })
         else:
             self.observation_space = stats
         self._active = np.ones(1, dtype=np.bool_)
+        self._started = False
 
     @property
     def observation_names(self):
         return list(self.core.layout.names)
 
     @property
+    def task(self):
+        return self.core.task
+
+    @property
     def tissue(self):
         """The current tissue (a copy)."""
         return self.core.batch.tissue(0)
 
-    def _observation(self, obs64):
-        vec = self.core.layout.to_float32(obs64)
+    def compute_reward(self, achieved_goal, desired_goal, info=None):
+        """The error part of the reward for raw (unscaled) goals (Gymnasium-Robotics style)."""
+        return self.core.task.compute_reward(achieved_goal, desired_goal, info)
+
+    def _observation(self, obs32):
+        vec = obs32.copy()
         if self.obs_mode == "vector":
             return vec
         n = self.scene.n_cells
         feats = np.zeros((n, len(CELL_FEATURES)), dtype=np.float32)
         f = cell_features(self.tissue)
-        feats[:f.shape[0]] = f
+        feats[:f.shape[0]] = np.clip(np.nan_to_num(f), _CELL_LOW, _CELL_HIGH)
         mask = np.zeros(n, dtype=np.int8)
         mask[:f.shape[0]] = 1
         return {"stats": vec, "cells": feats, "mask": mask}
@@ -141,18 +162,18 @@ class TissueEnv(gym.Env):
             if unknown:
                 raise ValueError(f"reset options: unknown key(s) {sorted(unknown)}; allowed: ['tissue']")
             tissue = options.get("tissue")
-        obs = self.core.reset_env(0, self.np_random, tissue, resizable=self.core.actions.mode != "cell")
-        return self._observation(obs), {"time": 0.0, "n_cells": int(self.core.batch.sizes[2])}
+        if self._horizon is None and self.spec is not None and self.spec.max_episode_steps:
+            self.core.horizon = int(self.spec.max_episode_steps)
+        info = self.core.reset_env(0, self.np_random, tissue)
+        self._started = True
+        return self._observation(self.core.batch.obs[0]), info
 
     def step(self, action):
-        if self.core.batch is None:
+        if not self._started:
             raise RuntimeError("call reset() before step()")
-        obs, reward, terminated, frac, t1, messages = self.core.step(action, self._active)
-        info = {"pure_gauge_fraction": float(frac[0]), "t1_events": int(t1[0]), "time": float(self.core.time[0]),
-                "is_success": bool(terminated[0] and not messages[0])}
-        if messages[0]:
-            info["failure"] = messages[0]
-        return self._observation(obs[0]), float(reward[0]), bool(terminated[0]), False, info
+        obs, reward, terminated, truncated, fail = self.core.step(action, self._active)
+        info = self.core.step_info(0, bool(fail[0]), bool(truncated[0]))
+        return self._observation(obs[0]), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
 
     def render(self):
         if self.render_mode != "rgb_array":
@@ -179,9 +200,11 @@ class ShapeTargetEnv(TissueEnv):
 """ + _COMMON_DOC + """
     ## Rewards
 
-    ``-|q - target_q| / scale - action_cost * mean(a^2)``; success when
-    ``|q - target_q| < tolerance``.  Task arguments: ``target_q=3.9``, ``tolerance=0.005``,
-    ``scale=0.05``.
+    ``-min(|q - q*| / scale, reward_clip) - action_cost * mean(a^2)``; success when
+    ``|q - q*| < tolerance``.  The goal ``q*`` is drawn per episode from ``target_range``
+    (observed as ``goal_q_mean``), or fixed by ``target_q``.  Task arguments:
+    ``target_q=None``, ``target_range=(3.80, 3.95)``, ``tolerance=0.005``, ``scale=0.05``,
+    ``reward_clip=10``.
 """
     task_class = ShapeTarget
 
@@ -194,14 +217,15 @@ class PatternEnv(TissueEnv):
     Same tissue and dynamics as ``vmenv/ShapeTarget-v0``; the cell groups (random types, or
     vertical stripes with ``scene.groups="stripes"``) must reach the target mean relative
     pressures ``target`` (one per group, units K_A A).  The observation gains the group-mean
-    relative pressures.
+    relative pressures and the goal pattern (``goal_dP_group_g``), drawn per episode.
 """ + _COMMON_DOC + """
     ## Rewards
 
-    ``-e / scale - action_cost * mean(a^2)`` with ``e = sqrt(sum_g w_g (dP_g - target_g)^2)``
-    (w_g: fraction of cells in group g; the target is shifted to cell-weighted mean 0);
-    success when ``e < tolerance``.  Task arguments: ``target=(-0.1, 0.1)``,
-    ``tolerance=0.01``, ``scale=0.05``.
+    ``-min(e / scale, reward_clip) - action_cost * mean(a^2)`` with
+    ``e = sqrt(sum_g w_g (dP_g - dP*_g)^2)`` (w_g: fraction of cells in group g); the goal
+    ``dP*_g ~ U(-amplitude, amplitude)`` per episode (or fixed: ``target``), shifted to
+    cell-weighted mean 0; success when ``e < tolerance``.  Task arguments: ``target=None``,
+    ``amplitude=0.15``, ``tolerance=0.01``, ``scale=0.05``, ``reward_clip=10``.
 """
     task_class = Pattern
 
@@ -214,15 +238,17 @@ class MatchingEnv(TissueEnv):
     For optimisation agents (CMA-ES, Bayesian optimisation, ...).  At reset hidden per-group
     offsets of log K_A and of B = K_A A0 are drawn, the hidden tissue is run from the same
     start for ``settle_steps`` control steps and its observation becomes the target.  The
-    agent must find actions that bring its own tissue to the same invariant statistics.
-    Only gauge-invariant information is compared, so the target is reachable from every
-    gauge-equivalent start alike.
+    agent must find actions that bring its own tissue to the same invariant statistics,
+    which it observes (the ``goal_*`` entries).  Only gauge-invariant information is
+    compared, so the target is reachable from every gauge-equivalent start alike.
 """ + _COMMON_DOC + """
     ## Rewards
 
-    ``-sqrt(mean(((obs - target) / scale)^2))`` with the ``scale`` column of the observation
-    table (minus the distance; no action cost); success when below ``tolerance``.  Task
-    arguments: ``hidden_kappa=0.4``, ``hidden_B=0.3``, ``settle_steps=40``,
-    ``tolerance=0.05``.
+    ``-min(d / scale, reward_clip) - action_cost * mean(a^2)``,
+    ``d = sqrt(mean(((x - x*) / match_scale)^2))`` over the observed statistics but the T1
+    rate; success when ``d < tolerance``.  Task arguments: ``hidden_kappa=0.4``,
+    ``hidden_B=0.3``, ``settle_steps=40``, ``tolerance=0.5``, ``scale=1``,
+    ``reward_clip=10``.
 """
     task_class = Matching
+    default_horizon = 50

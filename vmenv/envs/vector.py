@@ -1,10 +1,12 @@
-"""Layer 7: native batched VectorEnv (one numba call per control step for all tissues).
+"""Layer 7: native batched VectorEnv (one compiled call per control step for all tissues).
 
 Sub-environment i seeded with ``seed + i`` is the single environment seeded with
-``seed + i``, step for step (same core, same kernel); reset episodes restart on the next
-step (``AutoresetMode.NEXT_STEP``, as ``CartPoleVectorEnv``).  All tissues in the batch
-must have the same table sizes: periodic scenes always do; patches (free or fixed border)
-generally do not, so those scenes raise ``ValueError`` here unless their layouts agree.
+``seed + i``, step for step (same core, same kernel).  Reset episodes restart on the next
+step (``autoreset_mode=AutoresetMode.NEXT_STEP``, the default, as ``CartPoleVectorEnv``) or
+in the same step (``AutoresetMode.SAME_STEP``: the returned observation is the new
+episode's, ``info["final_obs"]`` and ``info["final_info"]`` hold the ended one's; what
+:class:`vmenv.envs.sb3.SB3VecEnv` uses).  Tissues of any sizes share a batch (the tables are
+padded), each with its own box, gamma and border.
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from .core import EnvCore
+from . import step_kernel as sk
 from .tasks import Matching, Pattern, ShapeTarget
 
 
@@ -25,7 +28,9 @@ class TissueVectorEnv(VectorEnv):
     ----------
     num_envs : int
     max_episode_steps : int
-        Truncation (the registration's value when made with ``gymnasium.make_vec``).
+        Truncation (the registration's value when made with ``gymnasium.make_vec``); also the
+        horizon of the failure penalty.
+    autoreset_mode : AutoresetMode.NEXT_STEP (default) or AutoresetMode.SAME_STEP
     Other keyword arguments as the single environment (``obs_mode`` must be "vector").
     """
 
@@ -34,7 +39,8 @@ class TissueVectorEnv(VectorEnv):
 
     def __init__(self, num_envs=1, max_episode_steps=200, scene=None, *, render_mode=None, render_values="pressure",
                  obs_mode="vector", action_mode="group", gauge_fixed=False, kappa_step=0.05, B_step=0.02,
-                 K_A_bounds=(0.1, 10.0), B_contrast=1.0, action_cost=0.01, failure_penalty=10.0, **task_kwargs):
+                 K_A_bounds=(0.1, 10.0), B_contrast=1.0, action_cost=0.01, autoreset_mode=AutoresetMode.NEXT_STEP,
+                 **task_kwargs):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
@@ -43,19 +49,23 @@ class TissueVectorEnv(VectorEnv):
             raise ValueError("the batched environment supports obs_mode='vector' only")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+        autoreset_mode = AutoresetMode(autoreset_mode)
+        if autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode!r}")
+        self.metadata = dict(self.metadata, autoreset_mode=autoreset_mode)
+        self.autoreset_mode = autoreset_mode
         self.num_envs = int(num_envs)
         self.max_episode_steps = int(max_episode_steps)
         self.render_mode = render_mode
         self.render_values = render_values
         self.core = EnvCore(self.num_envs, scene, self.task_class(**task_kwargs), action_mode=action_mode,
                             gauge_fixed=gauge_fixed, kappa_step=kappa_step, B_step=B_step, K_A_bounds=K_A_bounds,
-                            B_contrast=B_contrast, action_cost=action_cost, failure_penalty=failure_penalty)
+                            B_contrast=B_contrast, action_cost=action_cost, horizon=self.max_episode_steps)
         self.scene = self.core.scene
         self.single_action_space = self.core.actions.space()
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.single_observation_space = self.core.layout.space()
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
-        self.steps = np.zeros(self.num_envs, dtype=np.int64)
         self.prev_done = np.zeros(self.num_envs, dtype=np.bool_)
         self._rngs = None
         self._all = np.ones(self.num_envs, dtype=np.bool_)
@@ -75,6 +85,12 @@ class TissueVectorEnv(VectorEnv):
                 raise ValueError(f"seed list has {len(seeds)} entries; expected num_envs={self.num_envs}")
         self._rngs = [seeding.np_random(s)[0] for s in seeds]
 
+    def _reset_infos(self, infos, mask):
+        """The single env's reset info, batched (values and ``_key`` masks)."""
+        time = np.zeros(self.num_envs)
+        n_cells = self.core.batch.sizes[:, 2].copy()
+        return {"time": time, "_time": mask.copy(), "n_cells": n_cells, "_n_cells": mask.copy()}
+
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed if isinstance(seed, (int, np.integer)) or seed is None else None)
         if seed is not None or self._rngs is None:
@@ -90,36 +106,56 @@ class TissueVectorEnv(VectorEnv):
                 tissues = list(options["tissues"])
                 if len(tissues) != self.num_envs:
                     raise ValueError(f"options['tissues'] has {len(tissues)} tissues; expected {self.num_envs}")
-        obs = np.stack([self.core.reset_env(b, self._rngs[b], tissues[b]) for b in range(self.num_envs)])
-        self.steps[:] = 0
+        infos = [self.core.reset_env(b, self._rngs[b], tissues[b]) for b in range(self.num_envs)]
         self.prev_done[:] = False
-        return self.core.layout.to_float32(obs), {}
+        return self.core.batch.obs.copy(), self._reset_infos(infos, self._all)
 
     def step(self, actions):
         if self._rngs is None:
             raise RuntimeError("call reset() before step()")
+        core = self.core
         done = self.prev_done
-        for b in np.flatnonzero(done):
-            self.core.reset_env(b, self._rngs[b])
-        active = ~done
-        obs, reward, terminated, frac, t1, messages = self.core.step(actions, active)
-        self.steps[done] = 0
-        self.steps[active] += 1
-        truncated = active & (self.steps >= self.max_episode_steps)
-        reward = np.where(done, 0.0, reward)
+        if self.autoreset_mode == AutoresetMode.NEXT_STEP:
+            for b in np.flatnonzero(done):
+                core.reset_env(b, self._rngs[b])
+            active = ~done
+        else:
+            active = self._all
+        obs, reward, terminated, truncated, failed = core.step(actions, active)
+        steps = core.steps
+        truncated = truncated | (active & (steps >= self.max_episode_steps))
+        reward = np.where(active, reward, 0.0)
         terminated = terminated & active
-        failed = np.array([bool(m) for m in messages])
+        fout = core.batch.fout
         info = {
-            "pure_gauge_fraction": np.where(active, frac, 0.0), "_pure_gauge_fraction": active.copy(),
-            "t1_events": np.where(active, t1, 0).astype(np.int64), "_t1_events": active.copy(),
-            "time": self.core.time.copy(), "_time": self._all.copy(),
-            "is_success": terminated & ~failed, "_is_success": active.copy(),
+            "pure_gauge_fraction": np.where(active, fout[:, sk.O_FRAC], 0.0), "_pure_gauge_fraction": active.copy(),
+            "t1_events": np.where(active, core.batch.fb[:, sk.B_T1], 0).astype(np.int64), "_t1_events": active.copy(),
+            "time": core.time.copy(), "_time": self._all.copy(),
+            "error": np.where(active, fout[:, sk.O_ERR], 0.0), "_error": active.copy(),
+            "is_success": terminated & ~failed & (fout[:, sk.O_SUCCESS] > 0), "_is_success": active.copy(),
         }
         if failed.any():
-            info["failure"] = np.array(messages, dtype=object)
-            info["_failure"] = failed
-        self.prev_done = terminated | truncated
-        return self.core.layout.to_float32(obs), reward, terminated, truncated, info
+            info["failure"] = np.array([core.failure_message(b) if failed[b] else "" for b in range(self.num_envs)],
+                                       dtype=object)
+            info["_failure"] = failed.copy()
+        events = active & np.array([bool(m) for m in core.batch.topology_event]) & truncated
+        if events.any():
+            info["topology_event"] = np.array(core.batch.topology_event, dtype=object)
+            info["_topology_event"] = events
+        ended = terminated | truncated
+        obs = obs.copy()
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
+            info["final_obs"] = np.array([obs[b] if ended[b] else None for b in range(self.num_envs)], dtype=object)
+            info["_final_obs"] = ended.copy()
+            info["final_info"] = {k: v.copy() for k, v in info.items() if not k.startswith("final")}
+            info["_final_info"] = ended.copy()
+            resets = [core.reset_env(b, self._rngs[b]) for b in np.flatnonzero(ended)]
+            obs[ended] = core.batch.obs[ended]
+            del resets
+            self.prev_done = np.zeros(self.num_envs, dtype=np.bool_)
+        else:
+            self.prev_done = ended
+        return obs, reward, terminated, truncated, info
 
     def render(self):
         if self.render_mode != "rgb_array":
