@@ -1,4 +1,4 @@
-"""Tests of the Gymnasium environments (vmenv.envs) and the fused kernels (vmenv.kernels.batch).
+"""Tests of the Gymnasium environments (vmenv.envs) and their compiled step (vmenv.envs.step_kernel).
 
 Independent references: vmenv.integrate (the driver's own Euler/RK4 loop and T1 handling),
 vmenv.observables (plain numpy statistics), vmenv.gauge.transform, and the numpy ActionMap.
@@ -15,9 +15,10 @@ import vmenv
 from vmenv import gauge, observables
 from vmenv.envs import ENVS, Scene
 from vmenv.envs.actions import ActionMap
-from vmenv.envs.core import EnvCore, TissueBatch
+from vmenv.envs.core import EnvCore
+from vmenv.envs import step_kernel as kb
+from vmenv.envs.scene import _LAYOUTS, LAYOUT_CACHE_SIZE
 from vmenv.envs.tasks import Matching, ShapeTarget
-from vmenv.kernels import batch as kb
 
 SMALL = dict(n_cells=16, n_layouts=2)
 MODES = ("global", "group", "cell")
@@ -44,9 +45,13 @@ def test_check_env_on_every_registered_env(env_id):
     env = make(env_id)
     assert env.spec.max_episode_steps == ENVS[env_id][2]
     with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message=".*infinity.*")  # unbounded stress / pressure entries
+        warnings.simplefilter("error")  # finite bounds, no warning of any kind
         check_env(env.unwrapped)
         check_env(make(env_id, obs_mode="dict").unwrapped, skip_render_check=True)
+        for mode in MODES:
+            check_env(make(env_id, action_mode=mode, gauge_fixed=True).unwrapped, skip_render_check=True)
+        for geometry in ("free", "fixed", "driven"):
+            check_env(make(env_id, scene=dict(SMALL, geometry=geometry)).unwrapped, skip_render_check=True)
 
 
 def test_registration_has_vector_entry_point_and_import_is_cheap():
@@ -169,8 +174,8 @@ def test_fused_action_kernel_matches_numpy_reference():
             a = rng.uniform(-1.5, 1.5, amap.space().shape[0])
             ref_k, ref_a0, ref_f = amap.apply(a[None], t.cell_types[None], t.K_A[None], t.A0[None], np.full(1, 1.7))
             params = np.stack([t.K_A, t.A0, t.K_L, t.L0]).copy()
-            acfg = np.array([amap.kappa_step, amap.B_step, *amap.log_bounds, amap.B_contrast])
-            f = kb.apply_action(a, code, t.cell_types, params, 1.7, acfg, gf, np.zeros((2, t.n_cells)))
+            f = kb.apply_action(a, code, t.cell_types, params[0], params[1], 1.7, amap.kappa_step, amap.B_step,
+                                *amap.log_bounds, amap.B_contrast, gf, np.zeros(t.n_cells), np.zeros(t.n_cells))
             np.testing.assert_allclose(params[0], ref_k[0], rtol=1e-12)
             np.testing.assert_allclose(params[1], ref_a0[0], rtol=1e-10, atol=1e-12)
             assert f == pytest.approx(ref_f[0], rel=1e-12)
@@ -181,33 +186,113 @@ def _core(scene, task=None):
     return core
 
 
-@pytest.mark.parametrize("method", ["euler", "rk4"])
-@pytest.mark.parametrize("geometry", ["periodic", "fixed"])
-def test_fused_substeps_match_integrate(method, geometry):
-    scene = Scene(geometry=geometry, method=method, t1=False, dt=0.03, substeps=7, **SMALL)
-    t = scene.draw(np.random.default_rng(0))
-    core = _core(scene)
-    core.reset_env(0, np.random.default_rng(0), t)
-    core.batch.advance(np.ones(1, bool), scene.substeps)
-    ref = vmenv.integrate(t, scene.control_time, method=method, dt=scene.dt, t1=False)
-    np.testing.assert_allclose(core.batch.verts[0], ref.tissue.vertices, rtol=0, atol=1e-11)
+def _scene_tissue(geometry, method, gamma, seed=0):
+    thr = 0.35 if geometry == "periodic" else 0.25  # T1s happen, and the patches stay valid
+    kw = dict(SMALL, geometry=geometry, method=method, gamma=gamma, t1_threshold=thr, dt=0.02, substeps=10)
+    if geometry == "free":
+        kw["line_tension"] = 0.3
+    if geometry == "driven":
+        kw["flow"] = ((0.05, 0.02), (0.0, -0.05))
+    scene = Scene(**kw)
+    return scene, scene.draw(np.random.default_rng(seed))
 
 
-def test_t1_path_matches_integrate():
-    scene = Scene(t1_threshold=0.35, dt=0.02, substeps=10, **SMALL)
-    t = scene.draw(np.random.default_rng(0))
-    core = _core(scene)
-    core.reset_env(0, np.random.default_rng(0), t)
-    n_t1 = 0
-    for _ in range(5):
-        _, _, k, _ = core.batch.advance(np.ones(1, bool), scene.substeps)
-        n_t1 += int(k[0])
+def _reference(scene, t, n_steps):
     thr = scene.t1_threshold * np.sqrt(np.mean(t.areas()))
-    ref = vmenv.integrate(t, 5 * scene.control_time, method="euler", dt=scene.dt, t1=True, t1_threshold=thr)
-    assert n_t1 == ref.n_t1 > 0
-    got = core.batch.tissue(0)
-    assert [list(c) for c in got.cells] == [list(c) for c in ref.tissue.cells]
-    np.testing.assert_allclose(got.vertices, ref.tissue.vertices, atol=1e-10)
+    return vmenv.integrate(t, n_steps * scene.control_time, method=scene.method, dt=scene.dt, t1=True,
+                           t1_threshold=thr, gauge="raw" if scene.geometry == "free" else "zpg")
+
+
+def _assert_same_tissue(got, ref, atol=1e-9):
+    assert [list(c) for c in got.cells] == [list(c) for c in ref.cells]
+    np.testing.assert_allclose(got.vertices, ref.vertices, rtol=0, atol=atol)
+
+
+@pytest.mark.parametrize("method", ["euler", "rk4"])
+@pytest.mark.parametrize("geometry", ["periodic", "free", "fixed", "driven"])
+@pytest.mark.parametrize("gamma", [1.0, 10.0])
+def test_env_episode_equals_integrate(method, geometry, gamma):
+    """Zero actions: the episode is vmenv.integrate with the same fixed steps and T1s, to
+    round-off, on every border kind and with gamma != 1 (the envs run the engine's loop)."""
+    scene, t = _scene_tissue(geometry, method, gamma)
+    n_steps = 6
+    env = gym.make("vmenv/ShapeTarget-v0", scene=scene, target_q=10.0)
+    env.reset(seed=0, options={"tissue": t})
+    n_t1 = 0
+    for _ in range(n_steps):
+        _, _, term, trunc, info = env.step(np.zeros(env.action_space.shape, np.float32))
+        assert not (term or trunc)
+        n_t1 += info["t1_events"]
+    ref = _reference(scene, t, n_steps)
+    assert n_t1 == ref.n_t1
+    _assert_same_tissue(env.unwrapped.tissue, ref.tissue)
+    if method == "euler" and gamma == 1.0 and geometry in ("periodic", "free", "driven"):
+        assert n_t1 > 0  # the T1 path is exercised
+
+
+def test_batched_tissues_keep_their_own_box_and_sizes():
+    """One batch, tissues of different boxes and table sizes, each equal to integrate."""
+    scene, t = _scene_tissue("periodic", "euler", 1.0)
+    s = 1.4142
+    scaled = t.replace(vertices=t.vertices * s, box=t.box * s, A0=t.A0 * s * s, L0=t.L0 * s)
+    other = Scene(**dict(SMALL, n_cells=20, t1_threshold=0.35, dt=0.02, substeps=10)).draw(np.random.default_rng(1))
+    tissues = [scaled, t, other]
+    venv = gym.make_vec("vmenv/ShapeTarget-v0", num_envs=3, vectorization_mode="vector_entry_point", scene=scene,
+                        target_q=10.0)
+    _, info = venv.reset(seed=0, options={"tissues": tissues})
+    assert list(info["n_cells"]) == [16, 16, 20]
+    n_steps = 6
+    n_t1 = np.zeros(3, dtype=int)
+    for _ in range(n_steps):
+        _, _, term, trunc, info = venv.step(np.zeros(venv.action_space.shape, np.float32))
+        assert not (term.any() or trunc.any())
+        n_t1 += info["t1_events"]
+    for b, tis in enumerate(tissues):
+        ref = _reference(scene, tis, n_steps)
+        assert n_t1[b] == ref.n_t1
+        _assert_same_tissue(venv.unwrapped.core.batch.tissue(b), ref.tissue)
+    assert n_t1[0] > 0 and n_t1[1] > 0
+
+
+def test_a_driven_border_with_a_general_callable_is_refused_at_reset():
+    scene = Scene(**dict(SMALL, geometry="driven"))
+    t = scene.draw(np.random.default_rng(0)).replace(border_velocity=lambda r, time: 0.0 * r)
+    env = make("vmenv/ShapeTarget-v0", scene=scene)
+    with pytest.raises(ValueError, match="AffineFlow"):
+        env.reset(options={"tissue": t})
+
+
+def test_layout_cache_keys_on_everything_it_depends_on_and_is_bounded():
+    Scene(**SMALL).layouts()
+    t = Scene(p0=3.95, K_L=3.0, **SMALL).layouts()[0]
+    a = np.mean(t.areas())
+    np.testing.assert_allclose(t.K_L, 3.0)
+    np.testing.assert_allclose(t.L0, 3.95 * np.sqrt(a), rtol=0.05)  # relaxed with its own p0
+    base = Scene(**SMALL).layouts()[0]
+    np.testing.assert_allclose(base.K_L, 1.0)
+    for k in range(LAYOUT_CACHE_SIZE + 2):
+        Scene(n_cells=16, n_layouts=1, layout_seed=100 + k).layouts()
+    assert len(_LAYOUTS) <= LAYOUT_CACHE_SIZE
+
+
+def test_reset_info_is_the_same_in_the_single_and_the_batched_env():
+    env = make("vmenv/Pattern-v0")
+    venv = gym.make_vec("vmenv/Pattern-v0", num_envs=2, vectorization_mode="vector_entry_point", scene=SMALL)
+    _, info = env.reset(seed=0)
+    _, vinfo = venv.reset(seed=0)
+    assert set(info) == {k for k in vinfo if not k.startswith("_")}
+    for k, v in info.items():
+        assert vinfo[k][0] == v and vinfo["_" + k].all()
+
+
+def test_topology_event_truncates_with_its_reason():
+    env = make("vmenv/Pattern-v0")
+    env.reset(seed=0)
+    env.unwrapped.core.batch.topology_event[0] = "the cell count changed from 16 to 15"
+    _, _, term, trunc, info = env.unwrapped.step(np.zeros(env.action_space.shape, np.float32))
+    assert trunc and not term and "cell count" in info["topology_event"]
+    with pytest.raises(vmenv.SimulationError):
+        env.unwrapped.step(np.zeros(env.action_space.shape, np.float32))
 
 
 @pytest.mark.parametrize("geometry", ["periodic", "free"])
@@ -246,8 +331,8 @@ def test_scene_plan_skips_what_is_not_needed():
     assert not plan.stress and not plan.t1 and not plan.border_terms
     core = _core(lean)
     core.reset_env(0, np.random.default_rng(0))
-    assert core.layout.names == ["q_mean", "q_std"]
-    assert core.batch.stats[0, kb.SIGMA_XX] == 0.0 and core.batch.t1_threshold[0] == 0.0
+    assert core.layout.names == ["q_mean", "q_std", "goal_q_mean"]
+    assert core.batch.stats[0, kb.SIGMA_XX] == 0.0 and core.batch.fb[0, kb.B_THR] == 0.0
     assert Scene(geometry="fixed", **SMALL).plan().border_terms
     assert Scene(**SMALL).plan(Matching.extra).stress  # observed by default
 
@@ -259,6 +344,8 @@ def test_numerical_failure_terminates_with_finite_observation():
     assert term and not trunc and "failure" in info and "invalid mesh" in info["failure"]
     assert np.all(np.isfinite(obs)) and np.isfinite(r) and env.observation_space.contains(obs)
     assert info["is_success"] is False
+    core = env.unwrapped.core
+    assert r == -core.worst_step * env.spec.max_episode_steps  # every remaining step at the worst cost
     with pytest.raises(vmenv.SimulationError):
         env.step(env.action_space.sample())
     with pytest.raises(ValueError, match="non-finite"):
@@ -278,7 +365,8 @@ def test_truncated_only_by_time_limit():
 
 def test_success_terminates():
     env = make("vmenv/ShapeTarget-v0")
-    q0 = env.reset(seed=0)[0][0]
+    env.reset(seed=0)
+    q0 = env.unwrapped.core.batch.stats[0, kb.Q_MEAN]
     env = make("vmenv/ShapeTarget-v0", target_q=float(q0), tolerance=0.05)
     env.reset(seed=0)
     _, _, term, trunc, info = env.step(np.zeros(env.action_space.shape, np.float32))
@@ -299,6 +387,5 @@ def test_bad_input_names_the_parameter():
         Scene(dt=-1.0)
     with pytest.raises(ValueError, match="border"):
         make("vmenv/ShapeTarget-v0").reset(options={"tissue": vmenv.generate.voronoi_patch(16, seed=0)})
-    with pytest.raises(ValueError, match="table sizes"):
-        TissueBatch(1, Scene(**SMALL), Scene(**SMALL).plan(), (1, 1, 1, 1)).load(
-            0, Scene(**SMALL).draw(np.random.default_rng(0)), np.zeros(16, dtype=np.int64))
+    with pytest.raises(ValueError, match="Scene.flow"):
+        Scene(flow=(1.0, 2.0))
