@@ -367,7 +367,7 @@ def test_success_terminates():
     env = make("vmenv/ShapeTarget-v0")
     env.reset(seed=0)
     q0 = env.unwrapped.core.batch.stats[0, kb.Q_MEAN]
-    env = make("vmenv/ShapeTarget-v0", target_q=float(q0), tolerance=0.05)
+    env = make("vmenv/ShapeTarget-v0", target_q=float(q0), tolerance=0.05, hold_steps=1)
     env.reset(seed=0)
     _, _, term, trunc, info = env.step(np.zeros(env.action_space.shape, np.float32))
     assert term and not trunc and info["is_success"] and "failure" not in info
@@ -389,3 +389,31 @@ def test_bad_input_names_the_parameter():
         make("vmenv/ShapeTarget-v0").reset(options={"tissue": vmenv.generate.voronoi_patch(16, seed=0)})
     with pytest.raises(ValueError, match="Scene.flow"):
         Scene(flow=(1.0, 2.0))
+
+
+@pytest.mark.parametrize("env_id", sorted(ENVS))
+def test_failure_never_pays(env_id):
+    """A policy that breaks the mesh early scores worse than doing nothing, on every task."""
+    scene = dict(n_layouts=2)  # 64 cells: the push [1, -1, ...] breaks the mesh within ~30 steps
+    env = gym.make(env_id, scene=scene)
+    n = env.action_space.shape[0]
+    breaking = np.tile([1.0, -1.0], n // 2).astype(np.float32)
+    n_failed = 0
+    for seed in (0, 1, 2, 3):
+        returns = {}
+        for name, a in (("zero", np.zeros(n, np.float32)), ("breaking", breaking)):
+            env.reset(seed=seed)
+            total, info, k = 0.0, {}, 0
+            for k in range(env.spec.max_episode_steps):
+                _, r, term, trunc, info = env.step(a)
+                total += r
+                assert r >= -env.unwrapped.core.worst_step * env.spec.max_episode_steps
+                if term or trunc:
+                    break
+            returns[name] = total
+        if "failure" not in info:
+            continue  # this push happened to reach the goal on this draw
+        n_failed += 1
+        assert r == -env.unwrapped.core.worst_step * (env.spec.max_episode_steps - k)
+        assert returns["breaking"] < returns["zero"], returns
+    assert n_failed >= 2

@@ -267,6 +267,8 @@ class EnvCore:
         self.steps = np.zeros(n, dtype=np.int64)
         self.failed = np.zeros(n, dtype=np.bool_)
         self.ended = np.zeros(n, dtype=np.bool_)
+        self.hold = np.zeros(n, dtype=np.int64)  # consecutive steps within tolerance
+        self.success = np.zeros(n, dtype=np.bool_)
         self.task.allocate(n, self)
         self.batch = TissueBatch(n, scene, self.plan, self.layout, task, self.actions, self.action_cost)
 
@@ -301,6 +303,7 @@ class EnvCore:
         self.failed[b] = False
         self.ended[b] = False
         self.steps[b] = 0
+        self.hold[b] = 0
         mask = np.zeros(self.n, dtype=np.bool_)
         mask[b] = True
         self.task.reset_target(b, rng, self)
@@ -345,7 +348,10 @@ class EnvCore:
         fout = tb.fout
         reward = fout[:, sk.O_REWARD].copy()
         fail = active & (status == sk.FAILED)
-        terminated = active & ((fout[:, sk.O_SUCCESS] > 0) | fail)
+        within = active & (fout[:, sk.O_SUCCESS] > 0) & ~fail
+        self.hold = np.where(within, self.hold + 1, np.where(active, 0, self.hold))
+        self.success = within & (self.hold >= self.task.hold_steps)
+        terminated = self.success | fail
         truncated = np.zeros(self.n, dtype=np.bool_)
         if fail.any():
             # failure never pays: the remaining steps (this one included) at the worst cost
@@ -374,7 +380,7 @@ class EnvCore:
         tb = self.batch
         info = {"pure_gauge_fraction": float(tb.fout[b, sk.O_FRAC]), "t1_events": int(tb.fb[b, sk.B_T1]),
                 "time": float(tb.st[b, 0]), "error": float(tb.fout[b, sk.O_ERR]),
-                "is_success": bool(tb.fout[b, sk.O_SUCCESS] > 0 and not fail)}
+                "is_success": bool(self.success[b]), "within_tolerance": bool(tb.fout[b, sk.O_SUCCESS] > 0)}
         if fail:
             info["failure"] = self.failure_message(b)
         if truncated:

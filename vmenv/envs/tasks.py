@@ -8,7 +8,8 @@ compiled step (:func:`vmenv.envs.step_kernel.control_step`)::
     err    = sqrt(sum_j w_j (achieved_j - desired_j)^2)
     reward = -min(err / scale, reward_clip) - action_cost * mean(clip(a, -1, 1)^2)
 
-and success is ``err < tolerance``.  :meth:`Task.compute_reward` evaluates the same error
+and success is ``err < tolerance`` on ``hold_steps`` consecutive steps (the goal must be
+reached and held, not crossed; the episode then terminates).  :meth:`Task.compute_reward` (the env's ``goal_reward``) evaluates the same error
 term on given achieved and desired goals (Gymnasium-Robotics' ``compute_reward``).  Every
 per-step reward lies in ``[-(reward_clip + action_cost), 0]``, which is what makes a failure
 penalty that never pays possible (:mod:`vmenv.envs.core`).
@@ -32,7 +33,10 @@ class Task:
 
     extra: tuple = ()
 
-    def __init__(self, tolerance, scale, reward_clip=10.0):
+    def __init__(self, tolerance, scale, reward_clip=10.0, hold_steps=5):
+        if int(hold_steps) != hold_steps or hold_steps < 1:
+            raise ValueError(f"hold_steps must be an integer >= 1, got {hold_steps!r}")
+        self.hold_steps = int(hold_steps)
         self.tolerance = _finite_positive("tolerance", tolerance)
         self.scale = _finite_positive("scale", scale)
         self.reward_clip = _finite_positive("reward_clip", reward_clip)
@@ -66,8 +70,9 @@ class ShapeTarget(Task):
 
     extra = ("shape",)
 
-    def __init__(self, target_q=None, target_range=(3.80, 3.95), tolerance=0.005, scale=0.05, reward_clip=10.0):
-        super().__init__(tolerance, scale, reward_clip)
+    def __init__(self, target_q=None, target_range=(3.80, 3.95), tolerance=0.005, scale=0.05, reward_clip=10.0,
+                 hold_steps=5):
+        super().__init__(tolerance, scale, reward_clip, hold_steps)
         self.target_q = None if target_q is None else _finite_positive("target_q", target_q)
         lo, hi = (float(x) for x in target_range)
         if not (0 < lo <= hi < np.inf):
@@ -92,8 +97,9 @@ class Pattern(Task):
 
     extra = ("groups",)
 
-    def __init__(self, target=None, amplitude=0.15, tolerance=0.01, scale=0.05, reward_clip=10.0):
-        super().__init__(tolerance, scale, reward_clip)
+    def __init__(self, target=None, amplitude=0.15, tolerance=0.01, scale=0.05, reward_clip=10.0,
+                 hold_steps=5):
+        super().__init__(tolerance, scale, reward_clip, hold_steps)
         self.target = None if target is None else np.asarray(target, dtype=np.float64).ravel()
         if self.target is not None and not np.all(np.isfinite(self.target)):
             raise ValueError(f"target must be finite, got {target!r}")
@@ -123,9 +129,9 @@ class Matching(Task):
     the observed statistics.
     """
 
-    def __init__(self, hidden_kappa=0.4, hidden_B=0.3, settle_steps=40, tolerance=0.5, scale=1.0,
-                 reward_clip=10.0):
-        super().__init__(tolerance, scale, reward_clip)
+    def __init__(self, hidden_kappa=0.4, hidden_B=0.3, settle_steps=40, tolerance=0.2, scale=1.0,
+                 reward_clip=10.0, hold_steps=5):
+        super().__init__(tolerance, scale, reward_clip, hold_steps)
         self.hidden_kappa = _finite_positive("hidden_kappa", hidden_kappa)
         self.hidden_B = _finite_positive("hidden_B", hidden_B)
         if int(settle_steps) != settle_steps or settle_steps < 0:

@@ -54,7 +54,8 @@ _COMMON_DOC = """
     ## Episode End
 
     ### Termination
-    On success (``info["is_success"]``), or on numerical failure: a substep made a cell
+    On success (``info["is_success"]``: within tolerance on ``hold_steps`` consecutive
+    steps; ``info["within_tolerance"]`` is this step's test), or on numerical failure: a substep made a cell
     inverted, degenerate or self-intersecting.  Then the state and the observation are those
     of the last valid substep, ``info["failure"]`` says what happened and the reward is
     ``-(reward_clip + action_cost) * (steps left in the episode, this one included)``: the
@@ -138,8 +139,10 @@ class TissueEnv(gym.Env):
         """The current tissue (a copy)."""
         return self.core.batch.tissue(0)
 
-    def compute_reward(self, achieved_goal, desired_goal, info=None):
-        """The error part of the reward for raw (unscaled) goals (Gymnasium-Robotics style)."""
+    def goal_reward(self, achieved_goal, desired_goal, info=None):
+        """The error part of the reward for raw (unscaled) goals: Gymnasium-Robotics'
+        ``compute_reward``, named otherwise because the observation is a flat Box with the goal
+        appended (SB3 takes any env with a ``compute_reward`` for a Dict-observation GoalEnv)."""
         return self.core.task.compute_reward(achieved_goal, desired_goal, info)
 
     def _observation(self, obs32):
@@ -201,10 +204,10 @@ class ShapeTargetEnv(TissueEnv):
     ## Rewards
 
     ``-min(|q - q*| / scale, reward_clip) - action_cost * mean(a^2)``; success when
-    ``|q - q*| < tolerance``.  The goal ``q*`` is drawn per episode from ``target_range``
+    ``|q - q*| < tolerance`` on ``hold_steps`` consecutive steps.  The goal ``q*`` is drawn per episode from ``target_range``
     (observed as ``goal_q_mean``), or fixed by ``target_q``.  Task arguments:
     ``target_q=None``, ``target_range=(3.80, 3.95)``, ``tolerance=0.005``, ``scale=0.05``,
-    ``reward_clip=10``.
+    ``reward_clip=10``, ``hold_steps=5``.
 """
     task_class = ShapeTarget
 
@@ -224,8 +227,8 @@ class PatternEnv(TissueEnv):
     ``-min(e / scale, reward_clip) - action_cost * mean(a^2)`` with
     ``e = sqrt(sum_g w_g (dP_g - dP*_g)^2)`` (w_g: fraction of cells in group g); the goal
     ``dP*_g ~ U(-amplitude, amplitude)`` per episode (or fixed: ``target``), shifted to
-    cell-weighted mean 0; success when ``e < tolerance``.  Task arguments: ``target=None``,
-    ``amplitude=0.15``, ``tolerance=0.01``, ``scale=0.05``, ``reward_clip=10``.
+    cell-weighted mean 0; success when ``e < tolerance`` on ``hold_steps`` consecutive steps.  Task arguments: ``target=None``,
+    ``amplitude=0.15``, ``tolerance=0.01``, ``scale=0.05``, ``reward_clip=10``, ``hold_steps=5``.
 """
     task_class = Pattern
 
@@ -246,9 +249,9 @@ class MatchingEnv(TissueEnv):
 
     ``-min(d / scale, reward_clip) - action_cost * mean(a^2)``,
     ``d = sqrt(mean(((x - x*) / match_scale)^2))`` over the observed statistics but the T1
-    rate; success when ``d < tolerance``.  Task arguments: ``hidden_kappa=0.4``,
-    ``hidden_B=0.3``, ``settle_steps=40``, ``tolerance=0.5``, ``scale=1``,
-    ``reward_clip=10``.
+    rate; success when ``d < tolerance`` on ``hold_steps`` consecutive steps.  Task arguments: ``hidden_kappa=0.4``,
+    ``hidden_B=0.3``, ``settle_steps=40``, ``tolerance=0.2``, ``scale=1``,
+    ``reward_clip=10``, ``hold_steps=5``.
 """
     task_class = Matching
     default_horizon = 50

@@ -132,7 +132,7 @@ class TissueVectorEnv(VectorEnv):
             "t1_events": np.where(active, core.batch.fb[:, sk.B_T1], 0).astype(np.int64), "_t1_events": active.copy(),
             "time": core.time.copy(), "_time": self._all.copy(),
             "error": np.where(active, fout[:, sk.O_ERR], 0.0), "_error": active.copy(),
-            "is_success": terminated & ~failed & (fout[:, sk.O_SUCCESS] > 0), "_is_success": active.copy(),
+            "is_success": core.success & active, "_is_success": active.copy(),
         }
         if failed.any():
             info["failure"] = np.array([core.failure_message(b) if failed[b] else "" for b in range(self.num_envs)],
@@ -145,7 +145,10 @@ class TissueVectorEnv(VectorEnv):
         ended = terminated | truncated
         obs = obs.copy()
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
-            info["final_obs"] = np.array([obs[b] if ended[b] else None for b in range(self.num_envs)], dtype=object)
+            final = np.empty(self.num_envs, dtype=object)
+            for b in np.flatnonzero(ended):
+                final[b] = obs[b].copy()
+            info["final_obs"] = final
             info["_final_obs"] = ended.copy()
             info["final_info"] = {k: v.copy() for k, v in info.items() if not k.startswith("final")}
             info["_final_info"] = ended.copy()

@@ -1,0 +1,39 @@
+"""Stable-Baselines3 on the environments (skipped without stable-baselines3)."""
+
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+sb3 = pytest.importorskip("stable_baselines3")
+
+from stable_baselines3.common.env_checker import check_env  # noqa: E402
+
+import vmenv  # noqa: E402,F401
+from vmenv.envs import ENVS  # noqa: E402
+
+SMALL = dict(n_cells=16, n_layouts=2)
+
+
+@pytest.mark.parametrize("env_id", sorted(ENVS))
+def test_sb3_check_env_on_every_registered_env(env_id):
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        check_env(gym.make(env_id, scene=SMALL).unwrapped)
+        check_env(gym.make(env_id, scene=SMALL, action_mode="cell").unwrapped)
+
+
+def test_sb3_vec_env_follows_sb3_conventions_and_ppo_runs():
+    from stable_baselines3 import PPO
+    from vmenv.envs.sb3 import make_sb3_vec_env
+
+    venv = make_sb3_vec_env("vmenv/Pattern-v0", num_envs=4, seed=0, scene=SMALL, max_episode_steps=5)
+    obs = venv.reset()
+    assert obs.shape == (4,) + venv.observation_space.shape and venv.reset_infos[0]["n_cells"] == 16
+    for _ in range(5):
+        obs, rew, dones, infos = venv.step(np.zeros((4,) + venv.action_space.shape, np.float32))
+    assert dones.all() and all(i["TimeLimit.truncated"] for i in infos)
+    assert all(venv.observation_space.contains(i["terminal_observation"]) for i in infos)
+    model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1, seed=0, device="cpu")
+    model.learn(128)
