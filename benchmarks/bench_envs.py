@@ -1,5 +1,6 @@
 """Environment speed: steps/s of a 64-cell periodic tissue with 5 substeps, single and batched,
-and what each scene skip saves (stress tensor, T1 search, border terms, rendering).
+the cold start (fresh process, empty numba cache: first make + reset + step), and what each
+scene skip saves (stress tensor, T1 search, rendering).
 
 Prints medians over repeats and ratios measured in the same run (CartPole through
 ``gymnasium.make`` is measured too, for scale); asserts nothing.
@@ -10,6 +11,10 @@ Prints medians over repeats and ratios measured in the same run (CartPole throug
 from __future__ import annotations
 
 import argparse
+import os
+import subprocess
+import sys
+import tempfile
 import time
 
 import gymnasium as gym
@@ -73,9 +78,27 @@ def batched(num_envs, n_steps, repeats):
     return steps_per_second(venv, n_steps, repeats, batch=num_envs)
 
 
+COLD = ("import time; t0 = time.perf_counter(); import gymnasium as gym, vmenv, numpy as np; "
+        "env = gym.make('vmenv/ShapeTarget-v0'); env.reset(seed=0); env.step(env.action_space.sample()); "
+        "print(time.perf_counter() - t0)")
+
+
+def cold_start():
+    """Seconds of import + first make + reset + step in a fresh process with an empty numba
+    cache (the layouts are relaxed and the kernels compiled), and the same with the cache warm."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        cold = float(subprocess.run([sys.executable, "-c", COLD], env=env, capture_output=True, text=True,
+                                    check=True).stdout.split()[-1])
+        warm = float(subprocess.run([sys.executable, "-c", COLD], env=env, capture_output=True, text=True,
+                                    check=True).stdout.split()[-1])
+    return cold, warm
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="fewer steps (noisier)")
+    ap.add_argument("--no-cold", action="store_true", help="skip the cold-start measurement")
     args = ap.parse_args()
     n, reps = (400, 3) if args.quick else (2000, 5)
     # warm up the numba kernels and the layout cache
@@ -93,12 +116,16 @@ def main():
     print(f"{'configuration':55s} {'steps/s':>10s} {'/ CartPole':>10s}")
     for name, rate in rows:
         print(f"{name:55s} {rate:10.0f} {rate / ref:10.3f}")
+    print("goals: single >= 10,000/s and >= 0.15 x CartPole; batched 256 >= 50,000 env-steps/s")
+    if not args.no_cold:
+        cold, warm = cold_start()
+        print(f"\ncold start (fresh process, empty numba cache; first make + reset + step): {cold:.1f} s "
+              f"(goal < 10 s); same with the cache warm: {warm:.1f} s")
 
     print("\nwhat each skip saves (single env, gymnasium.make; ratio = skipped / computed)")
     skips = [
         ("stress tensor", dict(observables=("shape", "area", "pressure", "elongation", "neighbours", "t1")), {}),
         ("T1 search", dict(t1=False), {}),
-        ("border terms (periodic scene)", {}, dict(border_terms=True)),
     ]
     for name, off, on in skips:
         r_off = single(off, n_steps=n, repeats=reps)

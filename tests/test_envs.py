@@ -289,6 +289,7 @@ def test_topology_event_truncates_with_its_reason():
     env = make("vmenv/Pattern-v0")
     env.reset(seed=0)
     env.unwrapped.core.batch.topology_event[0] = "the cell count changed from 16 to 15"
+    env.unwrapped.core.batch.event_pending = True
     _, _, term, trunc, info = env.unwrapped.step(np.zeros(env.action_space.shape, np.float32))
     assert trunc and not term and "cell count" in info["topology_event"]
     with pytest.raises(vmenv.SimulationError):

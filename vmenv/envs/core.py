@@ -52,10 +52,11 @@ def _grown(a, axis, size):
 class TissueBatch:
     """B tissues, each with its own tables, box, gamma, border and T1 state."""
 
-    # array name -> axis sized by (0: Nv, 1: Ne, 2: Nc, 3: Nc + 1, 4: half-edges, 5: border vertices)
+    # array name -> axis sized by (0: Nv, 1: Ne, 2: Nc, 3: Nc + 1, 4: half-edges, 5: border vertices,
+    # 6: 10 Nv)
     _PADDED = {"verts": (1, 0), "edges": (1, 1), "shifts": (1, 1), "edge_cells": (1, 1), "ptr": (1, 3),
                "he_edge": (1, 4), "he_sign": (1, 4), "params": (2, 2), "ext": (1, 1), "cons": (1, 5),
-               "vb": (1, 5), "ev": (1, 1), "cellw": (2, 2), "flags": (1, 2), "ks": (2, 0), "ys": (1, 0),
+               "vb": (1, 5), "ev": (1, 1), "cellw": (2, 2), "flags": (1, 2), "ks": (1, 6), "ys": (1, 0),
                "skip": (1, 1), "groups": (1, 2)}
 
     def __init__(self, n, scene: Scene, plan, layout: ObservationLayout, task, amap: ActionMap, action_cost):
@@ -66,7 +67,7 @@ class TissueBatch:
         self.task = task
         z = np.zeros
         self.sizes = z((n, 6), dtype=np.int64)
-        self.fb = z((n, 4))
+        self.fb = z((n, 5))
         self.fb[:, sk.B_GAMMA] = 1.0
         self.fb[:, sk.B_SCALE] = 1.0
         self.verts = z((n, 0, 2))
@@ -84,7 +85,7 @@ class TissueBatch:
         self.ev = z((n, 0, 4))
         self.cellw = z((n, 6, 0))
         self.flags = z((n, 0), dtype=np.int8)
-        self.ks = z((n, 5, 0, 2))
+        self.ks = z((n, 0))  # (5, Nv, 2) per tissue, flat
         self.ys = z((n, 0, 2))
         self.skip = z((n, 0), dtype=np.bool_)
         self.st = z((n, 5))
@@ -94,16 +95,17 @@ class TissueBatch:
         self.groups = z((n, 0), dtype=np.int64)
         self.stats = z((n, layout.n_stats))
         self.obs = z((n, len(layout)), dtype=np.float32)
-        self.fout = z((n, 5))
+        self.fout = z((n, 6))
         self.icfg = np.array([{"global": 0, "group": 1, "cell": 2}[amap.mode], int(amap.gauge_fixed),
                               sk.METHOD_CODES[scene.method], plan.need, scene.n_groups, sk.EVALUATE,
-                              scene.substeps, int(plan.zpg), 1], dtype=np.int64)
+                              scene.substeps, int(plan.zpg), 1, task.hold_steps], dtype=np.int64)
         self.fcfg = np.array([scene.dt, scene.control_time, amap.kappa_step, amap.B_step, amap.log_bounds[0],
                               amap.log_bounds[1], amap.B_contrast, action_cost, 1.0 / task.scale, task.reward_clip,
                               task.tolerance])
         self.runs = [None] * n
         self.n_cells0 = np.zeros(n, dtype=np.int64)
         self.topology_event = [""] * n
+        self.event_pending = False
         self._args = None
 
     # -- loading ------------------------------------------------------------------------------
@@ -165,7 +167,7 @@ class TissueBatch:
         (edges, shifts, edge_cells, ptr, he_edge, he_sign), (_, _, _, _, ext, use_ext, _), _ = dyn.kernel_tables()
         cons = dyn.constrained if dyn.constrained is not None else np.zeros(0, dtype=np.int64)
         nv, ne, nc, nh, nb = verts.shape[0], edges.shape[0], ptr.shape[0] - 1, he_edge.shape[0], cons.shape[0]
-        self._reserve((nv, ne, nc, nc + 1, nh, nb))
+        self._reserve((nv, ne, nc, nc + 1, nh, nb, 10 * nv))
         self.sizes[b] = (nv, ne, nc, nh, nb, int(use_ext))
         self.verts[b, :nv] = verts
         self.edges[b, :ne] = edges
@@ -210,7 +212,9 @@ class TissueBatch:
         args = self.args()
         sk.control_step(active, *args)
         status = self.result[:, 0]
-        if phase == sk.ACT and (status == sk.BAD_ACTION).any() and np.any(active & (status == sk.BAD_ACTION)):
+        if not status.any():
+            return  # every tissue DONE: the common case
+        if phase == sk.ACT and np.any(active & (status == sk.BAD_ACTION)):
             raise ValueError("action has a non-finite entry")
         due = status == sk.T1_DUE
         while due.any():
@@ -236,6 +240,7 @@ class TissueBatch:
         nc = run.dyn.topo.n_cells
         if nc != self.n_cells0[b]:
             self.topology_event[b] = f"the cell count changed from {self.n_cells0[b]} to {nc}"
+            self.event_pending = True
         self._load_dyn(b, run.dyn, np.asarray(y_new, dtype=np.float64))
 
 
@@ -267,7 +272,6 @@ class EnvCore:
         self.steps = np.zeros(n, dtype=np.int64)
         self.failed = np.zeros(n, dtype=np.bool_)
         self.ended = np.zeros(n, dtype=np.bool_)
-        self.hold = np.zeros(n, dtype=np.int64)  # consecutive steps within tolerance
         self.success = np.zeros(n, dtype=np.bool_)
         self.task.allocate(n, self)
         self.batch = TissueBatch(n, scene, self.plan, self.layout, task, self.actions, self.action_cost)
@@ -303,7 +307,6 @@ class EnvCore:
         self.failed[b] = False
         self.ended[b] = False
         self.steps[b] = 0
-        self.hold[b] = 0
         mask = np.zeros(self.n, dtype=np.bool_)
         mask[b] = True
         self.task.reset_target(b, rng, self)
@@ -335,31 +338,32 @@ class EnvCore:
         topology event only, failed (B,)); the details are in :meth:`messages` and batch.fout.
         """
         tb = self.batch
-        act = np.asarray(action, dtype=np.float64)
-        if act.size != tb.actions.size:
-            raise ValueError(f"action has {act.size // self.n} entries per environment; expected "
+        if np.size(action) != tb.actions.size:
+            raise ValueError(f"action has {np.size(action) // self.n} entries per environment; expected "
                              f"{tb.actions.shape[1]}")
         if self.ended.any() and np.any(self.ended & active):
             raise SimulationError("step() after the episode ended (numerical failure or topology event); call "
                                   "reset() first")
-        tb.actions[...] = act.reshape(tb.actions.shape)
+        tb.actions[:] = np.reshape(action, tb.actions.shape)
         tb.advance(active, sk.ACT)
-        status = tb.result[:, 0]
         fout = tb.fout
         reward = fout[:, sk.O_REWARD].copy()
-        fail = active & (status == sk.FAILED)
-        within = active & (fout[:, sk.O_SUCCESS] > 0) & ~fail
-        self.hold = np.where(within, self.hold + 1, np.where(active, 0, self.hold))
-        self.success = within & (self.hold >= self.task.hold_steps)
-        terminated = self.success | fail
+        self.success = active & (fout[:, sk.O_SUCCESS] > 0)
         truncated = np.zeros(self.n, dtype=np.bool_)
+        status = tb.result[:, 0]
+        if not status.any() and not tb.event_pending:
+            self.steps[active] += 1
+            return tb.obs, reward, self.success, truncated, truncated
+        fail = active & (status == sk.FAILED)
+        terminated = self.success | fail
         if fail.any():
             # failure never pays: the remaining steps (this one included) at the worst cost
             remaining = np.maximum(self.horizon - self.steps, 1)
             reward = np.where(fail, -self.worst_step * remaining, reward)
             self.failed |= fail
             self.ended |= fail
-        if any(tb.topology_event):
+        if tb.event_pending or any(tb.topology_event):
+            tb.event_pending = False
             for b in range(self.n):
                 if tb.topology_event[b] and active[b] and not terminated[b]:
                     truncated[b] = True
@@ -380,7 +384,7 @@ class EnvCore:
         tb = self.batch
         info = {"pure_gauge_fraction": float(tb.fout[b, sk.O_FRAC]), "t1_events": int(tb.fb[b, sk.B_T1]),
                 "time": float(tb.st[b, 0]), "error": float(tb.fout[b, sk.O_ERR]),
-                "is_success": bool(self.success[b]), "within_tolerance": bool(tb.fout[b, sk.O_SUCCESS] > 0)}
+                "is_success": bool(self.success[b]), "within_tolerance": bool(tb.fout[b, sk.O_WITHIN] > 0)}
         if fail:
             info["failure"] = self.failure_message(b)
         if truncated:

@@ -40,14 +40,16 @@ RESUME, ACT, EVALUATE = 0, 1, 2
 METHOD_CODES = {"euler": 0, "rk4": 1}
 
 # icfg layout
-I_MODE, I_GAUGE_FIXED, I_RK4, I_NEED, I_NGROUPS, I_PHASE, I_NSUB, I_ZPG, I_CHECK = range(9)
+I_MODE, I_GAUGE_FIXED, I_RK4, I_NEED, I_NGROUPS, I_PHASE, I_NSUB, I_ZPG, I_CHECK, I_HOLD = range(10)
 # fcfg layout
 F_H, F_CONTROL_TIME, F_KAPPA_STEP, F_B_STEP, F_LOG_LO, F_LOG_HI, F_B_CONTRAST, F_ACTION_COST, F_INV_RSCALE, \
     F_RCLIP, F_TOL = range(11)
-# per-tissue float table fb (B, 4): gamma, T1 threshold, b_scale, T1 count in this control step
-B_GAMMA, B_THR, B_SCALE, B_T1 = range(4)
-# per-tissue outputs fout (B, 5): reward, success (0/1), pure-gauge fraction, action cost, error
-O_REWARD, O_SUCCESS, O_FRAC, O_COST, O_ERR = range(5)
+# per-tissue float table fb (B, 5): gamma, T1 threshold, b_scale, T1 count in this control step,
+# consecutive steps within tolerance
+B_GAMMA, B_THR, B_SCALE, B_T1, B_HOLD = range(5)
+# per-tissue outputs fout (B, 6): reward, success (held for icfg[I_HOLD] steps; 0/1), pure-gauge
+# fraction, action cost, error, within tolerance this step (0/1)
+O_REWARD, O_SUCCESS, O_FRAC, O_COST, O_ERR, O_WITHIN = range(6)
 
 # bits of ``need``: which optional statistics to compute
 NEED_PRESSURE, NEED_STRESS, NEED_ELONGATION, NEED_GROUPS = 1, 2, 4, 8
@@ -235,7 +237,7 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
     ``obs[b, j] = clip((stats[b, obs_idx[j]] - offset) / scale, low, high)`` (float32).
     The reward is ``-min(err / reward_scale, reward_clip) - cost`` with
     ``err = sqrt(sum_j goal_w[b, j] (stats[b, goal_a[j]] - stats[b, goal_d[j]])^2)``;
-    success when ``err < tolerance``.
+    success when ``err < tolerance`` on icfg[I_HOLD] consecutive control steps.
     """
     phase = icfg[I_PHASE]
     n_sub = icfg[I_NSUB]
@@ -273,7 +275,7 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
         prm = (ka, a0, params[b, 2, :nc], params[b, 3, :nc], ext[b, :ne], use_ext, zpg)
         scratch = (ev[b, :ne], cw[0, :nc], cw[1, :nc], flags[b, :nc], cw[2, :nc], cw[3, :nc])
         scene = (mesh, prm, scratch, cons[b, :ncons], vb[b, :ncons], grad[b], fb[b, B_GAMMA])
-        kb = ks[b, :, :nv]
+        kb = ks[b, :10 * nv].reshape((5, nv, 2))
         if phase == ACT:
             result[b, 1] = 0
             fb[b, B_T1] = 0.0
@@ -338,4 +340,12 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
         if not (r <= fcfg[F_RCLIP]):
             r = fcfg[F_RCLIP]
         fout[b, O_REWARD] = -r - fout[b, O_COST]
-        fout[b, O_SUCCESS] = 1.0 if err < fcfg[F_TOL] else 0.0
+        within = err < fcfg[F_TOL] and status != FAILED
+        fout[b, O_WITHIN] = 1.0 if within else 0.0
+        if phase == EVALUATE:
+            fb[b, B_HOLD] = 0.0
+        elif within:
+            fb[b, B_HOLD] += 1.0
+        else:
+            fb[b, B_HOLD] = 0.0
+        fout[b, O_SUCCESS] = 1.0 if within and fb[b, B_HOLD] >= icfg[I_HOLD] else 0.0
