@@ -418,3 +418,14 @@ def test_failure_never_pays(env_id):
         assert r == -env.unwrapped.core.worst_step * (env.spec.max_episode_steps - k)
         assert returns["breaking"] < returns["zero"], returns
     assert n_failed >= 2
+
+
+@pytest.mark.parametrize("env_id", sorted(ENVS))
+def test_docs_have_one_observation_row_per_index(env_id):
+    from pathlib import Path
+
+    from vmenv.envs.observations import rows_table
+
+    page = (Path(__file__).resolve().parents[1] / "docs" / "environments.md").read_text()
+    table = rows_table(gym.make(env_id).unwrapped.core.layout)
+    assert table in page, f"docs/environments.md: regenerate the table of {env_id} with rows_table"

@@ -125,7 +125,8 @@ def rows_table(layout) -> str:
     lines = ["| Num | Name | Meaning | Unit (of x) | Observed as | Bounds |", "|---|---|---|---|---|---|"]
     for i, r in enumerate(layout.rows):
         off = f"x - {r[4]:g}" if r[4] else "x"
-        lines.append(f"| {i} | `{r[0]}` | {r[2]} | {r[3]} | ({off}) / {r[5]:g} | [{r[6]:g}, {r[7]:g}] |")
+        meaning = r[2].replace("<", "&lt;").replace(">", "&gt;")
+        lines.append(f"| {i} | `{r[0]}` | {meaning} | {r[3]} | ({off}) / {r[5]:g} | [{r[6]:g}, {r[7]:g}] |")
     return "\n".join(lines)
 
 
