@@ -31,9 +31,13 @@ def main():
         return 0
     torch.set_num_threads(1)  # small networks; the machine is shared
 
+    from vmenv.envs.sb3 import make_sb3_vec_env
+
     env = gym.make("vmenv/Pattern-v0", action_mode="group", gauge_fixed=True)
     check_env(env.unwrapped)
-    model = PPO("MlpPolicy", env, n_steps=512, batch_size=64, seed=args.seed, verbose=1)
+    # train on the native batched env (one compiled call per step for all 16 tissues)
+    venv = make_sb3_vec_env("vmenv/Pattern-v0", num_envs=16, seed=args.seed, action_mode="group", gauge_fixed=True)
+    model = PPO("MlpPolicy", venv, n_steps=64, batch_size=256, seed=args.seed, verbose=1)
     model.learn(total_timesteps=args.timesteps)
     obs, _ = env.reset(seed=args.seed + 1)
     total = 0.0

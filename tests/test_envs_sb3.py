@@ -22,6 +22,8 @@ def test_sb3_check_env_on_every_registered_env(env_id):
         warnings.simplefilter("error")
         check_env(gym.make(env_id, scene=SMALL).unwrapped)
         check_env(gym.make(env_id, scene=SMALL, action_mode="cell").unwrapped)
+        check_env(gym.make(env_id, scene=dict(SMALL, geometry="driven"), action_mode="global").unwrapped)
+        check_env(gym.make(env_id, scene=SMALL, obs_mode="dict").unwrapped, skip_render_check=True)
 
 
 def test_sb3_vec_env_follows_sb3_conventions_and_ppo_runs():

@@ -39,6 +39,13 @@ def table_sizes(tissue):
     return (tissue.n_vertices, tissue.n_edges, tissue.n_cells, int(tissue.topology.idx.size))
 
 
+def _readonly(a):
+    """A read-only view (what the engine's kernels are compiled for; the memory stays ours)."""
+    v = a.view()
+    v.setflags(write=False)
+    return v
+
+
 def _grown(a, axis, size):
     if a.shape[axis] >= size:
         return a
@@ -123,8 +130,10 @@ class TissueBatch:
 
     def args(self):
         if self._args is None:
-            self._args = (self.icfg, self.fcfg, self.sizes, self.fb, self.verts, self.edges, self.shifts,
-                          self.edge_cells, self.ptr, self.he_edge, self.he_sign, self.params, self.ext, self.cons,
+            ro = _readonly
+            self._args = (self.icfg, self.fcfg, self.sizes, self.fb, self.verts, ro(self.edges), ro(self.shifts),
+                          ro(self.edge_cells), ro(self.ptr), ro(self.he_edge), ro(self.he_sign), self.params,
+                          ro(self.params), self.ext, self.cons,
                           self.vb, self.grad, self.ev, self.cellw, self.flags, self.ks, self.ys, self.skip, self.st,
                           self.cnt, self.result, self.actions, self.groups, self.stats, self.layout.index,
                           self.layout.affine, self.obs, self.task.achieved, self.task.desired, self.task.weights,

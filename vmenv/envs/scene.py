@@ -28,9 +28,9 @@ DEFAULT_OBSERVABLES = ("shape", "area", "pressure", "stress", "elongation", "nei
 class Plan:
     """What one control step computes (derived from a Scene and a task)."""
 
-    need: int  # bit mask of vmenv.kernels.batch.NEED_*
+    need: int  # bit mask of vmenv.envs.step_kernel.NEED_*
     t1: bool
-    border_terms: bool
+    border_terms: bool  # the scene has a border (informational: the engine's loop reads the tissue)
     zpg: bool  # subtract the mean pressure inside the force kernel (conditioning only)
 
     @property
@@ -78,8 +78,8 @@ class Scene:
     observables : tuple of str
         Groups of the observation vector (see :mod:`vmenv.envs.observations`).
     border_terms : bool or None
-        None: border handling only where the geometry has a border.  True forces the border
-        code path on (used by the benchmark to show what skipping it saves).
+        Informational (``Plan.border_terms``): None means "the geometry has a border".  The
+        step loop is the engine's, which handles borders by the tissue's border kind.
     render_size : (H, W) of rgb_array frames.
     """
 
@@ -167,15 +167,21 @@ class Scene:
     # -- drawing tissues ------------------------------------------------------------------
     def layouts(self):
         """The cached base layouts of this scene (tissues with unit mean area)."""
+        return [self.layout(k) for k in range(self.n_layouts)]
+
+    def layout(self, k):
+        """Base layout k, made on first use (a reset relaxes only the layout it draws) and
+        kept in a bounded LRU cache keyed on :meth:`layout_key`."""
         key = self.layout_key()
-        if key in _LAYOUTS:
-            _LAYOUTS.move_to_end(key)
-            return _LAYOUTS[key]
-        layouts = [self._make_layout(k) for k in range(self.n_layouts)]
-        _LAYOUTS[key] = layouts
-        while len(_LAYOUTS) > LAYOUT_CACHE_SIZE:
-            _LAYOUTS.popitem(last=False)  # least recently used
-        return layouts
+        entry = _LAYOUTS.get(key)
+        if entry is None:
+            entry = _LAYOUTS[key] = {}
+            while len(_LAYOUTS) > LAYOUT_CACHE_SIZE:
+                _LAYOUTS.popitem(last=False)  # least recently used
+        _LAYOUTS.move_to_end(key)
+        if k not in entry:
+            entry[k] = self._make_layout(k)
+        return entry[k]
 
     def layout_key(self) -> tuple:
         """Everything :meth:`_make_layout` reads: the key of the (bounded, LRU) layout cache.
@@ -227,8 +233,7 @@ class Scene:
 
     def draw(self, rng: np.random.Generator):
         """A fresh tissue: a random layout with heterogeneity drawn from rng."""
-        layouts = self.layouts()
-        base = layouts[int(rng.integers(len(layouts)))]
+        base = self.layout(int(rng.integers(self.n_layouts)))
         groups = self.cell_groups(base, rng)
         n = base.n_cells
         mean_area = float(np.mean(base.areas()))

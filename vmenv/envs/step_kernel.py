@@ -228,7 +228,7 @@ def apply_action(action, mode, groups, ka, a0, b_scale, kappa_step, b_step_rel, 
 
 @njit(cache=True, error_model="numpy")
 def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, params,
-                 ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions, groups, stats,
+                 params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions, groups, stats,
                  obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout):
     """One control step (or its rest after T1s) of every active tissue b; see the module doc.
 
@@ -238,6 +238,10 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
     The reward is ``-min(err / reward_scale, reward_clip) - cost`` with
     ``err = sqrt(sum_j goal_w[b, j] (stats[b, goal_a[j]] - stats[b, goal_d[j]])^2)``;
     success when ``err < tolerance`` on icfg[I_HOLD] consecutive control steps.
+
+    The mesh tables and ``params_ro`` (the same memory as ``params``) come as read-only
+    views: the types ``integrate`` gives the engine's kernels, so the compiled force pass,
+    checks and step loop are shared with it (compiled once per process, or loaded once).
     """
     phase = icfg[I_PHASE]
     n_sub = icfg[I_NSUB]
@@ -272,7 +276,8 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
         cw = cellw[b]
         mesh = (edges[b, :ne], shifts[b, :ne], edge_cells[b, :ne], ptr[b, :nc + 1], he_edge[b, :nh],
                 he_sign[b, :nh])
-        prm = (ka, a0, params[b, 2, :nc], params[b, 3, :nc], ext[b, :ne], use_ext, zpg)
+        prm = (params_ro[b, 0, :nc], params_ro[b, 1, :nc], params_ro[b, 2, :nc], params_ro[b, 3, :nc], ext[b, :ne],
+               use_ext, zpg)
         scratch = (ev[b, :ne], cw[0, :nc], cw[1, :nc], flags[b, :nc], cw[2, :nc], cw[3, :nc])
         scene = (mesh, prm, scratch, cons[b, :ncons], vb[b, :ncons], grad[b], fb[b, B_GAMMA])
         kb = ks[b, :10 * nv].reshape((5, nv, 2))
