@@ -189,10 +189,10 @@ class Scene:
         relax the same way (held border for fixed and driven) and differ in what follows."""
         kind = "periodic" if self.geometry == "periodic" else ("free" if self.geometry == "free" else "held")
         return (kind, self.n_cells, self.lloyd, self.n_layouts, self.layout_seed, float(self.p0), float(self.K_L),
-                _LAYOUT_RELAX_TIME, _LAYOUT_T1)
+                _LAYOUT_RELAX_TIME, _LAYOUT_T1, _LAYOUT_DT)
 
     def _make_layout(self, k):
-        """Layout k: a Voronoi tessellation relaxed briefly (adaptive steps, T1s on) with
+        """Layout k: a Voronoi tessellation relaxed briefly (T1s on) with
         uniform parameters, so that episodes do not start on the near-zero edges of a raw
         tessellation.  A draw that cannot be relaxed is replaced by the next one."""
         from ..errors import SimulationError
@@ -209,11 +209,14 @@ class Scene:
                     t = t.replace(border="fixed")
             a = float(np.mean(t.areas()))
             t = t.replace(K_A=1.0, A0=a, K_L=self.K_L, L0=self.p0 * math.sqrt(a))
-            try:
-                return integrate(t, _LAYOUT_RELAX_TIME, method="dopri5", t1=True,
-                                 t1_threshold=_LAYOUT_T1 * math.sqrt(a)).tissue
-            except SimulationError as exc:
-                last = exc
+            # first the fixed-step Euler loop the environments run (a cold start then compiles
+            # one loop), then, if the raw tessellation is too rough for it, adaptive dopri5
+            for steps in (dict(method="euler", dt=_LAYOUT_DT), dict(method="dopri5")):
+                try:
+                    return integrate(t, _LAYOUT_RELAX_TIME, t1=True, t1_threshold=_LAYOUT_T1 * math.sqrt(a),
+                                     **steps).tissue
+                except SimulationError as exc:
+                    last = exc
         raise ValueError(f"Scene: could not relax a {self.geometry} layout of {self.n_cells} cells in "
                          f"{_LAYOUT_ATTEMPTS} draws ({last}); try more cells or lloyd")
 
@@ -257,6 +260,7 @@ LAYOUT_CACHE_SIZE = 16  # scenes' layout sets kept per process (least recently u
 _LAYOUT_ATTEMPTS = 5
 _LAYOUT_RELAX_TIME = 5.0
 _LAYOUT_T1 = 0.1  # generous T1 threshold for the relaxation of a raw tessellation
+_LAYOUT_DT = 0.02  # explicit Euler: the env's own compiled loop, so a cold start compiles one loop
 
 
 def cell_centres(tissue) -> np.ndarray:
