@@ -23,6 +23,8 @@ def test_sb3_check_env_on_every_registered_env(env_id):
         check_env(gym.make(env_id, scene=SMALL).unwrapped)
         check_env(gym.make(env_id, scene=SMALL, action_mode="cell").unwrapped)
         check_env(gym.make(env_id, scene=dict(SMALL, geometry="driven"), action_mode="global").unwrapped)
+        # the per-cell table is 2D by design: SB3 recommends (warns) flattening it, nothing else
+        warnings.filterwarnings("ignore", message=".*unconventional shape.*")
         check_env(gym.make(env_id, scene=SMALL, obs_mode="dict").unwrapped, skip_render_check=True)
 
 
