@@ -31,7 +31,7 @@ import numpy as np
 from numba import njit
 
 from ..kernels import stepper
-from ..kernels.mesh import bad_cells
+from ..kernels.mesh import FASTMATH, bad_cells
 
 # status codes in result[b, 0]
 DONE, T1_DUE, FAILED, BAD_ACTION = 0, 1, 2, 3
@@ -67,7 +67,7 @@ QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 MAX_STEPS = 1 << 62
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _quantile_sorted(a, q):
     """numpy's default ('linear') quantile of a sorted array."""
     pos = q * (a.shape[0] - 1)
@@ -77,7 +77,7 @@ def _quantile_sorted(a, q):
     return a[lo] + w * (a[hi] - a[lo])
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def observe(ptr, he_edge, edges, edge_cells, ev, area, perim, hp, tc, dp, srt, ext, use_ext, need, groups,
             n_groups, t1_rate, out):
     """Invariant statistics of the state last evaluated (ev, area, perim, hp, tc) into out.
@@ -181,7 +181,7 @@ def observe(ptr, he_edge, edges, edge_cells, ev, area, perim, hp, tc, dp, srt, e
                 out[GROUP_DP + g] /= cnt[g]
 
 
-@njit(cache=True, error_model="numpy")
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def apply_action(action, mode, groups, ka, a0, b_scale, kappa_step, b_step_rel, lo, hi, contrast, gauge_fixed, v, bb):
     """Gauge-commuting parameter move of one tissue (see :mod:`vmenv.envs.actions`); returns
     the pure-gauge fraction of the move.
