@@ -10,14 +10,15 @@ T1s are off, no border terms in a periodic scene, no picture unless rendering).
 from __future__ import annotations
 
 import math
+from collections import OrderedDict
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from ..tissue import generate
-from ..kernels import batch as kb
+from . import step_kernel as kb
 
-GEOMETRIES = ("periodic", "free", "fixed")
+GEOMETRIES = ("periodic", "free", "fixed", "driven")
 GROUPINGS = ("types", "stripes")
 OBSERVABLE_GROUPS = ("shape", "area", "pressure", "stress", "elongation", "neighbours", "t1", "groups")
 DEFAULT_OBSERVABLES = ("shape", "area", "pressure", "stress", "elongation", "neighbours", "t1")
@@ -27,9 +28,9 @@ DEFAULT_OBSERVABLES = ("shape", "area", "pressure", "stress", "elongation", "nei
 class Plan:
     """What one control step computes (derived from a Scene and a task)."""
 
-    need: int  # bit mask of vmenv.kernels.batch.NEED_*
+    need: int  # bit mask of vmenv.envs.step_kernel.NEED_*
     t1: bool
-    border_terms: bool
+    border_terms: bool  # the scene has a border (informational: the engine's loop reads the tissue)
     zpg: bool  # subtract the mean pressure inside the force kernel (conditioning only)
 
     @property
@@ -43,8 +44,14 @@ class Scene:
 
     Parameters
     ----------
-    geometry : "periodic", "free" or "fixed"
-        Periodic box, free-standing patch, or patch with its border vertices held in place.
+    geometry : "periodic", "free", "fixed" or "driven"
+        Periodic box, free-standing patch, patch with its border vertices held in place, or
+        patch whose border vertices move with the affine velocity field ``v = flow r``
+        (:class:`vmenv.tissue.AffineFlow`).
+    flow : 2x2 tuple
+        Velocity gradient of a driven border (default a slow pure shear).
+    gamma : float
+        Friction coefficient of ``dr/dt = F / gamma``.
     n_cells : int
         Number of cells (>= 12).
     lloyd : int
@@ -71,8 +78,8 @@ class Scene:
     observables : tuple of str
         Groups of the observation vector (see :mod:`vmenv.envs.observations`).
     border_terms : bool or None
-        None: border handling only where the geometry has a border.  True forces the border
-        code path on (used by the benchmark to show what skipping it saves).
+        Informational (``Plan.border_terms``): None means "the geometry has a border".  The
+        step loop is the engine's, which handles borders by the tissue's border kind.
     render_size : (H, W) of rgb_array frames.
     """
 
@@ -89,6 +96,8 @@ class Scene:
     p0: float = 3.7
     K_L: float = 1.0
     line_tension: float = 0.0
+    flow: tuple = ((0.01, 0.0), (0.0, -0.01))
+    gamma: float = 1.0
     t1: bool = True
     t1_threshold: float = 0.05
     method: str = "euler"
@@ -107,7 +116,7 @@ class Scene:
         _check_int("n_layouts", self.n_layouts, 1)
         _check_int("n_groups", self.n_groups, 1)
         _check_int("substeps", self.substeps, 1)
-        for name in ("dt", "K_L", "p0", "t1_threshold"):
+        for name in ("dt", "K_L", "p0", "t1_threshold", "gamma"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"Scene.{name} must be a finite number > 0, got {v!r}")
@@ -121,6 +130,9 @@ class Scene:
         if self.line_tension != 0.0 and self.geometry != "free":
             raise ValueError("Scene.line_tension acts on the border of a free patch; geometry is "
                              f"{self.geometry!r}")
+        g = np.asarray(self.flow, dtype=np.float64)
+        if g.shape != (2, 2) or not np.all(np.isfinite(g)):
+            raise ValueError(f"Scene.flow must be a finite 2x2 velocity gradient, got {self.flow!r}")
         bad = [o for o in self.observables if o not in OBSERVABLE_GROUPS]
         if bad or not self.observables:
             raise ValueError(f"Scene.observables: unknown group(s) {bad}; choose from {OBSERVABLE_GROUPS}")
@@ -155,13 +167,32 @@ class Scene:
     # -- drawing tissues ------------------------------------------------------------------
     def layouts(self):
         """The cached base layouts of this scene (tissues with unit mean area)."""
-        key = (self.geometry, self.n_cells, self.lloyd, self.n_layouts, self.layout_seed)
-        if key not in _LAYOUTS:
-            _LAYOUTS[key] = [self._make_layout(k) for k in range(self.n_layouts)]
-        return _LAYOUTS[key]
+        return [self.layout(k) for k in range(self.n_layouts)]
+
+    def layout(self, k):
+        """Base layout k, made on first use (a reset relaxes only the layout it draws) and
+        kept in a bounded LRU cache keyed on :meth:`layout_key`."""
+        key = self.layout_key()
+        entry = _LAYOUTS.get(key)
+        if entry is None:
+            entry = _LAYOUTS[key] = {}
+            while len(_LAYOUTS) > LAYOUT_CACHE_SIZE:
+                _LAYOUTS.popitem(last=False)  # least recently used
+        _LAYOUTS.move_to_end(key)
+        if k not in entry:
+            entry[k] = self._make_layout(k)
+        return entry[k]
+
+    def layout_key(self) -> tuple:
+        """Everything :meth:`_make_layout` reads: the key of the (bounded, LRU) layout cache.
+        The border kind enters only as periodic or patch: free, fixed and driven patches
+        relax the same way (held border for fixed and driven) and differ in what follows."""
+        kind = "periodic" if self.geometry == "periodic" else ("free" if self.geometry == "free" else "held")
+        return (kind, self.n_cells, self.lloyd, self.n_layouts, self.layout_seed, float(self.p0), float(self.K_L),
+                _LAYOUT_RELAX_TIME, _LAYOUT_T1, _LAYOUT_DT)
 
     def _make_layout(self, k):
-        """Layout k: a Voronoi tessellation relaxed briefly (adaptive steps, T1s on) with
+        """Layout k: a Voronoi tessellation relaxed briefly (T1s on) with
         uniform parameters, so that episodes do not start on the near-zero edges of a raw
         tessellation.  A draw that cannot be relaxed is replaced by the next one."""
         from ..errors import SimulationError
@@ -174,16 +205,19 @@ class Scene:
                 t = generate.periodic_voronoi(self.n_cells, seed=rng, lloyd=self.lloyd)
             else:
                 t = generate.voronoi_patch(self.n_cells, seed=rng, lloyd=self.lloyd)
-                if self.geometry == "fixed":
+                if self.geometry in ("fixed", "driven"):
                     t = t.replace(border="fixed")
             a = float(np.mean(t.areas()))
             t = t.replace(K_A=1.0, A0=a, K_L=self.K_L, L0=self.p0 * math.sqrt(a))
-            try:
-                # t2=False: the environment's spaces are sized by n_cells
-                return integrate(t, _LAYOUT_RELAX_TIME, method="dopri5", t1=True, t2=False,
-                                 t1_threshold=_LAYOUT_T1 * math.sqrt(a)).tissue
-            except SimulationError as exc:
-                last = exc
+            # first the fixed-step Euler loop the environments run (a cold start then compiles
+            # one loop), then, if the raw tessellation is too rough for it, adaptive dopri5;
+            # t2=False: the environment's spaces are sized by n_cells
+            for steps in (dict(method="euler", dt=_LAYOUT_DT), dict(method="dopri5")):
+                try:
+                    return integrate(t, _LAYOUT_RELAX_TIME, t1=True, t2=False,
+                                     t1_threshold=_LAYOUT_T1 * math.sqrt(a), **steps).tissue
+                except SimulationError as exc:
+                    last = exc
         raise ValueError(f"Scene: could not relax a {self.geometry} layout of {self.n_cells} cells in "
                          f"{_LAYOUT_ATTEMPTS} draws ({last}); try more cells or lloyd")
 
@@ -203,8 +237,7 @@ class Scene:
 
     def draw(self, rng: np.random.Generator):
         """A fresh tissue: a random layout with heterogeneity drawn from rng."""
-        layouts = self.layouts()
-        base = layouts[int(rng.integers(len(layouts)))]
+        base = self.layout(int(rng.integers(self.n_layouts)))
         groups = self.cell_groups(base, rng)
         n = base.n_cells
         mean_area = float(np.mean(base.areas()))
@@ -213,13 +246,22 @@ class Scene:
         kw = dict(K_A=ka, A0=a0, K_L=self.K_L, L0=self.p0 * math.sqrt(mean_area), cell_types=groups)
         if self.line_tension:
             kw["line_tension"] = self.line_tension
+        if self.gamma != 1.0:
+            kw["gamma"] = float(self.gamma)
+        if self.geometry == "driven":
+            from ..tissue.tissue import AffineFlow
+
+            kw["border"] = "driven"
+            kw["border_velocity"] = AffineFlow(self.flow)
         return base.replace(**kw)
 
 
-_LAYOUTS: dict = {}
+_LAYOUTS: OrderedDict = OrderedDict()
+LAYOUT_CACHE_SIZE = 16  # scenes' layout sets kept per process (least recently used dropped)
 _LAYOUT_ATTEMPTS = 5
 _LAYOUT_RELAX_TIME = 5.0
 _LAYOUT_T1 = 0.1  # generous T1 threshold for the relaxation of a raw tessellation
+_LAYOUT_DT = 0.02  # explicit Euler: the env's own compiled loop, so a cold start compiles one loop
 
 
 def cell_centres(tissue) -> np.ndarray:
