@@ -322,3 +322,22 @@ def test_a_run_whose_steps_no_longer_advance_time_stops_early(compiled):
         vmenv.integrate(t, 1.0, compiled=compiled)
     assert err.value.step < 1000
     assert np.all(np.isfinite(err.value.last_valid.vertices))
+
+
+def test_an_env_scene_with_an_overflowing_stiffness_is_refused_at_once():
+    gym = pytest.importorskip("gymnasium")
+    with pytest.raises(InputError, match="K_L"):
+        gym.make("vmenv/ShapeTarget-v0", scene={"K_L": 1e300}).reset(seed=0)
+
+
+@pytest.mark.parametrize("geometry", ["fixed", "free"])
+def test_matching_resets_and_steps_on_finite_scenes(geometry):
+    """Matching-v0 on a fixed or free scene failed reset for some seeds, then step raised TypeError."""
+    gym = pytest.importorskip("gymnasium")
+    env = gym.make("vmenv/Matching-v0", scene={"geometry": geometry})
+    for seed in range(4):
+        obs, _ = env.reset(seed=seed)
+        assert env.observation_space.contains(obs)
+        for _ in range(2):
+            obs, reward, _, _, _ = env.step(env.action_space.sample())
+            assert np.isfinite(reward) and env.observation_space.contains(obs)
