@@ -208,3 +208,58 @@ def test_cli_observables_on_any_file(files, frame, content, capsys):
     assert rc in (0, 2), err
     if rc:
         assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
+
+
+ENV_IDS = ["vmenv/ShapeTarget-v0", "vmenv/Pattern-v0", "vmenv/Matching-v0"]
+
+
+@pytest.fixture(scope="module")
+def envs():
+    import gymnasium as gym
+
+    made = {i: gym.make(i, scene={"n_cells": 16}) for i in ENV_IDS}
+    yield made
+    for e in made.values():
+        e.close()
+
+
+@fuzz(15)
+@given(env_id=st.sampled_from(ENV_IDS), seed=st.integers(0, 2**31 - 1),
+       actions=st.lists(st.lists(st.one_of(st.floats(-1, 1), st.sampled_from([-1.0, 0.0, 1.0])), min_size=64,
+                                 max_size=64), min_size=1, max_size=4))
+def test_env_reset_and_step(envs, env_id, seed, actions):
+    """Any seed, any in-space actions: observations stay in the space, rewards finite and at
+    most 0, an ended episode says so."""
+    env = envs[env_id]
+    with guard():
+        obs, info = env.reset(seed=seed)
+        assert env.observation_space.contains(obs)
+        n = env.action_space.shape[0]
+        for a in actions:
+            obs, reward, term, trunc, info = env.step(np.asarray(a[:n], dtype=np.float32))
+            assert env.observation_space.contains(obs) and np.isfinite(reward) and reward <= 0
+            if term or trunc:
+                break
+
+
+@pytest.fixture(scope="module")
+def posteriors():
+    from calibration import data
+    from calibration.problem import build_problem
+
+    ds = data.synthetic_dataset(**dict(data.QUICK, times=(0.25,)))
+    return build_problem(ds, rtol=1e-5)[3]
+
+
+@fuzz(30)
+@given(kind=st.sampled_from(["raw", "logkb", "gauge_fixed"]),
+       theta=st.lists(st.one_of(st.floats(-5, 5), wild), min_size=3, max_size=4))
+def test_calibration_log_posterior(posteriors, kind, theta):
+    """Any parameter vector of the right length: a finite log-posterior or -inf (outside the
+    support, or a forward model the engine could not run), never NaN, never an exception."""
+    post = posteriors[kind]
+    theta = np.asarray(theta[:post.param.ndim] + [0.0] * max(0, post.param.ndim - len(theta)), dtype=float)
+    with guard():
+        lp = post(theta)
+    lp = lp[0] if isinstance(lp, tuple) else lp
+    assert not np.isnan(lp) and (np.isfinite(lp) or lp == -np.inf)
