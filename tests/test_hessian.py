@@ -7,6 +7,7 @@ import scipy.optimize as so
 import vmenv
 from vmenv import generate
 from vmenv.hessian import HessianBuilder, affine_state, hessian, shear_modulus, soft_modes
+from vmenv.rigidity import finite_strain_shear_modulus
 
 
 def _heterogeneous(t, seed, line_tension=False):
@@ -111,3 +112,29 @@ def test_soft_modes_of_a_relaxed_periodic_tissue():
     tr = modes[:2].reshape(2, -1, 2)
     # the zero modes are uniform translations: every vertex moves the same way
     assert np.allclose(tr - tr.mean(axis=1, keepdims=True), 0, atol=1e-6)
+
+
+def _relaxed(t):
+    r = vmenv.relax(t, ftol=1e-10, t1=False)
+    assert r.converged
+    return r.tissue
+
+
+def test_pure_shear_modulus_matches_the_finite_strain_one_on_a_disordered_tissue():
+    """The Hessian's linear response to a pure shear against finite pure shears, each relaxed
+    (an independent path: no Hessian).  A 16-cell Voronoi tissue is anisotropic, so the simple
+    shear modulus (another component of the elastic tensor) differs from both."""
+    t = _relaxed(generate.periodic_voronoi(16, seed=3, lloyd=2, p0=3.6))
+    g_pure = shear_modulus(t, shear="pure")
+    g_finite = finite_strain_shear_modulus(t, strain=1e-3, ftol=1e-10)
+    assert g_finite.converged
+    assert g_pure == pytest.approx(g_finite.G, rel=1e-4)
+    assert abs(shear_modulus(t) - g_pure) > 0.05 * g_pure
+
+
+def test_simple_and_pure_shear_moduli_agree_on_a_regular_honeycomb():
+    """A regular honeycomb is elastically isotropic: every shear gives the same modulus."""
+    t = _relaxed(generate.hexagonal(4, 4, p0=3.6))
+    assert shear_modulus(t, shear="pure") == pytest.approx(shear_modulus(t), rel=1e-6)
+    with pytest.raises(ValueError, match="shear must be one of"):
+        shear_modulus(t, shear="twist")

@@ -170,8 +170,10 @@ def finite_strain_shear_modulus(t, *, strain: float = 0.01, ftol: float = 1e-7) 
     plastically).  ``t`` must be relaxed.  Energies in the ZPG; the shear preserves the total
     area, so the result is the same in every gauge.  Returns ``(G, converged)``.
 
-    The linear-response modulus of a relaxed state, from the Hessian without finite strains,
-    is :func:`vmenv.hessian.shear_modulus` (a float)."""
+    The linear-response modulus of the same pure shear, from the Hessian without finite
+    strains, is :func:`vmenv.hessian.shear_modulus` with ``shear="pure"`` (a float); its
+    default, a simple shear, probes another component of the elastic tensor, which differs
+    in an anisotropic (small disordered) tissue."""
     from ..physics.energy import energy
 
     if not 0 < abs(strain) < 0.2:

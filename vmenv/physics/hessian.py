@@ -102,25 +102,33 @@ def soft_modes(t, k=6):
     return w, v.T.reshape(k, -1, 2)
 
 
-def _sheared(d, verts, gamma):
-    """Vertices and periodic image shifts under the affine simple shear x -> x + gamma y."""
+SHEARS = ("simple", "pure")
+
+
+def _sheared(d, verts, gamma, shear="simple"):
+    """Vertices and periodic image shifts under an affine area-preserving shear of the box:
+    simple, x -> x + gamma y, or pure, x -> e^gamma x, y -> e^-gamma y."""
+    s = np.array(d.shifts, dtype=np.float64)
+    if shear == "pure":
+        m = np.exp([gamma, -gamma])
+        return verts * m, s * m
     v = verts.copy()
     v[:, 0] += gamma * verts[:, 1]
-    s = np.array(d.shifts, dtype=np.float64)
     s[:, 0] += gamma * d.shifts[:, 1]
     return v, s
 
 
-def affine_state(d, verts, gamma, out):
-    """Energy of the dynamics ``d`` at ``verts`` under the affine simple shear ``gamma`` of the
-    periodic box (its forces into ``out``): the affine derivatives of :func:`shear_modulus`."""
-    v, s = _sheared(d, verts, gamma)
+def affine_state(d, verts, gamma, out, shear="simple"):
+    """Energy of the dynamics ``d`` at ``verts`` under the affine shear ``gamma`` (``shear``:
+    "simple" or "pure") of the periodic box (its forces into ``out``): the affine derivatives
+    of :func:`shear_modulus`."""
+    v, s = _sheared(d, verts, gamma, shear)
     km.evaluate(v, d.edges, s, d.edge_cells, d.ptr, d.he_edge, d.he_sign, d.ka, d.a0, d.kl, d.l0, d.ext,
                 d.use_ext, False, d.ev, d.area, d.perim, d.flags, d.hp, d.tc, out)
     return km.energy_from(d.area, d.perim, d.ka, d.a0, d.kl, d.l0, d.ev, d.ext, d.use_ext)
 
 
-def shear_modulus(t, *, strain_step=1e-4):
+def shear_modulus(t, *, strain_step=1e-4, shear="simple"):
     """Static shear modulus of a periodic tissue at mechanical equilibrium.
 
     ``G = (d2E/dgamma2 |affine - Xi^T H^+ Xi) / (Lx Ly)`` with ``Xi = d2E/dr dgamma`` (the
@@ -129,9 +137,17 @@ def shear_modulus(t, *, strain_step=1e-4):
     kernels, step ``strain_step``); ``H^+`` is applied by a sparse solve on the complement of
     the translations.  Meaningful only at a force-balanced state (use :func:`vmenv.relax`);
     a floppy tissue gives G ~ 0 (or slightly negative from round-off).
+
+    shear : "simple" (x -> x + gamma y: the modulus C_xyxy) or "pure" (x -> e^g x,
+        y -> e^-g y: (C_xxxx - 2 C_xxyy + C_yyyy) / 4, what
+        :func:`vmenv.rigidity.finite_strain_shear_modulus` measures).  The two agree for an
+        isotropic network (a regular honeycomb); a small disordered tissue is anisotropic,
+        and they differ by tens of percent there.
     """
     if not t.periodic:
         raise InputError("shear_modulus needs a periodic tissue (the shear is applied to the box)")
+    if shear not in SHEARS:
+        raise InputError(f"shear must be one of {SHEARS}, got {shear!r}")
     from scipy.sparse.linalg import spsolve
 
     d = t.dynamics()
@@ -139,9 +155,9 @@ def shear_modulus(t, *, strain_step=1e-4):
     f_p = np.empty_like(x)
     f_m = np.empty_like(x)
     h = strain_step
-    e_p = affine_state(d, x, h, f_p)
-    e_m = affine_state(d, x, -h, f_m)
-    e_0 = affine_state(d, x, 0.0, np.empty_like(x))
+    e_p = affine_state(d, x, h, f_p, shear)
+    e_m = affine_state(d, x, -h, f_m, shear)
+    e_0 = affine_state(d, x, 0.0, np.empty_like(x), shear)
     d2e = (e_p - 2.0 * e_0 + e_m) / h**2
     xi = -((f_p - f_m) / (2.0 * h)).ravel()  # d(grad E)/dgamma
     xi = xi.reshape(-1, 2)
@@ -154,4 +170,6 @@ def shear_modulus(t, *, strain_step=1e-4):
     sol = np.zeros(n)
     sol[free] = spsolve(hm[free][:, free].tocsc(), xi[free])
     box = t.box
-    return float((d2e - xi @ sol) / (box[0] * box[1]))
+    # a pure shear of strain g has energy density 2 G g^2, a simple one G g^2 / 2
+    per_strain2 = 4.0 if shear == "pure" else 1.0
+    return float((d2e - xi @ sol) / (per_strain2 * box[0] * box[1]))
