@@ -104,3 +104,21 @@ def test_max_iter_reports_not_converged(solid):
     with pytest.warns(vmenv.ConvergenceWarning):
         r = vmenv.relax(solid, ftol=1e-12, t1=False, method="lbfgs", max_iter=5)
     assert not r.converged and r.n_iter == 5 and len(r.energies) == 6
+
+
+@pytest.mark.parametrize("method", ("fire",) + METHODS)
+def test_a_blocked_relaxation_says_what_blocks_it(method):
+    """A raw solid Voronoi tissue whose minimum needs a neighbour exchange, relaxed with T1s
+    off: every method stops short and its reason names the barrier and the t1 switch."""
+    t = generate.periodic_voronoi(64, seed=3, lloyd=2, p0=3.6)
+    with pytest.warns(vmenv.ConvergenceWarning, match="t1=False"):
+        r = vmenv.relax(t, ftol=1e-10, t1=False, method=method)
+    assert not r.converged and "t1=True" in r.reason
+    assert vmenv.relax(t, ftol=1e-10, t1=True, method=method, warn=False).converged
+
+
+@pytest.mark.parametrize("method", METHODS)
+def test_a_minimisation_out_of_iterations_says_so(method):
+    with pytest.warns(vmenv.ConvergenceWarning, match="max_iter"):
+        r = vmenv.relax(generate.periodic_voronoi(36, seed=1), max_iter=5, method=method)
+    assert not r.converged and "max_iter (5)" in r.reason

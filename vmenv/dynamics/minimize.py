@@ -48,7 +48,7 @@ from ..kernels import mesh as km
 from ..physics.hessian import HessianBuilder
 from ..tissue.tissue import Tissue
 from .integrate import _progress, _Run
-from .relax import ENERGY_NOISE, RelaxResult, finish
+from .relax import ENERGY_NOISE, RelaxResult, _barrier, finish
 
 METHODS = ("lbfgs", "newton")
 LBFGS_MEMORY = 10
@@ -58,6 +58,7 @@ MU_MAX = 1e12
 MAX_STEP = 0.25  # largest vertex displacement of one step, in sqrt(<A>)
 ARMIJO = 1e-4
 MAX_HALVINGS = 12
+NEWTON_STALL_WINDOW = 50  # iterations over which E must fall by 1e-9 relative or max |F| halve
 
 
 def _energy_forces(dyn, x, held, out):
@@ -106,7 +107,7 @@ class _Newton:
 
 def _lbfgs(run, x, ftol, max_iter, max_step, memory):
     """relax(method="lbfgs"): the compiled loop (:mod:`vmenv.kernels.lbfgs`), returning to
-    Python for T1s.  Returns (x, converged, iterations, max |F|, energies, last valid state)."""
+    Python for T1s.  Returns (x, final status, iterations, max |F|, energies, last valid state)."""
     energies = [run.dyn.energy(x)]
     it = 0
     last_valid = (x.copy(), run.dyn, 0)
@@ -145,7 +146,7 @@ def _lbfgs(run, x, ftol, max_iter, max_step, memory):
                 x = np.ascontiguousarray(x_new)
                 continue
         if status != kl.T1_DUE:
-            return x, status == kl.CONVERGED, it, fmax, energies, last_valid
+            return x, status, it, fmax, energies, last_valid
         if dyn.bad_cells().size == 0:
             last_valid = (x.copy(), dyn, len(run.events))
         short = np.flatnonzero(dyn.ev[:, 2] < run.t1_threshold)
@@ -177,9 +178,11 @@ def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool =
     x = np.array(t.vertices, dtype=np.float64)
     if method == "lbfgs":
         run.dyn.require("supports_compiled_loop", f"relax(method={method!r})")
-        x, converged, it, fmax, energies, (x_ok, dyn_ok, n_ev) = _lbfgs(run, x, ftol, max_iter, MAX_STEP * run.ell,
-                                                                         LBFGS_MEMORY)
-        return finish(run, x, (x_ok, dyn_ok, n_ev), it, fmax, converged, energies, method)
+        x, status, it, fmax, energies, (x_ok, dyn_ok, n_ev) = _lbfgs(run, x, ftol, max_iter, MAX_STEP * run.ell,
+                                                                      LBFGS_MEMORY)
+        converged = status == kl.CONVERGED
+        why = "" if converged else _why_stopped(run, x, status == kl.STUCK, max_iter, fmax)
+        return finish(run, x, (x_ok, dyn_ok, n_ev), it, fmax, converged, energies, method, why)
     run.dyn.require("has_hessian", f"relax(method={method!r})")
 
     def held_of(dyn):
@@ -201,8 +204,17 @@ def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool =
     bar = _progress(progress, 1.0) if progress else None
     stuck = False
     last_simple = (x.copy(), run.dyn, 0)
+    e_window, f_window = e, math.inf
+    stalled = False
+    last_bad = None
     while fmax >= ftol and it < max_iter and not stuck:
         it += 1
+        if it % NEWTON_STALL_WINDOW == 0:
+            # pressed against a mesh barrier, damped Newton creeps: neither E nor |F| falls
+            if e_window - e <= 1e-9 * max(abs(e), 1e-300) and fmax > 0.5 * f_window:
+                stalled = True
+                break
+            e_window, f_window = e, fmax
         h = lin.hessian(x)  # the dynamics was last evaluated at x
         scale = float(np.median(np.abs(h.diagonal()))) or 1.0
         accepted = False
@@ -225,7 +237,9 @@ def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool =
             for _ in range(MAX_HALVINGS):
                 x_try = x + alpha * p
                 e_try, f_try, bad = _energy_forces(run.dyn, x_try, held, out)
-                if bad.size == 0:
+                if bad.size:
+                    last_bad = bad
+                else:
                     if e_try <= e - ARMIJO * alpha * slope:
                         accepted = True
                     elif e_try <= e + ENERGY_NOISE * abs(e):
@@ -264,4 +278,20 @@ def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool =
             bar.set_postfix(fmax=f"{fmax:.2e}")
     if bar is not None:
         bar.close()
-    return finish(run, x, last_simple, it, fmax, fmax < ftol, energies, method)
+    if stalled:
+        why = f"stalled: energy and max |F| did not fall over {NEWTON_STALL_WINDOW} iterations " \
+              f"(E = {e:.3g}, max |F| = {fmax:.3g})" + _barrier(run, last_bad)
+    else:
+        why = "" if fmax < ftol else _why_stopped(run, x, stuck, max_iter, fmax)
+    return finish(run, x, last_simple, it, fmax, fmax < ftol, energies, method, why)
+
+
+def _why_stopped(run, x, stuck, max_iter, fmax):
+    """RelaxResult.reason of a minimisation that stopped short of ftol."""
+    if not stuck:
+        return f"max_iter ({max_iter}) reached with max |F| = {fmax:.3g}"
+    why = f"no valid downhill step left at max |F| = {fmax:.3g}: the line search found no step that lowers the " \
+          "energy without inverting a cell or making one self-intersecting"
+    if not run.t1:
+        why += " (with t1=False no neighbour exchange can resolve it; t1=True lets the cells rearrange)"
+    return why

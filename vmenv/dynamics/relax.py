@@ -157,7 +157,7 @@ border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed 
                     h = h_max / 10
                     continue
             if h < h_floor:  # no valid downhill step left (e.g. an edge collapsing with t1=False)
-                reason = "no valid downhill step left" + (f" (cells {bad[:10].tolist()} block it)" if bad.size else "")
+                reason = "no valid downhill step left" + _barrier(run, bad if bad.size else None)
                 break
             continue
         x, v, e = x_try, v_try, e_try
@@ -173,7 +173,7 @@ border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed 
                 x_r, changed = run.rescue_t1(x, last_bad, 0.0, None, forces=f)
                 if not changed:
                     reason = (f"stalled: energy and max |F| did not fall over {STALL_WINDOW} steps "
-                              f"(E = {e:.3g}, max |F| = {fmax:.3g})")
+                              f"(E = {e:.3g}, max |F| = {fmax:.3g})" + _barrier(run, last_bad))
                     break
                 x, e = x_r, run.dyn.energy(x_r)
                 v[:] = 0.0
@@ -197,6 +197,17 @@ border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed 
     return _reported(finish(run, x, last_simple, it, fmax, fmax < ftol, energies, "fire", reason), ftol, warn)
 
 
+def _barrier(run, bad):
+    """What blocks a stalled relaxation, for its reason: the cells that would invert or
+    self-intersect, and, with T1s off, that no neighbour exchange may resolve it."""
+    if bad is None or not len(bad):
+        return ""
+    why = f"; cells {np.asarray(bad)[:10].tolist()} block it (a step would invert them or make them self-intersecting)"
+    if not run.t1:
+        why += ", and with t1=False no neighbour exchange can resolve it (t1=True lets the cells rearrange)"
+    return why
+
+
 def finish(run, x, last_simple, it, fmax, converged, energies, method, reason=""):
     """The RelaxResult of a minimiser that stopped at ``x`` (every method ends here): on a
     valid mesh, or a SimulationError carrying the last valid state, ``last_simple`` =
@@ -207,12 +218,28 @@ def finish(run, x, last_simple, it, fmax, converged, energies, method, reason=""
         x_ok, dyn_ok, n_ev = last_simple
         run.dyn = dyn_ok
         del run.events[n_ev:]
-        name = "relax" if method == "fire" else f"relax(method={method!r})"
-        run.fail(f"{name} ended on a self-intersecting mesh; the last valid state is attached", it, 0.0,
-                 bad, x_ok, None, (it, 0, run.n_evals), method, "raw")
+        if not converged:
+            # a minimiser that stopped early (max_iter, a stall) hands back the valid state it
+            # passed last, as FIRE's always is, rather than an error
+            reason += (f"; its last iterate was self-intersecting (cells {bad[:10].tolist()}), so the result is "
+                       "the last valid state it passed")
+            fmax = _max_force(run.dyn, x_ok)
+            x = x_ok
+        else:
+            name = "relax" if method == "fire" else f"relax(method={method!r})"
+            run.fail(f"{name} ended on a self-intersecting mesh; the last valid state is attached", it, 0.0,
+                     bad, x_ok, None, (it, 0, run.n_evals), method, "raw")
     t1s = [ev for ev in run.events if not isinstance(ev, T2Event)]
     t2s = [ev for ev in run.events if isinstance(ev, T2Event)]
     return RelaxResult(run.tissue_now(x), converged, it, fmax, np.array(energies), t1s, reason, t2s)
+
+
+def _max_force(dyn, x):
+    """max |F| at x, held vertices excluded (their forces are balanced by the border)."""
+    f = dyn.raw_forces(x)
+    if dyn.constrained is not None:
+        f[dyn.constrained] = 0.0
+    return float(np.max(np.linalg.norm(f, axis=1)))
 
 
 def _reported(result, ftol, warn):
