@@ -24,9 +24,10 @@ translated.
 
 Every accepted step is checked: finite positions and forces, every cell counter-clockwise
 and simple (the force pass flags cells for free; only non-convex ones get the full
-self-intersection test).  Topological events (:mod:`vmenv.surgery`) are applied between
-steps: T1s on edges below ``t1_threshold`` (in the bulk and at free, fixed and driven
-borders) and T2s of triangles below ``t2_area``.  An adaptive method rejects a failing step
+self-intersection test).  Topological events (:mod:`vmenv.surgery`, through the one
+hand-off :class:`vmenv.dynamics.events.TopologyEvents`) are applied between steps: T1s on
+edges below ``t1_threshold`` (in the bulk and at free, fixed and driven borders) and T2s of
+triangles below ``t2_area``.  An adaptive method rejects a failing step
 and shrinks it; when the step has shrunk 1e4-fold against a cell that keeps pinching (an
 edge next to a recent T1 buckling, a vertex pushed onto an edge of its own cell), it tries
 the event that unblocks it (a "rescue", listed with the others): a T2 of a small blocking
@@ -52,18 +53,14 @@ from ..kernels import step_control as ctl
 from ..physics import gauge as _gauge
 from ..kernels import stepper
 from ..tissue.tissue import AffineFlow, Tissue
-from ..tissue.surgery import T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, T1Event, T2Event, short_edges, t1_moves
+from ..tissue.surgery import T1Event, T2Event
+from .events import T2_AREA, EventOutcome, TopologyEvents  # noqa: F401  (the hand-off; T2_AREA re-exported)
 
 METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.dynamics.stiff
-RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
 RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
 UNDERFLOW_MESSAGE = ("dopri5 step size underflow: steps no longer advance the time (a mesh the state cannot be "
                      "advanced through, or a problem too stiff for dopri5: try method='rosenbrock' or 'bdf', or "
                      "rescale the parameters)")
-PROBE = 0.25  # a rescue must let the fastest vertex move further (up to this many t1_threshold) than before
-PROBE_HALVINGS = 16  # ... measured down to PROBE * 2^-16 t1_threshold
-PROBE_GAIN = 4.0  # ... by this factor at least
-T2_AREA = 0.01  # default T2 threshold: a triangle below this fraction of the initial <A> is removed
 
 
 class StepOptions(NamedTuple):
@@ -210,14 +207,6 @@ class _Recorder:
         )
 
 
-def _cell_edges(topo, cells):
-    """Edge ids of the given cells."""
-    if len(cells) == 0:
-        return np.zeros(0, np.int64)
-    he = np.concatenate([np.arange(topo.ptr[c], topo.ptr[c + 1]) for c in cells])
-    return np.unique(topo.he_edge[he])
-
-
 def _save_times(t_start, t_end, save_every, save_at):
     if save_at is not None:
         s = np.asarray(save_at, dtype=np.float64).ravel()
@@ -235,39 +224,9 @@ def _save_times(t_start, t_end, save_every, save_at):
     return s
 
 
-class _Run:
-    """State shared by the steppers: current tissue, dynamics, T1 handling, validation."""
-
-    def __init__(self, tissue, *, t1, t1_threshold, t1_length, gauge, check_simple, t2=True, t2_area=None):
-        if not (gauge in ("raw", "zpg") or isinstance(gauge, float)):
-            raise ValueError(f"gauge must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
-        self.tissue = tissue
-        self.zpg = gauge == "zpg"
-        self.dyn = tissue.dynamics(zpg=self.zpg)
-        self.t1 = bool(t1) and self.dyn.supports_t1  # a geometry without neighbour exchange runs without
-        ell = math.sqrt(abs(float(np.mean(tissue.areas()))))
-        self.ell = ell
-        self.t1_threshold = 0.02 * ell if t1_threshold is None else float(t1_threshold)
-        self.t1_length = 2.0 * self.t1_threshold if t1_length is None else float(t1_length)
-        if self.t1 and not (self.t1_length > self.t1_threshold > 0):
-            raise ValueError("T1 needs 0 < t1_threshold < t1_length")
-        self.check_simple = check_simple
-        # vmenv.surgery's events where the dynamics can do them (planar tissues; a sphere has
-        # the bulk T1 only); T2 only with T1s on
-        self.surgery = hasattr(self.dyn, "apply_events")
-        self.t2 = bool(t2) and self.t1 and self.surgery
-        self.t2_area = (T2_AREA * ell * ell if t2_area is None else float(t2_area)) if self.t2 else 0.0
-        self.events: list = []  # T1Event and T2Event, in the order they happened
-        self.n_rescues = 0
-        self._last_rescue = None  # (time, vertices) of the last rescue T1
-        self._ineligible = (None, np.zeros(0, np.int64))  # (topology, short edges that cannot T1)
-        self._ineligible_tri = (None, np.zeros(0, np.int64))  # (topology, small triangles that cannot T2)
-        self._triangles = (None, np.zeros(0, np.int64))  # (topology, its three-sided cells)
-        self.n_evals_before = 0
-
-    @property
-    def n_evals(self):
-        return self.n_evals_before + self.dyn.n_evals
+class _Run(TopologyEvents):
+    """State shared by the steppers: the topological events (:class:`TopologyEvents`), plus
+    validation, the start of a run and its failure report."""
 
     def evaluate(self, verts, time):
         """Velocity at verts and the cells that make verts invalid (empty when valid)."""
@@ -292,224 +251,6 @@ class _Run:
     def project(self, y):
         """y put back on the dynamics' constraint manifold (e.g. a sphere), if it has one."""
         return self.dyn.project(y)
-
-    def tissue_now(self, verts):
-        return self.dyn.tissue_with(verts)
-
-    def triangles(self):
-        """The three-sided cells that may still T2 in this topology (none without T2)."""
-        if not self.t2:
-            return np.zeros(0, np.int64)
-        topo = self.dyn.topo
-        if self._triangles[0] is not topo:  # once per topology, not per step
-            self._triangles = (topo, np.flatnonzero(np.diff(topo.ptr) == 3))
-        tri = self._triangles[1]
-        if tri.size and self._ineligible_tri[0] is topo:
-            tri = tri[~np.isin(tri, self._ineligible_tri[1])]
-        return tri
-
-    def _cache_ineligible(self, cand, tri):
-        topo = self.dyn.topo
-        known = self._ineligible[1] if self._ineligible[0] is topo else np.zeros(0, np.int64)
-        self._ineligible = (topo, np.union1d(known, cand))
-        known = self._ineligible_tri[1] if self._ineligible_tri[0] is topo else np.zeros(0, np.int64)
-        self._ineligible_tri = (topo, np.union1d(known, tri))
-
-    def maybe_t1(self, verts, time, recorder):
-        """Apply due T1s (edges below t1_threshold) and T2s (triangles below t2_area);
-        returns (verts, changed)."""
-        if not self.t1:
-            return verts, False
-        cand = short_edges(self.dyn.ev[:, 2], self.t1_threshold)
-        if cand.size and self._ineligible[0] is self.dyn.topo:
-            cand = cand[~np.isin(cand, self._ineligible[1])]  # known not to allow a T1
-        tri = self.triangles()
-        tri = tri[self.dyn.area[tri] < self.t2_area] if tri.size else tri
-        if cand.size == 0 and tri.size == 0:
-            return verts, False
-        new_verts, changed = self._apply(verts, cand, time, recorder, tri)
-        if not changed:  # topologically ineligible (border bridge, triangle, 4-fold): cache it
-            self._cache_ineligible(cand, tri)
-            return verts, False
-        if self._valid_after(new_verts):
-            return new_verts, True
-        self._undo()
-        return self._apply_one_valid(verts, cand, time, recorder, tri)
-
-    def _apply_one_valid(self, verts, cand, time, recorder, tri=()):
-        """The first event among tri (T2s) and cand (T1s) that leaves every cell simple, each
-        T1 tried with its new edge t1_length long, then shorter (a rotated edge can cut
-        through a thin neighbour cell).  Events not done now are tried again later; events
-        that fail in every form are cached as ineligible so the loop does not stop on them."""
-        done, refused_e, refused_t = self._first_valid(verts, cand, tri, time, recorder)
-        if done is not None:
-            return done, True
-        self._cache_ineligible(refused_e, refused_t)
-        self.dyn.update_geometry(verts)
-        return verts, False
-
-    def _first_valid(self, verts, cand, tri, time, recorder, probe=None):
-        """(new verts or None, edges and triangles whose event was impossible or invalid).
-
-        probe: a distance; an event is then kept only if the Euler step from the new state
-        that moves the fastest vertex that far is valid too (a rescue must unblock the run)."""
-        refused_t = []
-        for c in tri:
-            trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, np.array([c]))
-            if ok and self._valid_after(trial, probe, time):
-                return trial, None, None
-            if ok:
-                self._undo()
-            refused_t.append(int(c))
-        refused_e = []
-        box, periodic = self.dyn.box, self.dyn.periodic
-        for e in cand:
-            trial, ok = self._apply(verts, np.array([e]), time, recorder)
-            if not ok:
-                refused_e.append(int(e))
-                continue
-            if self._valid_after(trial, probe, time):
-                return trial, None, None
-            ev = self.events[-1]
-            others = T1_GEOMETRIES[1:] if self.surgery and ev.kind != "corner" else ()
-            for f, centre, angle in others:  # same topology, the new edge in other places
-                length = max(f * self.t1_length, T1_MIN_OVER_THRESHOLD * self.t1_threshold)
-                moves = t1_moves(verts, box, periodic, ev.kind, *ev.vertices, length, centre, angle)
-                for v, r in moves.items():
-                    trial[v] = r
-                if self._valid_after(trial, probe, time):
-                    return trial, None, None
-            self._undo()
-            refused_e.append(int(e))
-        return None, np.array(refused_e, np.int64), np.array(refused_t, np.int64)
-
-    def _free_distance(self, verts, time, blocking):
-        """How far (the largest vertex displacement, PROBE * t1_threshold halved down to
-        2^-PROBE_HALVINGS of it) an Euler move along the velocity at verts keeps each cell
-        with an id in blocking valid (0 if not even the shortest), one entry per id."""
-        dyn = self.dyn
-        out = np.zeros(len(blocking))
-        v = dyn.velocity(verts, time)
-        vmax = float(np.max(np.hypot(v[:, 0], v[:, 1]))) if v.size else 0.0
-        if vmax > 0 and math.isfinite(vmax):
-            ids = getattr(dyn.tissue, "cell_ids", None)
-            d = PROBE * self.t1_threshold
-            for _ in range(PROBE_HALVINGS):
-                dyn.update_geometry(verts + (d / vmax) * v)
-                bad = dyn.bad_cells()
-                free = (out == 0) & ~np.isin(blocking, bad if ids is None else ids[bad])
-                out[free] = d
-                if np.all(out > 0):
-                    break
-                d *= 0.5
-        dyn.update_geometry(verts)
-        return out
-
-    def _valid_after(self, verts, probe=None, time=0.0):
-        self.dyn.update_geometry(verts)
-        ok = self.dyn.bad_cells().size == 0 and bool(np.all(np.isfinite(verts)))
-        if ok and probe:
-            # the run was blocked: the event must let the blocking cells move on further than
-            # before (a free distance is a length, so the gauge cannot change the verdict)
-            # cells about to pinch elsewhere at the same time are the next rescue's business
-            blocking, watch, before, strict = probe
-            after = self._free_distance(verts, time, watch)
-            gone = ~np.isin(watch, getattr(self.dyn.tissue, "cell_ids", watch))  # removed by a T2
-            mine = np.isin(watch, blocking)
-            ok = bool(np.any((after > PROBE_GAIN * before) & mine | gone & mine))
-            if strict:
-                ok = ok and bool(np.all((PROBE_GAIN * after >= before) | gone))
-            elif ok and self._last_rescue is not None:
-                # the lenient pass must not undo the rescue just done (two rescues undoing
-                # each other for ever)
-                ev = self.events[-1]
-                ok = (getattr(ev, "vertices", None) is None or time != self._last_rescue[0]
-                      or set(ev.vertices) != self._last_rescue[1])
-        return ok
-
-    def rescue_t1(self, verts, bad, time, recorder, forces=None, probe=None):
-        """The topological event that unblocks a run held at a mesh barrier.
-
-        A cell gets pinched when an edge next to a recent T1 rotates instead of shrinking
-        (negative-tension buckling), or a vertex is pushed onto a non-adjacent edge of its own
-        cell: no step keeps the mesh valid, yet no edge is below the threshold.  Candidates,
-        around the blocking cells ``bad`` (and the cells at the vertex with the largest force):
-        a T2 of a blocking triangle smaller than ``RESCUE_FACTOR`` times the T2 area, then T1s
-        on the edges shorter than ``RESCUE_FACTOR * t1_length`` of the blocking cells and of
-        their neighbours, shortest first.  The first that leaves every cell simple is done.
-        Lengths and areas only decide, so gauge-equivalent tissues pick the same one.
-        """
-        if not self.t1:
-            return verts, False
-        dyn = self.dyn
-        topo = dyn.topo
-        cells = [int(c) for c in np.asarray(bad if bad is not None else [], dtype=np.int64) if c >= 0]
-        if forces is not None:
-            worst = int(np.argmax(np.hypot(forces[:, 0], forces[:, 1])))
-            cells += [int(c) for c in topo.he_cell[topo.idx == worst]]
-        if not cells:
-            return verts, False
-        dyn.update_geometry(verts)
-        cells = np.unique(cells)
-        tri = cells[np.diff(topo.ptr)[cells] == 3] if self.t2 else np.zeros(0, np.int64)
-        tri = tri[dyn.area[tri] < RESCUE_FACTOR * self.t2_area]
-        ring = np.unique(np.concatenate([cells, topo.edge_cells[_cell_edges(topo, cells)].ravel()]))
-        ring = ring[ring >= 0]
-        edges = _cell_edges(topo, ring)
-        lengths = dyn.ev[edges, 2]
-        own = np.isin(edges, _cell_edges(topo, cells))
-        # a blocking cell's own edges at any length up to half a cell (a zero-width spike can be
-        # long), its neighbours' short ones; the blocking cells' edges first, shortest first
-        keep = (lengths < RESCUE_FACTOR * self.t1_length) | (own & (lengths < 0.5 * self.ell))
-        order = np.lexsort((lengths[keep], ~own[keep]))
-        cand = edges[keep][order]
-        if probe is not None:
-            # a blocking cell must get PROBE_GAIN times further, and no cell around it that
-            # much less far (else two rescues can undo each other for ever)
-            ids = getattr(dyn.tissue, "cell_ids", None)
-            near = np.unique(topo.he_cell[np.isin(topo.idx, topo.idx[np.isin(topo.he_cell, ring)])])
-            blocking = cells if ids is None else ids[cells]
-            watch = near if ids is None else ids[near]
-            before = self._free_distance(verts, time, watch)
-            # strict first (no cell around blocked instead), then lenient
-            for strict in (True, False):
-                new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder,
-                                                    (blocking, watch, before, strict))
-                if new_verts is not None:
-                    break
-        else:
-            new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder)
-        if new_verts is not None:
-            self.n_rescues += 1
-            ev = self.events[-1]
-            self._last_rescue = (time, set(getattr(ev, "vertices", ())))
-            return new_verts, True
-        self.dyn.update_geometry(verts)
-        return verts, False
-
-    def _undo(self):
-        self.dyn, n_events, n_topo, rec, self.n_evals_before = self._before
-        del self.events[n_events:]
-        if rec is not None:
-            rec.trim(n_topo)
-
-    def _apply(self, verts, cand, time, recorder, tri=(), length=None):
-        before = (self.dyn, len(self.events), len(recorder.topologies) if recorder is not None else 0, recorder,
-                  self.n_evals_before)
-        length = self.t1_length if length is None else length
-        if len(tri):
-            new_verts, new_dyn, events = self.dyn.apply_events(verts, cand, tri, length, time)
-        else:
-            new_verts, new_dyn, events = self.dyn.apply_t1(verts, cand, length, time)
-        if new_dyn is None:
-            return verts, False
-        self._before = before
-        self.n_evals_before += self.dyn.n_evals
-        self.dyn = new_dyn
-        self.events.extend(events)
-        if recorder is not None:
-            recorder.new_topology(new_dyn)
-        return new_verts, True
 
     def fail(self, message, step, time, cells, verts_valid, recorder, counts, method, gauge):
         last = self.tissue_now(verts_valid)
@@ -645,7 +386,7 @@ def _fixed_steps(run, rec, verts, time, save_times, opts, bar):
             y, k1 = y_new, k_new
             time += h
             step += 1
-            y, changed = run.maybe_t1(y, time, rec)
+            y, changed, _ = run.apply_due(y, time, rec)
             if changed:
                 k1, _ = run.evaluate(y, time)
             if bar is not None:
@@ -737,7 +478,7 @@ def _adaptive(run, rec, verts, time, save_times, opts, bar):
                 if not last and ctl.stalled(h_try, time, steps):
                     run.fail(UNDERFLOW_MESSAGE, steps, time, run.dyn.bad_cells(run.check_simple), y, rec,
                              (steps, rejected, run.n_evals), "dopri5", gauge)
-                y, changed = run.maybe_t1(y, time, rec)
+                y, changed, _ = run.apply_due(y, time, rec)
                 if changed:
                     k1, _ = run.evaluate(y, time)
                 if bar is not None:
@@ -746,7 +487,7 @@ def _adaptive(run, rec, verts, time, save_times, opts, bar):
                 rejected += 1
                 if bad.size and h_try < RESCUE_STEP_RATIO * h_good:
                     # crawling into a mesh barrier (a pinched cell): try the event it needs
-                    y, changed = run.rescue_t1(y, bad, time, rec, probe=True)
+                    y, changed, _ = run.rescue(y, bad, time, rec, probe=True)
                     if changed:
                         k1, _ = run.evaluate(y, time)
                         h = h_good
@@ -796,10 +537,8 @@ class _Compiled:
     def update_skip(self, run):
         """Short edges and small triangles known not to allow a T1 or T2 in this topology do
         not stop the loop."""
-        topo, edges = run._ineligible
         self.skip[:] = False
-        if topo is self.dyn.topo and edges.size:
-            self.skip[edges] = True
+        self.skip[run.ineligible_edges()] = True
         self.tri = np.array(run.triangles(), dtype=np.int64)
 
     def scene(self):
@@ -842,7 +581,7 @@ def _after_kernel(run, evals, bar, advanced):
 def _due_t1s(run, y, time, rec, kern):
     """The compiled loop stopped on a short edge: apply the T1s due, or learn that the edge
     cannot T1 in this topology.  Returns the state and the loop's arrays to go on with."""
-    y_t1, changed = run.maybe_t1(y, time, rec)
+    y_t1, changed, _ = run.apply_due(y, time, rec)
     if changed:
         return _compiled_restart(run, y_t1, time)
     kern.update_skip(run)
@@ -875,7 +614,7 @@ def _adaptive_compiled(run, rec, verts, time, save_times, opts, bar):
             bad = dyn.bad_cells(run.check_simple) if status in (stepper.RESCUE, stepper.UNDERFLOW) else None
             if status == stepper.RESCUE:
                 # crawling into a mesh barrier (a pinched cell): try the T1 it needs
-                y_r, changed = run.rescue_t1(y, bad, time, rec, probe=True)
+                y_r, changed, _ = run.rescue(y, bad, time, rec, probe=True)
                 if changed:
                     y, kern = _compiled_restart(run, y_r, time)
                     st[1] = st[3]

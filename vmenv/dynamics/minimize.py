@@ -120,8 +120,7 @@ def _lbfgs(run, x, ftol, max_iter, max_step, memory):
             held = dyn.constrained if dyn.constrained is not None else np.zeros(0, dtype=np.int64)
             nv = x.shape[0]
             mem = (np.zeros((memory, 2 * nv)), np.zeros((memory, 2 * nv)), np.zeros(memory), np.zeros(memory))
-        if run._ineligible[0] is dyn.topo:
-            watch[run._ineligible[1]] = False
+        watch[run.ineligible_edges()] = False
         mesh, params, scratch = dyn.kernel_tables()
         left = max_iter - it
         e_buf = np.empty(max(left, 1))
@@ -138,9 +137,8 @@ def _lbfgs(run, x, ftol, max_iter, max_step, memory):
             # stalled while short edges were set aside: look at them again (once per stall)
             rearmed_at = it
             watch[:] = True
-            if run._ineligible[0] is dyn.topo:
-                watch[run._ineligible[1]] = False
-            x_new, changed = run.maybe_t1(x, 0.0, None)
+            watch[run.ineligible_edges()] = False
+            x_new, changed, _ = run.apply_due(x, 0.0, None)
             if changed:
                 x = np.ascontiguousarray(x_new)
                 continue
@@ -149,7 +147,7 @@ def _lbfgs(run, x, ftol, max_iter, max_step, memory):
         if dyn.bad_cells().size == 0:
             last_valid = (x.copy(), dyn, len(run.events))
         short = np.flatnonzero(dyn.ev[:, 2] < run.t1_threshold)
-        x_new, changed = run.maybe_t1(x, 0.0, None)
+        x_new, changed, _ = run.apply_due(x, 0.0, None)
         if changed:
             x = np.ascontiguousarray(x_new)
         else:  # no valid T1 on them now: do not stop for these edges again in this topology
@@ -249,7 +247,7 @@ def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool =
         if run.dyn.n_flagged == 0 or run.dyn.bad_cells().size == 0:  # evaluated at x
             last_simple = (x.copy(), run.dyn, len(run.events))
         if run.t1:
-            x_new, changed = run.maybe_t1(x, 0.0, None)
+            x_new, changed, _ = run.apply_due(x, 0.0, None)
             if changed:
                 x = x_new
                 held = held_of(run.dyn)

@@ -1,6 +1,6 @@
 """Layer 5: :func:`relax`, energy minimisation with FIRE (Bitzek et al. 2006), and its
-:class:`RelaxResult`.  It shares the integrator's run state (validation, T1s, rescue T1s:
-:class:`vmenv.dynamics.integrate._Run`)."""
+:class:`RelaxResult`.  It shares the integrator's run state (validation, and T1s, T2s and
+rescues through :class:`vmenv.dynamics.events.TopologyEvents`)."""
 
 from __future__ import annotations
 
@@ -148,7 +148,7 @@ border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed 
             n_pos = 0
             alpha = 0.1
             if bad.size and run.t1 and h < RESCUE_STEP_RATIO * h_max:
-                x_r, changed = run.rescue_t1(x, bad, 0.0, None, probe=True)
+                x_r, changed, _ = run.rescue(x, bad, 0.0, None, probe=True)
                 run.dyn.update_geometry(x_r)
                 if changed:
                     x, e = x_r, run.dyn.energy(x_r)
@@ -163,14 +163,14 @@ border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed 
         x, v, e = x_try, v_try, e_try
         n_acc += 1
         if run.t1:
-            x, changed = run.maybe_t1(x, 0.0, None)
+            x, changed, _ = run.apply_due(x, 0.0, None)
             if changed:  # a T1 is a topological move: it may change E by ~ T * threshold
                 e = run.dyn.energy(x)
                 v[:] = 0.0
         if n_acc % STALL_WINDOW == 0:
             if e_window - e <= 1e-9 * max(abs(e), 1e-300) and fmax > 0.5 * f_window:
                 # stalled: pressed against a mesh barrier (a cell about to pinch)? take the T1 it needs
-                x_r, changed = run.rescue_t1(x, last_bad, 0.0, None, forces=f)
+                x_r, changed, _ = run.rescue(x, last_bad, 0.0, None, forces=f)
                 if not changed:
                     reason = (f"stalled: energy and max |F| did not fall over {STALL_WINDOW} steps "
                               f"(E = {e:.3g}, max |F| = {fmax:.3g})")

@@ -151,7 +151,7 @@ def rosenbrock_steps(run, rec, verts, time, save_times, opts, bar, reuse_lu=True
                 # error estimate is O(h^3): the I controller (no PI memory)
                 h_next = h_try * ctl.step_factor(en, 1.0, 1.0 / ORDER, 0.0)
                 h = h_next if not last else max(h, h_next)
-                y, changed = run.maybe_t1(y, time, rec)
+                y, changed, _ = run.apply_due(y, time, rec)
                 if changed:
                     f0, _ = run.evaluate(y, time)
                 lin.stale()  # dyn was last evaluated at y (stage F2, or after T1s): J can be rebuilt from it
@@ -164,7 +164,7 @@ def rosenbrock_steps(run, rec, verts, time, save_times, opts, bar, reuse_lu=True
                 h = h_try * ctl.reject_factor(en, ORDER)
                 if bad.size and h_try < RESCUE_STEP_RATIO * h_good:
                     # crawling into a mesh barrier (a pinched cell): the event it needs, as dopri5
-                    y, changed = run.rescue_t1(y, bad, time, rec, probe=True)
+                    y, changed, _ = run.rescue(y, bad, time, rec, probe=True)
                     if changed:
                         f0, _ = run.evaluate(y, time)
                         lin.stale()
@@ -241,7 +241,7 @@ def bdf_steps(run, rec, verts, time, save_times, opts, bar):
                 run.dyn.update_geometry(y)
                 if h < RESCUE_STEP_RATIO * h_good:
                     # crawling into a mesh barrier (a pinched cell): the event it needs, as dopri5
-                    y_r, changed = run.rescue_t1(y, bad, time, rec, probe=True)
+                    y_r, changed, _ = run.rescue(y, bad, time, rec, probe=True)
                     if changed:
                         y = y_r
                         run.evaluate(y, time)
@@ -269,7 +269,7 @@ def bdf_steps(run, rec, verts, time, save_times, opts, bar):
         y, time = y_new, float(solver.t)
         if k < save_times.size:
             run.dyn.update_geometry(y)
-            y, changed = run.maybe_t1(y, time, rec)
+            y, changed, _ = run.apply_due(y, time, rec)
             if changed:  # restart on the new topology
                 solver = stepper(y, time, solver.step_size)
     return (steps, rejected, run.n_evals), y
