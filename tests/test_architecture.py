@@ -101,6 +101,68 @@ def test_no_module_imports_a_higher_layer(name):
     assert not bad, f"{name} (layer {mine}) imports higher layers: {bad}"
 
 
+def _package(module: str) -> str:
+    """vmenv.<subpackage> (or the top-level module vmenv.<name>): the unit that owns its
+    private (underscore) names."""
+    return ".".join(module.split(".")[:2])
+
+
+def private_uses(name: str, path: Path, is_pkg: bool):
+    """Underscore names of another package's module that this module imports
+    (``from vmenv.dynamics.integrate import _Run``) or reads from an imported module
+    (``stepper._velocity``).  Private modules (``vmenv._gym``) are modules, not names: the
+    top-level ones are the vmenv package's own and shared inside it."""
+    tree = ast.parse(path.read_text())
+    package = name if is_pkg else name.rsplit(".", 1)[0]
+    modules_by_alias, out = {}, set()
+
+    def private(attr):
+        return attr.startswith("_") and not attr.startswith("__")
+
+    for node in ast.walk(tree):
+        if isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")
+                mod = ".".join(base[: len(base) - node.level + 1] + ([node.module] if node.module else []))
+            else:
+                mod = node.module or ""
+            if not mod.startswith("vmenv"):
+                continue
+            for a in node.names:
+                full = f"{mod}.{a.name}"
+                if full in ALL:
+                    modules_by_alias[a.asname or a.name] = full
+                elif private(a.name) and _package(mod) != _package(name):
+                    out.add(full)
+        elif isinstance(node, ast.Import):
+            for a in node.names:
+                if a.name in ALL and a.asname:
+                    modules_by_alias[a.asname] = a.name
+    for node in ast.walk(tree):
+        if (isinstance(node, ast.Attribute) and isinstance(node.value, ast.Name) and private(node.attr)
+                and node.value.id in modules_by_alias):
+            mod = modules_by_alias[node.value.id]
+            if _package(mod) != _package(name):
+                out.add(f"{mod}.{node.attr}")
+    return out
+
+
+@pytest.mark.parametrize("name", sorted(ALL))
+def test_no_module_uses_another_packages_private_names(name):
+    """Packages talk through public names (e.g. the envs hand topological events to
+    vmenv.dynamics.events.TopologyEvents, not to integrate's private run state)."""
+    bad = sorted(private_uses(name, *ALL[name]))
+    assert not bad, f"{name} uses private names of other packages: {bad}"
+
+
+def test_the_private_name_check_can_fail(tmp_path):
+    src = tmp_path / "mod.py"
+    src.write_text("from ..dynamics.integrate import _Run\nfrom ..kernels import stepper\nstepper._velocity\n"
+                   "from .core import _readonly\n")
+    assert private_uses("vmenv.envs.mod", src, False) == {"vmenv.dynamics.integrate._Run",
+                                                          "vmenv.kernels.stepper._velocity"}
+
+
 def test_vmenv_never_imports_calibration():
     bad = {name: sorted(m for m in imports(name, *ALL[name]) if m.startswith("calibration"))
            for name in ALL}

@@ -4,6 +4,7 @@ Independent references: vmenv.integrate (the driver's own Euler/RK4 loop and T1 
 vmenv.observables (plain numpy statistics), vmenv.gauge.transform, and the numpy ActionMap.
 """
 
+import functools
 import warnings
 
 import gymnasium as gym
@@ -168,13 +169,14 @@ def test_action_mapping_commutes_with_gauge_and_reports_pure_gauge():
 def test_fused_action_kernel_matches_numpy_reference():
     rng = np.random.default_rng(2)
     t = Scene(**SMALL).draw(rng)
-    for mode, code in (("global", 0), ("group", 1), ("cell", 2)):
+    for mode in MODES:
         for gf in (False, True):
             amap = ActionMap(mode, t.n_cells, 2, gauge_fixed=gf, B_contrast=0.3)
             a = rng.uniform(-1.5, 1.5, amap.space().shape[0])
             ref_k, ref_a0, ref_f = amap.apply(a[None], t.cell_types[None], t.K_A[None], t.A0[None], np.full(1, 1.7))
             params = np.stack([t.K_A, t.A0, t.K_L, t.L0]).copy()
-            f = kb.apply_action(a, code, t.cell_types, params[0], params[1], 1.7, amap.kappa_step, amap.B_step,
+            slot = {"global": np.zeros(t.n_cells, np.int64), "group": t.cell_types, "cell": np.arange(t.n_cells)}[mode]
+            f = kb.apply_action(a, slot, params[0], params[1], 1.7, amap.kappa_step, amap.B_step,
                                 *amap.log_bounds, amap.B_contrast, gf, np.zeros(t.n_cells), np.zeros(t.n_cells))
             np.testing.assert_allclose(params[0], ref_k[0], rtol=1e-12)
             np.testing.assert_allclose(params[1], ref_a0[0], rtol=1e-10, atol=1e-12)
@@ -285,15 +287,88 @@ def test_reset_info_is_the_same_in_the_single_and_the_batched_env():
         assert vinfo[k][0] == v and vinfo["_" + k].all()
 
 
-def test_topology_event_truncates_with_its_reason():
-    env = make("vmenv/Pattern-v0")
-    env.reset(seed=0)
-    env.unwrapped.core.batch.topology_event[0] = "the cell count changed from 16 to 15"
-    env.unwrapped.core.batch.event_pending = True
-    _, _, term, trunc, info = env.unwrapped.step(np.zeros(env.action_space.shape, np.float32))
-    assert trunc and not term and "cell count" in info["topology_event"]
-    with pytest.raises(vmenv.SimulationError):
-        env.unwrapped.step(np.zeros(env.action_space.shape, np.float32))
+@functools.lru_cache(maxsize=1)
+def _t2_scene_tissue():
+    """A 64-cell periodic tissue whose three-sided cell 44 shrinks (K_A = 8, A0 = 0) below a
+    T2 area of 0.25 <A> within a few control steps of rk4."""
+    t = vmenv.integrate(vmenv.generate.periodic_voronoi(64, seed=2), 0.1, t2=False).tissue
+    assert np.diff(t.topology.ptr)[44] == 3
+    ka, a0 = np.array(t.K_A), np.array(t.A0)
+    ka[44], a0[44] = 8.0, 0.0  # inside the env's K_A bounds, so a zero action leaves it
+    scene = Scene(n_cells=64, n_layouts=1, method="rk4", dt=0.01, substeps=10, t2_area=0.25)
+    return scene, t.replace(K_A=ka, A0=a0, cell_types=np.arange(64) % 2)
+
+
+@pytest.mark.parametrize("mode", MODES)
+def test_env_episode_with_a_t2_equals_integrate(mode):
+    """A T2 (a small triangle removed) runs in the episode as in vmenv.integrate, to
+    round-off, and the episode goes on with the same spaces."""
+    scene, t = _t2_scene_tissue()
+    n_steps = 8
+    env = gym.make("vmenv/ShapeTarget-v0", scene=scene, target_q=10.0, action_mode=mode)
+    env.reset(seed=0, options={"tissue": t})
+    n_t1 = n_t2 = 0
+    for _ in range(n_steps):
+        obs, _, term, trunc, info = env.step(np.zeros(env.action_space.shape, np.float32))
+        assert not (term or trunc) and env.observation_space.contains(obs)
+        n_t1 += info["t1_events"]
+        n_t2 += info["t2_events"]
+    ma = np.mean(t.areas())
+    ref = vmenv.integrate(t, n_steps * scene.control_time, method="rk4", dt=scene.dt, t1=True, gauge="zpg",
+                          t1_threshold=scene.t1_threshold * np.sqrt(ma), t2_area=scene.t2_area * ma)
+    assert n_t2 == ref.n_t2 == 1 and n_t1 == ref.n_t1 > 0
+    got = env.unwrapped.tissue
+    assert info["n_cells"] == got.n_cells == 63 and 44 not in got.cell_ids
+    np.testing.assert_array_equal(got.cell_ids, ref.tissue.cell_ids)
+    _assert_same_tissue(got, ref.tissue)
+    np.testing.assert_allclose(got.K_A, ref.tissue.K_A, rtol=1e-13)  # the parameters followed their cells
+
+
+def _until_t2(env, max_steps=12):
+    for _ in range(max_steps):
+        obs, _, _, _, info = env.step(np.zeros(env.action_space.shape, np.float32))
+        if info["t2_events"]:
+            return obs
+    raise AssertionError("no T2 happened")
+
+
+def test_per_cell_actions_address_cells_by_id_after_a_t2():
+    """After cell 44 is removed, channel j still moves the cell with id j (which now sits at
+    row j - 1), the removed cell's channels move nothing, and the dict observation keeps row j
+    for cell j with mask 0 for the removed one."""
+    scene, t = _t2_scene_tissue()
+    env = gym.make("vmenv/ShapeTarget-v0", scene=scene, target_q=10.0, action_mode="cell", obs_mode="dict")
+    env.reset(seed=0, options={"tissue": t})
+    obs = _until_t2(env)
+    assert obs["mask"][44] == 0 and obs["mask"].sum() == 63
+    before = env.unwrapped.tissue
+    a = np.zeros(env.action_space.shape, np.float32)
+    k = 64  # the kappa channels come first, then the B channels
+    a[50] = 1.0  # log K_A of the cell with id 50
+    a[44] = a[k + 44] = 1.0  # the removed cell's channels
+    env.step(a)
+    after = env.unwrapped.tissue
+    np.testing.assert_array_equal(after.cell_ids, before.cell_ids)
+    ratio = after.K_A / before.K_A
+    row = int(np.flatnonzero(after.cell_ids == 50)[0])
+    assert row == 49
+    np.testing.assert_allclose(ratio[row], np.exp(env.unwrapped.core.actions.kappa_step), rtol=1e-12)
+    np.testing.assert_allclose(np.delete(ratio, row), 1.0, rtol=1e-12)
+    B_before, B_after = before.K_A * before.A0, after.K_A * after.A0
+    np.testing.assert_allclose(B_after, B_before, rtol=1e-12, atol=1e-15)  # no B moved, cell 44's channel neither
+
+
+def test_pattern_goal_follows_the_cells_left_after_a_t2():
+    scene, t = _t2_scene_tissue()
+    env = gym.make("vmenv/Pattern-v0", scene=scene)
+    env.reset(seed=0, options={"tissue": t})
+    _until_t2(env)
+    core = env.unwrapped.core
+    groups = core.batch.groups[0, :63]
+    w = np.bincount(groups, minlength=2) / 63
+    np.testing.assert_allclose(core.task.weights[0], w, rtol=1e-15)
+    goal = core.batch.stats[0, core.task.desired]
+    assert abs(np.sum(w * goal)) < 1e-12  # consistent with <dP_c> = 0 over the cells left
 
 
 @pytest.mark.parametrize("geometry", ["periodic", "free"])

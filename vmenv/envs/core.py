@@ -3,12 +3,18 @@
 :class:`TissueBatch` holds B tissues (of any sizes: tables padded to the largest) and
 advances them with one call of :func:`vmenv.envs.step_kernel.control_step` per control step,
 which runs the engine's own fixed-step loop (:func:`vmenv.kernels.stepper.fixed`, the loop of
-``vmenv.integrate(method="euler" | "rk4")``).  T1s (rare) are applied in Python by the
-engine's T1 handling (``integrate``'s ``_Run``: the one rule of
-:func:`vmenv.tissue.surgery.apply_t1`, its validity check and its cache of ineligible edges)
-and the kernel resumes the remaining substeps.  So an episode with zero actions is
-``integrate(tissue, ..., method=scene.method, dt=scene.dt)``, to round-off, on every border
-kind (tests/test_envs.py checks it).
+``vmenv.integrate(method="euler" | "rk4")``).  Topological events (rare) are applied in Python
+through the engine's hand-off, :class:`vmenv.dynamics.events.TopologyEvents` (the one T1 rule
+of :mod:`vmenv.tissue.surgery` with border and corner T1s, T2s, its validity check and its
+cache of ineligible edges), and the kernel resumes the remaining substeps.  So an episode
+with zero actions is ``integrate(tissue, ..., method=scene.method, dt=scene.dt)``, to
+round-off, on every border kind (tests/test_envs.py checks it).
+
+A T2 removes a cell: the per-cell tables shrink, and the cells keep their ids
+(``Tissue.cell_ids``), parameters, groups and action channels (``slot``: per cell, its index
+among the episode's starting cells in the per-cell action mode), so a removed cell's action
+entries change nothing from then on.  Observations are statistics over the current cells,
+whatever their number.
 
 :class:`EnvCore` adds the action mapping, the task, the observation layout, the episode
 bookkeeping and the failure penalty.  The single environment is an EnvCore with B = 1, the
@@ -26,6 +32,7 @@ import math
 
 import numpy as np
 
+from ..dynamics.events import TopologyEvents
 from ..errors import SimulationError
 from ..tissue.tissue import AffineFlow
 from . import step_kernel as sk
@@ -57,14 +64,14 @@ def _grown(a, axis, size):
 
 
 class TissueBatch:
-    """B tissues, each with its own tables, box, gamma, border and T1 state."""
+    """B tissues, each with its own tables, box, gamma, border and topological events."""
 
     # array name -> axis sized by (0: Nv, 1: Ne, 2: Nc, 3: Nc + 1, 4: half-edges, 5: border vertices,
     # 6: 10 Nv)
     _PADDED = {"verts": (1, 0), "edges": (1, 1), "shifts": (1, 1), "edge_cells": (1, 1), "ptr": (1, 3),
                "he_edge": (1, 4), "he_sign": (1, 4), "params": (2, 2), "ext": (1, 1), "cons": (1, 5),
                "vb": (1, 5), "ev": (1, 1), "cellw": (2, 2), "flags": (1, 2), "ks": (1, 6), "ys": (1, 0),
-               "skip": (1, 1), "groups": (1, 2)}
+               "skip": (1, 1), "groups": (1, 2), "slot": (1, 2), "tri": (1, 2)}
 
     def __init__(self, n, scene: Scene, plan, layout: ObservationLayout, task, amap: ActionMap, action_cost):
         self.n = n
@@ -73,8 +80,8 @@ class TissueBatch:
         self.layout = layout
         self.task = task
         z = np.zeros
-        self.sizes = z((n, 6), dtype=np.int64)
-        self.fb = z((n, 5))
+        self.sizes = z((n, 7), dtype=np.int64)
+        self.fb = z((n, sk.N_FB))
         self.fb[:, sk.B_GAMMA] = 1.0
         self.fb[:, sk.B_SCALE] = 1.0
         self.verts = z((n, 0, 2))
@@ -100,6 +107,8 @@ class TissueBatch:
         self.result = z((n, 3), dtype=np.int64)
         self.actions = z((n, 2 * amap.k))
         self.groups = z((n, 0), dtype=np.int64)
+        self.slot = z((n, 0), dtype=np.int64)  # action channel of each cell
+        self.tri = z((n, 0), dtype=np.int64)  # three-sided cells that may T2
         self.stats = z((n, layout.n_stats))
         self.obs = z((n, len(layout)), dtype=np.float32)
         self.fout = z((n, 6))
@@ -109,10 +118,9 @@ class TissueBatch:
         self.fcfg = np.array([scene.dt, scene.control_time, amap.kappa_step, amap.B_step, amap.log_bounds[0],
                               amap.log_bounds[1], amap.B_contrast, action_cost, 1.0 / task.scale, task.reward_clip,
                               task.tolerance])
-        self.runs = [None] * n
-        self.n_cells0 = np.zeros(n, dtype=np.int64)
-        self.topology_event = [""] * n
-        self.event_pending = False
+        self.mode = amap.mode
+        self.runs = [None] * n  # TopologyEvents of each tissue
+        self.home = [None] * n  # index of each cell among the episode's starting cells
         self._args = None
 
     # -- loading ------------------------------------------------------------------------------
@@ -135,15 +143,13 @@ class TissueBatch:
                           ro(self.edge_cells), ro(self.ptr), ro(self.he_edge), ro(self.he_sign), self.params,
                           ro(self.params), self.ext, self.cons,
                           self.vb, self.grad, self.ev, self.cellw, self.flags, self.ks, self.ys, self.skip, self.st,
-                          self.cnt, self.result, self.actions, self.groups, self.stats, self.layout.index,
+                          self.cnt, self.result, self.actions, self.groups, self.slot, self.tri, self.stats, self.layout.index,
                           self.layout.affine, self.obs, self.task.achieved, self.task.desired, self.task.weights,
                           self.fout)
         return self._args
 
     def load(self, b, tissue, groups):
         """Start slot b from tissue (its own box, gamma, border, line tension)."""
-        from ..dynamics.integrate import _Run
-
         dyn = tissue.dynamics()
         if not dyn.supports_compiled_loop:
             raise ValueError(f"the environments run planar tissues only (got a {dyn.name} tissue)")
@@ -154,8 +160,9 @@ class TissueBatch:
                              "step loop's cases); use vmenv.integrate for other border velocities")
         ell = math.sqrt(float(np.mean(tissue.areas())))
         thr = self.scene.t1_threshold * ell
-        run = _Run(tissue, t1=self.plan.t1, t1_threshold=thr, t1_length=2.0 * thr,
-                   gauge="zpg" if self.plan.zpg else "raw", check_simple=True)
+        run = TopologyEvents(tissue, t1=self.plan.t1, t1_threshold=thr, t1_length=2.0 * thr,
+                             gauge="zpg" if self.plan.zpg else "raw", check_simple=True, t2=self.scene.t2,
+                             t2_area=self.scene.t2_area * ell * ell)
         self.runs[b] = run
         nc = tissue.n_cells
         self._load_dyn(b, run.dyn, tissue.vertices)
@@ -164,12 +171,14 @@ class TissueBatch:
         self.params[b, 2, :nc] = tissue.K_L
         self.params[b, 3, :nc] = tissue.L0
         self.groups[b, :nc] = groups
+        self.home[b] = np.arange(nc)
+        self.slot[b, :nc] = {"global": 0, "group": groups, "cell": self.home[b]}[self.mode]
         self.fb[b, sk.B_GAMMA] = tissue.gamma
         self.fb[b, sk.B_THR] = thr if run.t1 else 0.0
+        self.fb[b, sk.B_T2AREA] = run.t2_area
         self.fb[b, sk.B_T1] = 0.0
+        self.fb[b, sk.B_T2] = 0.0
         self.st[b] = 0.0
-        self.n_cells0[b] = nc
-        self.topology_event[b] = ""
 
     def _load_dyn(self, b, dyn, verts):
         """The tables of dyn (one topology) into slot b, as integrate's compiled loop gets them."""
@@ -177,7 +186,7 @@ class TissueBatch:
         cons = dyn.constrained if dyn.constrained is not None else np.zeros(0, dtype=np.int64)
         nv, ne, nc, nh, nb = verts.shape[0], edges.shape[0], ptr.shape[0] - 1, he_edge.shape[0], cons.shape[0]
         self._reserve((nv, ne, nc, nc + 1, nh, nb, 10 * nv))
-        self.sizes[b] = (nv, ne, nc, nh, nb, int(use_ext))
+        self.sizes[b, :6] = (nv, ne, nc, nh, nb, int(use_ext))
         self.verts[b, :nv] = verts
         self.edges[b, :ne] = edges
         self.shifts[b, :ne] = shifts
@@ -197,13 +206,14 @@ class TissueBatch:
         self._update_skip(b)
 
     def _update_skip(self, b):
-        """Short edges known not to allow a T1 in this topology do not stop the loop
-        (integrate's compiled loop does the same)."""
+        """Short edges and small triangles known not to allow a T1 or a T2 in this topology do
+        not stop the loop (integrate's compiled loop does the same)."""
         run = self.runs[b]
         self.skip[b] = False
-        topo, edges = run._ineligible
-        if topo is run.dyn.topo and edges.size:
-            self.skip[b, edges] = True
+        self.skip[b, run.ineligible_edges()] = True
+        tri = run.triangles()
+        self.tri[b, :tri.size] = tri
+        self.sizes[b, 6] = tri.size
 
     def tissue(self, b):
         """Tissue b now (a copy; parameters as currently set)."""
@@ -230,28 +240,43 @@ class TissueBatch:
         while due.any():
             due &= active
             for b in np.flatnonzero(due):
-                self._t1(b)
+                self._events(b)
             self.icfg[sk.I_PHASE] = sk.RESUME
             sk.control_step(due, *self.args())
             due = due & (self.result[:, 0] == sk.T1_DUE)
 
-    def _t1(self, b):
-        """The engine's T1 handling on slot b, at the state the kernel stopped at."""
+    def _events(self, b):
+        """The engine's topological events on slot b, at the state the kernel stopped at."""
         run = self.runs[b]
         nv, ne = int(self.sizes[b, 0]), int(self.sizes[b, 1])
         run.dyn.ev[:] = self.ev[b, :ne]  # the geometry of y, which the loop left evaluated
-        y = self.verts[b, :nv].copy()
-        n_events = len(run.events)
-        y_new, changed = run.maybe_t1(y, float(self.st[b, 0]), None)
-        if not changed:
+        run.dyn.area[:] = self.cellw[b, 0, :int(self.sizes[b, 2])]  # and the areas (T2s)
+        ids_before = run.dyn.tissue.cell_ids
+        out = run.apply_due(self.verts[b, :nv].copy(), float(self.st[b, 0]))
+        if not out.changed:
             self._update_skip(b)
             return
-        self.fb[b, sk.B_T1] += len(run.events) - n_events
-        nc = run.dyn.topo.n_cells
-        if nc != self.n_cells0[b]:
-            self.topology_event[b] = f"the cell count changed from {self.n_cells0[b]} to {nc}"
-            self.event_pending = True
-        self._load_dyn(b, run.dyn, np.asarray(y_new, dtype=np.float64))
+        removed = out.removed_cells
+        self.fb[b, sk.B_T1] += len(out.events) - len(removed)
+        if removed:
+            self.fb[b, sk.B_T2] += len(removed)
+            self._keep_cells(b, _positions(ids_before, run.dyn.tissue.cell_ids))
+        self._load_dyn(b, run.dyn, np.asarray(out.vertices, dtype=np.float64))
+
+    def _keep_cells(self, b, keep):
+        """After a T2: the per-cell rows of the cells kept (positions keep, in their new order)."""
+        nc = keep.size
+        for name in ("params", "groups", "slot"):
+            a = getattr(self, name)[b]
+            a[..., :nc] = a[..., keep]
+        self.home[b] = self.home[b][keep]
+        self.task.cells_kept(b, keep, self)
+
+
+def _positions(ids, kept):
+    """Position in ids of each id of kept."""
+    order = np.argsort(ids)
+    return order[np.searchsorted(ids, kept, sorter=order)]
 
 
 class EnvCore:
@@ -344,26 +369,24 @@ class EnvCore:
     def step(self, action, active):
         """One control step of the active tissues.
 
-        Returns (obs float32 (B, n_obs), reward (B,), terminated (B,), truncated (B,) by a
-        topology event only, failed (B,)); the details are in :meth:`messages` and batch.fout.
+        Returns (obs float32 (B, n_obs), reward (B,), terminated (B,), failed (B,)); the
+        details are in :meth:`step_info` and batch.fout.
         """
         tb = self.batch
         if np.size(action) != tb.actions.size:
             raise ValueError(f"action has {np.size(action) // self.n} entries per environment; expected "
                              f"{tb.actions.shape[1]}")
         if self.ended.any() and np.any(self.ended & active):
-            raise SimulationError("step() after the episode ended (numerical failure or topology event); call "
-                                  "reset() first")
+            raise SimulationError("step() after the episode ended (numerical failure); call reset() first")
         tb.actions[:] = np.reshape(action, tb.actions.shape)
         tb.advance(active, sk.ACT)
         fout = tb.fout
         reward = fout[:, sk.O_REWARD].copy()
         self.success = active & (fout[:, sk.O_SUCCESS] > 0)
-        truncated = np.zeros(self.n, dtype=np.bool_)
         status = tb.result[:, 0]
-        if not status.any() and not tb.event_pending:
+        if not status.any():
             self.steps[active] += 1
-            return tb.obs, reward, self.success, truncated, truncated
+            return tb.obs, reward, self.success, np.zeros(self.n, dtype=np.bool_)
         fail = active & (status == sk.FAILED)
         terminated = self.success | fail
         if fail.any():
@@ -372,14 +395,8 @@ class EnvCore:
             reward = np.where(fail, -self.worst_step * remaining, reward)
             self.failed |= fail
             self.ended |= fail
-        if tb.event_pending or any(tb.topology_event):
-            tb.event_pending = False
-            for b in range(self.n):
-                if tb.topology_event[b] and active[b] and not terminated[b]:
-                    truncated[b] = True
-                    self.ended[b] = True
         self.steps[active] += 1
-        return tb.obs, reward, terminated, truncated, fail
+        return tb.obs, reward, terminated, fail
 
     def failure_message(self, b):
         tb = self.batch
@@ -390,13 +407,11 @@ class EnvCore:
                 f"substep; reward = -{self.worst_step:g} x the {int(max(self.horizon - self.steps[b] + 1, 1))} "
                 "remaining steps")
 
-    def step_info(self, b, fail, truncated):
+    def step_info(self, b, fail):
         tb = self.batch
         info = {"pure_gauge_fraction": float(tb.fout[b, sk.O_FRAC]), "t1_events": int(tb.fb[b, sk.B_T1]),
-                "time": float(tb.st[b, 0]), "error": float(tb.fout[b, sk.O_ERR]),
+                "t2_events": int(tb.fb[b, sk.B_T2]), "n_cells": int(tb.sizes[b, 2]), "time": float(tb.st[b, 0]), "error": float(tb.fout[b, sk.O_ERR]),
                 "is_success": bool(self.success[b]), "within_tolerance": bool(tb.fout[b, sk.O_WITHIN] > 0)}
         if fail:
             info["failure"] = self.failure_message(b)
-        if truncated:
-            info["topology_event"] = tb.topology_event[b]
         return info

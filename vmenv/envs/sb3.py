@@ -57,11 +57,10 @@ class SB3VecEnv(VecEnv):
         final = info.get("final_obs")
         for i in range(self.num_envs):
             d = {"is_success": bool(info["is_success"][i]), "error": float(info["error"][i]),
-                 "pure_gauge_fraction": float(info["pure_gauge_fraction"][i]), "t1_events": int(info["t1_events"][i])}
+                 "pure_gauge_fraction": float(info["pure_gauge_fraction"][i]), "t1_events": int(info["t1_events"][i]),
+                 "t2_events": int(info["t2_events"][i])}
             if "failure" in info and info["_failure"][i]:
                 d["failure"] = info["failure"][i]
-            if "topology_event" in info and info["_topology_event"][i]:
-                d["topology_event"] = info["topology_event"][i]
             if dones[i]:
                 d["terminal_observation"] = final[i]
                 d["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])

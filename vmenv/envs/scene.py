@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from ..dynamics.events import T2_AREA
 from ..tissue import generate
 from . import step_kernel as kb
 
@@ -74,6 +75,10 @@ class Scene:
         External tension on the border edges of a free patch.
     t1 : bool
         T1 transitions on or off; ``t1_threshold`` in units of ``sqrt(<A>)``.
+    t2, t2_area : bool, float
+        T2s (needs ``t1``): a three-sided cell whose area falls below ``t2_area`` (in units of
+        the starting ``<A>``, the engine's default ``vmenv.dynamics.events.T2_AREA``) is
+        removed, as ``vmenv.integrate`` does; the episode goes on with one cell less.
     method, dt, substeps : integrator ("euler" or "rk4"), step and substeps per control step.
     observables : tuple of str
         Groups of the observation vector (see :mod:`vmenv.envs.observations`).
@@ -100,6 +105,8 @@ class Scene:
     gamma: float = 1.0
     t1: bool = True
     t1_threshold: float = 0.05
+    t2: bool = True
+    t2_area: float = T2_AREA
     method: str = "euler"
     dt: float = 0.05
     substeps: int = 5
@@ -116,7 +123,7 @@ class Scene:
         _check_int("n_layouts", self.n_layouts, 1)
         _check_int("n_groups", self.n_groups, 1)
         _check_int("substeps", self.substeps, 1)
-        for name in ("dt", "K_L", "p0", "t1_threshold", "gamma"):
+        for name in ("dt", "K_L", "p0", "t1_threshold", "gamma", "t2_area"):
             v = getattr(self, name)
             if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
                 raise ValueError(f"Scene.{name} must be a finite number > 0, got {v!r}")

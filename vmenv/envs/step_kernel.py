@@ -8,15 +8,18 @@ velocity, line tension, the validity checks), computes the invariant statistics 
 state (:func:`observe`), the scaled observation and the reward.  There is no second
 integrator here: the physics is the engine's.
 
-T1s: the engine's loop stops after a step that left a short edge not known to be ineligible
-(``T1_DUE``); the caller applies T1s in Python with the engine's T1 handling (the one rule of
-:func:`vmenv.tissue.surgery.apply_t1`, through ``integrate``'s own ``_Run.maybe_t1``) and
-calls again with phase ``RESUME`` for the rest of the control step.
+Topological events: the engine's loop stops after a step that left a short edge not known
+to be ineligible, or a triangle below its T2 area (``T1_DUE``); the caller applies them in
+Python through the engine's hand-off (:meth:`vmenv.dynamics.events.TopologyEvents.apply_due`:
+the one T1 rule of :mod:`vmenv.tissue.surgery`, border and corner T1s, T2s) and calls again
+with phase ``RESUME`` for the rest of the control step.
 
 Tissues of different sizes share a batch: the tables are padded to the largest tissue and
-``sizes[b] = (Nv, Ne, Nc, half-edges, border vertices, use_ext)`` says how much of each row
-is tissue b's.  Every tissue has its own box (in its periodic shifts), gamma, border
-velocity and T1 threshold.
+``sizes[b] = (Nv, Ne, Nc, half-edges, border vertices, use_ext, triangles that may T2)`` says
+how much of each row is tissue b's.  Every tissue has its own box (in its periodic shifts),
+gamma, border velocity, T1 threshold and T2 area.  Actions address cells through
+``slot[b, c]``, the action channel of cell c (0; its group; its index among the episode's
+starting cells), so a cell keeps its channel when a T2 removes another.
 
 The statistics vector (float64, ``N_BASE_STATS + n_groups + n_goal`` entries): the layout
 constants below; the last ``n_goal`` entries hold the task's per-episode goal (written at
@@ -44,9 +47,10 @@ I_MODE, I_GAUGE_FIXED, I_RK4, I_NEED, I_NGROUPS, I_PHASE, I_NSUB, I_ZPG, I_CHECK
 # fcfg layout
 F_H, F_CONTROL_TIME, F_KAPPA_STEP, F_B_STEP, F_LOG_LO, F_LOG_HI, F_B_CONTRAST, F_ACTION_COST, F_INV_RSCALE, \
     F_RCLIP, F_TOL = range(11)
-# per-tissue float table fb (B, 5): gamma, T1 threshold, b_scale, T1 count in this control step,
-# consecutive steps within tolerance
-B_GAMMA, B_THR, B_SCALE, B_T1, B_HOLD = range(5)
+# per-tissue float table fb (B, 7): gamma, T1 threshold, b_scale, T1 count in this control step,
+# consecutive steps within tolerance, T2 area, T2 count in this control step
+B_GAMMA, B_THR, B_SCALE, B_T1, B_HOLD, B_T2AREA, B_T2 = range(7)
+N_FB = 7
 # per-tissue outputs fout (B, 6): reward, success (held for icfg[I_HOLD] steps; 0/1), pure-gauge
 # fraction, action cost, error, within tolerance this step (0/1)
 O_REWARD, O_SUCCESS, O_FRAC, O_COST, O_ERR, O_WITHIN = range(6)
@@ -182,13 +186,14 @@ def observe(ptr, he_edge, edges, edge_cells, ev, area, perim, hp, tc, dp, srt, e
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def apply_action(action, mode, groups, ka, a0, b_scale, kappa_step, b_step_rel, lo, hi, contrast, gauge_fixed, v, bb):
+def apply_action(action, slot, ka, a0, b_scale, kappa_step, b_step_rel, lo, hi, contrast, gauge_fixed, v, bb):
     """Gauge-commuting parameter move of one tissue (see :mod:`vmenv.envs.actions`); returns
     the pure-gauge fraction of the move.
 
     kappa_c = log K_Ac += kappa_step u_g(c) (clipped to [lo, hi]); B_c = K_Ac A0c +=
     B_step b_scale v_g(c) (contrasts B_c - <B> clipped to +-contrast b_scale); A0c = B_c / K_Ac.
-    mode 0: one channel pair for all cells, 1: one per group, 2: one per cell.
+    Cell c reads channel pair ``slot[c]`` (0 for all cells, its group, or its own); channels no
+    cell reads (a removed cell's) change nothing.
     """
     k = action.shape[0] // 2
     nc = ka.shape[0]
@@ -197,11 +202,7 @@ def apply_action(action, mode, groups, ka, a0, b_scale, kappa_step, b_step_rel, 
     vs = 0.0
     norm2 = 0.0
     for c in range(nc):
-        g = 0
-        if mode == 1:
-            g = groups[c]
-        elif mode == 2:
-            g = c
+        g = slot[c]
         u = min(max(action[g], -1.0), 1.0)
         vc = min(max(action[k + g], -1.0), 1.0)
         v[c] = vc
@@ -228,8 +229,8 @@ def apply_action(action, mode, groups, ka, a0, b_scale, kappa_step, b_step_rel, 
 
 @njit(cache=True, error_model="numpy")
 def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, params,
-                 params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions, groups, stats,
-                 obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout):
+                 params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions, groups, slot,
+                 tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout):
     """One control step (or its rest after T1s) of every active tissue b; see the module doc.
 
     result[b] = (status, substeps done so far in this control step, first bad cell or -1).
@@ -245,7 +246,6 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
     """
     phase = icfg[I_PHASE]
     n_sub = icfg[I_NSUB]
-    mode = icfg[I_MODE]
     gauge_fixed = icfg[I_GAUGE_FIXED] != 0
     rk4 = icfg[I_RK4] != 0
     need = icfg[I_NEED]
@@ -270,6 +270,7 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
         nh = sizes[b, 3]
         ncons = sizes[b, 4]
         use_ext = sizes[b, 5] != 0
+        n_tri = sizes[b, 6]
         y = verts[b, :nv]
         ka = params[b, 0, :nc]
         a0 = params[b, 1, :nc]
@@ -284,8 +285,9 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
         if phase == ACT:
             result[b, 1] = 0
             fb[b, B_T1] = 0.0
+            fb[b, B_T2] = 0.0
             a = actions[b]
-            fout[b, O_FRAC] = apply_action(a, mode, groups[b, :nc], ka, a0, fb[b, B_SCALE], fcfg[F_KAPPA_STEP],
+            fout[b, O_FRAC] = apply_action(a, slot[b, :nc], ka, a0, fb[b, B_SCALE], fcfg[F_KAPPA_STEP],
                                            fcfg[F_B_STEP], fcfg[F_LOG_LO], fcfg[F_LOG_HI], fcfg[F_B_CONTRAST],
                                            gauge_fixed, cw[4, :nc], cw[5, :nc])
             c2 = 0.0
@@ -296,10 +298,11 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
         elif phase == EVALUATE:
             result[b, 1] = 0
             fb[b, B_T1] = 0.0
+            fb[b, B_T2] = 0.0
             fout[b, O_FRAC] = 0.0
             fout[b, O_COST] = 0.0
         # dr/dt at the state (new parameters, or a new topology after a T1)
-        nflag = stepper._velocity(y, kb[0], scene, True)
+        nflag = stepper.velocity(y, kb[0], scene, True)
         status = DONE
         bad = -1
         if phase == EVALUATE:
@@ -310,8 +313,7 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
                     bad = bc[0]
         else:
             n_left = n_sub - result[b, 1]
-            # no T2 here (tri empty, t2_area 0): the spaces are sized by the starting cells
-            ctrl = (0.0, MAX_STEPS, check_simple, fb[b, B_THR], skip[b, :ne], 0.0, np.empty(0, dtype=np.int64), 0.0)
+            ctrl = (0.0, MAX_STEPS, check_simple, fb[b, B_THR], skip[b, :ne], 0.0, tri[b, :n_tri], fb[b, B_T2AREA])
             cnt[b, 0] = 0
             st_loop, done = stepper.fixed(y, kb, ys[b, :nv], n_left, h, rk4, st[b], cnt[b], ctrl, scene)
             result[b, 1] += done
@@ -324,7 +326,7 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
                 bc = bad_cells(mesh[3], mesh[4], mesh[5], scratch[0], scratch[3])
                 if bc.shape[0] > 0:
                     bad = bc[0]
-                stepper._velocity(y, kb[0], scene, True)  # observe the last valid state
+                stepper.velocity(y, kb[0], scene, True)  # observe the last valid state
         result[b, 0] = status
         result[b, 2] = bad
         rate = fb[b, B_T1] / (nc * fcfg[F_CONTROL_TIME])  # T1s per cell per unit time

@@ -56,6 +56,10 @@ class Task:
         """Draw tissue b's goal: write it into core.batch.stats[b, desired], set weights[b]."""
         raise NotImplementedError
 
+    def cells_kept(self, b, keep, batch):
+        """A T2 removed cells of tissue b (keep: positions of the cells left); most goals do
+        not depend on the cells."""
+
     def compute_reward(self, achieved_goal, desired_goal, info=None, weights=None):
         """``-min(err / scale, reward_clip)`` of raw (unscaled) goals, batched on the last axis."""
         w = self.weights[:1] if weights is None else weights
@@ -117,6 +121,15 @@ class Pattern(Task):
         t = self.target if self.target is not None else rng.uniform(-self.amplitude, self.amplitude, g)
         self.weights[b] = w
         core.batch.stats[b, self.desired] = t - np.sum(w * t)
+
+    def cells_kept(self, b, keep, batch):
+        """The group weights follow the cells left, and the goal stays consistent with
+        <dP_c> = 0 over them (a shift by the weighted mean, of order 1/Nc of the goal)."""
+        g = batch.scene.n_groups
+        w = np.bincount(batch.groups[b, :keep.size], minlength=g) / keep.size
+        t = batch.stats[b, self.desired]
+        self.weights[b] = w
+        batch.stats[b, self.desired] = t - np.sum(w * t)
 
 
 class Matching(Task):

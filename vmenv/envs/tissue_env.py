@@ -49,7 +49,16 @@ _COMMON_DOC = """
 
     Each step applies the action, then ``scene.substeps`` steps of the engine's own
     fixed-step loop (``scene.method``, ``scene.dt``: the steps of ``vmenv.integrate``, with
-    gamma, every border kind, line tension and T1s by the engine's one T1 rule).
+    gamma, every border kind, line tension, and the engine's topological events: T1s in the
+    bulk and at borders and corners, and T2s of three-sided cells smaller than
+    ``scene.t2_area <A>``, unless ``scene.t2=False``).  ``info["t1_events"]`` and
+    ``info["t2_events"]`` count this step's events, ``info["n_cells"]`` the cells left.  After
+    a T2 the other cells keep their ids, parameters, groups and action channels: in
+    ``action_mode="cell"`` channel j stays the j-th starting cell's, and a removed cell's
+    channels change nothing (they still count in the action cost, which is on the action as
+    sent).  The statistics are over the current cells, so the observation space does not
+    change; ``obs_mode="dict"`` keeps row j for the j-th starting cell, ``mask`` 0 once it is
+    removed.
 
     ## Episode End
 
@@ -62,9 +71,8 @@ _COMMON_DOC = """
     worst possible cost of every remaining step, so breaking the mesh never pays.
 
     ### Truncation
-    By the time limit (``max_episode_steps`` of the registration), and by a topology event
-    that changes the number of cells (``info["topology_event"]`` names it; the episode
-    cannot go on with the same action layout).
+    By the time limit (``max_episode_steps`` of the registration) only.  A T2 (a small
+    triangle removed) does not end the episode: see Dynamics.
 
     ## Arguments
 
@@ -152,9 +160,12 @@ class TissueEnv(gym.Env):
         n = self.scene.n_cells
         feats = np.zeros((n, len(CELL_FEATURES)), dtype=np.float32)
         f = cell_features(self.tissue)
-        feats[:f.shape[0]] = np.clip(np.nan_to_num(f), _CELL_LOW, _CELL_HIGH)
+        rows = self.core.batch.home[0]  # each cell's row: its index among the starting cells
+        sel = rows < n
+        rows = rows[sel]
+        feats[rows] = np.clip(np.nan_to_num(f[sel]), _CELL_LOW, _CELL_HIGH)
         mask = np.zeros(n, dtype=np.int8)
-        mask[:f.shape[0]] = 1
+        mask[rows] = 1
         return {"stats": vec, "cells": feats, "mask": mask}
 
     def reset(self, *, seed=None, options=None):
@@ -174,9 +185,9 @@ class TissueEnv(gym.Env):
     def step(self, action):
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        obs, reward, terminated, truncated, fail = self.core.step(action, self._active)
-        info = self.core.step_info(0, bool(fail[0]), bool(truncated[0]))
-        return self._observation(obs[0]), float(reward[0]), bool(terminated[0]), bool(truncated[0]), info
+        obs, reward, terminated, fail = self.core.step(action, self._active)
+        info = self.core.step_info(0, bool(fail[0]))
+        return self._observation(obs[0]), float(reward[0]), bool(terminated[0]), False, info
 
     def render(self):
         if self.render_mode != "rgb_array":

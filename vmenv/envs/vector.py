@@ -121,15 +121,16 @@ class TissueVectorEnv(VectorEnv):
             active = ~done
         else:
             active = self._all
-        obs, reward, terminated, truncated, failed = core.step(actions, active)
-        steps = core.steps
-        truncated = truncated | (active & (steps >= self.max_episode_steps))
+        obs, reward, terminated, failed = core.step(actions, active)
+        truncated = active & (core.steps >= self.max_episode_steps)
         reward = np.where(active, reward, 0.0)
         terminated = terminated & active
         fout = core.batch.fout
         info = {
             "pure_gauge_fraction": np.where(active, fout[:, sk.O_FRAC], 0.0), "_pure_gauge_fraction": active.copy(),
             "t1_events": np.where(active, core.batch.fb[:, sk.B_T1], 0).astype(np.int64), "_t1_events": active.copy(),
+            "t2_events": np.where(active, core.batch.fb[:, sk.B_T2], 0).astype(np.int64), "_t2_events": active.copy(),
+            "n_cells": core.batch.sizes[:, 2].copy(), "_n_cells": active.copy(),
             "time": core.time.copy(), "_time": self._all.copy(),
             "error": np.where(active, fout[:, sk.O_ERR], 0.0), "_error": active.copy(),
             "is_success": core.success & active, "_is_success": active.copy(),
@@ -138,10 +139,6 @@ class TissueVectorEnv(VectorEnv):
             info["failure"] = np.array([core.failure_message(b) if failed[b] else "" for b in range(self.num_envs)],
                                        dtype=object)
             info["_failure"] = failed.copy()
-        events = active & np.array([bool(m) for m in core.batch.topology_event]) & truncated
-        if events.any():
-            info["topology_event"] = np.array(core.batch.topology_event, dtype=object)
-            info["_topology_event"] = events
         ended = terminated | truncated
         obs = obs.copy()
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():

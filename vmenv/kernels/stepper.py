@@ -53,7 +53,7 @@ E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525
 
 
 @njit(cache=True, error_model="numpy")
-def _velocity(ys, out, scene, checked=True):
+def velocity(ys, out, scene, checked=True):
     """dr/dt at ys into out (Dynamics.velocity); returns the number of flagged cells (0 when
     not checked: an inner stage, whose state is never accepted, skips the validity flags).
 
@@ -151,7 +151,7 @@ def dopri5(y, ks, ys, t_target, st, cnt, ctrl, scene):
                     for i in range(nv):
                         ys[i, 0] += ha * ks[j, i, 0]
                         ys[i, 1] += ha * ks[j, i, 1]
-            nflag = _velocity(ys, ks[s], scene, s == 6)
+            nflag = velocity(ys, ks[s], scene, s == 6)
         cnt[2] += 6
         acc = 0.0
         finite = True
@@ -226,15 +226,15 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, ctrl, scene):
             for i in range(nv):
                 ys[i, 0] = y[i, 0] + hh * k1[i, 0]
                 ys[i, 1] = y[i, 1] + hh * k1[i, 1]
-            _velocity(ys, ks[1], scene, False)
+            velocity(ys, ks[1], scene, False)
             for i in range(nv):
                 ys[i, 0] = y[i, 0] + hh * ks[1, i, 0]
                 ys[i, 1] = y[i, 1] + hh * ks[1, i, 1]
-            _velocity(ys, ks[2], scene, False)
+            velocity(ys, ks[2], scene, False)
             for i in range(nv):
                 ys[i, 0] = y[i, 0] + h * ks[2, i, 0]
                 ys[i, 1] = y[i, 1] + h * ks[2, i, 1]
-            _velocity(ys, ks[3], scene, False)
+            velocity(ys, ks[3], scene, False)
             h6 = h / 6.0
             for i in range(nv):
                 for d in range(2):
@@ -244,7 +244,7 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, ctrl, scene):
             for i in range(nv):
                 ys[i, 0] = y[i, 0] + h * k1[i, 0]
                 ys[i, 1] = y[i, 1] + h * k1[i, 1]
-        nflag = _velocity(ys, ks[4], scene)
+        nflag = velocity(ys, ks[4], scene)
         cnt[2] += 1
         finite = True
         for i in range(nv):
