@@ -16,7 +16,7 @@ def bench(f, n=2000):
 skip = np.zeros(t.n_edges, np.bool_); tri = np.flatnonzero(np.diff(t.topology.ptr) == 3)
 cons = np.zeros(0, np.int64); vb = np.zeros((0, 2)); g = np.zeros((2, 2))
 scene = (mesh, params, scratch, cons, vb, g, 1.0)
-te = bench(lambda: stepper.velocity(x, out, scene, True))
+te = bench(lambda: stepper.velocity(x, out, scene))
 t1 = bench(lambda: stepper._t1_due(scratch[0], 0.02, skip))
 t2 = bench(lambda: stepper._event_due(scratch[0], scratch[1], 0.02, skip, tri, 0.01))
 nv = t.n_vertices

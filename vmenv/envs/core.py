@@ -114,7 +114,7 @@ class TissueBatch:
         self.fout = z((n, 6))
         self.icfg = np.array([{"global": 0, "group": 1, "cell": 2}[amap.mode], int(amap.gauge_fixed),
                               sk.METHOD_CODES[scene.method], plan.need, scene.n_groups, sk.EVALUATE,
-                              scene.substeps, int(plan.zpg), 1, task.hold_steps], dtype=np.int64)
+                              scene.substeps, int(plan.zpg), 1, task.hold_steps, sk.MAX_STEPS], dtype=np.int64)
         self.fcfg = np.array([scene.dt, scene.control_time, amap.kappa_step, amap.B_step, amap.log_bounds[0],
                               amap.log_bounds[1], amap.B_contrast, action_cost, 1.0 / task.scale, task.reward_clip,
                               task.tolerance])

@@ -43,7 +43,8 @@ RESUME, ACT, EVALUATE = 0, 1, 2
 METHOD_CODES = {"euler": 0, "rk4": 1}
 
 # icfg layout
-I_MODE, I_GAUGE_FIXED, I_RK4, I_NEED, I_NGROUPS, I_PHASE, I_NSUB, I_ZPG, I_CHECK, I_HOLD = range(10)
+# (the step budget comes as data: a constant in the call would compile a second copy of the loop)
+I_MODE, I_GAUGE_FIXED, I_RK4, I_NEED, I_NGROUPS, I_PHASE, I_NSUB, I_ZPG, I_CHECK, I_HOLD, I_MAX_STEPS = range(11)
 # fcfg layout
 F_H, F_CONTROL_TIME, F_KAPPA_STEP, F_B_STEP, F_LOG_LO, F_LOG_HI, F_B_CONTRAST, F_ACTION_COST, F_INV_RSCALE, \
     F_RCLIP, F_TOL = range(11)
@@ -302,7 +303,7 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
             fout[b, O_FRAC] = 0.0
             fout[b, O_COST] = 0.0
         # dr/dt at the state (new parameters, or a new topology after a T1)
-        nflag = stepper.velocity(y, kb[0], scene, True)
+        nflag = stepper.velocity(y, kb[0], scene)
         status = DONE
         bad = -1
         if phase == EVALUATE:
@@ -313,7 +314,7 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
                     bad = bc[0]
         else:
             n_left = n_sub - result[b, 1]
-            ctrl = (0.0, MAX_STEPS, check_simple, fb[b, B_THR], skip[b, :ne], 0.0, tri[b, :n_tri], fb[b, B_T2AREA])
+            ctrl = (0.0, icfg[I_MAX_STEPS], check_simple, fb[b, B_THR], skip[b, :ne], 0.0, tri[b, :n_tri], fb[b, B_T2AREA])
             cnt[b, 0] = 0
             st_loop, done = stepper.fixed(y, kb, ys[b, :nv], n_left, h, rk4, st[b], cnt[b], ctrl, scene)
             result[b, 1] += done
@@ -326,7 +327,7 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
                 bc = bad_cells(mesh[3], mesh[4], mesh[5], scratch[0], scratch[3])
                 if bc.shape[0] > 0:
                     bad = bc[0]
-                stepper.velocity(y, kb[0], scene, True)  # observe the last valid state
+                stepper.velocity(y, kb[0], scene)  # observe the last valid state
         result[b, 0] = status
         result[b, 2] = bad
         rate = fb[b, B_T1] / (nc * fcfg[F_CONTROL_TIME])  # T1s per cell per unit time

@@ -53,22 +53,39 @@ E = np.array([71 / 57600, 0.0, -71 / 16695, 71 / 1920, -17253 / 339200, 22 / 525
 
 
 @njit(cache=True, error_model="numpy")
-def velocity(ys, out, scene, checked=True):
-    """dr/dt at ys into out (Dynamics.velocity); returns the number of flagged cells (0 when
-    not checked: an inner stage, whose state is never accepted, skips the validity flags).
+def velocity(ys, out, scene):
+    """dr/dt at ys into out (Dynamics.velocity), with the validity flags; returns the number
+    of flagged cells.
 
     Border vertex b moves at ``vb[b] + grad r_b`` (a constant or an affine velocity field)."""
-    mesh, params, scratch, cons, vb, grad, gamma = scene
+    mesh, params, scratch = scene[0], scene[1], scene[2]
     edges, shifts, edge_cells, ptr, he_edge, he_sign = mesh
     ka, a0, kl, l0, ext, use_ext, zpg = params
     ev, area, perim, flags, hp, tc = scratch
-    nflag = 0
-    if checked:
-        nflag = evaluate(ys, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
-                         ev, area, perim, flags, hp, tc, out)
-    else:
-        evaluate_unchecked(ys, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
-                           ev, area, perim, hp, tc, out)
+    nflag = evaluate(ys, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
+                     ev, area, perim, flags, hp, tc, out)
+    _borders_and_friction(ys, out, scene)
+    return nflag
+
+
+@njit(cache=True, error_model="numpy")
+def velocity_unchecked(ys, out, scene):
+    """dr/dt at ys into out without the validity flags: an inner stage, whose state is never
+    accepted.  (A separate function rather than a flag: a constant flag would compile one
+    specialisation per literal value.)"""
+    mesh, params, scratch = scene[0], scene[1], scene[2]
+    edges, shifts, edge_cells, ptr, he_edge, he_sign = mesh
+    ka, a0, kl, l0, ext, use_ext, zpg = params
+    ev, area, perim, flags, hp, tc = scratch
+    evaluate_unchecked(ys, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
+                       ev, area, perim, hp, tc, out)
+    _borders_and_friction(ys, out, scene)
+
+
+@njit(cache=True, error_model="numpy")
+def _borders_and_friction(ys, out, scene):
+    """The border vertices' imposed velocity, and dr/dt = F / gamma."""
+    cons, vb, grad, gamma = scene[3], scene[4], scene[5], scene[6]
     for b in range(cons.shape[0]):
         i = cons[b]
         x = ys[i, 0]
@@ -80,7 +97,6 @@ def velocity(ys, out, scene, checked=True):
         for i in range(out.shape[0]):
             out[i, 0] *= g
             out[i, 1] *= g
-    return nflag
 
 
 @njit(cache=True, error_model="numpy")
@@ -140,6 +156,7 @@ def dopri5(y, ks, ys, t_target, st, cnt, ctrl, scene):
             break
         last = t_target - t <= h * (1 + 1e-9)
         h_try = t_target - t if last else h
+        nflag = 0
         for s in range(1, 7):
             for i in range(nv):
                 ys[i, 0] = y[i, 0]
@@ -151,7 +168,10 @@ def dopri5(y, ks, ys, t_target, st, cnt, ctrl, scene):
                     for i in range(nv):
                         ys[i, 0] += ha * ks[j, i, 0]
                         ys[i, 1] += ha * ks[j, i, 1]
-            nflag = velocity(ys, ks[s], scene, s == 6)
+            if s == 6:
+                nflag = velocity(ys, ks[s], scene)
+            else:
+                velocity_unchecked(ys, ks[s], scene)
         cnt[2] += 6
         acc = 0.0
         finite = True
@@ -226,15 +246,15 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, ctrl, scene):
             for i in range(nv):
                 ys[i, 0] = y[i, 0] + hh * k1[i, 0]
                 ys[i, 1] = y[i, 1] + hh * k1[i, 1]
-            velocity(ys, ks[1], scene, False)
+            velocity_unchecked(ys, ks[1], scene)
             for i in range(nv):
                 ys[i, 0] = y[i, 0] + hh * ks[1, i, 0]
                 ys[i, 1] = y[i, 1] + hh * ks[1, i, 1]
-            velocity(ys, ks[2], scene, False)
+            velocity_unchecked(ys, ks[2], scene)
             for i in range(nv):
                 ys[i, 0] = y[i, 0] + h * ks[2, i, 0]
                 ys[i, 1] = y[i, 1] + h * ks[2, i, 1]
-            velocity(ys, ks[3], scene, False)
+            velocity_unchecked(ys, ks[3], scene)
             h6 = h / 6.0
             for i in range(nv):
                 for d in range(2):
