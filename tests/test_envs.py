@@ -183,6 +183,13 @@ def test_fused_action_kernel_matches_numpy_reference():
             assert f == pytest.approx(ref_f[0], rel=1e-12)
 
 
+def test_observation_sort_matches_numpy():
+    rng = np.random.default_rng(0)
+    for n in list(range(0, 40)) + [63, 64, 257]:
+        for a in (rng.standard_normal(n), rng.integers(0, 4, n).astype(float)):  # with ties
+            np.testing.assert_array_equal(kb._shell_sort(a.copy()), np.sort(a))
+
+
 def _core(scene, task=None):
     core = EnvCore(1, scene, task or ShapeTarget())
     return core
@@ -254,6 +261,22 @@ def test_batched_tissues_keep_their_own_box_and_sizes():
         assert n_t1[b] == ref.n_t1
         _assert_same_tissue(venv.unwrapped.core.batch.tissue(b), ref.tissue)
     assert n_t1[0] > 0 and n_t1[1] > 0
+
+
+def test_parallel_batched_step_gives_the_same_numbers():
+    kw = dict(num_envs=6, vectorization_mode="vector_entry_point", scene=SMALL, max_episode_steps=5)
+    serial = gym.make_vec("vmenv/Pattern-v0", **kw)
+    threaded = gym.make_vec("vmenv/Pattern-v0", parallel=True, **kw)
+    assert threaded.unwrapped.core.batch.kernel is kb.control_step_parallel
+    obs_s, _ = serial.reset(seed=3)
+    obs_t, _ = threaded.reset(seed=3)
+    np.testing.assert_array_equal(obs_s, obs_t)
+    rng = np.random.default_rng(0)
+    for _ in range(8):
+        a = rng.uniform(-1, 1, serial.action_space.shape).astype(np.float32)
+        out_s, out_t = serial.step(a), threaded.step(a)
+        for x, y in zip(out_s[:4], out_t[:4]):
+            np.testing.assert_array_equal(x, y)
 
 
 def test_a_driven_border_with_a_general_callable_is_refused_at_reset():

@@ -119,6 +119,7 @@ class TissueBatch:
                               amap.log_bounds[1], amap.B_contrast, action_cost, 1.0 / task.scale, task.reward_clip,
                               task.tolerance])
         self.mode = amap.mode
+        self.kernel = sk.control_step
         self.runs = [None] * n  # TopologyEvents of each tissue
         self.home = [None] * n  # index of each cell among the episode's starting cells
         self._args = None
@@ -230,7 +231,8 @@ class TissueBatch:
         self.icfg[sk.I_PHASE] = phase
         self.icfg[sk.I_NSUB] = self.scene.substeps if n_sub is None else n_sub
         args = self.args()
-        sk.control_step(active, *args)
+        kernel = self.kernel
+        kernel(active, *args)
         status = self.result[:, 0]
         if not status.any():
             return  # every tissue DONE: the common case
@@ -242,7 +244,7 @@ class TissueBatch:
             for b in np.flatnonzero(due):
                 self._events(b)
             self.icfg[sk.I_PHASE] = sk.RESUME
-            sk.control_step(due, *self.args())
+            kernel(due, *self.args())
             due = due & (self.result[:, 0] == sk.T1_DUE)
 
     def _events(self, b):
@@ -283,7 +285,7 @@ class EnvCore:
     """Scene + task + action map + observation layout over a TissueBatch (B = 1 or many)."""
 
     def __init__(self, n, scene, task, *, action_mode="group", gauge_fixed=False, kappa_step=0.05, B_step=0.02,
-                 K_A_bounds=(0.1, 10.0), B_contrast=1.0, action_cost=0.01, horizon=200):
+                 K_A_bounds=(0.1, 10.0), B_contrast=1.0, action_cost=0.01, horizon=200, parallel=False):
         if isinstance(scene, dict):
             scene = Scene(**scene)
         elif scene is None:
@@ -310,6 +312,10 @@ class EnvCore:
         self.success = np.zeros(n, dtype=np.bool_)
         self.task.allocate(n, self)
         self.batch = TissueBatch(n, scene, self.plan, self.layout, task, self.actions, self.action_cost)
+        if parallel:
+            # the tissues spread over numba's threads: the same numbers (each tissue is on its
+            # own), faster only where the cores are free (docs/environments.md, Speed)
+            self.batch.kernel = sk.control_step_parallel
 
     @property
     def time(self):

@@ -31,6 +31,10 @@ class TissueVectorEnv(VectorEnv):
         Truncation (the registration's value when made with ``gymnasium.make_vec``); also the
         horizon of the failure penalty.
     autoreset_mode : AutoresetMode.NEXT_STEP (default) or AutoresetMode.SAME_STEP
+    parallel : bool
+        Step the tissues on all of numba's threads (``numba.set_num_threads``); the same
+        numbers as the serial step.  Faster only on free cores: on a loaded machine the
+        threads wait for each other (docs/environments.md, Speed).
     Other keyword arguments as the single environment (``obs_mode`` must be "vector").
     """
 
@@ -40,7 +44,7 @@ class TissueVectorEnv(VectorEnv):
     def __init__(self, num_envs=1, max_episode_steps=200, scene=None, *, render_mode=None, render_values="pressure",
                  obs_mode="vector", action_mode="group", gauge_fixed=False, kappa_step=0.05, B_step=0.02,
                  K_A_bounds=(0.1, 10.0), B_contrast=1.0, action_cost=0.01, autoreset_mode=AutoresetMode.NEXT_STEP,
-                 **task_kwargs):
+                 parallel=False, **task_kwargs):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
@@ -60,7 +64,8 @@ class TissueVectorEnv(VectorEnv):
         self.render_values = render_values
         self.core = EnvCore(self.num_envs, scene, self.task_class(**task_kwargs), action_mode=action_mode,
                             gauge_fixed=gauge_fixed, kappa_step=kappa_step, B_step=B_step, K_A_bounds=K_A_bounds,
-                            B_contrast=B_contrast, action_cost=action_cost, horizon=self.max_episode_steps)
+                            B_contrast=B_contrast, action_cost=action_cost, horizon=self.max_episode_steps,
+                            parallel=bool(parallel))
         self.scene = self.core.scene
         self.single_action_space = self.core.actions.space()
         self.action_space = batch_space(self.single_action_space, self.num_envs)
