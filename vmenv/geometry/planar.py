@@ -54,7 +54,10 @@ class Dynamics(DynamicsBase):
         self.velocity_field = tissue.border_velocity
 
     def update_geometry(self, verts):
-        self.n_flagged = km.geometry(verts, self.edges, self.shifts, self.ptr, self.he_edge, self.he_sign,
+        # as a read-only view, the type Tissue.geometry passes: one compiled geometry pass, not two
+        ro = np.asarray(verts).view()
+        ro.setflags(write=False)
+        self.n_flagged = km.geometry(ro, self.edges, self.shifts, self.ptr, self.he_edge, self.he_sign,
                                      self.ev, self.area, self.perim, self.flags)
         return self.n_flagged
 

@@ -156,7 +156,6 @@ def dopri5(y, ks, ys, t_target, st, cnt, ctrl, scene):
             break
         last = t_target - t <= h * (1 + 1e-9)
         h_try = t_target - t if last else h
-        nflag = 0
         for s in range(1, 7):
             for i in range(nv):
                 ys[i, 0] = y[i, 0]
