@@ -307,6 +307,7 @@ class EnvCore:
         self.worst_step = task.reward_clip + self.action_cost  # no step costs more
         self.horizon = int(horizon)
         self.steps = np.zeros(n, dtype=np.int64)
+        self._one = np.ones(1, dtype=np.bool_)
         self.failed = np.zeros(n, dtype=np.bool_)
         self.ended = np.zeros(n, dtype=np.bool_)
         self.success = np.zeros(n, dtype=np.bool_)
@@ -378,6 +379,42 @@ class EnvCore:
         Returns (obs float32 (B, n_obs), reward (B,), terminated (B,), failed (B,)); the
         details are in :meth:`step_info` and batch.fout.
         """
+        tb = self._act(action, active)
+        fout = tb.fout
+        reward = fout[:, sk.O_REWARD].copy()
+        self.success = active & (fout[:, sk.O_SUCCESS] > 0)
+        status = tb.result[:, 0]
+        self.steps += active
+        if not status.any():
+            return tb.obs, reward, self.success, np.zeros(self.n, dtype=np.bool_)
+        fail = active & (status == sk.FAILED)
+        terminated = self.success | fail
+        if fail.any():
+            reward = np.where(fail, self.failure_reward(self.steps), reward)
+            self.failed |= fail
+            self.ended |= fail
+        return tb.obs, reward, terminated, fail
+
+    def step_one(self, action):
+        """:meth:`step` of a single environment (B = 1) in Python scalars (the per-step Python
+        of ``TissueEnv.step`` kept small): (reward, terminated, failed)."""
+        tb = self._act(action, self._one)
+        fo = tb.fout[0].tolist()
+        success = fo[sk.O_SUCCESS] > 0
+        self.success[0] = success
+        self.steps[0] += 1
+        if tb.result[0, 0] != sk.FAILED:
+            return fo[sk.O_REWARD], success, False
+        self.failed[0] = self.ended[0] = True
+        return float(self.failure_reward(self.steps[0])), True, True
+
+    def failure_reward(self, steps):
+        """Failure never pays: the reward of a step that breaks the mesh after ``steps`` steps
+        (this one included) is the worst cost of every step left, this one included."""
+        return -self.worst_step * np.maximum(self.horizon - steps + 1, 1)
+
+    def _act(self, action, active):
+        """Checks, then the compiled control step of the active tissues; returns the batch."""
         tb = self.batch
         if np.size(action) != tb.actions.size:
             raise ValueError(f"action has {np.size(action) // self.n} entries per environment; expected "
@@ -386,23 +423,7 @@ class EnvCore:
             raise SimulationError("step() after the episode ended (numerical failure); call reset() first")
         tb.actions[:] = np.reshape(action, tb.actions.shape)
         tb.advance(active, sk.ACT)
-        fout = tb.fout
-        reward = fout[:, sk.O_REWARD].copy()
-        self.success = active & (fout[:, sk.O_SUCCESS] > 0)
-        status = tb.result[:, 0]
-        if not status.any():
-            self.steps[active] += 1
-            return tb.obs, reward, self.success, np.zeros(self.n, dtype=np.bool_)
-        fail = active & (status == sk.FAILED)
-        terminated = self.success | fail
-        if fail.any():
-            # failure never pays: the remaining steps (this one included) at the worst cost
-            remaining = np.maximum(self.horizon - self.steps, 1)
-            reward = np.where(fail, -self.worst_step * remaining, reward)
-            self.failed |= fail
-            self.ended |= fail
-        self.steps[active] += 1
-        return tb.obs, reward, terminated, fail
+        return tb
 
     def failure_message(self, b):
         tb = self.batch
@@ -415,9 +436,10 @@ class EnvCore:
 
     def step_info(self, b, fail):
         tb = self.batch
-        info = {"pure_gauge_fraction": float(tb.fout[b, sk.O_FRAC]), "t1_events": int(tb.fb[b, sk.B_T1]),
-                "t2_events": int(tb.fb[b, sk.B_T2]), "n_cells": int(tb.sizes[b, 2]), "time": float(tb.st[b, 0]), "error": float(tb.fout[b, sk.O_ERR]),
-                "is_success": bool(self.success[b]), "within_tolerance": bool(tb.fout[b, sk.O_WITHIN] > 0)}
+        fo, fb = tb.fout[b].tolist(), tb.fb[b].tolist()
+        info = {"pure_gauge_fraction": fo[sk.O_FRAC], "t1_events": int(fb[sk.B_T1]), "t2_events": int(fb[sk.B_T2]),
+                "n_cells": int(tb.sizes[b, 2]), "time": float(tb.st[b, 0]), "error": fo[sk.O_ERR],
+                "is_success": bool(self.success[b]), "within_tolerance": fo[sk.O_WITHIN] > 0}
         if fail:
             info["failure"] = self.failure_message(b)
         return info

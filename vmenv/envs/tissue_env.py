@@ -131,7 +131,6 @@ class TissueEnv(gym.Env):
             })
         else:
             self.observation_space = stats
-        self._active = np.ones(1, dtype=np.bool_)
         self._started = False
 
     @property
@@ -185,9 +184,9 @@ class TissueEnv(gym.Env):
     def step(self, action):
         if not self._started:
             raise RuntimeError("call reset() before step()")
-        obs, reward, terminated, fail = self.core.step(action, self._active)
-        info = self.core.step_info(0, bool(fail[0]))
-        return self._observation(obs[0]), float(reward[0]), bool(terminated[0]), False, info
+        reward, terminated, fail = self.core.step_one(action)
+        info = self.core.step_info(0, fail)
+        return self._observation(self.core.batch.obs[0]), reward, terminated, False, info
 
     def render(self):
         if self.render_mode != "rgb_array":
