@@ -31,6 +31,10 @@ class TissueVectorEnv(VectorEnv):
         Truncation (the registration's value when made with ``gymnasium.make_vec``); also the
         horizon of the failure penalty.
     autoreset_mode : AutoresetMode.NEXT_STEP (default) or AutoresetMode.SAME_STEP
+    parallel : bool
+        Step the tissues on all of numba's threads (``numba.set_num_threads``); the same
+        numbers as the serial step.  Faster only on free cores: on a loaded machine the
+        threads wait for each other (docs/environments.md, Speed).
     Other keyword arguments as the single environment (``obs_mode`` must be "vector").
     """
 
@@ -40,7 +44,7 @@ class TissueVectorEnv(VectorEnv):
     def __init__(self, num_envs=1, max_episode_steps=200, scene=None, *, render_mode=None, render_values="pressure",
                  obs_mode="vector", action_mode="group", gauge_fixed=False, kappa_step=0.05, B_step=0.02,
                  K_A_bounds=(0.1, 10.0), B_contrast=1.0, action_cost=0.01, autoreset_mode=AutoresetMode.NEXT_STEP,
-                 **task_kwargs):
+                 parallel=False, **task_kwargs):
         if int(num_envs) != num_envs or num_envs < 1:
             raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
         if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
@@ -60,7 +64,8 @@ class TissueVectorEnv(VectorEnv):
         self.render_values = render_values
         self.core = EnvCore(self.num_envs, scene, self.task_class(**task_kwargs), action_mode=action_mode,
                             gauge_fixed=gauge_fixed, kappa_step=kappa_step, B_step=B_step, K_A_bounds=K_A_bounds,
-                            B_contrast=B_contrast, action_cost=action_cost, horizon=self.max_episode_steps)
+                            B_contrast=B_contrast, action_cost=action_cost, horizon=self.max_episode_steps,
+                            parallel=bool(parallel))
         self.scene = self.core.scene
         self.single_action_space = self.core.actions.space()
         self.action_space = batch_space(self.single_action_space, self.num_envs)
@@ -121,15 +126,16 @@ class TissueVectorEnv(VectorEnv):
             active = ~done
         else:
             active = self._all
-        obs, reward, terminated, truncated, failed = core.step(actions, active)
-        steps = core.steps
-        truncated = truncated | (active & (steps >= self.max_episode_steps))
+        obs, reward, terminated, failed = core.step(actions, active)
+        truncated = active & (core.steps >= self.max_episode_steps)
         reward = np.where(active, reward, 0.0)
         terminated = terminated & active
         fout = core.batch.fout
         info = {
             "pure_gauge_fraction": np.where(active, fout[:, sk.O_FRAC], 0.0), "_pure_gauge_fraction": active.copy(),
             "t1_events": np.where(active, core.batch.fb[:, sk.B_T1], 0).astype(np.int64), "_t1_events": active.copy(),
+            "t2_events": np.where(active, core.batch.fb[:, sk.B_T2], 0).astype(np.int64), "_t2_events": active.copy(),
+            "n_cells": core.batch.sizes[:, 2].copy(), "_n_cells": active.copy(),
             "time": core.time.copy(), "_time": self._all.copy(),
             "error": np.where(active, fout[:, sk.O_ERR], 0.0), "_error": active.copy(),
             "is_success": core.success & active, "_is_success": active.copy(),
@@ -138,10 +144,6 @@ class TissueVectorEnv(VectorEnv):
             info["failure"] = np.array([core.failure_message(b) if failed[b] else "" for b in range(self.num_envs)],
                                        dtype=object)
             info["_failure"] = failed.copy()
-        events = active & np.array([bool(m) for m in core.batch.topology_event]) & truncated
-        if events.any():
-            info["topology_event"] = np.array(core.batch.topology_event, dtype=object)
-            info["_topology_event"] = events
         ended = terminated | truncated
         obs = obs.copy()
         if self.autoreset_mode == AutoresetMode.SAME_STEP and ended.any():
