@@ -14,6 +14,9 @@ rosenbrock  2(3)      linearly implicit W-method on the sparse Hessian (vmenv.dy
                       tissues (K_A over decades, long horizons, moderate accuracy)
 bdf         1-5       scipy's variable-order BDF stepper with the sparse analytic Jacobian
                       (vmenv.dynamics.stiff), for stiff tissues at tight tolerances
+rkc         2         Runge-Kutta-Chebyshev, stabilised explicit: ~sqrt(h rho) force evaluations
+                      a step and no linear algebra (vmenv.dynamics.rkc), for stiff tissues at
+                      scale and moderate accuracy
 ==========  ========  ================================================================
 
 Error control of ``dopri5``: the local error of every vertex coordinate is kept below
@@ -54,7 +57,7 @@ from ..kernels import stepper
 from ..tissue.tissue import AffineFlow, Tissue
 from ..tissue.surgery import T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, T1Event, T2Event, short_edges, t1_moves
 
-METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.dynamics.stiff
+METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf", "rkc")  # rosenbrock, bdf: vmenv.dynamics.stiff; rkc: .rkc
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
 RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
 UNDERFLOW_MESSAGE = ("dopri5 step size underflow: steps no longer advance the time (a mesh the state cannot be "
@@ -532,8 +535,9 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     ----------
     method : "dopri5" (adaptive explicit Runge-Kutta, default), "rk4" or "euler" (fixed step
         ``dt``), or the stiff ones of :mod:`vmenv.dynamics.stiff`: "rosenbrock" (adaptive
-        W-method on the sparse Hessian) and "bdf" (scipy's BDF with the sparse Jacobian); these
-        two need a geometry with a Hessian (ValueError otherwise, e.g. on a sphere).
+        W-method on the sparse Hessian), "bdf" (scipy's BDF with the sparse Jacobian) and "rkc"
+        (:mod:`vmenv.dynamics.rkc`, Runge-Kutta-Chebyshev); these three need a geometry with a
+        Hessian (ValueError otherwise, e.g. on a sphere).
     dt : fixed step size; for dopri5 the first trial step (estimated if None).
     rtol, atol : dopri5 local error bound per coordinate, ``atol + rtol * sqrt(<A>)``.
     t1 : apply T1 transitions after each accepted step (see :mod:`vmenv.tissue.surgery`).
@@ -605,6 +609,10 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
             from .stiff import bdf_steps as loop
 
             run.dyn.require("has_hessian", "integrate(method='bdf')")
+        elif method == "rkc":
+            from .rkc import rkc_steps as loop
+
+            run.dyn.require("has_hessian", "integrate(method='rkc')")
         else:
             loop = _adaptive_compiled if compiled and compiled_covers(run.dyn) else _adaptive
         counts, verts = loop(run, rec, t.vertices, t_start, save_times, opts, bar)
