@@ -18,27 +18,30 @@ OUT_HELP = (f"output folder (default: {DEFAULT_OUT.relative_to(ROOT)}/ at the re
             f"--out {REFERENCE_OUT.relative_to(ROOT)} refreshes the committed reference results)")
 
 
-def median_time(fn, *, repeats=7, min_time=0.02, max_inner=100_000):
+def median_time(fn, *, repeats=7, min_time=0.02, max_inner=100_000, clock=time.perf_counter):
     """Median wall time of one call of fn, from `repeats` batches each lasting >= min_time.
 
-    The machine is shared, so a median over batches (not a mean) is reported.
+    The machine is shared, so a median over batches (not a mean) is reported.  With
+    ``clock=time.thread_time`` it is the CPU time of the calling thread instead: the time a
+    single-threaded kernel computes, without the time other jobs held the core (on a loaded
+    machine wall time counts those too; threaded kernels need wall time).
     """
     fn()  # warm-up: compilation and caches
     n = 1
     while True:
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(n):
             fn()
-        el = time.perf_counter() - t0
+        el = clock() - t0
         if el >= min_time or n >= max_inner:
             break
         n = min(max_inner, max(2 * n, int(n * 1.5 * min_time / max(el, 1e-9))))
     ts = []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0 = clock()
         for _ in range(n):
             fn()
-        ts.append((time.perf_counter() - t0) / n)
+        ts.append((clock() - t0) / n)
     return float(np.median(ts))
 
 

@@ -9,6 +9,11 @@ validity check (flags from the force pass, full test of flagged cells) and the T
 per force evaluation and vertex over a whole run: the forces, the stages, the error norm, the
 checks and the returns to Python for T1s and saves; ``euler_step_ns_per_vertex`` is one
 whole euler step of ``integrate`` (compiled loop), both on a noisy honeycomb of that size.
+
+``forces_cpu_ns_per_vertex`` is the same force evaluation timed by the thread's CPU time
+(``time.thread_time``): on the shared machine, under load, wall time also counts the time
+other jobs held the core (at load 3-4 on 2 cores, 28.8 ns/vertex of wall time was 20.3 of
+CPU time); ``load_average`` is the 1-minute load when it was measured.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import os
 import subprocess
 import sys
 import tempfile
+import time
 
 import numpy as np
 
@@ -44,6 +50,7 @@ def measure(n):
     out = np.empty_like(x)
     nv = t.n_vertices
     forces = median_time(lambda: d.raw_forces(x, out))
+    forces_cpu = median_time(lambda: d.raw_forces(x, out), clock=time.thread_time)
     topo = t.topology
     box = np.array(t.box)
     ref_out = np.zeros_like(x)
@@ -75,6 +82,7 @@ def measure(n):
     run = dopri5_per_eval(hexa)
     euler = euler_per_step(hexa)
     return {"n_cells": n, "n_vertices": nv, "forces_ns_per_vertex": 1e9 * forces / nv,
+            "forces_cpu_ns_per_vertex": 1e9 * forces_cpu / nv, "load_average": os.getloadavg()[0],
             "full_step_ns_per_vertex": 1e9 * full / nv, "reference_ns_per_vertex": 1e9 * ref / nv,
             "reference_over_forces": ref / forces, "dopri5_ns_per_vertex_per_eval": 1e9 * run / hexa.n_vertices,
             "euler_step_ns_per_vertex": 1e9 * euler / hexa.n_vertices}
@@ -94,7 +102,6 @@ def dopri5_per_eval(t, t_end=0.2, repeats=5):
 def _integrate_cost(t, t_end, per, repeats, **kw):
     """Median over runs of wall time / trajectory.<per> of integrate(t, t_end, **kw), after one
     short warm-up run (the compiled loop loaded)."""
-    import time
 
     import vmenv
 
@@ -154,7 +161,8 @@ def run(quick=False, out_dir=None):
     for n in sizes:
         r = measure(n)
         rows.append(r)
-        print(f"  engine N={n:5d}: forces {r['forces_ns_per_vertex']:6.1f} ns/v, full step "
+        print(f"  engine N={n:5d}: forces {r['forces_ns_per_vertex']:6.1f} ns/v ({r['forces_cpu_ns_per_vertex']:.1f} "
+              f"CPU time, load {r['load_average']:.1f}), full step "
               f"{r['full_step_ns_per_vertex']:6.1f} ns/v, integrate euler step {r['euler_step_ns_per_vertex']:6.1f} ns/v, "
               f"integrate (dopri5) "
               f"{r['dopri5_ns_per_vertex_per_eval']:6.1f} ns/v per evaluation, reference "

@@ -1,7 +1,7 @@
 """Issue 18, stiff runs at scale: the relaxation problem of :mod:`benchmarks.work_precision`
 (noisy honeycomb, K_A log-uniform over 4 decades, A0 +-20 %, no T1s) at 1,600 cells
 (``--quick``: 400) and 6,400 cells, t = 10: wall time and error for the engine's dopri5,
-rosenbrock and bdf beside ``solve_ivp`` RK45, BDF and Radau given the engine's right-hand
+rosenbrock, bdf and rkc beside ``solve_ivp`` RK45, BDF and Radau given the engine's right-hand
 side and, for BDF and Radau, its sparse analytic Jacobian (their best case here).
 
 Error: max |r - r_ref| / sqrt(<A>) at t = 10 against dopri5 at rtol 1e-11.  At each
@@ -19,7 +19,7 @@ import time
 import numpy as np
 
 BUDGET_S = 300.0
-ENGINE = ("dopri5", "rosenbrock", "bdf")
+ENGINE = ("dopri5", "rosenbrock", "bdf", "rkc")
 SCIPY = ("RK45", "BDF", "Radau")
 
 
@@ -55,18 +55,18 @@ def _engine(t, t_end, method, tol):
     return time.perf_counter() - t0, tr.tissue.vertices, int(tr.n_force_evals)
 
 
-def measure(nx, tols=(1e-5, 1e-6, 1e-7)):
+def measure(nx, tols=(1e-5, 1e-6, 1e-7), engine=ENGINE, scipy=SCIPY):
     import vmenv
 
     t, t_end = problem(nx)
     ell = math.sqrt(float(np.mean(t.areas())))
-    for m in ENGINE:  # compile outside the timings
+    for m in engine:  # compile outside the timings
         vmenv.integrate(vmenv.generate.hexagonal(4, 4), 0.1, method=m)
     ref = vmenv.integrate(t, t_end, rtol=1e-11, t1=False).tissue.vertices
     rows = []
     last = {}
     for tol in tols:
-        for m in ENGINE + SCIPY:
+        for m in engine + scipy:
             if last.get(m, 0.0) > BUDGET_S:
                 continue
             el, v, nf = _engine(t, t_end, m, tol) if m in ENGINE else _scipy(t, t_end, m, tol, ell)
@@ -83,8 +83,29 @@ def measure(nx, tols=(1e-5, 1e-6, 1e-7)):
             best = min(sci, key=lambda r: r["time_s"])
             print(f"  -> tol {tol:.0e}: best engine {eng['method']} {eng['time_s']:.2f} s (error {eng['error']:.1e}), "
                   f"best solve_ivp {best['method']} {best['time_s']:.2f} s (error {best['error']:.1e}): "
-                  f"{best['time_s'] / eng['time_s']:.1f}x", flush=True)
+                  f"{best['time_s'] / eng['time_s']:.1f}x; each engine method: "
+                  + ", ".join(f"{r['method']} {best['time_s'] / r['time_s']:.2f}x" for r in here if r["method"] in ENGINE),
+                  flush=True)
+    rows_at = {m: [r for r in rows if r["method"] == m] for m in {r["method"] for r in rows}}
+    for target in (1e-4, 1e-6):  # the error floor that T1s leave, and the issue's goal
+        at = {m: time_at_error(rs, target) for m, rs in rows_at.items()}
+        sci = [a for m, a in at.items() if m.startswith("solve_ivp") and a is not None]
+        for m in sorted(at):
+            ratio = f" ({min(sci) / at[m]:.2f}x the best solve_ivp)" if sci and at[m] is not None else ""
+            print(f"  {t.n_cells} cells {m:16s}: time to error {target:.0e} "
+                  + (f"{at[m]:.2f} s{ratio}" if at[m] is not None else "not bracketed"), flush=True)
     return {"n_cells": t.n_cells, "t_end": t_end, "rows": rows}
+
+
+def time_at_error(rows, target):
+    """Time to reach error `target`, log-log interpolated between the two runs that bracket it
+    (None when no two runs do)."""
+    rs = sorted((r for r in rows if r["error"] > 0), key=lambda r: r["error"])
+    for lo, hi in zip(rs, rs[1:]):
+        if lo["error"] <= target <= hi["error"]:
+            w = math.log(target / lo["error"]) / math.log(hi["error"] / lo["error"])
+            return math.exp((1 - w) * math.log(lo["time_s"]) + w * math.log(hi["time_s"]))
+    return None
 
 
 def run(quick=False, out=None):

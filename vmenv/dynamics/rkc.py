@@ -21,7 +21,8 @@ with ``mu_j = 2 w0 b_j / b_{j-1}``, ``nu_j = -b_j / b_{j-2}``, ``mu~_j = 2 w1 b_
 ``gamma~_j = -(1 - b_{j-1} T_{j-1}(w0)) mu~_j`` and ``mu~_1 = b_1 w1``.  The stage count is
 the smallest with ``h rho <= beta(s)``, ``s = 1 + floor(sqrt(1.54 h rho + 1))``; rho is 1.2
 times a power-iteration estimate on the sparse Hessian (:class:`SpectralRadius`), refreshed
-every :data:`RHO_EVERY` steps, after a rejection and on a new topology.
+every :data:`RHO_EVERY` steps and :data:`RHO_EVALS` evaluations, after a rejection and on a new
+topology.
 
 Second order: where rtol asks for less than ~1e-6 (global error), dopri5 is as fast (its
 time is set by stability there too); at ~1e-4, the floor that T1s leave anyway, it takes
@@ -38,6 +39,7 @@ import math
 import numpy as np
 
 from ..kernels import step_control as ctl
+from ..kernels.chebyshev import rkc_error_norm, rkc_stage
 from ..physics.hessian import HessianBuilder
 from .integrate import RESCUE_STEP_RATIO
 from .stiff import _first_step
@@ -46,7 +48,8 @@ NAME = "rkc"
 DAMPING = 2.0 / 13.0
 ORDER = 3  # of the error estimate, O(h^3)
 RHO_SAFETY = 1.2  # the power iteration estimates rho from below
-RHO_EVERY = 25  # accepted steps between two estimates of rho (the geometry drifts slowly)
+RHO_EVERY = 25  # accepted steps between two estimates of rho (the geometry drifts slowly) ...
+RHO_EVALS = 1000  # ... and force evaluations: an estimate (a Hessian and a few products) costs ~50
 POWER_ITERS = (30, 6)  # power iterations: from a random start, and warm-started
 MAX_STAGES = 400  # beta(400) ~ 1e5: a step of 1e5 / rho; longer steps are cut to that
 
@@ -101,21 +104,21 @@ def max_step(rho):
 
 
 def rkc_step(dyn, y, t, h, s, f0):
-    """One s-stage step from y (F(y) = f0); returns y_1.  Inner stages are not checked."""
+    """One s-stage step from y (F(y) = f0); returns y_1 (a new array).  Inner stages are not
+    checked."""
     mu, nu, mut, gt, c = coefficients(s)
     hf0 = h * f0
-    prev2 = y
-    prev = y + mut[1] * hf0
+    fj = np.empty_like(y)
+    bufs = [np.empty_like(y) for _ in range(3)]  # stage j goes to bufs[j % 3]: never over j-1, j-2
+    np.add(y, mut[1] * hf0, out=bufs[1])
+    flat = [b.reshape(-1) for b in bufs]
+    y_flat, fj_flat, hf0_flat = y.reshape(-1), fj.reshape(-1), hf0.reshape(-1)
     for j in range(2, s + 1):
-        fj = dyn.velocity(prev, t + c[j - 1] * h)
-        cur = (1.0 - mu[j] - nu[j]) * y + mu[j] * prev + nu[j] * prev2 + (mut[j] * h) * fj + gt[j] * hf0
-        prev2, prev = prev, cur
-    return prev
-
-
-def error_estimate(y, y1, h, f0, f1):
-    """The local error estimate of the method (Sommeijer, Shampine & Verwer, eq. 2.14)."""
-    return 0.8 * (y - y1) + (0.4 * h) * (f0 + f1)
+        dyn.velocity(bufs[(j - 1) % 3], t + c[j - 1] * h, out=fj)
+        prev2 = y_flat if j == 2 else flat[(j - 2) % 3]
+        rkc_stage(y_flat, flat[(j - 1) % 3], prev2, fj_flat, hf0_flat, mu[j], nu[j], mut[j] * h, gt[j],
+                  flat[j % 3])
+    return bufs[s % 3]
 
 
 class SpectralRadius:
@@ -166,6 +169,7 @@ def rkc_steps(run, rec, verts, time, save_times, opts, bar):
     h = opts.dt if opts.dt is not None else _first_step(f0, scale, save_times[-1] - time)
     steps = rejected = 0
     since_rho = 0
+    evals_at_rho = run.n_evals
     h_good = h
     n_stages = []
     for target in save_times[k:]:
@@ -178,8 +182,7 @@ def rkc_steps(run, rec, verts, time, save_times, opts, bar):
             s = max(2, stages_for(h_try * rho))
             y_new = rkc_step(run.dyn, y, time, h_try, s, f0)
             f_new, bad = run.evaluate(y_new, time + h_try)
-            err = error_estimate(y, y_new, h_try, f0, f_new)
-            en = math.sqrt(float(np.mean((err / scale) ** 2))) if err.size else 0.0
+            en = rkc_error_norm(y.reshape(-1), y_new.reshape(-1), f0.reshape(-1), f_new.reshape(-1), h_try, scale)
             if math.isfinite(en) and en <= 1.0 and bad.size == 0:
                 time = target if last else time + h_try
                 y = y_new
@@ -193,9 +196,10 @@ def rkc_steps(run, rec, verts, time, save_times, opts, bar):
                 y, changed = run.maybe_t1(y, time, rec)
                 if changed:
                     f0, _ = run.evaluate(y, time)
-                if changed or since_rho >= RHO_EVERY:
+                if changed or (since_rho >= RHO_EVERY and run.n_evals - evals_at_rho >= RHO_EVALS):
                     rho = radius(run.dyn, y)  # leaves the dynamics' geometry at y
                     since_rho = 0
+                    evals_at_rho = run.n_evals
                 if bar is not None:
                     bar.update(h_try)
             else:
@@ -204,6 +208,7 @@ def rkc_steps(run, rec, verts, time, save_times, opts, bar):
                 # also puts the dynamics' geometry back at y, for a rescue)
                 rho = radius(run.dyn, y)
                 since_rho = 0
+                evals_at_rho = run.n_evals
                 h = h_try * (ctl.reject_factor(en, ORDER) if math.isfinite(en) else ctl.SHRINK_INVALID)
                 if bad.size and h_try < RESCUE_STEP_RATIO * h_good:
                     # crawling into a mesh barrier (a pinched cell): the event it needs, as dopri5
