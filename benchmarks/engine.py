@@ -12,8 +12,8 @@ whole euler step of ``integrate`` (compiled loop), both on a noisy honeycomb of 
 
 ``forces_cpu_ns_per_vertex`` is the same force evaluation timed by the thread's CPU time
 (``time.thread_time``): on the shared machine, under load, wall time also counts the time
-other jobs held the core (at load 3-4 on 2 cores, 28.8 ns/vertex of wall time was 20.3 of
-CPU time); ``load_average`` is the 1-minute load when it was measured.
+other jobs held the core, CPU time does not; ``load_average`` is the 1-minute load when it
+was measured.
 """
 
 from __future__ import annotations
@@ -102,7 +102,6 @@ def dopri5_per_eval(t, t_end=0.2, repeats=5):
 def _integrate_cost(t, t_end, per, repeats, **kw):
     """Median over runs of wall time / trajectory.<per> of integrate(t, t_end, **kw), after one
     short warm-up run (the compiled loop loaded)."""
-
     import vmenv
 
     vmenv.integrate(t, 0.05 * t_end, **kw)

@@ -4,7 +4,7 @@ A driver (``integrate``, ``relax``, the Hessian, the stiff methods) only talks t
 :class:`Geometry` and asks its declared capabilities, never its type:
 
 - ``has_hessian``: :class:`vmenv.physics.hessian.HessianBuilder` can build its Hessian (so the
-  stiff methods ``rosenbrock`` and ``bdf`` can run on it);
+  stiff methods ``rosenbrock``, ``bdf`` and ``rkc`` can run on it);
 - ``supports_compiled_loop``: :meth:`Geometry.kernel_tables` feeds the compiled step loops of
   :mod:`vmenv.kernels.stepper`;
 - ``supports_t1``: :meth:`Geometry.apply_t1` does neighbour exchanges.
