@@ -41,18 +41,18 @@ def _scipy(t, t_end, method, tol, ell):
     hb = HessianBuilder(d)
     shape = t.vertices.shape
     kw = {} if method == "RK45" else {"jac": lambda tt, y: hb.velocity_jacobian(y.reshape(shape))}
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     s = solve_ivp(lambda tt, y: d.velocity(y.reshape(shape), tt).ravel(), (0.0, t_end), t.vertices.ravel().copy(),
                   method=method, rtol=1e-13, atol=tol * ell, t_eval=[t_end], **kw)
-    return time.perf_counter() - t0, s.y[:, -1].reshape(shape), int(s.nfev)
+    return time.perf_counter() - t0, time.process_time() - c0, s.y[:, -1].reshape(shape), int(s.nfev)
 
 
 def _engine(t, t_end, method, tol):
     import vmenv
 
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     tr = vmenv.integrate(t, t_end, method=method, rtol=tol, t1=False)
-    return time.perf_counter() - t0, tr.tissue.vertices, int(tr.n_force_evals)
+    return time.perf_counter() - t0, time.process_time() - c0, tr.tissue.vertices, int(tr.n_force_evals)
 
 
 def measure(nx, tols=(1e-5, 1e-6, 1e-7), engine=ENGINE, scipy=SCIPY):
@@ -69,13 +69,13 @@ def measure(nx, tols=(1e-5, 1e-6, 1e-7), engine=ENGINE, scipy=SCIPY):
         for m in engine + scipy:
             if last.get(m, 0.0) > BUDGET_S:
                 continue
-            el, v, nf = _engine(t, t_end, m, tol) if m in ENGINE else _scipy(t, t_end, m, tol, ell)
+            el, cpu, v, nf = _engine(t, t_end, m, tol) if m in ENGINE else _scipy(t, t_end, m, tol, ell)
             last[m] = el
             err = float(np.max(np.abs(v - ref)) / ell)
-            rows.append({"method": m if m in ENGINE else "solve_ivp " + m, "tol": tol, "time_s": el, "error": err,
-                         "n_force_evals": nf})
-            print(f"  {t.n_cells} cells {rows[-1]['method']:16s} tol {tol:.0e}: {el:8.2f} s  error {err:.1e}  "
-                  f"({nf} evaluations)", flush=True)
+            rows.append({"method": m if m in ENGINE else "solve_ivp " + m, "tol": tol, "time_s": el, "cpu_s": cpu,
+                         "error": err, "n_force_evals": nf})
+            print(f"  {t.n_cells} cells {rows[-1]['method']:16s} tol {tol:.0e}: {el:8.2f} s ({cpu:.2f} s CPU)  "
+                  f"error {err:.1e}  ({nf} evaluations)", flush=True)
         here = [r for r in rows if r["tol"] == tol]
         eng = min((r for r in here if r["method"] in ENGINE), key=lambda r: r["time_s"])
         sci = [r for r in here if r["method"].startswith("solve_ivp")]
@@ -87,24 +87,27 @@ def measure(nx, tols=(1e-5, 1e-6, 1e-7), engine=ENGINE, scipy=SCIPY):
                   + ", ".join(f"{r['method']} {best['time_s'] / r['time_s']:.2f}x" for r in here if r["method"] in ENGINE),
                   flush=True)
     rows_at = {m: [r for r in rows if r["method"] == m] for m in {r["method"] for r in rows}}
+    # wall time, and the process's CPU time (which leaves out the time other jobs held the
+    # cores: on a loaded machine it is the steadier ratio)
     for target in (1e-4, 1e-6):  # the error floor that T1s leave, and the issue's goal
-        at = {m: time_at_error(rs, target) for m, rs in rows_at.items()}
-        sci = [a for m, a in at.items() if m.startswith("solve_ivp") and a is not None]
-        for m in sorted(at):
-            ratio = f" ({min(sci) / at[m]:.2f}x the best solve_ivp)" if sci and at[m] is not None else ""
-            print(f"  {t.n_cells} cells {m:16s}: time to error {target:.0e} "
-                  + (f"{at[m]:.2f} s{ratio}" if at[m] is not None else "not bracketed"), flush=True)
+        for key in ("time_s", "cpu_s"):
+            at = {m: time_at_error(rs, target, key) for m, rs in rows_at.items()}
+            sci = [a for m, a in at.items() if m.startswith("solve_ivp") and a is not None]
+            for m in sorted(at):
+                ratio = f" ({min(sci) / at[m]:.2f}x the best solve_ivp)" if sci and at[m] is not None else ""
+                print(f"  {t.n_cells} cells {m:16s}: {'wall' if key == 'time_s' else 'CPU'} time to error {target:.0e} "
+                      + (f"{at[m]:.2f} s{ratio}" if at[m] is not None else "not bracketed"), flush=True)
     return {"n_cells": t.n_cells, "t_end": t_end, "rows": rows}
 
 
-def time_at_error(rows, target):
-    """Time to reach error `target`, log-log interpolated between the two runs that bracket it
-    (None when no two runs do)."""
+def time_at_error(rows, target, key="time_s"):
+    """Time (row[key]) to reach error `target`, log-log interpolated between the two runs that
+    bracket it (None when no two runs do)."""
     rs = sorted((r for r in rows if r["error"] > 0), key=lambda r: r["error"])
     for lo, hi in zip(rs, rs[1:]):
         if lo["error"] <= target <= hi["error"]:
             w = math.log(target / lo["error"]) / math.log(hi["error"] / lo["error"])
-            return math.exp((1 - w) * math.log(lo["time_s"]) + w * math.log(hi["time_s"]))
+            return math.exp((1 - w) * math.log(lo[key]) + w * math.log(hi[key]))
     return None
 
 
