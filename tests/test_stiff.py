@@ -5,6 +5,7 @@ import pytest
 
 import vmenv
 from vmenv import generate
+from vmenv.dynamics import rkc
 from vmenv.dynamics.stiff import WOperator, rosenbrock_step
 
 
@@ -27,13 +28,25 @@ def _fixed_steps(t, h, n):
     return y
 
 
-def test_rosenbrock_is_second_order():
+def _fixed_rkc_steps(t, h, n, stages=5):
+    """n Runge-Kutta-Chebyshev steps of size h with a fixed number of stages."""
+    d = t.dynamics()
+    y = np.array(t.vertices)
+    f0 = d.velocity(y).copy()
+    for k in range(n):
+        y = rkc.rkc_step(d, y, k * h, h, stages, f0)
+        f0 = d.velocity(y).copy()
+    return y
+
+
+@pytest.mark.parametrize("steps", [_fixed_steps, _fixed_rkc_steps], ids=["rosenbrock", "rkc"])
+def test_stiff_methods_are_second_order(steps):
     rng = np.random.default_rng(3)
     t = generate.hexagonal(4, 4, noise=0.1, seed=2, p0=3.7)
     t = t.replace(K_A=rng.uniform(0.5, 2.0, t.n_cells), A0=rng.uniform(0.8, 1.2, t.n_cells))
     t_end = 0.4
     ref = vmenv.integrate(t, t_end, method="dopri5", rtol=1e-12, t1=False).vertices[-1]
-    errs = [np.max(np.abs(_fixed_steps(t, t_end / n, n) - ref)) for n in (8, 16, 32)]
+    errs = [np.max(np.abs(steps(t, t_end / n, n) - ref)) for n in (8, 16, 32)]
     orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
     assert np.all(orders > 1.8) and np.all(orders < 2.3), orders
 
@@ -61,15 +74,16 @@ def test_rosenbrock_wins_on_a_stiff_tissue_in_force_evaluations():
     assert np.max(np.abs(im.vertices[-1] - ex.vertices[-1])) < 0.05
 
 
-def test_rosenbrock_with_t1_keeps_a_valid_mesh():
+@pytest.mark.parametrize("method", ["rosenbrock", "rkc"])
+def test_stiff_method_with_t1_keeps_a_valid_mesh(method):
     t = generate.periodic_voronoi(40, seed=2, p0=4.0)
     try:
-        tr = vmenv.integrate(t, 3.0, method="rosenbrock", rtol=1e-4)
+        tr = vmenv.integrate(t, 3.0, method=method, rtol=1e-4)
     except vmenv.SimulationError as exc:  # the clean failure: last state kept and valid
         assert exc.last_valid is not None
         exc.last_valid.validate()
         return
-    assert tr.method == "rosenbrock"
+    assert tr.method == method
     assert tr.n_t1 > 0
     tr.tissue.validate()
     assert np.all(np.isfinite(tr.vertices))

@@ -1,5 +1,6 @@
-"""The Runge-Kutta-Chebyshev integrator (method="rkc"): its coefficients, order, accuracy
-against a converged reference, where it wins (counts, not times), T1s and refusals."""
+"""The Runge-Kutta-Chebyshev integrator (method="rkc"): its coefficients, accuracy against a
+converged reference, where it wins (counts, not times), T1s and refusals.  Its order and
+its T1s are tested beside rosenbrock's in tests/test_stiff.py."""
 
 import math
 
@@ -42,27 +43,6 @@ def test_coefficients_are_second_order_and_stable_on_the_promised_interval(s):
     assert abs(_stability(s, -1.3 * (beta + 2))) > 1.0
 
 
-def _fixed(t, h, n, s):
-    d = t.dynamics()
-    y = np.array(t.vertices)
-    f0 = d.velocity(y).copy()
-    for k in range(n):
-        y = rkc.rkc_step(d, y, k * h, h, s, f0)
-        f0 = d.velocity(y).copy()
-    return y
-
-
-def test_rkc_is_second_order():
-    rng = np.random.default_rng(3)
-    t = generate.hexagonal(4, 4, noise=0.1, seed=2, p0=3.7)
-    t = t.replace(K_A=rng.uniform(0.5, 2.0, t.n_cells), A0=rng.uniform(0.8, 1.2, t.n_cells))
-    t_end = 0.4
-    ref = vmenv.integrate(t, t_end, method="dopri5", rtol=1e-12, t1=False).vertices[-1]
-    errs = [np.max(np.abs(_fixed(t, t_end / n, n, 5) - ref)) for n in (8, 16, 32)]
-    orders = np.log2(np.array(errs[:-1]) / np.array(errs[1:]))
-    assert np.all(orders > 1.8) and np.all(orders < 2.3), orders
-
-
 @pytest.mark.parametrize("rtol", [1e-4, 1e-7])
 def test_rkc_agrees_with_a_converged_dopri5_reference(rtol):
     t = _stiff_tissue(nx=5)
@@ -96,19 +76,6 @@ def test_rkc_wins_on_a_stiff_tissue_in_force_evaluations():
     assert st.n_force_evals * 5 < ex.n_force_evals
     ell = math.sqrt(np.mean(t.areas()))
     assert np.max(np.abs(st.vertices[-1] - ex.vertices[-1])) < 0.01 * ell
-
-
-def test_rkc_with_t1_keeps_a_valid_mesh():
-    t = generate.periodic_voronoi(40, seed=2, p0=4.0)
-    try:
-        tr = vmenv.integrate(t, 3.0, method="rkc", rtol=1e-4)
-    except vmenv.SimulationError as exc:  # the clean failure: last state kept and valid
-        assert exc.last_valid is not None
-        exc.last_valid.validate()
-        return
-    assert tr.n_t1 > 0
-    tr.tissue.validate()
-    assert np.all(np.isfinite(tr.vertices))
 
 
 def test_rkc_on_a_time_dependent_driven_border_matches_dopri5():

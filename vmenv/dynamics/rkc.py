@@ -41,12 +41,10 @@ import numpy as np
 from ..kernels import step_control as ctl
 from ..kernels.chebyshev import rkc_error_norm, rkc_stage
 from ..physics.hessian import HessianBuilder
-from .integrate import RESCUE_STEP_RATIO
-from .stiff import _first_step
+from .stiff import ORDER, _first_step, accept_step, rescue_rejected
 
 NAME = "rkc"
 DAMPING = 2.0 / 13.0
-ORDER = 3  # of the error estimate, O(h^3)
 RHO_SAFETY = 1.2  # the power iteration estimates rho from below
 RHO_EVERY = 25  # accepted steps between two estimates of rho (the geometry drifts slowly) ...
 RHO_EVALS = 1000  # ... and force evaluations: an estimate (a Hessian and a few products) costs ~50
@@ -184,18 +182,11 @@ def rkc_steps(run, rec, verts, time, save_times, opts, bar):
             f_new, bad = run.evaluate(y_new, time + h_try)
             en = rkc_error_norm(y.reshape(-1), y_new.reshape(-1), f0.reshape(-1), f_new.reshape(-1), h_try, scale)
             if math.isfinite(en) and en <= 1.0 and bad.size == 0:
-                time = target if last else time + h_try
-                y = y_new
-                f0 = f_new
                 steps += 1
                 since_rho += 1
                 n_stages.append(s)
-                h_good = max(0.98 * h_good, h_try)
-                h_next = h_try * ctl.step_factor(en, 1.0, 1.0 / ORDER, 0.0)
-                h = h_next if not last else max(h, h_next)
-                y, changed = run.maybe_t1(y, time, rec)
-                if changed:
-                    f0, _ = run.evaluate(y, time)
+                y, f0, time, h, h_good, changed = accept_step(run, rec, y_new, f_new, time, target, last, h, h_try,
+                                                              en, h_good)
                 if changed or (since_rho >= RHO_EVERY and run.n_evals - evals_at_rho >= RHO_EVALS):
                     rho = radius(run.dyn, y)  # leaves the dynamics' geometry at y
                     since_rho = 0
@@ -210,14 +201,12 @@ def rkc_steps(run, rec, verts, time, save_times, opts, bar):
                 since_rho = 0
                 evals_at_rho = run.n_evals
                 h = h_try * (ctl.reject_factor(en, ORDER) if math.isfinite(en) else ctl.SHRINK_INVALID)
-                if bad.size and h_try < RESCUE_STEP_RATIO * h_good:
-                    # crawling into a mesh barrier (a pinched cell): the event it needs, as dopri5
-                    y, changed = run.rescue_t1(y, bad, time, rec, probe=True)
-                    if changed:
-                        f0, _ = run.evaluate(y, time)
-                        rho = radius(run.dyn, y)
-                        h = h_good
-                        continue
+                rescued = rescue_rejected(run, rec, y, bad, time, h_try, h_good)
+                if rescued is not None:
+                    y, f0 = rescued
+                    rho = radius(run.dyn, y)
+                    h = h_good
+                    continue
                 if ctl.underflow(h, time, steps, rejected):
                     run.fail(f"{NAME} step size underflow: the state cannot be advanced with a valid mesh",
                              steps, time, bad, y, rec, (steps, rejected, run.n_evals), NAME, gauge)

@@ -113,6 +113,30 @@ def _first_step(f0, scale, span):
     return min(h, max(span, 1e-12))
 
 
+def accept_step(run, rec, y_new, f_new, time, target, last, h, h_try, en, h_good):
+    """The bookkeeping of an accepted step of an O(h^3) error estimate (rosenbrock, rkc):
+    the time, the next step (the I controller, no PI memory), the longest recent step, and
+    the due T1s.  Returns (y, F(y), time, h, h_good, changed); ``changed``: a T1 applied."""
+    time = target if last else time + h_try
+    h_good = max(0.98 * h_good, h_try)
+    h_next = h_try * ctl.step_factor(en, 1.0, 1.0 / ORDER, 0.0)
+    h = h_next if not last else max(h, h_next)
+    y, changed = run.maybe_t1(y_new, time, rec)
+    f0 = run.evaluate(y, time)[0] if changed else f_new
+    return y, f0, time, h, h_good, changed
+
+
+def rescue_rejected(run, rec, y, bad, time, h_try, h_good):
+    """After a rejected step: when it has shrunk RESCUE_STEP_RATIO-fold against an invalid
+    mesh (crawling into a pinched cell), the event it needs, as dopri5 does.  Returns
+    (y, F(y)) after an applied rescue, else None."""
+    if bad.size and h_try < RESCUE_STEP_RATIO * h_good:
+        y, changed = run.rescue_t1(y, bad, time, rec, probe=True)
+        if changed:
+            return y, run.evaluate(y, time)[0]
+    return None
+
+
 def rosenbrock_steps(run, rec, verts, time, save_times, opts, bar, reuse_lu=True):
     """The adaptive loop of ``method="rosenbrock"``: the same contract as ``dopri5``'s.
 
@@ -143,17 +167,9 @@ def rosenbrock_steps(run, rec, verts, time, save_times, opts, bar, reuse_lu=True
             ok = math.isfinite(en) and en <= 1.0
             bad = run.dyn.bad_cells()  # the last evaluation was at y_new
             if ok and bad.size == 0 and np.all(np.isfinite(f_new)):
-                time = target if last else time + h_try
-                y = y_new
-                f0 = f_new
                 steps += 1
-                h_good = max(0.98 * h_good, h_try)
-                # error estimate is O(h^3): the I controller (no PI memory)
-                h_next = h_try * ctl.step_factor(en, 1.0, 1.0 / ORDER, 0.0)
-                h = h_next if not last else max(h, h_next)
-                y, changed = run.maybe_t1(y, time, rec)
-                if changed:
-                    f0, _ = run.evaluate(y, time)
+                y, f0, time, h, h_good, _ = accept_step(run, rec, y_new, f_new, time, target, last, h, h_try, en,
+                                                        h_good)
                 lin.stale()  # dyn was last evaluated at y (stage F2, or after T1s): J can be rebuilt from it
                 if bar is not None:
                     bar.update(h_try)
@@ -162,14 +178,12 @@ def rosenbrock_steps(run, rec, verts, time, save_times, opts, bar, reuse_lu=True
                 if not lin.fresh:  # the rejection may be W's stale Jacobian: rebuild it at y
                     run.dyn.update_geometry(y)
                 h = h_try * ctl.reject_factor(en, ORDER)
-                if bad.size and h_try < RESCUE_STEP_RATIO * h_good:
-                    # crawling into a mesh barrier (a pinched cell): the event it needs, as dopri5
-                    y, changed = run.rescue_t1(y, bad, time, rec, probe=True)
-                    if changed:
-                        f0, _ = run.evaluate(y, time)
-                        lin.stale()
-                        h = h_good
-                        continue
+                rescued = rescue_rejected(run, rec, y, bad, time, h_try, h_good)
+                if rescued is not None:
+                    y, f0 = rescued
+                    lin.stale()
+                    h = h_good
+                    continue
                 if ctl.underflow(h, time, steps, rejected):
                     run.fail(f"{NAME} step size underflow: the state cannot be advanced with a valid mesh",
                              steps, time, bad, y, rec, (steps, rejected, run.n_evals), NAME, gauge)
