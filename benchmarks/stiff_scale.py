@@ -9,6 +9,8 @@ tolerance the methods run one after the other in the same process, so each ratio
 ``best solve_ivp / best engine`` compares neighbours in time.  A run is skipped when the
 previous tolerance of the same method took more than ``BUDGET_S`` (Radau and BDF at 6,400
 cells: each sparse LU takes seconds).  This piece takes tens of minutes at full size.
+Each run is timed by wall and by CPU time (the latter is the steadier ratio on a loaded
+machine); BLAS is single-threaded (``benchmarks/__init__.py``), as the engine is.
 """
 
 from __future__ import annotations
