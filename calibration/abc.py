@@ -418,6 +418,9 @@ def abc_smc(simulator, prior, observed, *, n_particles=200, n_generations=5, alp
         if target is not None and eps <= target:
             res.reached_eps_target = True
             break
+    if stop:  # the last generation's distances and scale, not the unfinished one's
+        scale = res.scales[-1]
+        dist = _distances(part_summ, observed, scale)
     res.particles, res.weights, res.distances = theta, w, dist
     res.n_sims, res.n_failed = n_sims, n_failed
     res.scale = scale

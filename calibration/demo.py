@@ -43,9 +43,9 @@ from .forward import RelaxationModel, invariant_summaries
 from .problem import B_RANGE, LOGK_RANGE, build_problem, find_map, laplace_cov
 
 FULL_BUDGET = dict(rtol=1e-5, gf=(4, 12, 400, 100), logkb=(4, 12, 300, 50), raw=(4, 12, 200, 50),
-                   abc=(300, 12, 40000), sl_trials=10)
+                   abc=(300, 30, 200000), sl_trials=10)
 QUICK_BUDGET = dict(rtol=1e-4, gf=(4, 8, 200, 30), logkb=(4, 10, 60, 10), raw=(4, 10, 40, 10),
-                    abc=(60, 10, 8000), sl_trials=5)
+                    abc=(60, 30, 40000), sl_trials=5)
 
 # ABC samples the prior directly; stiffnesses near the edges of LOGK_RANGE with extreme B make
 # many meshes fail, so its prior on log K_A is narrower (stated in the report).
@@ -217,8 +217,8 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
             if notes:
                 _note("; ".join(notes))
         n_part, n_gen, _ = budget["abc"]
-        _stage(7, f"ABC-SMC on gauge-invariant summaries ({n_part} particles, up to {n_gen} generations, adaptive "
-                  "distance)", t_start)
+        _stage(7, f"ABC-SMC on gauge-invariant summaries (ESS {n_part} per generation, up to {n_gen} generations "
+                  f"or {budget['abc'][2]:,} simulations; adaptive distance, local kernel)", t_start)
         gfc = report["coordinate_systems"]["gauge_fixed"]
         lkc = report["coordinate_systems"]["logkb"]
         emcee_cost = {"emcee_gauge_fixed_evals_per_ess": gfc["n_evals"] / min(gfc["ess_tau"].values()),
@@ -391,13 +391,17 @@ def _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, s
     plt.close(fig)
 
 
-def _abc_truth_distances(sim, ds, lk, scale, obs, n, seed):
-    """Distances to the data of ``n`` simulations at the truth (fresh noise each), with the
-    distance's final scale: the floor that ABC's epsilon can reach."""
+def _abc_truth_summaries(sim, ds, lk, n, seed):
+    """Summaries of ``n`` simulations at the truth (fresh noise each): their distance to the
+    data is the floor that ABC's epsilon can reach."""
     K = np.asarray(ds.truth["K_A"])
     theta = lk.from_logkb(np.log(K), K * np.asarray(ds.truth["A0"]))
-    out = [sim((theta, int(s))) for s in np.random.default_rng(seed).integers(0, 2**63 - 1, n)]
-    return abcmod._distances(out, obs, scale)
+    return [sim((theta, int(s))) for s in np.random.default_rng(seed).integers(0, 2**63 - 1, n)]
+
+
+def _median_distance(summaries, obs, scale):
+    d = abcmod._distances(summaries, obs, scale)
+    return float(np.median(d[np.isfinite(d)]))
 
 
 def _abc_report(ds, pars, budget, seed, pool, progress, out, plt, like, emcee_cost=None):
@@ -408,12 +412,15 @@ def _abc_report(ds, pars, budget, seed, pool, progress, out, plt, like, emcee_co
     sim = abcmod.SummarySimulator(lk, model, ds.sigma, ds.groups)
     obs = invariant_summaries(ds.tissue0, ds.frames, ds.groups)
     n_part, n_gen, max_sims = budget["abc"]
-    # the floor epsilon can reach: the median distance of simulations at the truth, with the
-    # distance scale of the prior generation (recomputed below with the final scale)
+    # stop once epsilon is down to the median distance of simulations at the truth (in each
+    # generation's distance scale); the ratio reported is measured on a second, independent
+    # set of simulations at the truth, so it is not 1 by construction
+    at_truth = _abc_truth_summaries(sim, ds, lk, 20, seed + 101)
     res = abcmod.abc_smc(sim, prior, obs, n_particles=n_part, n_generations=n_gen, seed=seed + 100, pool=pool,
-                         progress=progress, max_sims=max_sims, min_acceptance=0.003, warn=False)
-    d_truth = _abc_truth_distances(sim, ds, lk, res.scale, obs, 20, seed + 101)
-    truth_scale = float(np.median(d_truth[np.isfinite(d_truth)]))
+                         progress=progress, max_sims=max_sims, min_acceptance=0.003, warn=False, kernel="olcm",
+                         adaptive_population=True, max_particles=4 * n_part,
+                         eps_target=lambda scale: _median_distance(at_truth, obs, scale))
+    truth_scale = _median_distance(_abc_truth_summaries(sim, ds, lk, 50, seed + 102), obs, res.scale)
     draws = res.resample(4000, seed=seed)
     along, across = diag.orbit_spread(lk, draws)
     reg = regauge.regauge_samples(lk, draws, gauge="zpg", ref_areas=ds.tissue0.areas(), tissue=ds.tissue0)
@@ -445,8 +452,13 @@ def _abc_report(ds, pars, budget, seed, pool, progress, out, plt, like, emcee_co
            "epsilons": res.epsilons, "ess": res.ess, "acceptance": res.acceptance, "n_sims": res.n_sims,
            "n_failed": res.n_failed, "runtime_s": res.runtime_s,
            "n_sims_per_generation": res.n_sims_per_generation,
-           "adaptive_scale": True, "truth_distance_median": truth_scale,
+           "adaptive_scale": True, "kernel": res.kernel, "adaptive_population": True,
+           "n_particles": res.n_particles, "eps_targets": res.eps_targets,
+           "truth_distance_median": truth_scale,
            "final_epsilon_over_truth_distance": res.epsilons[-1] / truth_scale,
+           "truth_distance_note": "median distance to the data of 50 simulations at the truth, with the final "
+                                  "distance scale; the run's stopping target used 20 other ones",
+           "reached_eps_target": res.reached_eps_target,
            "stopped_early": res.stopped_early, "stop_reason": res.stop_reason,
            "n_generations_done": res.n_generations_done,
            "ess_final": res.ess[-1], "sims_per_ess": res.n_sims / res.ess[-1]}

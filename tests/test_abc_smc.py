@@ -164,3 +164,11 @@ def test_a_run_that_ends_on_its_generation_count_says_so():
     res = run(n_particles=100, n_generations=2, eps_target=None)
     assert res.stop_reason == "completed all 2 generations" and not res.reached_eps_target
     assert res.n_generations_done == 2 and len(res.n_particles) == 3
+
+
+def test_a_run_stopped_by_its_budget_keeps_the_last_generations_scale_and_distances():
+    res = run(n_particles=100, adaptive_scale=True, scale=None, eps_target=None, max_sims=3000, warn=False)
+    assert res.stopped_early and "max_sims=3000" in res.stop_reason
+    assert res.n_sims <= 3000
+    np.testing.assert_array_equal(res.scale, res.scales[-1])
+    assert np.all(res.distances <= res.epsilons[-1])  # the population's own threshold, in its own scale

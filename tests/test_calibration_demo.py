@@ -120,11 +120,21 @@ def test_quick_demo_files(quick):
     for g in ("log_likelihood", "posterior_predictive", "observed_data", "prior", "sample_stats"):
         assert g in dt.children, g
     assert "accepted" in dt["sample_stats"] and "lp" in dt["sample_stats"]
-    assert az.from_netcdf(out / "posterior_abc.nc")["particles"]["weight"].size == r["config"]["budget"]["abc"][0]
-    # ABC-SMC ran with an adaptive, decreasing threshold
-    eps = r["abc"]["epsilons"]
-    assert len(eps) >= 2 and all(a > b for a, b in zip(eps[1:], eps[2:]))
-    assert r["abc"]["collapse_ratio"] > 1
+    a = r["abc"]
+    assert az.from_netcdf(out / "posterior_abc.nc")["particles"]["weight"].size == a["n_particles"][-1]
+    assert a["collapse_ratio"] > 1
+
+
+def test_quick_demo_abc_gets_epsilon_down_to_the_truth_scale(quick):
+    """ABC-SMC stops on reaching the distance of simulations at the truth (not on its budget),
+    and an independent set of simulations at the truth confirms it got there."""
+    _, r = quick
+    a = r["abc"]
+    assert a["reached_eps_target"] and not a["stopped_early"], a["stop_reason"]
+    assert a["epsilons"][-1] == pytest.approx(a["eps_targets"][-1])
+    assert a["final_epsilon_over_truth_distance"] < 1.3
+    assert a["kernel"] == "olcm" and len(set(a["n_particles"])) > 1  # the population size adapted
+    assert a["n_sims"] <= r["config"]["budget"]["abc"][2]
 
 
 def test_quick_demo_ess_is_bounded_by_draws_and_matches_tau(quick):
