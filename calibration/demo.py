@@ -21,7 +21,9 @@ engine could not simulate count as -inf; ``forward_model_failures`` records, for
 how many evaluations that was (counted in this process from the flags every evaluation
 returns, so a pool's workers are all included), and stderr gets one line per run saying so.
 Likewise ``coordinate_systems.<run>.chain_length`` records emcee's "chain shorter than 50
-autocorrelation times" check, reported once per run instead of emcee's warning per call.
+autocorrelation times" check, reported once per run instead of emcee's warning per call;
+where it fails, or the walkers have not mixed, ``ess_tau_reliable`` is false and the run's
+``ess`` (used for ESS/s and costs) is arviz's walker-chain ESS instead of the tau-based one.
 """
 
 from __future__ import annotations
@@ -44,7 +46,7 @@ from .problem import B_RANGE, LOGK_RANGE, build_problem, find_map, laplace_cov
 
 FULL_BUDGET = dict(rtol=1e-5, gf=(4, 12, 400, 100), logkb=(4, 12, 300, 50), raw=(4, 12, 200, 50),
                    abc=(300, 30, 200000), sl_trials=10)
-QUICK_BUDGET = dict(rtol=1e-4, gf=(4, 8, 200, 30), logkb=(4, 10, 60, 10), raw=(4, 10, 40, 10),
+QUICK_BUDGET = dict(rtol=1e-4, gf=(4, 8, 300, 30), logkb=(4, 10, 60, 10), raw=(4, 10, 40, 10),
                     abc=(60, 30, 40000), sl_trials=5)
 
 # ABC samples the prior directly; stiffnesses near the edges of LOGK_RANGE with extreme B make
@@ -114,20 +116,16 @@ def _failure_note(label, n_failed, n_total, what="likelihood evaluations", fate=
             "invalid or the step size underflowed)")
 
 
-def _chain_note(chk):
-    return (f"its chain of {chk['n_steps']} steps after burn-in is only {chk['steps_per_tau']:.0f} x its longest "
-            f"autocorrelation time ({chk['tau_max']:.1f} steps; emcee wants {chk['tol']} x for a reliable tau), so "
-            "its ESS is approximate")
+def _tau_note(c):
+    chk = c["chain_length"]
+    return (f"its tau-based ESS is not reliable ({c['ess_tau_unreliable_because']}; longest autocorrelation time "
+            f"{chk['tau_max']:.1f} steps over a chain of {chk['n_steps']} after burn-in), so the report gives arviz's "
+            "walker-chain ESS for it")
 
 
 def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
     """Run the demonstration; returns the report dict (also written to out/report.json).
     ``shown`` is the folder that messages name (where ``out`` ends up, if the caller moves it)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     t_start = time.perf_counter()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
@@ -208,12 +206,12 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
                                    names=pars["logkb"].names, label="log K-B small start", warn_failures=False)
         failures["logkb_small_start"] = {"n_evaluations": small.n_evaluations, "n_failed": small.n_failed}
         _stage(6, "diagnostics (R-hat, ESS, the ridge and its collapse), tables and figures", t_start)
-        report.update(_mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt, small))
+        report.update(_mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, small))
         for key, run in runs.items():
             notes = [run.failure_summary(RUN_LABELS[key])] if run.n_failed else []
-            chk = report["coordinate_systems"][key]["chain_length"]
-            if chk["shorter_than_tol_tau"]:
-                notes.append(_chain_note(chk) if notes else f"{RUN_LABELS[key]} run: {_chain_note(chk)}")
+            c = report["coordinate_systems"][key]
+            if not c["ess_tau_reliable"]:
+                notes.append(_tau_note(c) if notes else f"{RUN_LABELS[key]} run: {_tau_note(c)}")
             if notes:
                 _note("; ".join(notes))
         n_part, n_gen, _ = budget["abc"]
@@ -221,9 +219,9 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
                   f"or {budget['abc'][2]:,} simulations; adaptive distance, local kernel)", t_start)
         gfc = report["coordinate_systems"]["gauge_fixed"]
         lkc = report["coordinate_systems"]["logkb"]
-        emcee_cost = {"emcee_gauge_fixed_evals_per_ess": gfc["n_evals"] / min(gfc["ess_tau"].values()),
-                      "emcee_logkb_evals_per_ess": lkc["n_evals"] / min(lkc["ess_tau"].values())}
-        report.update(_abc_report(ds, pars, budget, seed, pool, progress, out, plt, like, emcee_cost))
+        emcee_cost = {"emcee_gauge_fixed_evals_per_ess": gfc["n_evals"] / min(gfc["ess"].values()),
+                      "emcee_logkb_evals_per_ess": lkc["n_evals"] / min(lkc["ess"].values())}
+        report.update(_abc_report(ds, pars, budget, seed, pool, progress, out, like, emcee_cost))
         failures["abc"] = {"n_evaluations": report["abc"]["n_sims"], "n_failed": report["abc"]["n_failed"]}
         notes = []
         if report["abc"]["n_failed"]:
@@ -235,7 +233,7 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
             _note("; ".join(notes))
         _stage(8, "synthetic likelihood and likelihood slices", t_start)
         report["synthetic_likelihood"] = _sl_report(ds, budget, seed)
-        report["likelihood_slices"] = _slices(posts["logkb"], ds, out, plt)
+        report["likelihood_slices"] = _slices(posts["logkb"], ds, out)
     finally:
         if pool is not None:
             pool.close()
@@ -246,7 +244,7 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
     return report
 
 
-def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt, small=None):
+def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, small=None):
     gf = pars["gauge_fixed"]
     lk = pars["logkb"]
     rep = {}
@@ -256,13 +254,21 @@ def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt, small=
     for key, run in runs.items():
         _, ess_az = _ess_per_s(dts[key], _identifiable_vars(pars[key]), run.runtime_s)
         ess, tau, tau_ens = diag.ess_tau(run, pars[key], burn=burn[key], per_ensemble=True)
-        eps = float(ess.min() / run.runtime_s)
         rh, _ = diag.convergence(dts[key])
         n_draws = int(dts[key]["posterior"].sizes["chain"] * dts[key]["posterior"].sizes["draw"])
-        ess_ps[key] = {"ess_per_s_min": eps, "ess_tau": dict(zip(pars[key].identifiable_names, ess.tolist())),
+        chain_check = diag.chain_length_check(_check_taus(run, key, tau_ens, burn[key]), run.n_steps - burn[key])
+        id_vars = _identifiable_vars(pars[key])
+        reliable, why = diag.tau_reliability(chain_check, {v: rh[v] for v in id_vars})
+        # the ESS the report stands by: tau's where it is reliable, else arviz's walker-chain one
+        used = dict(zip(pars[key].identifiable_names, ess.tolist() if reliable else [ess_az[v] for v in id_vars]))
+        ess_ps[key] = {"ess_per_s_min": float(min(used.values()) / run.runtime_s),
+                       "ess": used, "ess_from": "tau" if reliable else "arviz",
+                       "ess_tau_reliable": reliable, "ess_tau_unreliable_because": why,
+                       "ess_tau": dict(zip(pars[key].identifiable_names, ess.tolist())),
                        "tau_steps": tau.tolist(), "ess_bulk_arviz": ess_az, "runtime_s": run.runtime_s,
                        "ess_method": "arviz: every walker a chain, draw = step (DataTree attrs ess_method); "
-                                     "ess_tau: n_ensembles n_walkers n_steps / tau (emcee)",
+                                     "ess_tau: n_ensembles n_walkers n_steps / tau (emcee); ess: ess_tau where "
+                                     "it is reliable (ess_tau_reliable), else arviz's",
                        "n_draws_datatree": n_draws,
                        "ess_arviz_over_tau": {n: ess_az[v] / e for n, v, e in
                                               zip(pars[key].identifiable_names, _identifiable_vars(pars[key]),
@@ -272,8 +278,7 @@ def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt, small=
                        "acceptance": run.acceptance.tolist(),
                        "n_evals": int(run.chains.shape[0] * run.chains.shape[1] * run.chains.shape[2]),
                        "n_failed": run.n_failed,
-                       "chain_length": diag.chain_length_check(_check_taus(run, key, tau_ens, burn[key]),
-                                                               run.n_steps - burn[key])}
+                       "chain_length": chain_check}
         table = diag.summary_table(dts[key])
         write_text(out / f"summary_{key}.txt", table.to_string())
         table.to_csv(out / f"summary_{key}.csv")
@@ -283,7 +288,7 @@ def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt, small=
     # independent chains; their R-hat is in rhat_walkers)
     rep["rhat_max"] = max(ess_ps["gauge_fixed"]["rhat"].values())
     rep["rhat_walkers_max"] = max(v for k, v in ess_ps["gauge_fixed"]["rhat_walkers"].items() if k in gf.names)
-    rep["ess_min"] = min(ess_ps["gauge_fixed"]["ess_tau"].values())
+    rep["ess_min"] = min(ess_ps["gauge_fixed"]["ess"].values())
     gf_samples = runs["gauge_fixed"].flat(burn["gauge_fixed"])
     inside, lo, hi = diag.interval_contains(gf_samples, truth_id)
     # each marginal 95% interval misses the truth 5% of the time, so with d parameters "all
@@ -319,7 +324,7 @@ def _mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, plt, small=
         "rhat_gauge_pressure_logkb": ess_ps["logkb"]["rhat_walkers"].get("P_g"),
         "autocorr_time_logkb": runs["logkb"].autocorr_time(burn["logkb"]).mean(axis=0).tolist(),
     }
-    _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, steps, growth, out, plt,
+    _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, steps, growth, out,
              small_growth)
     return rep
 
@@ -346,7 +351,7 @@ def _in_joint_region(samples, truth, level):
     return m2, bool(m2 <= chi2.ppf(level, samples.shape[1]))
 
 
-def _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, steps, growth, out, plt,
+def _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, steps, growth, out,
              small_growth=None):
     lk, gf = pars["logkb"], pars["gauge_fixed"]
     K = np.asarray(ds.truth["K_A"])
@@ -354,23 +359,20 @@ def _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, s
     truth_lk = np.concatenate([np.log(K), K * A0])
     fig = diag.pair_plot(lk_samples, lk.names, truth=truth_lk, title="(a) no gauge fixing: log K_A, B")
     savefig(fig, out / "pair_before_regauge.png", dpi=100)
-    plt.close(fig)
     _, reg_gf = regauge.to_gauge_fixed(lk, regauged, gauge="zpg", ref_areas=ds.tissue0.areas())
     fig = diag.pair_plot(reg_gf, gf.names, truth=truth_id, title="(b) the same samples re-gauged (ZPG)", color="C3")
     savefig(fig, out / "pair_after_regauge.png", dpi=100)
-    plt.close(fig)
     fig = diag.pair_plot(gf_samples, gf.names, truth=truth_id, title="(c) sampled in gauge-fixed coordinates",
                          color="C2")
     savefig(fig, out / "pair_gauge_fixed.png", dpi=100)
-    plt.close(fig)
     for key in ("logkb", "gauge_fixed"):
         fig = diag.trace_plot(runs[key], pars[key].names, burn=burn[key], title=f"traces: {key}")
         savefig(fig, out / f"trace_{key}.png", dpi=100)
-        plt.close(fig)
     raw = pars["raw"]
     before = lk.many(lambda th: raw.from_logkb(*lk.to_logkb(th)), lk_samples)
     after = lk.many(lambda th: raw.from_logkb(*lk.to_logkb(th)), regauged)
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5))
+    fig = diag.figure(figsize=(11, 4.5))
+    axes = fig.subplots(1, 2)
     u_z, B_z = gf.to_logkb(truth_id)  # the truth's orbit meets the ZPG slice here
     diag.ridge_plot(before, after, K, A0, ax=axes[0], zpg_point=B_z / np.exp(u_z))
     axes[0].set_title("the ridge on the (A0_0, A0_1) plane")
@@ -388,7 +390,6 @@ def _figures(runs, pars, lk_samples, regauged, gf_samples, truth_id, ds, burn, s
     axes[1].legend(fontsize=8)
     fig.tight_layout()
     savefig(fig, out / "ridge_A0_plane.png", dpi=100)
-    plt.close(fig)
 
 
 def _abc_truth_summaries(sim, ds, lk, n, seed):
@@ -404,7 +405,7 @@ def _median_distance(summaries, obs, scale):
     return float(np.median(d[np.isfinite(d)]))
 
 
-def _abc_report(ds, pars, budget, seed, pool, progress, out, plt, like, emcee_cost=None):
+def _abc_report(ds, pars, budget, seed, pool, progress, out, like, emcee_cost=None):
     lk = pars["logkb"]
     G = ds.n_groups
     prior = params.Prior(lk, [params.Uniform(*ABC_LOGK_RANGE)] * G + [params.Uniform(*B_RANGE)] * G)
@@ -431,7 +432,8 @@ def _abc_report(ds, pars, budget, seed, pool, progress, out, plt, like, emcee_co
     B_true = K * np.asarray(ds.truth["A0"])
     gf = pars["gauge_fixed"]
     u_z, B_z = gf.to_logkb(ds.truth_identifiable())
-    fig, ax = plt.subplots(figsize=(5.5, 5))
+    fig = diag.figure(figsize=(5.5, 5))
+    ax = fig.subplots()
     B = np.array([lk.to_logkb(t)[1] for t in draws])
     Br = np.array([lk.to_logkb(t)[1] for t in reg])
     ax.plot(B[:, 0], B[:, 1], ".", ms=2, alpha=0.4, label="ABC-SMC, no gauge fixing")
@@ -447,7 +449,6 @@ def _abc_report(ds, pars, budget, seed, pool, progress, out, plt, like, emcee_co
                  f"{res.epsilons[-1] / truth_scale:.1f}", fontsize=9)
     fig.tight_layout()
     savefig(fig, out / "abc_ridge.png", dpi=100)
-    plt.close(fig)
     rep = {"ridge_spread_ratio": along / across, "collapse_ratio": along / after,
            "epsilons": res.epsilons, "ess": res.ess, "acceptance": res.acceptance, "n_sims": res.n_sims,
            "n_failed": res.n_failed, "runtime_s": res.runtime_s,
@@ -478,14 +479,15 @@ def _sl_report(ds, budget, seed):
     return {"n_rep": n, "loglike_sd": sd, "tried": table}
 
 
-def _slices(post, ds, out, plt):
+def _slices(post, ds, out):
     """Log-likelihood slices through the truth: along the orbit (flat to the integrator's
     round-off) and across it."""
     K = np.asarray(ds.truth["K_A"])
     ref = post.param.from_logkb(np.log(K), K * np.asarray(ds.truth["A0"]))
     sl = diag.likelihood_slices(post, ref, along=(-1.5, 1.5), across=(-0.1, 0.1), n=7)
     dev = float(np.max(np.abs(sl["ll_along"] - sl["ll_along"][len(sl["ll_along"]) // 2])))
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.5))
+    fig = diag.figure(figsize=(9, 3.5))
+    axes = fig.subplots(1, 2)
     axes[0].plot(sl["s_along"], sl["ll_along"] - sl["ll_along"].max(), "o-")
     axes[0].set_title(f"along <B> (the orbit): flat to round-off\nmax |log L - log L(truth)| = {dev:.1e}", fontsize=9)
     axes[0].set_ylim(-1, 1)
@@ -497,7 +499,6 @@ def _slices(post, ds, out, plt):
         ax.set_ylabel("log-likelihood - max")
     fig.tight_layout()
     savefig(fig, out / "likelihood_slices.png", dpi=100)
-    plt.close(fig)
     return {"range_along": float(np.ptp(sl["ll_along"])), "range_across": float(np.ptp(sl["ll_across"])),
             "max_deviation_along_from_truth": dev, "centre": "truth",
             **{k: v.tolist() for k, v in sl.items()}}

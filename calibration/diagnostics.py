@@ -352,6 +352,26 @@ def chain_length_check(tau, n_steps, *, tol=50):
             "n_short": short, "n_quantities": int(tau.size), "shorter_than_tol_tau": short > 0}
 
 
+def tau_reliability(chain_check, rhat_walkers, *, rhat_tol=1.1):
+    """Can the tau-based ESS be trusted?  ``(reliable, reason)``.
+
+    Two ways it cannot: the chain is shorter than emcee's ``tol`` x tau (``chain_check``
+    from :func:`chain_length_check`; tau from a short chain is biased low), or the walkers
+    have not mixed (some walker R-hat in ``rhat_walkers`` above ``rhat_tol``): emcee's tau
+    averages autocorrelation functions taken about each walker's own mean, so spread
+    *between* walkers, which arviz's walker-chain ESS counts, is invisible to it and the
+    tau-based ESS overstates.  ``reason`` is "" when reliable."""
+    why = []
+    if chain_check["shorter_than_tol_tau"]:
+        why.append(f"the chain is {chain_check['steps_per_tau']:.0f} x its longest autocorrelation time, below "
+                   f"emcee's {chain_check['tol']} x")
+    worst = max(rhat_walkers.values()) if rhat_walkers else float("nan")
+    if not worst <= rhat_tol:
+        why.append(f"the walkers have not mixed (walker R-hat up to {worst:.2f} > {rhat_tol}), and tau does not see "
+                   "the spread between walkers")
+    return not why, "; ".join(why)
+
+
 def interval_contains(samples, truth, prob=0.95):
     """Per coordinate: is ``truth`` inside the central ``prob`` interval of ``samples``?"""
     s = np.asarray(samples, dtype=float).reshape(-1, len(truth))
@@ -361,19 +381,27 @@ def interval_contains(samples, truth, prob=0.95):
 
 
 # --------------------------------------------------------------------------------------
-# plots (matplotlib; Agg-safe)
+# plots (matplotlib Figure objects, never pyplot: no global state, no backend switched, so
+# they are safe in a notebook with inline figures and in a headless process alike)
 # --------------------------------------------------------------------------------------
+
+
+def figure(**kwargs):
+    """A ``matplotlib.figure.Figure`` outside pyplot (nothing to close; shown inline by
+    Jupyter when it is a cell's value; saved with ``savefig``)."""
+    from matplotlib.figure import Figure
+
+    return Figure(**kwargs)
 
 
 def pair_plot(samples, names, *, truth=None, title=None, max_points=4000, seed=0, color="C0"):
     """Lower-triangle scatter matrix with marginal histograms; returns the figure."""
-    import matplotlib.pyplot as plt
-
     s = np.asarray(samples, dtype=float).reshape(-1, len(names))
     if s.shape[0] > max_points:
         s = s[np.random.default_rng(seed).choice(s.shape[0], max_points, replace=False)]
     k = len(names)
-    fig, axes = plt.subplots(k, k, figsize=(2.2 * k, 2.2 * k), squeeze=False)
+    fig = figure(figsize=(2.2 * k, 2.2 * k))
+    axes = fig.subplots(k, k, squeeze=False)
     for i in range(k):
         for j in range(k):
             ax = axes[i, j]
@@ -402,10 +430,8 @@ def ridge_plot(raw_before, raw_after, truth_K, truth_A0, *, ax=None, max_points=
     """Samples on the ``(A0_0, A0_1)`` plane before and after re-gauging, with the exact
     gauge orbit through the truth, ``A0_g = A0_g* + P0 / K_g*``, and (``zpg_point``, the
     truth's target areas in the ZPG) where that orbit meets the ZPG slice."""
-    import matplotlib.pyplot as plt
-
     if ax is None:
-        _, ax = plt.subplots(figsize=(5.5, 5))
+        ax = figure(figsize=(5.5, 5)).subplots()
     rng = np.random.default_rng(seed)
     for s, label, c in ((raw_before, "no gauge fixing", "C0"), (raw_after, "re-gauged", "C3")):
         s = np.asarray(s).reshape(-1, np.shape(s)[-1])
@@ -431,10 +457,9 @@ def ridge_plot(raw_before, raw_after, truth_K, truth_A0, *, ax=None, max_points=
 
 def trace_plot(run, names, *, burn=0, title=None):
     """Trace of every walker of every ensemble (one colour per ensemble)."""
-    import matplotlib.pyplot as plt
-
     k = len(names)
-    fig, axes = plt.subplots(k, 1, figsize=(8, 1.6 * k), sharex=True, squeeze=False)
+    fig = figure(figsize=(8, 1.6 * k))
+    axes = fig.subplots(k, 1, sharex=True, squeeze=False)
     for i in range(k):
         ax = axes[i, 0]
         for e in range(run.n_ensembles):

@@ -139,22 +139,30 @@ def test_quick_demo_abc_gets_epsilon_down_to_the_truth_scale(quick):
 
 def test_quick_demo_ess_is_bounded_by_draws_and_matches_tau(quick):
     """arviz's ESS from the saved DataTree (walkers as chains) is at most the number of
-    draws and within 3x of emcee's tau-based ESS (it was 20-30x above it when walkers were
-    flattened into draws)."""
+    draws and, in every run whose tau is reliable (chain >= 50 tau, walkers mixed), within
+    3x of emcee's tau-based ESS (it was 20-30x above it when walkers were flattened into
+    draws).  The gauge-fixed run must be one of them; the log K-B and raw runs are not
+    (chains 10 and 30 tau, walker R-hat about 1.5 and 7), and say so."""
     import arviz as az
 
     out, r = quick
-    dt = az.from_netcdf(out / "posterior_gauge_fixed.nc")
-    n_draws = dt["posterior"].sizes["chain"] * dt["posterior"].sizes["draw"]
-    ess = az.ess(dt, var_names=["logK_0", "logK_1", "dB_1"])
-    tau_ess = r["coordinate_systems"]["gauge_fixed"]["ess_tau"]
-    for k in ("logK_0", "logK_1", "dB_1"):
-        e = float(ess[k])
-        assert e <= n_draws, (k, e, n_draws)
-        assert tau_ess[k] / 3 <= e <= 3 * tau_ess[k], (k, e, tau_ess[k])
-    # and the report's arviz figures obey the bound in every coordinate system
-    for key, c in r["coordinate_systems"].items():
+    cs = r["coordinate_systems"]
+    assert cs["gauge_fixed"]["ess_tau_reliable"], cs["gauge_fixed"]["ess_tau_unreliable_because"]
+    for key, c in cs.items():
+        dt = az.from_netcdf(out / f"posterior_{key}.nc")
+        n_draws = dt["posterior"].sizes["chain"] * dt["posterior"].sizes["draw"]
+        names = list(c["ess_tau"])
+        vars_ = list(c["ess_bulk_arviz"])
+        ess = az.ess(dt, var_names=vars_)
+        assert all(float(ess[v]) <= n_draws for v in vars_), key
         assert all(v <= c["n_draws_datatree"] for v in c["ess_bulk_arviz"].values()), key
+        if c["ess_tau_reliable"]:
+            for n, v in zip(names, vars_):
+                assert c["ess_tau"][n] / 3 <= float(ess[v]) <= 3 * c["ess_tau"][n], (key, n, float(ess[v]))
+            assert c["ess_from"] == "tau"
+        else:  # the report then stands by arviz's ESS, never the unreliable tau one
+            assert c["ess_from"] == "arviz" and c["ess_tau_unreliable_because"]
+            assert c["ess"] == {n: c["ess_bulk_arviz"][v] for n, v in zip(names, vars_)}
 
 
 def test_notebook_executes_on_the_saved_run(quick):
@@ -202,3 +210,25 @@ def test_engine_and_calibration_demos_write_to_different_default_folders():
     assert outs[0] != outs[1]
     ignored = (Path(__file__).parents[1] / ".gitignore").read_text().split()
     assert all(f"{o}/" in ignored for o in outs)
+
+
+def test_calibration_draws_without_pyplot_or_switching_the_backend():
+    """run_demo and the plot helpers draw on Figure objects: a notebook that calls them keeps
+    its inline backend and collects no pyplot figures (run_demo used to call
+    matplotlib.use("Agg"), switching inline figures off)."""
+    from pathlib import Path
+
+    import matplotlib
+    import matplotlib.pyplot as plt
+
+    from calibration import diagnostics as diag
+
+    src = {p.name: p.read_text() for p in (Path(__file__).parents[1] / "calibration").glob("*.py")}
+    bad = ("import matplotlib.pyplot", "from matplotlib import pyplot", "matplotlib.use(")
+    assert not [(n, b) for n, s in src.items() for b in bad if b in s]
+    backend, before = matplotlib.get_backend(), plt.get_fignums()
+    rng = np.random.default_rng(0)
+    fig = diag.pair_plot(rng.standard_normal((50, 2)), ["a", "b"], truth=[0, 0])
+    ax = diag.ridge_plot(rng.random((20, 4)), rng.random((20, 4)), np.ones(2), np.ones(2))
+    assert isinstance(fig, matplotlib.figure.Figure) and ax.figure is not None
+    assert plt.get_fignums() == before and matplotlib.get_backend() == backend
