@@ -18,7 +18,29 @@ import vmenv
 
 from .params import check_groups
 
-__all__ = ["RelaxationModel", "invariant_summaries", "summary_names", "add_noise"]
+__all__ = ["RelaxationModel", "NeedsT1", "invariant_summaries", "summary_names", "add_noise"]
+
+# An edge shorter than this x sqrt(<A>) in the last valid state of a failed run is taken as
+# collapsing (5x the engine's default T1 threshold, 0.02 sqrt(<A>)).
+COLLAPSING_EDGE = 0.1
+
+
+class NeedsT1(vmenv.SimulationError):
+    """A forward run without T1 transitions failed with an edge collapsing to zero length:
+    the trajectory at these parameters needs a neighbour exchange (T1), which a model on a
+    fixed topology (``t1=False``) cannot follow.  Such parameters are outside the domain of
+    the forward model, not an integration accident; ``edge`` is the shortest edge length
+    (in units of sqrt(<A>)) of the last valid state."""
+
+    def __init__(self, message, *, edge, **kwargs):
+        super().__init__(message, **kwargs)
+        self.edge = edge
+
+
+def _shortest_edge(tissue, unit):
+    if tissue is None:
+        return float("nan")
+    return float(np.min(tissue.geometry()[0][:, 2])) / unit
 
 
 class RelaxationModel:
@@ -65,13 +87,24 @@ class RelaxationModel:
         ------
         vmenv.SimulationError
             If the integration fails (invalid mesh, step underflow) or gives non-finite
-            positions; callers turn it into a -inf log-likelihood.
+            positions; callers turn it into a -inf log-likelihood.  Without T1s, a failure
+            with an edge collapsing is a :class:`NeedsT1` (a SimulationError).
         """
         t = self.tissue0.replace(K_A=K_A, A0=A0)
         # t2=False: the data are positions of a fixed set of vertices and cells, which a T2
         # (a cell removed) would change; T1s keep both counts
-        traj = vmenv.integrate(t, float(self.times[-1]), method="dopri5", rtol=self.rtol, t1=self.t1,
-                               save_at=self.times, gauge=self.gauge, t2=False)
+        try:
+            traj = vmenv.integrate(t, float(self.times[-1]), method="dopri5", rtol=self.rtol, t1=self.t1,
+                                   save_at=self.times, gauge=self.gauge, t2=False)
+        except vmenv.SimulationError as e:
+            edge = _shortest_edge(e.last_valid, np.sqrt(np.mean(self.tissue0.areas())))
+            if self.t1 or not edge < COLLAPSING_EDGE:
+                raise
+            raise NeedsT1(f"forward run without T1 transitions failed at t = {e.time:.4g} with an edge collapsing "
+                          f"(shortest edge {edge:.3g} sqrt(<A>)): these parameters need a neighbour exchange, "
+                          f"which this fixed-topology model (t1=False) cannot follow ({e})", edge=edge,
+                          step=e.step, time=e.time, cells=e.cells, last_valid=e.last_valid,
+                          trajectory=e.trajectory) from e
         self.n_evals += 1
         x = traj.vertices
         if x.shape != self.shape or not np.all(np.isfinite(x)):

@@ -20,7 +20,7 @@ from scipy.special import logsumexp
 
 import vmenv
 
-from .forward import add_noise
+from .forward import NeedsT1, add_noise
 from .likelihood import GaussianLikelihood
 from .parallel import as_map
 
@@ -28,13 +28,20 @@ __all__ = ["sbc_importance", "sbc_emcee", "uniformity_pvalues", "SBCWarning"]
 
 
 class _Trajectory:
+    """``theta -> trajectory`` or None where the engine cannot simulate it; counts, in this
+    process, the failures that were a collapsing edge (:class:`~calibration.forward.NeedsT1`)."""
+
     def __init__(self, param, model):
         self.param, self.model = param, model
+        self.n_needs_t1 = 0
 
     def __call__(self, theta):
         K, A0 = self.param.cell_parameters(theta)
         try:
             return self.model.run(K, A0)
+        except NeedsT1:
+            self.n_needs_t1 += 1
+            return None
         except vmenv.SimulationError:
             return None
 
@@ -125,7 +132,10 @@ def sbc_emcee(posterior_factory, param, prior, model, sigma, *, n_rep=20, n_walk
     Returns dict: ``u`` (n_rep, k) normalised ranks, ``pvalues``, ``ess`` per replicate
     (minimum over coordinates), ``n_low_ess``, ``n_failed`` (prior draws the engine could not
     simulate, redrawn: the posterior gives them -inf as well, so SBC checks the prior
-    restricted to what can be simulated), ``names``.  ``n_rep`` counts completed replicates.
+    restricted to what can be simulated), of which ``n_failed_needs_t1`` failed with an edge
+    collapsing (the relaxation needs a T1 that a fixed-topology model cannot follow: a prior
+    reaching far outside the model's domain), ``names``.  ``n_rep`` counts completed
+    replicates.
     """
     import warnings
 
@@ -218,7 +228,8 @@ def sbc_emcee(posterior_factory, param, prior, model, sigma, *, n_rep=20, n_walk
                       f"{np.median(ess):.0f}); their ranks are correlated draws, so uniformity tests are optimistic. "
                       "Run longer chains or thin less", SBCWarning, stacklevel=2)
     return {"u": u, "pvalues": uniformity_pvalues(u, n_bins=10 if len(u) >= 100 else 5), "ess": ess,
-            "n_low_ess": n_low, "n_failed": n_failed, "names": param.identifiable_names}
+            "n_low_ess": n_low, "n_failed": n_failed, "n_failed_needs_t1": sim.n_needs_t1,
+            "names": param.identifiable_names}
 
 
 def _native_bounds(prior):

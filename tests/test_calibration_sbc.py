@@ -64,7 +64,10 @@ def _demo_sbc_problem():
 
     ds = data.synthetic_dataset(**data.QUICK)
     gf = params.GaugeFixed(ds.groups, gauge="zpg", tissue=ds.tissue0)
-    prior = params.Prior(gf, [params.Uniform(np.log(0.5), np.log(5.0))] * 2 + [params.Uniform(1.0, 5.0)])
+    # inside the fixed-topology model's domain: with K_1 >= 2 and dB_1 <= 3.5 about 10% of
+    # draws need a T1 (U(log 0.5, log 5) x U(1, 5) on logK_1, dB_1: 63%, all NeedsT1)
+    prior = params.Prior(gf, [params.Uniform(np.log(0.5), np.log(5.0)), params.Uniform(np.log(2.0), np.log(5.0)),
+                              params.Uniform(1.0, 3.5)])
     model = RM(ds.tissue0, ds.times, rtol=1e-4)
 
     def factory(frames, s):
@@ -80,6 +83,8 @@ def _sbc_check(n_rep, seed, *, n_steps=150, burn=50, misfit=5.0):
     print("SBC (emcee, demo config) p-values", res["pvalues"], "median ESS", np.median(res["ess"]),
           "failed prior draws", res["n_failed"])
     assert res["n_low_ess"] == 0
+    # every prior draw the engine could not simulate was a collapsing edge, and they are few
+    assert res["n_failed_needs_t1"] == res["n_failed"] <= 0.5 * n_rep
     level = 0.01 / 6  # 3 coordinates x 2 tests, Bonferroni at 1%
     assert min(res["pvalues"]["ks"]) > level and min(res["pvalues"]["chi2"]) > level
     # negative control: the posterior assumes a smaller noise (overconfident): caught
@@ -101,3 +106,20 @@ def test_sbc_importance_warns_when_the_bank_cannot_resolve_the_posterior(cheap):
     ds, gf, prior, model = cheap
     with pytest.warns(sbc.SBCWarning, match="ESS"):  # 20x less noise: posteriors far narrower than the bank
         sbc.sbc_importance(gf, prior, model, ds.sigma / 20, n_rep=10, n_bank=60, seed=0)
+
+
+def test_a_relaxation_that_needs_a_t1_is_named_as_such():
+    """Without T1s, a trajectory whose edge collapses fails as NeedsT1 (the model's domain),
+    and the same parameters run once T1s are allowed, with neighbour exchanges."""
+    import vmenv
+    from calibration.forward import NeedsT1, RelaxationModel as RM
+
+    ds = data.synthetic_dataset(**data.QUICK)
+    K = np.array([0.93, 1.05])[ds.groups]
+    A0 = np.array([-0.54, 2.37])[ds.groups]
+    with pytest.raises(NeedsT1, match="neighbour exchange") as err:
+        RM(ds.tissue0, ds.times, rtol=1e-4).run(K, A0)
+    assert err.value.edge < 0.1 and isinstance(err.value, vmenv.SimulationError)
+    traj = vmenv.integrate(ds.tissue0.replace(K_A=K, A0=A0), float(ds.times[-1]), method="dopri5", rtol=1e-4,
+                           t1=True, t2=False, save_at=ds.times)
+    assert len(traj.t1_events) > 0
