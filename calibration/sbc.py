@@ -186,6 +186,8 @@ def sbc_emcee(posterior_factory, param, prior, model, sigma, *, n_rep=20, n_walk
                 x_map = x0
             try:
                 cov = laplace_cov(post, x_map)
+                if not np.all(np.isfinite(cov)):  # a MAP at a prior bound: the Hessian stencil saw -inf
+                    raise np.linalg.LinAlgError("non-finite Laplace covariance")
                 moves = [(GaussianIndependenceMove(x_map, 1.5 ** 2 * cov), 0.7), (emcee.moves.DEMove(), 0.3)]
                 init = x_map + rng.standard_normal((1, nw, param.ndim)) @ (1.5 * np.linalg.cholesky(cov)).T
             except np.linalg.LinAlgError:
