@@ -1,6 +1,7 @@
-"""Environment speed: steps/s of a 64-cell periodic tissue with 5 substeps, single and batched,
-the cold start (fresh process, empty numba cache: first make + reset + step), and what each
-scene skip saves (stress tensor, T1 search, rendering).
+"""Environment speed: steps/s of a 64-cell periodic tissue with 5 substeps, single and batched
+(serial and on numba's threads), the cold start (fresh process, empty numba cache: first make +
+reset + step) with the compile time of each numba function, and what each scene skip saves
+(stress tensor, T1 search, rendering).
 
 Prints medians over repeats and ratios measured in the same run (CartPole through
 ``gymnasium.make`` is measured too, for scale); asserts nothing.
@@ -18,9 +19,11 @@ import tempfile
 import time
 
 import gymnasium as gym
+import numba
 import numpy as np
 
-import vmenv  # noqa: F401  (registers the environments)
+import vmenv  # registers the environments
+import vmenv.envs
 
 ENV_ID = "vmenv/ShapeTarget-v0"
 BASE = dict(n_cells=64, substeps=5)
@@ -72,15 +75,59 @@ def single(scene_changes=None, n_steps=2000, repeats=5, render=False, **kw):
     return steps_per_second(env, n_steps, repeats)
 
 
-def batched(num_envs, n_steps, repeats):
+def batched(num_envs, n_steps, repeats, parallel=False):
     venv = gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode="vector_entry_point", scene=BASE,
-                        target_q=10.0)
+                        target_q=10.0, parallel=parallel)
     return steps_per_second(venv, n_steps, repeats, batch=num_envs)
 
 
 COLD = ("import time; t0 = time.perf_counter(); import gymnasium as gym, vmenv, numpy as np; "
         "env = gym.make('vmenv/ShapeTarget-v0'); env.reset(seed=0); env.step(env.action_space.sample()); "
         "print(time.perf_counter() - t0)")
+
+
+COLD_BREAKDOWN = """
+import collections, time
+from numba.core import event
+stack, own = [], collections.Counter()
+
+
+class Compiles(event.Listener):
+    # compile time of each numba function, less that of the functions it compiles in turn
+    def on_start(self, ev):
+        f = ev.data["dispatcher"].py_func
+        stack.append([f.__module__ + "." + f.__name__, time.perf_counter(), 0.0])
+
+    def on_end(self, ev):
+        name, t0, inner = stack.pop()
+        d = time.perf_counter() - t0
+        own[name] += d - inner
+        if stack:
+            stack[-1][2] += d
+
+
+event.register("numba:compile", Compiles())
+t0 = time.perf_counter()
+import gymnasium as gym, vmenv
+t1 = time.perf_counter()
+env = gym.make("vmenv/ShapeTarget-v0")
+env.reset(seed=0)
+t2 = time.perf_counter()
+env.step(env.action_space.sample())
+t3 = time.perf_counter()
+print(f"import {t1 - t0:.1f} s, make + reset {t2 - t1:.1f} s, first step {t3 - t2:.2f} s; numba compiling "
+      f"{sum(own.values()):.1f} s, of which:")
+for name, sec in own.most_common(8):
+    print(f"  {sec:5.2f} s  {name}")
+"""
+
+
+def cold_breakdown():
+    """The cold start again (empty cache), with where its time goes."""
+    with tempfile.TemporaryDirectory() as cache:
+        env = dict(os.environ, NUMBA_CACHE_DIR=cache)
+        return subprocess.run([sys.executable, "-c", COLD_BREAKDOWN], env=env, capture_output=True, text=True,
+                              check=True).stdout
 
 
 def cold_start():
@@ -101,7 +148,9 @@ def main():
     ap.add_argument("--no-cold", action="store_true", help="skip the cold-start measurement")
     args = ap.parse_args()
     n, reps = (400, 3) if args.quick else (2000, 5)
-    # warm up the numba kernels and the layout cache
+    # warm up the numba kernels and the layout cache (every layout: a reset that relaxes one
+    # would be timed as a step)
+    vmenv.envs.Scene(**BASE).layouts()
     single(n_steps=10, repeats=1)
     batched(4, 2, 1)
 
@@ -113,6 +162,9 @@ def main():
     raw = gym.make(ENV_ID, scene=BASE, target_q=10.0).unwrapped
     rows.append(("single env, unwrapped", steps_per_second(raw, n, reps)))
     rows.append(("batched env, 256 envs (env-steps/s)", batched(256, max(4, n // 200), reps)))
+    batched(4, 2, 1, parallel=True)  # compile the threaded step
+    rows.append((f"batched, 256 envs, parallel=True, {numba.get_num_threads()} threads",
+                 batched(256, max(4, n // 200), reps, parallel=True)))
     print(f"{'configuration':55s} {'steps/s':>10s} {'/ CartPole':>10s}")
     for name, rate in rows:
         print(f"{name:55s} {rate:10.0f} {rate / ref:10.3f}")
@@ -121,6 +173,7 @@ def main():
         cold, warm = cold_start()
         print(f"\ncold start (fresh process, empty numba cache; first make + reset + step): {cold:.1f} s "
               f"(goal < 10 s); same with the cache warm: {warm:.1f} s")
+        print(cold_breakdown())
 
     print("\nwhat each skip saves (single env, gymnasium.make; ratio = skipped / computed)")
     skips = [

@@ -144,9 +144,9 @@ class TissueBatch:
                           ro(self.edge_cells), ro(self.ptr), ro(self.he_edge), ro(self.he_sign), self.params,
                           ro(self.params), self.ext, self.cons,
                           self.vb, self.grad, self.ev, self.cellw, self.flags, self.ks, self.ys, self.skip, self.st,
-                          self.cnt, self.result, self.actions, self.groups, self.slot, self.tri, self.stats, self.layout.index,
-                          self.layout.affine, self.obs, self.task.achieved, self.task.desired, self.task.weights,
-                          self.fout)
+                          self.cnt, self.result, self.actions, self.groups, self.slot, self.tri, self.stats,
+                          self.layout.index, self.layout.affine, self.obs, self.task.achieved, self.task.desired,
+                          self.task.weights, self.fout)
         return self._args
 
     def load(self, b, tissue, groups):

@@ -393,13 +393,15 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
         return
     for b in range(verts.shape[0]):
         if active[b]:
-            _control_one(b, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, params, params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions, groups, slot, tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout)
+            _control_one(b, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, params,
+                         params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions,
+                         groups, slot, tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout)
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
-def control_step_parallel(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, params,
-                 params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions, groups, slot,
-                 tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout):
+def control_step_parallel(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign,
+                          params, params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result,
+                          actions, groups, slot, tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout):
     """:func:`control_step` with the tissues spread over numba's threads (each tissue's rows
     are its own, so the result is the same to the bit); compiled on first use only (a
     parallel compile is slow), by the vector environment with ``parallel=True``."""
@@ -407,4 +409,6 @@ def control_step_parallel(active, icfg, fcfg, sizes, fb, verts, edges, shifts, e
         return
     for b in prange(verts.shape[0]):
         if active[b]:
-            _control_one(b, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, params, params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions, groups, slot, tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout)
+            _control_one(b, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, params,
+                         params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions,
+                         groups, slot, tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout)
