@@ -198,15 +198,14 @@ def observe(ptr, he_edge, edges, edge_cells, ev, area, perim, hp, tc, dp, srt, e
         out[SIDES + k] += 1.0 / nc
     out[T1_RATE] = t1_rate
     if need & NEED_GROUPS:
-        for g in range(n_groups):
-            out[GROUP_DP + g] = 0.0
-        cnt = np.zeros(n_groups)
-        for c in range(nc):
-            out[GROUP_DP + groups[c]] += dp[c]
-            cnt[groups[c]] += 1.0
-        for g in range(n_groups):
-            if cnt[g] > 0:
-                out[GROUP_DP + g] /= cnt[g]
+        for g in range(n_groups):  # one pass per (of few) groups: no scratch array to allocate
+            total = 0.0
+            count = 0.0
+            for c in range(nc):
+                if groups[c] == g:
+                    total += dp[c]
+                    count += 1.0
+            out[GROUP_DP + g] = total / count if count > 0 else 0.0
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
