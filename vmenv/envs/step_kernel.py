@@ -70,6 +70,7 @@ GROUP_DP = 18  # mean relative pressure of each group
 N_BASE_STATS = 18
 QUANTILES = (0.05, 0.25, 0.5, 0.75, 0.95)
 MAX_STEPS = 1 << 62
+PARALLEL_SHARES = 32  # control_step_parallel cuts the batch into this many shares for the threads
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
@@ -251,115 +252,6 @@ def apply_action(action, slot, ka, a0, b_scale, kappa_step, b_step_rel, lo, hi, 
 
 
 @njit(cache=True, error_model="numpy")
-def _control_one(b, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, params,
-                 params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions, groups, slot,
-                 tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout):
-    """Control step (or its rest) of tissue b: the body of :func:`control_step`."""
-    phase = icfg[I_PHASE]
-    n_sub = icfg[I_NSUB]
-    gauge_fixed = icfg[I_GAUGE_FIXED] != 0
-    rk4 = icfg[I_RK4] != 0
-    need = icfg[I_NEED]
-    n_groups = icfg[I_NGROUPS]
-    zpg = icfg[I_ZPG] != 0
-    check_simple = icfg[I_CHECK] != 0
-    h = fcfg[F_H]
-    nv = sizes[b, 0]
-    ne = sizes[b, 1]
-    nc = sizes[b, 2]
-    nh = sizes[b, 3]
-    ncons = sizes[b, 4]
-    use_ext = sizes[b, 5] != 0
-    n_tri = sizes[b, 6]
-    y = verts[b, :nv]
-    ka = params[b, 0, :nc]
-    a0 = params[b, 1, :nc]
-    cw = cellw[b]
-    mesh = (edges[b, :ne], shifts[b, :ne], edge_cells[b, :ne], ptr[b, :nc + 1], he_edge[b, :nh],
-            he_sign[b, :nh])
-    prm = (params_ro[b, 0, :nc], params_ro[b, 1, :nc], params_ro[b, 2, :nc], params_ro[b, 3, :nc], ext[b, :ne],
-           use_ext, zpg)
-    scratch = (ev[b, :ne], cw[0, :nc], cw[1, :nc], flags[b, :nc], cw[2, :nc], cw[3, :nc])
-    scene = (mesh, prm, scratch, cons[b, :ncons], vb[b, :ncons], grad[b], fb[b, B_GAMMA])
-    kb = ks[b, :10 * nv].reshape((5, nv, 2))
-    if phase == ACT:
-        result[b, 1] = 0
-        fb[b, B_T1] = 0.0
-        fb[b, B_T2] = 0.0
-        a = actions[b]
-        fout[b, O_FRAC] = apply_action(a, slot[b, :nc], ka, a0, fb[b, B_SCALE], fcfg[F_KAPPA_STEP],
-                                       fcfg[F_B_STEP], fcfg[F_LOG_LO], fcfg[F_LOG_HI], fcfg[F_B_CONTRAST],
-                                       gauge_fixed, cw[4, :nc], cw[5, :nc])
-        c2 = 0.0
-        for j in range(a.shape[0]):
-            x = min(max(a[j], -1.0), 1.0)
-            c2 += x * x
-        fout[b, O_COST] = fcfg[F_ACTION_COST] * c2 / a.shape[0]
-    elif phase == EVALUATE:
-        result[b, 1] = 0
-        fb[b, B_T1] = 0.0
-        fb[b, B_T2] = 0.0
-        fout[b, O_FRAC] = 0.0
-        fout[b, O_COST] = 0.0
-    # dr/dt at the state (new parameters, or a new topology after a T1)
-    nflag = stepper.velocity(y, kb[0], scene)
-    status = DONE
-    bad = -1
-    if phase == EVALUATE:
-        if nflag > 0:
-            bc = bad_cells(mesh[3], mesh[4], mesh[5], scratch[0], scratch[3])
-            if bc.shape[0] > 0:
-                status = FAILED
-                bad = bc[0]
-    else:
-        n_left = n_sub - result[b, 1]
-        ctrl = (0.0, icfg[I_MAX_STEPS], check_simple, fb[b, B_THR], skip[b, :ne], 0.0, tri[b, :n_tri], fb[b, B_T2AREA])
-        cnt[b, 0] = 0
-        st_loop, done = stepper.fixed(y, kb, ys[b, :nv], n_left, h, rk4, st[b], cnt[b], ctrl, scene)
-        result[b, 1] += done
-        if st_loop == stepper.T1_DUE:
-            result[b, 0] = T1_DUE
-            result[b, 2] = -1
-            return
-        if st_loop == stepper.INVALID_STEP:
-            status = FAILED
-            bc = bad_cells(mesh[3], mesh[4], mesh[5], scratch[0], scratch[3])
-            if bc.shape[0] > 0:
-                bad = bc[0]
-            stepper.velocity(y, kb[0], scene)  # observe the last valid state
-    result[b, 0] = status
-    result[b, 2] = bad
-    rate = fb[b, B_T1] / (nc * fcfg[F_CONTROL_TIME])  # T1s per cell per unit time
-    sb = stats[b]
-    observe(mesh[3], mesh[4], mesh[0], mesh[2], scratch[0], scratch[1], scratch[2], scratch[4], scratch[5],
-            cw[4, :nc], cw[5, :nc], prm[4], use_ext, need, groups[b, :nc], n_groups, rate, sb)
-    for j in range(obs_idx.shape[0]):
-        x = (sb[obs_idx[j]] - obs_aff[0, j]) * obs_aff[1, j]
-        if not math.isfinite(x):
-            x = 0.0
-        obs[b, j] = min(max(x, obs_aff[2, j]), obs_aff[3, j])
-    e2 = 0.0
-    for j in range(goal_a.shape[0]):
-        d = sb[goal_a[j]] - sb[goal_d[j]]
-        e2 += goal_w[b, j] * d * d
-    err = math.sqrt(e2)
-    fout[b, O_ERR] = err
-    r = err * fcfg[F_INV_RSCALE]
-    if not (r <= fcfg[F_RCLIP]):
-        r = fcfg[F_RCLIP]
-    fout[b, O_REWARD] = -r - fout[b, O_COST]
-    within = err < fcfg[F_TOL] and status != FAILED
-    fout[b, O_WITHIN] = 1.0 if within else 0.0
-    if phase == EVALUATE:
-        fb[b, B_HOLD] = 0.0
-    elif within:
-        fb[b, B_HOLD] += 1.0
-    else:
-        fb[b, B_HOLD] = 0.0
-    fout[b, O_SUCCESS] = 1.0 if within and fb[b, B_HOLD] >= icfg[I_HOLD] else 0.0
-
-
-@njit(cache=True, error_model="numpy")
 def _actions_finite(active, actions, result):
     """False (and BAD_ACTION in result) if an active tissue's action has a non-finite entry."""
     for b in range(actions.shape[0]):
@@ -388,26 +280,133 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
     views: the types ``integrate`` gives the engine's kernels, so the compiled force pass,
     checks and step loop are shared with it (compiled once per process, or loaded once).
     """
-    if icfg[I_PHASE] == ACT and not _actions_finite(active, actions, result):
+    phase = icfg[I_PHASE]
+    n_sub = icfg[I_NSUB]
+    gauge_fixed = icfg[I_GAUGE_FIXED] != 0
+    rk4 = icfg[I_RK4] != 0
+    need = icfg[I_NEED]
+    n_groups = icfg[I_NGROUPS]
+    zpg = icfg[I_ZPG] != 0
+    check_simple = icfg[I_CHECK] != 0
+    h = fcfg[F_H]
+    if phase == ACT and not _actions_finite(active, actions, result):
         return
     for b in range(verts.shape[0]):
-        if active[b]:
-            _control_one(b, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, params,
-                         params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions,
-                         groups, slot, tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout)
+        if not active[b]:
+            continue
+        nv = sizes[b, 0]
+        ne = sizes[b, 1]
+        nc = sizes[b, 2]
+        nh = sizes[b, 3]
+        ncons = sizes[b, 4]
+        use_ext = sizes[b, 5] != 0
+        n_tri = sizes[b, 6]
+        y = verts[b, :nv]
+        ka = params[b, 0, :nc]
+        a0 = params[b, 1, :nc]
+        cw = cellw[b]
+        mesh = (edges[b, :ne], shifts[b, :ne], edge_cells[b, :ne], ptr[b, :nc + 1], he_edge[b, :nh],
+                he_sign[b, :nh])
+        prm = (params_ro[b, 0, :nc], params_ro[b, 1, :nc], params_ro[b, 2, :nc], params_ro[b, 3, :nc], ext[b, :ne],
+               use_ext, zpg)
+        scratch = (ev[b, :ne], cw[0, :nc], cw[1, :nc], flags[b, :nc], cw[2, :nc], cw[3, :nc])
+        scene = (mesh, prm, scratch, cons[b, :ncons], vb[b, :ncons], grad[b], fb[b, B_GAMMA])
+        kb = ks[b, :10 * nv].reshape((5, nv, 2))
+        if phase == ACT:
+            result[b, 1] = 0
+            fb[b, B_T1] = 0.0
+            fb[b, B_T2] = 0.0
+            a = actions[b]
+            fout[b, O_FRAC] = apply_action(a, slot[b, :nc], ka, a0, fb[b, B_SCALE], fcfg[F_KAPPA_STEP],
+                                           fcfg[F_B_STEP], fcfg[F_LOG_LO], fcfg[F_LOG_HI], fcfg[F_B_CONTRAST],
+                                           gauge_fixed, cw[4, :nc], cw[5, :nc])
+            c2 = 0.0
+            for j in range(a.shape[0]):
+                x = min(max(a[j], -1.0), 1.0)
+                c2 += x * x
+            fout[b, O_COST] = fcfg[F_ACTION_COST] * c2 / a.shape[0]
+        elif phase == EVALUATE:
+            result[b, 1] = 0
+            fb[b, B_T1] = 0.0
+            fb[b, B_T2] = 0.0
+            fout[b, O_FRAC] = 0.0
+            fout[b, O_COST] = 0.0
+        # dr/dt at the state (new parameters, or a new topology after a T1)
+        nflag = stepper.velocity(y, kb[0], scene)
+        status = DONE
+        bad = -1
+        if phase == EVALUATE:
+            if nflag > 0:
+                bc = bad_cells(mesh[3], mesh[4], mesh[5], scratch[0], scratch[3])
+                if bc.shape[0] > 0:
+                    status = FAILED
+                    bad = bc[0]
+        else:
+            n_left = n_sub - result[b, 1]
+            ctrl = (0.0, icfg[I_MAX_STEPS], check_simple, fb[b, B_THR], skip[b, :ne], 0.0, tri[b, :n_tri],
+                    fb[b, B_T2AREA])
+            cnt[b, 0] = 0
+            st_loop, done = stepper.fixed(y, kb, ys[b, :nv], n_left, h, rk4, st[b], cnt[b], ctrl, scene)
+            result[b, 1] += done
+            if st_loop == stepper.T1_DUE:
+                result[b, 0] = T1_DUE
+                result[b, 2] = -1
+                continue
+            if st_loop == stepper.INVALID_STEP:
+                status = FAILED
+                bc = bad_cells(mesh[3], mesh[4], mesh[5], scratch[0], scratch[3])
+                if bc.shape[0] > 0:
+                    bad = bc[0]
+                stepper.velocity(y, kb[0], scene)  # observe the last valid state
+        result[b, 0] = status
+        result[b, 2] = bad
+        rate = fb[b, B_T1] / (nc * fcfg[F_CONTROL_TIME])  # T1s per cell per unit time
+        sb = stats[b]
+        observe(mesh[3], mesh[4], mesh[0], mesh[2], scratch[0], scratch[1], scratch[2], scratch[4], scratch[5],
+                cw[4, :nc], cw[5, :nc], prm[4], use_ext, need, groups[b, :nc], n_groups, rate, sb)
+        for j in range(obs_idx.shape[0]):
+            x = (sb[obs_idx[j]] - obs_aff[0, j]) * obs_aff[1, j]
+            if not math.isfinite(x):
+                x = 0.0
+            obs[b, j] = min(max(x, obs_aff[2, j]), obs_aff[3, j])
+        e2 = 0.0
+        for j in range(goal_a.shape[0]):
+            d = sb[goal_a[j]] - sb[goal_d[j]]
+            e2 += goal_w[b, j] * d * d
+        err = math.sqrt(e2)
+        fout[b, O_ERR] = err
+        r = err * fcfg[F_INV_RSCALE]
+        if not (r <= fcfg[F_RCLIP]):
+            r = fcfg[F_RCLIP]
+        fout[b, O_REWARD] = -r - fout[b, O_COST]
+        within = err < fcfg[F_TOL] and status != FAILED
+        fout[b, O_WITHIN] = 1.0 if within else 0.0
+        if phase == EVALUATE:
+            fb[b, B_HOLD] = 0.0
+        elif within:
+            fb[b, B_HOLD] += 1.0
+        else:
+            fb[b, B_HOLD] = 0.0
+        fout[b, O_SUCCESS] = 1.0 if within and fb[b, B_HOLD] >= icfg[I_HOLD] else 0.0
 
 
 @njit(cache=True, error_model="numpy", parallel=True)
 def control_step_parallel(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign,
                           params, params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result,
                           actions, groups, slot, tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout):
-    """:func:`control_step` with the tissues spread over numba's threads (each tissue's rows
-    are its own, so the result is the same to the bit); compiled on first use only (a
-    parallel compile is slow), by the vector environment with ``parallel=True``."""
+    """:func:`control_step` with the tissues cut into ``PARALLEL_SHARES`` contiguous shares
+    (contiguous: tissues next to each other share cache lines of the per-tissue tables) that
+    numba's threads run with :func:`control_step` (each tissue's rows are its own, so the
+    result is the same to the bit).  Compiled on first use only (a parallel compile is slow), by the
+    vector environment with ``parallel=True``; the serial step stays one function, which is
+    what a cold start compiles."""
     if icfg[I_PHASE] == ACT and not _actions_finite(active, actions, result):
         return
-    for b in prange(verts.shape[0]):
-        if active[b]:
-            _control_one(b, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, params,
-                         params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions,
-                         groups, slot, tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout)
+    nb = active.shape[0]
+    for t in prange(PARALLEL_SHARES):
+        mine = np.zeros_like(active)
+        for b in range(t * nb // PARALLEL_SHARES, (t + 1) * nb // PARALLEL_SHARES):
+            mine[b] = active[b]
+        control_step(mine, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, params,
+                     params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions, groups,
+                     slot, tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout)
