@@ -87,7 +87,8 @@ _COMMON_DOC = """
 
     * v0 (issue 15): the engine's step loop (gamma, driven borders, per-tissue box), goals
       drawn per episode and observed, scaled bounded observations, failure penalty that never
-      pays.  Before: a separate Euler/RK4 kernel, fixed goals, unbounded observations.
+      pays.  Before: a separate Euler/RK4 kernel, fixed goals, unbounded observations.  Later
+      in issue 15: T2s run in the episode (before, a change of the cell count truncated it).
 """
 
 _CELL_LOW = np.array([0.0, 0.0, -50.0, 0.0, 0.0], np.float32)
