@@ -52,7 +52,7 @@ from ..kernels import step_control as ctl
 from ..physics import gauge as _gauge
 from ..kernels import stepper
 from ..tissue.tissue import AffineFlow, Tissue
-from ..tissue.surgery import T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, T1Event, T2Event, short_edges, t1_moves
+from ..tissue.surgery import T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, T1Event, T2Event, fold_tips, short_edges, t1_moves
 
 METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf")  # rosenbrock, bdf: vmenv.dynamics.stiff
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
@@ -348,11 +348,12 @@ class _Run:
         self.dyn.update_geometry(verts)
         return verts, False
 
-    def _first_valid(self, verts, cand, tri, time, recorder, probe=None):
+    def _first_valid(self, verts, cand, tri, time, recorder, probe=None, folds=()):
         """(new verts or None, edges and triangles whose event was impossible or invalid).
 
         probe: a distance; an event is then kept only if the Euler step from the new state
-        that moves the fastest vertex that far is valid too (a rescue must unblock the run)."""
+        that moves the fastest vertex that far is valid too (a rescue must unblock the run).
+        folds: (cell, entry) spike folds tried after the T1s (the rescue's last resort)."""
         refused_t = []
         for c in tri:
             trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, np.array([c]))
@@ -371,7 +372,7 @@ class _Run:
             if self._valid_after(trial, probe, time):
                 return trial, None, None
             ev = self.events[-1]
-            others = T1_GEOMETRIES[1:] if self.surgery and ev.kind != "corner" else ()
+            others = T1_GEOMETRIES[1:] if self.surgery and ev.kind not in ("corner", "merge") else ()
             for f, centre, angle in others:  # same topology, the new edge in other places
                 length = max(f * self.t1_length, T1_MIN_OVER_THRESHOLD * self.t1_threshold)
                 moves = t1_moves(verts, box, periodic, ev.kind, *ev.vertices, length, centre, angle)
@@ -381,6 +382,12 @@ class _Run:
                     return trial, None, None
             self._undo()
             refused_e.append(int(e))
+        for fold in folds:
+            trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, folds=(fold,))
+            if ok and self._valid_after(trial, probe, time):
+                return trial, None, None
+            if ok:
+                self._undo()
         return None, np.array(refused_e, np.int64), np.array(refused_t, np.int64)
 
     def _free_distance(self, verts, time, blocking):
@@ -463,6 +470,7 @@ class _Run:
         keep = (lengths < RESCUE_FACTOR * self.t1_length) | (own & (lengths < 0.5 * self.ell))
         order = np.lexsort((lengths[keep], ~own[keep]))
         cand = edges[keep][order]
+        folds = self._folds(verts, cells)
         if probe is not None:
             # a blocking cell must get PROBE_GAIN times further, and no cell around it that
             # much less far (else two rescues can undo each other for ever)
@@ -474,11 +482,11 @@ class _Run:
             # strict first (no cell around blocked instead), then lenient
             for strict in (True, False):
                 new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder,
-                                                    (blocking, watch, before, strict))
+                                                    (blocking, watch, before, strict), folds)
                 if new_verts is not None:
                     break
         else:
-            new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder)
+            new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder, folds=folds)
         if new_verts is not None:
             self.n_rescues += 1
             ev = self.events[-1]
@@ -487,18 +495,28 @@ class _Run:
         self.dyn.update_geometry(verts)
         return verts, False
 
+    def _folds(self, verts, cells):
+        """(cell, entry) of the spikes of the blocking cells narrower than RESCUE_FACTOR
+        t1_length, narrowest first (none where the geometry has no surgery)."""
+        if not self.surgery:
+            return []
+        dyn = self.dyn
+        tips = [(w, int(c), k) for c in cells
+                for w, k in fold_tips(verts, dyn.topo, dyn.box, dyn.periodic, int(c), RESCUE_FACTOR * self.t1_length)]
+        return [(c, k) for _, c, k in sorted(tips)]
+
     def _undo(self):
         self.dyn, n_events, n_topo, rec, self.n_evals_before = self._before
         del self.events[n_events:]
         if rec is not None:
             rec.trim(n_topo)
 
-    def _apply(self, verts, cand, time, recorder, tri=(), length=None):
+    def _apply(self, verts, cand, time, recorder, tri=(), length=None, folds=()):
         before = (self.dyn, len(self.events), len(recorder.topologies) if recorder is not None else 0, recorder,
                   self.n_evals_before)
         length = self.t1_length if length is None else length
-        if len(tri):
-            new_verts, new_dyn, events = self.dyn.apply_events(verts, cand, tri, length, time)
+        if len(tri) or len(folds):
+            new_verts, new_dyn, events = self.dyn.apply_events(verts, cand, tri, length, time, folds)
         else:
             new_verts, new_dyn, events = self.dyn.apply_t1(verts, cand, length, time)
         if new_dyn is None:

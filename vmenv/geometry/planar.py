@@ -112,10 +112,11 @@ class Dynamics(DynamicsBase):
         """T1s on the candidate edges; returns (verts, new Dynamics or None, events)."""
         return self.apply_events(verts, edge_ids, (), new_length, time)
 
-    def apply_events(self, verts, edge_ids, triangles, new_length, time):
+    def apply_events(self, verts, edge_ids, triangles, new_length, time, folds=()):
         """T2s of the candidate triangles, then T1s (bulk and border, :mod:`vmenv.tissue.surgery`)
-        on the candidate edges, no two events touching the same cell; returns (verts, new
-        Dynamics or None if nothing changed, events with cells named by their ids)."""
+        on the candidate edges, then folds (cell, entry) of spikes, no two events touching the
+        same cell; returns (verts, new Dynamics or None if nothing changed, events with cells
+        named by their ids)."""
         topo = self.topo
         border = set(topo.border_vertices.tolist())
         busy, plans = set(), []
@@ -132,6 +133,10 @@ class Dynamics(DynamicsBase):
                 take(p)
         for e in edge_ids:
             p = surgery.plan_t1(verts, topo, self.box, self.periodic, int(e), border, new_length, time)
+            if p is not None:
+                take(p)
+        for c, k in folds:
+            p = surgery.plan_fold(verts, topo, self.box, self.periodic, int(c), int(k), time)
             if p is not None:
                 take(p)
         if not plans:

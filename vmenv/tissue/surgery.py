@@ -35,6 +35,19 @@ T1, in three forms (an edge i->j with the cell c1 on its left and c2 on its righ
             Not a neighbour exchange, but the same kind of event at a border: without it a
             short corner edge under line tension shrinks without end.
 
+``merge``   an inner edge with a two-fold end i (left by a fold, below; shared by c1 and c2
+            only): i is merged into j at the edge's midpoint and freed, ``c1, c2`` lose i.
+
+Fold (:func:`plan_fold`, a T3-like event, offered by the rescue): a cell c whose boundary
+folds back on itself at a vertex s, ``a -> s -> b`` with the two edges nearly on top of each
+other (a zero-width spike pushed in by its neighbours X, across ``a s``, and Y, across
+``s b``): c drops s and the sliver between the two edges goes to the neighbour across the
+longer edge, whose boundary now runs through the nearer base vertex (``c: a s b -> a b``,
+``Y: b s -> b a s`` when a is the nearer, the mirror image otherwise).  No vertex moves; X
+and Y become neighbours along the spike, and s is left two-fold between them (or on the
+border, when the longer edge was a border edge).  Without it, a neighbour pressed into the
+spike can only cross its other edge: no step is valid and no edge is short.
+
 In each form the cells that lose a side need four sides or more (a triangle may gain a side,
 never lose one: a 2-gon is not a cell), so each keeps at least three.
 
@@ -210,6 +223,9 @@ def t1_form(topo, e, border):
     deg = topo.vertex_degree
     bi, bj = i in border, j in border
     if c2 >= 0:
+        if (deg[i] == 2 and not bi) or (deg[j] == 2 and not bj):
+            # a two-fold inner vertex (a fold left it between two cells): merged into the other end
+            return ("merge", i, j, c1, c2, -1, -1) if deg[i] == 2 and not bi else ("merge", j, i, c1, c2, -1, -1)
         if not bi and not bj:
             if deg[i] != 3 or deg[j] != 3:
                 return None
@@ -284,6 +300,17 @@ def plan_t1(verts, topo, box, periodic, e, border, new_length, time, lists=None,
 
     if not t1_length_of(verts, box, periodic, i, j) > 0:
         return None
+    if kind in ("corner", "merge"):
+        merged = (c1,) if kind == "corner" else (c1, c2)
+        new = {c: get(c) for c in merged}
+        if any(len(lc) < 4 for lc in new.values()):
+            return None
+        for lc in new.values():
+            lc.remove(i)
+        mid = np.asarray(verts[i], dtype=np.float64) + 0.5 * _min_image(
+            np.asarray(verts[j], dtype=np.float64) - np.asarray(verts[i], dtype=np.float64), box, periodic)
+        ev = T1Event(float(time), (i, j), (c1, -1 if kind == "corner" else c2), (-1, -1), kind)
+        return Plan(kind, new, (), {j: mid, i: mid}, ev, {})
     if kind == "bulk":
         l1, l2, l3, l4 = get(c1), get(c2), get(c3), get(c4)
         if len(l1) < 4 or len(l2) < 4:
@@ -303,16 +330,6 @@ def plan_t1(verts, topo, box, periodic, e, border, new_length, time, lists=None,
         l4.insert(l4.index(j), i)
         new = {c1: l1, c2: l2, c4: l4}
         lost, gained = (c1, c2), (c4, -1)
-    elif kind == "corner":
-        l1 = get(c1)
-        if len(l1) < 4:
-            return None
-        l1.remove(i)
-        new = {c1: l1}
-        mid = np.asarray(verts[i], dtype=np.float64) + 0.5 * _min_image(
-            np.asarray(verts[j], dtype=np.float64) - np.asarray(verts[i], dtype=np.float64), box, periodic)
-        ev = T1Event(float(time), (i, j), (c1, -1), (-1, -1), kind)
-        return Plan(kind, new, (), {j: mid, i: mid}, ev, {})
     else:
         l1, l3, l4 = get(c1), get(c3), get(c4)
         if len(l1) < 4:
@@ -326,6 +343,65 @@ def plan_t1(verts, topo, box, periodic, e, border, new_length, time, lists=None,
     inherit = {j: i} if kind == "spoke" else {}
     ev = T1Event(float(time), (i, j), lost, gained, kind)
     return Plan(kind, new, (), moves, ev, inherit)
+
+
+def _across(topo, c, k):
+    """The cell across the edge from entry k to entry k + 1 of cell c's list (-1: the outside)."""
+    n = int(topo.ptr[c + 1] - topo.ptr[c])
+    h = int(topo.ptr[c]) + k % n
+    tw = int(topo.twin[h])
+    return int(topo.he_cell[tw]) if tw >= 0 else -1
+
+
+def fold_tips(verts, topo, box, periodic, c, max_width):
+    """[(width, k)] of the spike tips of cell c, narrowest first: entries s = list[k] where the
+    boundary a -> s -> b turns by more than 90 degrees (a convex tip) and the nearer base vertex
+    lies within max_width of the longer edge.  Lengths only: the gauge cannot move the choice."""
+    lst = cell_list(topo, c)
+    n = len(lst)
+    out = []
+    if n < 4:
+        return out
+    for k in range(n):
+        a, s_, b = lst[k - 1], lst[k], lst[(k + 1) % n]
+        rs = np.asarray(verts[s_], dtype=np.float64)
+        da = _min_image(np.asarray(verts[a], dtype=np.float64) - rs, box, periodic)
+        db = _min_image(np.asarray(verts[b], dtype=np.float64) - rs, box, periodic)
+        la, lb = float(np.hypot(*da)), float(np.hypot(*db))
+        cross = float(da[0] * db[1] - da[1] * db[0])
+        if not (la > 0 and lb > 0) or float(np.dot(da, db)) <= 0 or cross >= 0:
+            continue
+        width = -cross / max(la, lb)
+        if width < max_width:
+            out.append((width, k))
+    return sorted(out)
+
+
+def plan_fold(verts, topo, box, periodic, c, k, time):
+    """The fold of cell c at its entry k (see the module doc), or None if c is a triangle or the
+    spike is not between two distinct cells (or a cell and the outside)."""
+    lst = cell_list(topo, c)
+    n = len(lst)
+    if n < 4:
+        return None
+    a, s_, b = lst[(k - 1) % n], lst[k % n], lst[(k + 1) % n]
+    x, y = _across(topo, c, k - 1), _across(topo, c, k)
+    if x == y:
+        return None
+    la = t1_length_of(verts, box, periodic, a, s_)
+    lb = t1_length_of(verts, box, periodic, s_, b)
+    # the nearer base vertex joins the boundary of the cell across the longer edge: y's b -> s
+    # gains a, or x's s -> a gains b
+    near, gainer = (a, y) if la <= lb else (b, x)
+    new = {c: [v for v in lst if v != s_]}
+    if gainer >= 0:
+        lg = cell_list(topo, gainer)
+        if near in lg:
+            return None
+        lg.insert(lg.index(s_) + (0 if gainer == y else 1), near)
+        new[gainer] = lg
+    ev = T1Event(float(time), (near, s_), (c, x if gainer == y else y), (x, y), "fold")
+    return Plan("fold", new, (), {}, ev, {near: s_} if gainer < 0 else {})
 
 
 def plan_t2(verts, topo, box, periodic, c, time):
