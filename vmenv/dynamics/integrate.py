@@ -63,6 +63,7 @@ UNDERFLOW_MESSAGE = ("dopri5 step size underflow: steps no longer advance the ti
 PROBE = 0.25  # a rescue must let the fastest vertex move further (up to this many t1_threshold) than before
 PROBE_HALVINGS = 16  # ... measured down to PROBE * 2^-16 t1_threshold
 PROBE_GAIN = 4.0  # ... by this factor at least
+FOLD_CHAIN = 3  # a rescue fold may zip a spike of up to this many vertices
 T2_AREA = 0.01  # default T2 threshold: a triangle below this fraction of the initial <A> is removed
 
 
@@ -383,12 +384,34 @@ class _Run:
             self._undo()
             refused_e.append(int(e))
         for fold in folds:
-            trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, folds=(fold,))
-            if ok and self._valid_after(trial, probe, time):
+            trial = self._zip(verts, fold, time, recorder, probe)
+            if trial is not None:
                 return trial, None, None
-            if ok:
-                self._undo()
         return None, np.array(refused_e, np.int64), np.array(refused_t, np.int64)
+
+    def _zip(self, verts, fold, time, recorder, probe):
+        """The fold, then (while the cell is still blocked) up to FOLD_CHAIN - 1 more folds of
+        the same cell's narrowest spike (a spike with several vertices zips up one at a time);
+        the new vertices, or None with everything undone."""
+        none = np.zeros(0, np.int64)
+        trial, ok = self._apply(verts, none, time, recorder, folds=(fold,))
+        if not ok:
+            return None
+        first = self._before
+        cid = self.dyn.tissue.cell_ids[fold[0]] if hasattr(self.dyn.tissue, "cell_ids") else fold[0]
+        for _ in range(FOLD_CHAIN):
+            if self._valid_after(trial, probe, time):
+                return trial
+            c = int(np.flatnonzero(self.dyn.tissue.cell_ids == cid)[0]) if hasattr(self.dyn.tissue, "cell_ids") else cid
+            more = self._folds(trial, [c])
+            if not more:
+                break
+            trial, ok = self._apply(trial, none, time, recorder, folds=(more[0],))
+            if not ok:
+                break
+        self._before = first
+        self._undo()
+        return None
 
     def _free_distance(self, verts, time, blocking):
         """How far (the largest vertex displacement, PROBE * t1_threshold halved down to
