@@ -13,7 +13,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from benchmarks.stress import FAILURES, completion, count, make_scene, run_scene
+from benchmarks.stress import FAILURES, PROVOKED, completion, count, make_scene, run_scene
 from vmenv.data.jsonio import write_json
 
 from . import common
@@ -45,6 +45,13 @@ def _summary(outcomes, n, seed0, t0):
         "by_kind": {f"{k}/{s}": v for (k, s), v in sorted(by_kind.items())},
         "failures": [{"seed": o.seed, "kind": o.kind, "status": o.status, "message": o.message}
                      for o in outcomes if o.status in FAILURES][:50],
+        # every ordinary scene that did not complete (bar the fixed-topology ones whose right
+        # answer was the topological error), with its cause
+        "ordinary_failures": [{"seed": o.seed, "kind": o.kind, "t1": o.details.get("t1"), "status": o.status,
+                               "message": o.message} for o in outcomes
+                              if o.kind not in PROVOKED and o.status != "completed"
+                              and not o.details.get("topology_needed")],
+        "topology_needed_seeds": [o.seed for o in outcomes if o.details.get("topology_needed")],
         "inaccurate": [{"seed": o.seed, "kind": o.kind, "error_in_rtol_ell": o.error}
                        for o in outcomes if o.status == "inaccurate"][:50],
         "outgrew_box_seeds": [o.seed for o in outcomes if o.status == "outgrew_box"][:50],
@@ -69,7 +76,10 @@ def main(argv=None):
     for kind, c in res["completion"].items():
         rate = "-" if c["rate"] is None else f"{100 * c['rate']:.1f}%"
         tag = " (built to fail)" if c.get("provoked") else ""
-        print(f"  {kind:12s} {c['completed']:5d}/{c['n']:5d} completed {rate}{tag}")
+        if "topology_needed" in c:
+            tag = (f"; {c['topology_needed']} clean 'topological change needed' errors (the right answer), "
+                   f"{c['engine_failures']} engine failures")
+        print(f"  {kind:15s} {c['completed']:5d}/{c['n']:5d} completed {rate}{tag}")
 
 
 if __name__ == "__main__":

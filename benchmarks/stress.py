@@ -29,9 +29,23 @@ Each scene is small (9-64 cells) and short, built from one seed, of one of these
 ``invalid_mesh``     a returned (final or last-valid) tissue that fails validation;
 ``unexpected``       any other exception.
 
-The last three must never happen.  :func:`completion` counts completions per kind and tells
-the kinds built to fail (``PROVOKED``: ``large_dt``, ``nan_param``), whose clean errors are
-the right answer, from the ordinary ones, which should complete.
+The last three must never happen.  :func:`completion` counts completions per kind and sorts
+the scenes in three classes:
+
+- **provoked** (``PROVOKED``: ``large_dt``, ``nan_param``): built to fail; a clean error is the
+  right answer.
+- **fixed topology**: the scenes of the ordinary kinds drawn with T1s off.  They ask for a
+  topology that never changes; where their physics needs a neighbour exchange (an edge that
+  collapses, a cell that pinches) there is no legal continuation, and a clean
+  :class:`~vmenv.SimulationError` that says so (its message contains
+  :data:`~vmenv.dynamics.integrate.TOPOLOGY_NEEDED`, names the edge or cells and tells the
+  user to switch T1s on) is the right answer.  Such an error counts as right only if the same
+  scene with T1s on does a T1 or T2 by the failure time (``details["topology_needed"]``);
+  any other failure of these scenes (step budget, an underflow with no topological cause, a
+  solid scene that should finish) is an engine failure (``engine_failures``).
+- **ordinary**: every scene of the ordinary kinds, T1s on or off, except the fixed-topology
+  ones whose right answer was the topological error; they should all complete (the must-hold
+  is 95%, the goal 99%).  ``ordinary_t1_on`` is the T1-on part alone.
 """
 
 from __future__ import annotations
@@ -44,7 +58,7 @@ import numpy as np
 
 from vmenv.tissue import generate
 from vmenv.errors import SimulationError
-from vmenv.dynamics.integrate import integrate
+from vmenv.dynamics.integrate import TOPOLOGY_NEEDED, integrate
 from vmenv.tissue.tissue import AffineFlow, Tissue
 
 KINDS = ("stiff", "tiny_cells", "short_edges", "t1_storm", "large_dt", "aspect", "nan_param", "driven")
@@ -277,6 +291,8 @@ def run_scene(scene: Scene) -> Outcome:
         if bad is None and exc.trajectory is not None and not np.all(np.isfinite(exc.trajectory.vertices)):
             bad = "nan_escape"
         out.status = bad or "clean_error"
+        if out.status == "clean_error" and not scene.t1 and scene.inject is None:
+            out.details["topology_needed"] = _topology_needed(scene, exc)
         return out
     except ValueError as exc:
         out.status = "rejected_input" if scene.inject is not None else "unexpected"
@@ -307,6 +323,26 @@ def run_scene(scene: Scene) -> Outcome:
     return out
 
 
+def _topology_needed(scene, exc):
+    """Whether a run with T1s off failed because its physics needed a topological change: its
+    error says so (:data:`vmenv.dynamics.integrate.TOPOLOGY_NEEDED`: an edge below the T1
+    threshold, or cells that pinch) and the same scene with T1s on does a T1 or T2 by the time
+    of the failure (the independent check: the engine would have changed the topology there)."""
+    if TOPOLOGY_NEEDED not in str(exc):
+        return False
+    kw = dict(method=scene.method, rtol=scene.rtol, t1=True, max_steps=MAX_STEPS)
+    if scene.dt is not None:
+        kw["dt"] = scene.dt
+    try:
+        twin = integrate(scene.tissue, min(scene.t_end, exc.time), **kw)
+    except SimulationError as twin_exc:
+        twin = twin_exc.trajectory
+    if twin is None:
+        return False
+    times = [e.time for e in twin.t1_events + twin.t2_events]
+    return bool(times) and min(times) <= exc.time
+
+
 def _global_error(scene, traj):
     """Max vertex deviation at t_end from a run at rtol/1000, in units of sqrt(<A>)."""
     try:
@@ -329,9 +365,9 @@ def completion(outcomes) -> dict:
         done = sum(o.status == "completed" for o in mine)
         out[kind] = {"n": len(mine), "completed": done, "rate": done / len(mine) if mine else None,
                      "provoked": kind in PROVOKED}
-    sorts = (("ordinary", lambda o: o.kind not in PROVOKED),
+    sorts = (("ordinary", lambda o: o.kind not in PROVOKED and not o.details.get("topology_needed")),
              ("ordinary_t1_on", lambda o: o.kind not in PROVOKED and o.details.get("t1", True)),
-             ("ordinary_t1_off", lambda o: o.kind not in PROVOKED and not o.details.get("t1", True)),
+             ("fixed_topology", lambda o: o.kind not in PROVOKED and not o.details.get("t1", True)),
              ("provoked", lambda o: o.kind in PROVOKED))
     for name, keep in sorts:
         mine = [o for o in outcomes if keep(o)]
@@ -339,6 +375,11 @@ def completion(outcomes) -> dict:
         out[name] = {"n": len(mine), "completed": done, "rate": done / len(mine) if mine else None,
                      "clean_error": sum(o.status == "clean_error" for o in mine),
                      "rejected_input": sum(o.status == "rejected_input" for o in mine)}
+    fixed = out["fixed_topology"]
+    needed = sum(1 for o in outcomes if o.kind not in PROVOKED and o.details.get("topology_needed"))
+    fixed["topology_needed"] = needed  # the right answer of these scenes: a clean, named error
+    fixed["engine_failures"] = fixed["n"] - fixed["completed"] - needed  # also counted in "ordinary"
+    fixed["right_answer_rate"] = (fixed["completed"] + needed) / fixed["n"] if fixed["n"] else None
     return out
 
 

@@ -63,6 +63,9 @@ UNDERFLOW_MESSAGE = ("dopri5 step size underflow: steps no longer advance the ti
 PROBE = 0.25  # a rescue must let the fastest vertex move further (up to this many t1_threshold) than before
 PROBE_HALVINGS = 16  # ... measured down to PROBE * 2^-16 t1_threshold
 PROBE_GAIN = 4.0  # ... by this factor at least
+# what a run with T1s off says when its physics needed a neighbour exchange (the soak counts
+# these errors as the right answer of a fixed-topology scene)
+TOPOLOGY_NEEDED = "a topological change is needed here"
 FOLD_CHAIN = 3  # a rescue fold may zip a spike of up to this many vertices
 T2_AREA = 0.01  # default T2 threshold: a triangle below this fraction of the initial <A> is removed
 
@@ -245,6 +248,7 @@ class _Run:
         self.tissue = tissue
         self.zpg = gauge == "zpg"
         self.dyn = tissue.dynamics(zpg=self.zpg)
+        self.t1_off = not t1  # the caller asked for a fixed topology (fail() then says when it needed a change)
         self.t1 = bool(t1) and self.dyn.supports_t1  # a geometry without neighbour exchange runs without
         ell = math.sqrt(abs(float(np.mean(tissue.areas()))))
         self.ell = ell
@@ -354,7 +358,8 @@ class _Run:
 
         probe: a distance; an event is then kept only if the Euler step from the new state
         that moves the fastest vertex that far is valid too (a rescue must unblock the run).
-        folds: (cell, entry) spike folds tried after the T1s (the rescue's last resort)."""
+        folds: (width, cell, entry) of spike folds: those thinner than t1_threshold (a spike of
+        zero width, whose fold moves nothing) are tried after the T2s, the others after the T1s."""
         refused_t = []
         for c in tri:
             trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, np.array([c]))
@@ -362,6 +367,11 @@ class _Run:
                 return trial, None, None
             if ok:
                 self._undo()
+        for _, c, k in folds:
+            if _ < self.t1_threshold:
+                trial = self._zip(verts, (c, k), time, recorder, probe)
+                if trial is not None:
+                    return trial, None, None
             refused_t.append(int(c))
         refused_e = []
         box, periodic = self.dyn.box, self.dyn.periodic
@@ -383,10 +393,11 @@ class _Run:
                     return trial, None, None
             self._undo()
             refused_e.append(int(e))
-        for fold in folds:
-            trial = self._zip(verts, fold, time, recorder, probe)
-            if trial is not None:
-                return trial, None, None
+        for width, c, k in folds:
+            if width >= self.t1_threshold:
+                trial = self._zip(verts, (c, k), time, recorder, probe)
+                if trial is not None:
+                    return trial, None, None
         return None, np.array(refused_e, np.int64), np.array(refused_t, np.int64)
 
     def _zip(self, verts, fold, time, recorder, probe):
@@ -406,7 +417,7 @@ class _Run:
             more = self._folds(trial, [c])
             if not more:
                 break
-            trial, ok = self._apply(trial, none, time, recorder, folds=(more[0],))
+            trial, ok = self._apply(trial, none, time, recorder, folds=(more[0][1:],))
             if not ok:
                 break
         self._before = first
@@ -519,14 +530,13 @@ class _Run:
         return verts, False
 
     def _folds(self, verts, cells):
-        """(cell, entry) of the spikes of the blocking cells narrower than RESCUE_FACTOR
+        """(width, cell, entry) of the spikes of the blocking cells narrower than RESCUE_FACTOR
         t1_length, narrowest first (none where the geometry has no surgery)."""
         if not self.surgery:
             return []
         dyn = self.dyn
-        tips = [(w, int(c), k) for c in cells
-                for w, k in fold_tips(verts, dyn.topo, dyn.box, dyn.periodic, int(c), RESCUE_FACTOR * self.t1_length)]
-        return [(c, k) for _, c, k in sorted(tips)]
+        return sorted((w, int(c), k) for c in cells
+                      for w, k in fold_tips(verts, dyn.topo, dyn.box, dyn.periodic, int(c), RESCUE_FACTOR * self.t1_length))
 
     def _undo(self):
         self.dyn, n_events, n_topo, rec, self.n_evals_before = self._before
@@ -557,8 +567,36 @@ class _Run:
         traj = recorder.trajectory(last, self.events, counts, method, gauge) if recorder else None
         cells = [int(c) for c in np.asarray(cells).ravel()[:20] if c >= 0]
         where = f" (cells {cells})" if cells else ""
-        raise SimulationError(f"{message} at step {step}, time {time:.6g}{where}", step=step, time=time,
+        why = ""
+        if self.t1_off and step > 0 and method not in FIXED_STEP:  # a fixed step fails on its size
+            why = self.topology_needed(verts_valid, cells)
+        raise SimulationError(f"{message} at step {step}, time {time:.6g}{where}{why}", step=step, time=time,
                               cells=cells, last_valid=last, trajectory=traj)
+
+    def topology_needed(self, verts, cells):
+        """With T1s off: the sentence (starting with TOPOLOGY_NEEDED) that names the edge that
+        has collapsed (below the T1 threshold: the run would exchange neighbours there) or,
+        failing that, the cells that pinch (no step keeps them simple); "" if neither."""
+        dyn = self.dyn
+        dyn.update_geometry(verts)
+        topo = dyn.topo
+        edges = _cell_edges(topo, cells) if cells else np.arange(topo.edges.shape[0])
+        ids = getattr(dyn.tissue, "cell_ids", np.arange(topo.n_cells))
+        off = ("and t1=False asks for a fixed topology, so the run has no legal continuation: integrate with "
+               "t1=True to let cells exchange neighbours (T1s) and small triangles be removed (T2s)")
+        if edges.size:
+            e = int(edges[np.argmin(dyn.ev[edges, 2])])
+            if dyn.ev[e, 2] < self.t1_threshold:
+                i, j = (int(v) for v in topo.edges[e])
+                a, b = (int(ids[c]) if c >= 0 else -1 for c in topo.edge_cells[e])
+                between = f"cells {a} and {b}" if b >= 0 else f"cell {a} and the border"
+                return (f"; {TOPOLOGY_NEEDED}: edge {i}-{j} (between {between}) has shrunk to "
+                        f"{dyn.ev[e, 2] / self.ell:.2g} sqrt(<A>), below the T1 threshold "
+                        f"{self.t1_threshold / self.ell:.2g} sqrt(<A>), {off}")
+        if cells:
+            return (f"; {TOPOLOGY_NEEDED}: cells {[int(ids[c]) for c in cells]} pinch (no step keeps them simple "
+                    f"polygons) {off}")
+        return ""
 
 
 def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | None = None,
