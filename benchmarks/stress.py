@@ -73,6 +73,7 @@ ERROR_FACTOR = 100.0  # global error allowed, in units of rtol * sqrt(<A>) (rtol
 # topological rescues, which cost a few rejections each; fluid scenes with hundreds of T1s
 # need more)
 MAX_STEPS = 20_000
+TWIN_MARGIN = 1e-3  # the T1-on twin of a fixed-topology failure runs this fraction of t_end past it
 
 
 @dataclass
@@ -326,21 +327,23 @@ def run_scene(scene: Scene) -> Outcome:
 def _topology_needed(scene, exc):
     """Whether a run with T1s off failed because its physics needed a topological change: its
     error says so (:data:`vmenv.dynamics.integrate.TOPOLOGY_NEEDED`: an edge below the T1
-    threshold, or cells that pinch) and the same scene with T1s on does a T1 or T2 by the time
-    of the failure (the independent check: the engine would have changed the topology there)."""
+    threshold, or cells that pinch) and the same scene with T1s on, run just past the failure
+    time (both runs take the same steps until the twin's first event), does a T1 or T2 by then:
+    the independent check that the engine does change the topology there."""
     if TOPOLOGY_NEEDED not in str(exc):
         return False
     kw = dict(method=scene.method, rtol=scene.rtol, t1=True, max_steps=MAX_STEPS)
     if scene.dt is not None:
         kw["dt"] = scene.dt
+    until = min(scene.t_end, exc.time + TWIN_MARGIN * scene.t_end)
     try:
-        twin = integrate(scene.tissue, min(scene.t_end, exc.time), **kw)
+        twin = integrate(scene.tissue, until, **kw)
     except SimulationError as twin_exc:
         twin = twin_exc.trajectory
     if twin is None:
         return False
     times = [e.time for e in twin.t1_events + twin.t2_events]
-    return bool(times) and min(times) <= exc.time
+    return bool(times) and min(times) <= until
 
 
 def _global_error(scene, traj):

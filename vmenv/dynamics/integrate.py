@@ -353,13 +353,14 @@ class _Run:
         self.dyn.update_geometry(verts)
         return verts, False
 
-    def _first_valid(self, verts, cand, tri, time, recorder, probe=None, folds=()):
+    def _first_valid(self, verts, cand, tri, time, recorder, probe=None, folds=(), n_first=None):
         """(new verts or None, edges and triangles whose event was impossible or invalid).
 
         probe: a distance; an event is then kept only if the Euler step from the new state
         that moves the fastest vertex that far is valid too (a rescue must unblock the run).
         folds: (width, cell, entry) of spike folds: those thinner than t1_threshold (a spike of
-        zero width, whose fold moves nothing) are tried after the T2s, the others after the T1s."""
+        zero width, whose fold moves no vertex) are tried after the T2s and the first n_first
+        T1 candidates (the blocking cells' short edges), the others after every T1."""
         refused_t = []
         for c in tri:
             trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, np.array([c]))
@@ -367,38 +368,41 @@ class _Run:
                 return trial, None, None
             if ok:
                 self._undo()
-        for _, c, k in folds:
-            if _ < self.t1_threshold:
-                trial = self._zip(verts, (c, k), time, recorder, probe)
-                if trial is not None:
-                    return trial, None, None
             refused_t.append(int(c))
+        n_first = len(cand) if n_first is None else n_first
+        thin = [f for f in folds if f[0] < self.t1_threshold]
+        steps = [("t1", e) for e in cand[:n_first]] + [("fold", f) for f in thin] + \
+            [("t1", e) for e in cand[n_first:]] + [("fold", f) for f in folds if f[0] >= self.t1_threshold]
         refused_e = []
-        box, periodic = self.dyn.box, self.dyn.periodic
-        for e in cand:
-            trial, ok = self._apply(verts, np.array([e]), time, recorder)
-            if not ok:
-                refused_e.append(int(e))
-                continue
-            if self._valid_after(trial, probe, time):
+        for what, x in steps:
+            trial = self._try_t1(verts, x, time, recorder, probe) if what == "t1" else \
+                self._zip(verts, x[1:], time, recorder, probe)
+            if trial is not None:
                 return trial, None, None
-            ev = self.events[-1]
-            others = T1_GEOMETRIES[1:] if self.surgery and ev.kind not in ("corner", "merge") else ()
-            for f, centre, angle in others:  # same topology, the new edge in other places
-                length = max(f * self.t1_length, T1_MIN_OVER_THRESHOLD * self.t1_threshold)
-                moves = t1_moves(verts, box, periodic, ev.kind, *ev.vertices, length, centre, angle)
-                for v, r in moves.items():
-                    trial[v] = r
-                if self._valid_after(trial, probe, time):
-                    return trial, None, None
-            self._undo()
-            refused_e.append(int(e))
-        for width, c, k in folds:
-            if width >= self.t1_threshold:
-                trial = self._zip(verts, (c, k), time, recorder, probe)
-                if trial is not None:
-                    return trial, None, None
+            if what == "t1":
+                refused_e.append(int(x))
         return None, np.array(refused_e, np.int64), np.array(refused_t, np.int64)
+
+    def _try_t1(self, verts, e, time, recorder, probe):
+        """The T1 on edge e, its new edge in the first of T1_GEOMETRIES that passes
+        :meth:`_valid_after`; None (undone) if none does."""
+        trial, ok = self._apply(verts, np.array([e]), time, recorder)
+        if not ok:
+            return None
+        if self._valid_after(trial, probe, time):
+            return trial
+        ev = self.events[-1]
+        box, periodic = self.dyn.box, self.dyn.periodic
+        others = T1_GEOMETRIES[1:] if self.surgery and ev.kind not in ("corner", "merge") else ()
+        for f, centre, angle in others:  # same topology, the new edge in other places
+            length = max(f * self.t1_length, T1_MIN_OVER_THRESHOLD * self.t1_threshold)
+            moves = t1_moves(verts, box, periodic, ev.kind, *ev.vertices, length, centre, angle)
+            for v, r in moves.items():
+                trial[v] = r
+            if self._valid_after(trial, probe, time):
+                return trial
+        self._undo()
+        return None
 
     def _zip(self, verts, fold, time, recorder, probe):
         """The fold, then (while the cell is still blocked) up to FOLD_CHAIN - 1 more folds of
@@ -505,6 +509,8 @@ class _Run:
         order = np.lexsort((lengths[keep], ~own[keep]))
         cand = edges[keep][order]
         folds = self._folds(verts, cells)
+        # zero-width spike folds come after the blocking cells' short edges
+        n_first = int(np.count_nonzero((own & (lengths < RESCUE_FACTOR * self.t1_length))[keep]))
         if probe is not None:
             # a blocking cell must get PROBE_GAIN times further, and no cell around it that
             # much less far (else two rescues can undo each other for ever)
@@ -516,11 +522,11 @@ class _Run:
             # strict first (no cell around blocked instead), then lenient
             for strict in (True, False):
                 new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder,
-                                                    (blocking, watch, before, strict), folds)
+                                                    (blocking, watch, before, strict), folds, n_first)
                 if new_verts is not None:
                     break
         else:
-            new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder, folds=folds)
+            new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder, folds=folds, n_first=n_first)
         if new_verts is not None:
             self.n_rescues += 1
             ev = self.events[-1]
@@ -887,10 +893,10 @@ class _Compiled:
 
     def ctrl(self, run, scale, max_steps, rescue_ratio):
         """The loops' ``ctrl`` tuple: (scale, max_steps, check_simple, t1_threshold, skip,
-        rescue_ratio, tri, t2_area)."""
+        rescue_ratio, tri, t2_area, border segments)."""
         threshold = run.t1_threshold if run.t1 else 0.0
         return (float(scale), int(max_steps), bool(run.check_simple), float(threshold), self.skip,
-                float(rescue_ratio), self.tri, self.t2_area)
+                float(rescue_ratio), self.tri, self.t2_area, self.dyn.border_seg)
 
 
 def _compiled_start(run, y, time, k1):
@@ -907,10 +913,11 @@ def _compiled_restart(run, y_new, time):
     return y, _compiled_start(run, y, time, k1)
 
 
-def _after_kernel(run, evals, bar, advanced):
+def _after_kernel(run, evals, bar, advanced, kern):
     """Bring the dynamics up to date with what the compiled loop did to its scratch arrays
     (and the progress bar with the time it advanced)."""
     dyn = run.dyn
+    dyn.last_verts = kern.ys  # the state the scratch arrays were last evaluated at
     dyn.n_evals += int(evals)
     dyn.n_flagged = int(np.count_nonzero(dyn.flags))  # the flags of the last state tried
     if bar is not None:
@@ -947,7 +954,7 @@ def _adaptive_compiled(run, rec, verts, time, save_times, opts, bar):
             t_before, evals_before = st[0], cnt[2]
             status = stepper.dopri5(y, kern.ks, kern.ys, float(target), st, cnt,
                                     kern.ctrl(run, scale, max_steps, rescue_ratio), kern.scene())
-            dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before)
+            dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before, kern)
             time = float(st[0])
             if status == stepper.T1_DUE:
                 y, kern = _due_t1s(run, y, time, rec, kern)
@@ -983,7 +990,7 @@ def _fixed_compiled(run, rec, verts, time, save_times, opts, bar):
             status, done = stepper.fixed(y, kern.ks, kern.ys, n, h, method == "rk4", st, cnt,
                                          kern.ctrl(run, 0.0, max_steps, 0.0), kern.scene())
             n -= done
-            dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before)
+            dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before, kern)
             time = float(st[0])
             counts = (int(cnt[0]), 0, run.n_evals)
             if status == stepper.T1_DUE:

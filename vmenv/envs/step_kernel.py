@@ -311,7 +311,9 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
         else:
             n_left = n_sub - result[b, 1]
             # no T2 here (tri empty, t2_area 0): the spaces are sized by the starting cells
-            ctrl = (0.0, MAX_STEPS, check_simple, fb[b, B_THR], skip[b, :ne], 0.0, np.empty(0, dtype=np.int64), 0.0)
+            # no border-crossing test either (bseg empty): the batched envs check cells only
+            ctrl = (0.0, MAX_STEPS, check_simple, fb[b, B_THR], skip[b, :ne], 0.0, np.empty(0, dtype=np.int64), 0.0,
+                    np.empty((0, 2), dtype=np.int64))
             cnt[b, 0] = 0
             st_loop, done = stepper.fixed(y, kb, ys[b, :nv], n_left, h, rk4, st[b], cnt[b], ctrl, scene)
             result[b, 1] += done

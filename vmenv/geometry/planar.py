@@ -50,27 +50,40 @@ class Dynamics(DynamicsBase):
         if self.use_ext:
             np.add.at(self.ext, topo.border_edge_ids, tissue.line_tension)
         self.border = tissue.border
+        # border segments (none in a periodic tissue) and their cells: the outline must stay simple
+        self.border_seg = np.array(topo.border_segments if not self.periodic else np.zeros((0, 2)), dtype=np.int64)
+        self.border_seg_cells = np.array(topo.he_cell[topo.twin < 0], dtype=np.int64)
+        self.last_verts = None  # the state last evaluated (bad_cells tests its border)
         self.constrained = topo.border_vertices if tissue.border in ("fixed", "driven") else None
         self.velocity_field = tissue.border_velocity
 
     def update_geometry(self, verts):
+        self.last_verts = verts
         self.n_flagged = km.geometry(verts, self.edges, self.shifts, self.ptr, self.he_edge, self.he_sign,
                                      self.ev, self.area, self.perim, self.flags)
         return self.n_flagged
 
     def bad_cells(self, check_simple=True):
         """Invalid (non-finite, clockwise or degenerate) cells at the state last evaluated,
-        and, with check_simple, self-intersecting ones."""
+        and, with check_simple, self-intersecting ones and the two cells of the first pair of
+        border edges that cross (a border folded onto itself; the compiled loops test the same)."""
         if self.n_flagged == 0:
-            return np.zeros(0, dtype=np.int64)
-        if not check_simple:
-            return np.flatnonzero(self.flags == km.INVALID)
-        return km.bad_cells(self.ptr, self.he_edge, self.he_sign, self.ev, self.flags)
+            bad = np.zeros(0, dtype=np.int64)
+        elif not check_simple:
+            bad = np.flatnonzero(self.flags == km.INVALID)
+        else:
+            bad = km.bad_cells(self.ptr, self.he_edge, self.he_sign, self.ev, self.flags)
+        if check_simple and bad.size == 0 and self.border_seg.shape[0] and self.last_verts is not None:
+            k, m = km.border_crossing(self.last_verts, self.border_seg)
+            if k >= 0:
+                bad = np.unique(self.border_seg_cells[[k, m]])
+        return bad
 
     def raw_forces(self, verts, out=None):
         """-dE/dr at verts."""
         if out is None:
             out = np.empty_like(verts)
+        self.last_verts = verts
         self.n_flagged = km.evaluate(verts, self.edges, self.shifts, self.edge_cells, self.ptr, self.he_edge,
                                      self.he_sign, self.ka, self.a0, self.kl, self.l0, self.ext, self.use_ext,
                                      self.zpg, self.ev, self.area, self.perim, self.flags, self.hp, self.tc, out)

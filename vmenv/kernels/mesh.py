@@ -228,6 +228,33 @@ def _segments_cross(ax, ay, bx, by, cx, cy, dx, dy):
 
 
 @njit(cache=True, error_model="numpy")
+def border_crossing(verts, seg):
+    """(k, l), the first two rows of seg (border segments i -> j, absolute positions: a tissue
+    with a border) that cross without sharing a vertex, or (-1, -1): the outline of a bordered
+    tissue must stay simple.  A free border that folds onto itself (a vertex crossing another
+    cell's border edge) passes every per-cell test.  O(Nb^2) pairs behind a bounding-box test;
+    Nb grows as sqrt(N), so the cost grows as N, like a force pass."""
+    nb = seg.shape[0]
+    for k in range(nb):
+        a = seg[k, 0]
+        b = seg[k, 1]
+        ax, ay, bx, by = verts[a, 0], verts[a, 1], verts[b, 0], verts[b, 1]
+        x0, x1 = min(ax, bx), max(ax, bx)
+        y0, y1 = min(ay, by), max(ay, by)
+        for m in range(k + 1, nb):
+            c = seg[m, 0]
+            d = seg[m, 1]
+            cx, cy, dx, dy = verts[c, 0], verts[c, 1], verts[d, 0], verts[d, 1]
+            if max(cx, dx) < x0 or min(cx, dx) > x1 or max(cy, dy) < y0 or min(cy, dy) > y1:
+                continue
+            if c == a or c == b or d == a or d == b:
+                continue
+            if _segments_cross(ax, ay, bx, by, cx, cy, dx, dy):
+                return k, m
+    return -1, -1
+
+
+@njit(cache=True, error_model="numpy")
 def polygon_is_simple(pts, n):
     """No two non-adjacent edges of the polygon pts[0..n-1] cross (pts needs n+1 rows)."""
     pts[n, 0] = pts[0, 0]

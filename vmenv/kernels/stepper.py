@@ -19,7 +19,8 @@ failure.  What it leaves to its caller:
 
 State in and out: ``st = [t, h, err_prev, h_good, en]`` and ``cnt = [steps, rejected, evals]``.
 The arguments come grouped: ``ctrl = (scale, max_steps, check_simple, t1_threshold, skip,
-rescue_ratio)`` (the controls; :func:`fixed` ignores ``scale`` and ``rescue_ratio``) and
+rescue_ratio, tri, t2_area, bseg)`` (the controls, bseg the border segments whose crossing
+makes a state invalid; :func:`fixed` ignores ``scale`` and ``rescue_ratio``) and
 ``scene = (mesh, params, scratch, cons, vb, grad, gamma)`` (what the force pass reads).  The
 step-size decisions are :mod:`vmenv.kernels.step_control`'s, as in the Python loops.
 
@@ -34,7 +35,7 @@ import math
 import numpy as np
 from numba import njit
 
-from .mesh import INVALID, bad_cells, evaluate, evaluate_unchecked
+from .mesh import INVALID, bad_cells, border_crossing, evaluate, evaluate_unchecked
 from .step_control import (DOPRI5_ALPHA, DOPRI5_BETA, DOPRI5_ORDER, err_memory, reject_factor, stalled, step_factor,
                            underflow)
 
@@ -98,6 +99,17 @@ def _n_bad(nflag, check_simple, mesh, scratch):
 
 
 @njit(cache=True, error_model="numpy")
+def _n_invalid(ys, nflag, check_simple, mesh, scratch, bseg):
+    """Dynamics.bad_cells of the state ys last evaluated, as a count (the border test, when no
+    cell is bad, counts 1 for a pair of crossing border segments, as bad_cells names two)."""
+    n = _n_bad(nflag, check_simple, mesh, scratch)
+    if n == 0 and check_simple and bseg.shape[0] > 0:
+        if border_crossing(ys, bseg)[0] >= 0:
+            n = 1
+    return n
+
+
+@njit(cache=True, error_model="numpy")
 def _t1_due(ev, threshold, skip):
     for e in range(ev.shape[0]):
         if ev[e, 2] < threshold and not skip[e]:
@@ -124,7 +136,7 @@ def dopri5(y, ks, ys, t_target, st, cnt, ctrl, scene):
     Returns REACHED (st[0] == t_target), T1_DUE, RESCUE, UNDERFLOW or MAX_STEPS; y, ks[0],
     st and cnt are updated in place.
     """
-    scale, max_steps, check_simple, t1_threshold, skip, rescue_ratio, tri, t2_area = ctrl
+    scale, max_steps, check_simple, t1_threshold, skip, rescue_ratio, tri, t2_area, bseg = ctrl
     mesh, scratch = scene[0], scene[2]
     ev = scratch[0]
     nv = y.shape[0]
@@ -165,7 +177,7 @@ def dopri5(y, ks, ys, t_target, st, cnt, ctrl, scene):
                 acc += q * q
                 finite = finite and math.isfinite(ks[6, i, d])
         en = math.sqrt(acc / n_coord) if n_coord else 0.0
-        n_bad = _n_bad(nflag, check_simple, mesh, scratch)
+        n_bad = _n_invalid(ys, nflag, check_simple, mesh, scratch, bseg)
         st[4] = en
         if math.isfinite(en) and en <= 1.0 and n_bad == 0 and finite:
             t = t_target if last else t + h_try
@@ -212,6 +224,7 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, ctrl, scene):
     the scratch at the invalid one) or MAX_STEPS.
     """
     max_steps, check_simple, t1_threshold, skip, tri, t2_area = ctrl[1], ctrl[2], ctrl[3], ctrl[4], ctrl[6], ctrl[7]
+    bseg = ctrl[8]
     mesh, scratch = scene[0], scene[2]
     ev = scratch[0]
     nv = y.shape[0]
@@ -249,7 +262,7 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, ctrl, scene):
         finite = True
         for i in range(nv):
             finite = finite and math.isfinite(ks[4, i, 0]) and math.isfinite(ks[4, i, 1])
-        if _n_bad(nflag, check_simple, mesh, scratch) > 0 or not finite:
+        if _n_invalid(ys, nflag, check_simple, mesh, scratch, bseg) > 0 or not finite:
             return INVALID_STEP, done
         for i in range(nv):
             y[i, 0] = ys[i, 0]

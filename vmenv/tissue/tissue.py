@@ -464,12 +464,25 @@ class Tissue(CellTissueBase):
         bad = km.bad_cells(topo.ptr, topo.he_edge, topo.he_sign, ev, flags)
         if bad.size:
             raise InputError(f"cell {int(bad[0])} is self-intersecting")
+        if not self._periodic:
+            self._check_border_simple()
         if self._periodic:
             total = float(np.sum(self.areas()))
             box_area = float(self._box[0] * self._box[1])
             if abs(total - box_area) > 1e-8 * box_area:
                 raise InputError(f"periodic cells cover area {total:.12g}, but the box has area {box_area:.12g}; they do not tile it once")
         del nv
+
+    def _check_border_simple(self):
+        """The outline of a bordered tissue is simple: no two border edges cross (a free border
+        folded onto itself, a vertex across another cell's border edge, passes the per-cell tests)."""
+        seg = np.asarray(self._topo.border_segments, dtype=np.int64)
+        k, m = km.border_crossing(self._v, seg)
+        if k >= 0:
+            cells = self._topo.he_cell[self._topo.twin < 0]
+            (a, b), (c, d) = seg[k], seg[m]
+            raise InputError(f"border edges {int(a)}->{int(b)} (cell {int(cells[k])}) and {int(c)}->{int(d)} "
+                             f"(cell {int(cells[m])}) cross: the border folds onto itself (cells overlap)")
 
     def _check_minimum_image(self):
         """Every edge must be shorter than half the box, or its image shift is ambiguous, and
