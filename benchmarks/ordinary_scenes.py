@@ -13,8 +13,15 @@ Every run goes in its own process with a wall-time budget; a run that overruns i
 reported as ``timeout`` (a failure), never waited for.  Printed per kind: completion rate,
 topological events per unit time, median and max wall time, and each failure's reason.
 
+With ``--rtols`` (e.g. ``--rtols 1e-5 1e-6 1e-7``) every integrated kind runs at each
+tolerance and a last table prints the T1s (and T2s) per unit time of each kind at each rtol,
+with the event count (its Poisson spread, sqrt(n), is the noise to judge the rates by): once
+the integration is converged the rate of topological events should not depend on rtol.
+
 ``python -m benchmarks --only ordinary_scenes`` (``--quick``: fewer seeds), or
-``python -m benchmarks.ordinary_scenes --seeds 5 --kinds periodic_raw``.
+``python -m benchmarks.ordinary_scenes --seeds 5 --kinds periodic_raw``, or
+``python -m benchmarks.ordinary_scenes --seeds 1 --kinds periodic_raw patch_tension patch_shear
+--rtols 1e-5 1e-6 1e-7``.
 """
 
 from __future__ import annotations
@@ -61,20 +68,23 @@ def floppy_scene(seed, n=64):
     return t.replace(K_A=1.0, A0=1.0, K_L=0.1, L0=4.7)
 
 
-def scenes(kind, seeds):
-    """(kind, seed, p0, t_end) of every run of a kind."""
+RTOL = 1e-6  # integrate's default
+
+
+def scenes(kind, seeds, rtol=RTOL):
+    """(kind, seed, p0, t_end, rtol) of every run of a kind."""
     if kind in ("periodic_raw", "periodic_relaxed"):
-        return [(kind, s, p0, 30.0) for s in seeds for p0 in (3.7, 3.9, 4.1)]
+        return [(kind, s, p0, 30.0, rtol) for s in seeds for p0 in (3.7, 3.9, 4.1)]
     if kind == "patch_tension":
-        return [(kind, s, p0, 20.0) for s in seeds for p0 in (3.7, 4.0)]
+        return [(kind, s, p0, 20.0, rtol) for s in seeds for p0 in (3.7, 4.0)]
     if kind == "patch_shear":
-        return [(kind, s, 3.8, 10.0) for s in seeds]
-    return [(kind, s, 4.7, 0.0) for s in seeds]
+        return [(kind, s, 3.8, 10.0, rtol) for s in seeds]
+    return [(kind, s, 4.7, 0.0, rtol) for s in seeds]
 
 
 def run_one(spec):
     """One run: (status, message, n_t1, n_t2, t_end, wall seconds, valid); never raises."""
-    kind, seed, p0, t_end = spec
+    kind, seed, p0, t_end, rtol = spec
     import vmenv
     from vmenv import relax
     from vmenv.errors import SimulationError
@@ -97,7 +107,7 @@ def run_one(spec):
             t = patch_scene(seed, p0)
         else:
             t = shear_scene(seed, p0)
-        tr = vmenv.integrate(t, t_end)
+        tr = vmenv.integrate(t, t_end, rtol=rtol)
         _valid(tr.tissue)
         n2 = len(getattr(tr, "t2_events", []))
         return "completed", "", tr.n_t1, n2, t_end, time.perf_counter() - t0, True
@@ -122,42 +132,70 @@ def _run_with_budget(spec, budget):
             return "timeout", f"over the wall-time budget of {budget:.0f} s", 0, 0, 0.0, budget, True
 
 
-def run(quick, out=None, kinds=KINDS, n_seeds=None):
+def run(quick, out=None, kinds=KINDS, n_seeds=None, rtols=(RTOL,)):
     n_seeds = n_seeds or (2 if quick else 5)
     seeds = list(range(1, n_seeds + 1))
     res = {}
-    for kind in kinds:
-        rows = []
-        for spec in scenes(kind, seeds):
-            r = _run_with_budget(spec, BUDGET_S[kind])
-            rows.append((spec, r))
-            status, msg, n1, n2, t_end, wall, _ = r
-            print(f"  {kind:17s} seed {spec[1]} p0 {spec[2]}: {status:13s} {wall:6.1f} s  T1 {n1:4d} T2 {n2:3d}  {msg}",
-                  flush=True)
-        done = [r for _, r in rows if r[0] == "completed"]
-        span = sum(r[4] for r in done)
-        walls = [r[5] for _, r in rows]
-        res[kind] = {
-            "runs": len(rows), "completed": len(done), "rate": len(done) / max(1, len(rows)),
-            "t1_per_time": sum(r[2] for r in done) / span if span else None,
-            "t2_per_time": sum(r[3] for r in done) / span if span else None,
-            "wall_median_s": float(np.median(walls)), "wall_max_s": float(np.max(walls)),
-            "failures": [{"seed": s[1], "p0": s[2], "status": r[0], "message": r[1]} for s, r in rows
-                         if r[0] != "completed"],
-        }
-        d = res[kind]
-        print(f"{kind}: {d['completed']}/{d['runs']} completed ({100 * d['rate']:.0f}%), "
-              f"wall median {d['wall_median_s']:.1f} s max {d['wall_max_s']:.1f} s, "
-              f"T1/time {d['t1_per_time']}, T2/time {d['t2_per_time']}", flush=True)
+    for rtol in rtols:
+        tag = "" if len(rtols) == 1 else f" rtol={rtol:g}"
+        for kind in kinds:
+            if kind == "relax_floppy" and rtol != rtols[0]:
+                continue  # relax has no rtol
+            res[kind + tag] = _run_kind(kind, seeds, rtol)
+    if len(rtols) > 1:
+        _print_rates(res, kinds, rtols)
     return res
+
+
+def _print_rates(res, kinds, rtols):
+    print("topological events per unit time (completed runs; n = events) by rtol:")
+    print("  " + f"{'kind':17s}" + "".join(f"{f'rtol={r:g}':>24s}" for r in rtols))
+    for kind in kinds:
+        if kind == "relax_floppy":
+            continue
+        cells = []
+        for r in rtols:
+            d = res[f"{kind} rtol={r:g}"]
+            rate = "-" if d["t1_per_time"] is None else f"T1 {d['t1_per_time']:.2f} (n={d['n_t1']})"
+            cells.append(f"{rate:>24s}")
+        print(f"  {kind:17s}" + "".join(cells), flush=True)
+
+
+def _run_kind(kind, seeds, rtol):
+    """Every run of a kind at one rtol, printed as it ends, and the kind's summary."""
+    rows = []
+    for spec in scenes(kind, seeds, rtol):
+        r = _run_with_budget(spec, BUDGET_S[kind])
+        rows.append((spec, r))
+        status, msg, n1, n2, t_end, wall, _ = r
+        print(f"  {kind:17s} seed {spec[1]} p0 {spec[2]}: {status:13s} {wall:6.1f} s  T1 {n1:4d} T2 {n2:3d}  {msg}",
+              flush=True)
+    done = [r for _, r in rows if r[0] == "completed"]
+    span = sum(r[4] for r in done)
+    walls = [r[5] for _, r in rows]
+    d = {
+        "runs": len(rows), "completed": len(done), "rate": len(done) / max(1, len(rows)), "rtol": rtol,
+        "n_t1": sum(r[2] for r in done), "n_t2": sum(r[3] for r in done),
+        "t1_per_time": sum(r[2] for r in done) / span if span else None,
+        "t2_per_time": sum(r[3] for r in done) / span if span else None,
+        "wall_median_s": float(np.median(walls)), "wall_max_s": float(np.max(walls)),
+        "failures": [{"seed": s[1], "p0": s[2], "status": r[0], "message": r[1]} for s, r in rows
+                     if r[0] != "completed"],
+    }
+    print(f"{kind} (rtol {rtol:g}): {d['completed']}/{d['runs']} completed ({100 * d['rate']:.0f}%), "
+          f"wall median {d['wall_median_s']:.1f} s max {d['wall_max_s']:.1f} s, "
+          f"T1/time {d['t1_per_time']}, T2/time {d['t2_per_time']}", flush=True)
+    return d
 
 
 def main(argv=None):
     p = argparse.ArgumentParser(prog="python -m benchmarks.ordinary_scenes", description=__doc__)
     p.add_argument("--seeds", type=int, default=3)
     p.add_argument("--kinds", nargs="+", choices=KINDS, default=list(KINDS))
+    p.add_argument("--rtols", nargs="+", type=float, default=[RTOL],
+                   help="run the integrated kinds at each of these tolerances and print the event rates side by side")
     a = p.parse_args(argv)
-    run(False, kinds=a.kinds, n_seeds=a.seeds)
+    run(False, kinds=a.kinds, n_seeds=a.seeds, rtols=tuple(a.rtols))
 
 
 if __name__ == "__main__":
