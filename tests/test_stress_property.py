@@ -1,5 +1,6 @@
 """Property: every hard scene completes valid and within tolerance, or stops cleanly."""
 
+import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
@@ -26,3 +27,37 @@ def test_scenes_are_reproducible_from_their_seed():
     a, b = make_scene(123), make_scene(123)
     assert a.kind == b.kind and (a.tissue.vertices == b.tissue.vertices).all()
     assert run_scene(a).status == run_scene(b).status
+
+
+def test_t1_off_error_names_the_topological_change_it_needed():
+    import vmenv
+    from benchmarks.stress import _topology_needed
+    from vmenv.dynamics.integrate import TOPOLOGY_NEEDED
+    from vmenv.errors import SimulationError
+
+    scene = make_scene(41)  # an aspect scene with T1s off: an edge collapses at t ~ 0.15
+    assert scene.kind == "aspect" and not scene.t1
+    run = run_scene(scene)
+    assert run.status == "clean_error" and run.details["topology_needed"]
+    try:
+        vmenv.integrate(scene.tissue, scene.t_end, method=scene.method, rtol=scene.rtol, t1=False)
+    except SimulationError as exc:
+        msg = str(exc)
+        assert TOPOLOGY_NEEDED in msg and "t1=True" in msg and "below the T1 threshold" in msg
+        assert _topology_needed(scene, exc)
+    else:
+        raise AssertionError("the fixed-topology run was expected to need a T1")
+
+
+def test_a_solid_scene_with_t1s_off_is_not_counted_as_needing_a_topological_change():
+    scene = make_scene(27)  # a stiff scene drawn with T1s off that runs to its end
+    assert not scene.t1
+    out = run_scene(scene)
+    assert out.status == "completed" and not out.details.get("topology_needed")
+
+
+@pytest.mark.parametrize("seed", [37, 52, 55, 65])
+def test_soak_scenes_held_by_a_zero_width_spike_complete(seed):
+    # each stopped on main at d94a69e with a step-size underflow on a cell folded onto itself
+    out = run_scene(make_scene(seed))
+    assert out.status == "completed", out.message

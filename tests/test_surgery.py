@@ -219,3 +219,40 @@ def test_vertex_ids_survive_compaction():
     assert out.n_vertices == t.n_vertices - 2 * tr.n_t2
     # each surviving vertex is where the run's array has it
     assert np.array_equal(out.vertices, tr.vertices[-1][out.vertex_ids])
+
+
+def _spiked():
+    """Cell 0 with a zero-width spike (tip 3, base vertices 2 and 4 0.002 apart) between
+    cell 1 (right) and cell 2 (left)."""
+    v = np.array([[0, 0], [2, 0], [1.001, 1.2], [1.0, 3.0], [0.999, 1.0], [3, 0], [3, 4], [-1, 4], [-1, 0]], float)
+    return Tissue(v, [[0, 1, 2, 3, 4], [1, 5, 6, 3, 2], [0, 4, 3, 6, 7, 8]])
+
+
+def test_fold_gives_a_zero_width_spike_to_the_neighbour_without_moving_a_vertex():
+    t = _spiked()
+    tips = surgery.fold_tips(t.vertices, t.topology, None, False, 0, 0.1)
+    assert [k for _, k in tips] == [3] and tips[0][0] < 0.01  # the tip, and how thin it is
+    plan = surgery.plan_fold(t.vertices, t.topology, None, False, 0, 3, 0.5)
+    verts, topo, keep = surgery.rebuild(t.vertices, t.topology, [plan])
+    out = t.with_topology(topo, verts)
+    _check_mesh(out)
+    assert np.array_equal(verts, t.vertices)
+    # cell 0 drops the tip; the cell across the longer spike edge (3 -> 4) runs through the
+    # nearer base vertex 2; the sliver's area changes hands, the total does not
+    assert surgery.cell_list(topo, 0) == [0, 1, 2, 4]
+    assert surgery.cell_list(topo, 2) == [0, 4, 2, 3, 6, 7, 8]
+    assert surgery.cell_list(topo, 1) == surgery.cell_list(t.topology, 1)
+    da = out.areas() - t.areas()
+    assert da[0] < 0 and da[2] == pytest.approx(-da[0], abs=1e-12) and da[1] == 0.0
+    assert plan.event.kind == "fold" and plan.event.lost == (0, 1) and plan.event.gained == (1, 2)
+    # the tip is left two-fold between cells 1 and 2: a short edge there merges it away
+    assert topo.vertex_degree[3] == 2
+    e = int(np.flatnonzero(np.all(np.sort(topo.edges, axis=1) == [2, 3], axis=1))[0])
+    assert surgery.t1_form(topo, e, set(topo.border_vertices.tolist()))[0] == "merge"
+
+
+def test_a_triangle_has_no_fold():
+    t = generate.hexagonal(4, 4)
+    tri = Tissue(np.array([[0, 0], [1, 0], [0, 1.0]]), [[0, 1, 2]])
+    assert surgery.plan_fold(tri.vertices, tri.topology, None, False, 0, 0, 0.0) is None
+    assert surgery.fold_tips(t.vertices, t.topology, t.box_lengths, True, 0, 0.1) == []  # no spike in a hexagon
