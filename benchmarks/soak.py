@@ -2,7 +2,12 @@
 outcomes.  ``python -m benchmarks.soak --n 10000 [--seed0 0] [--out DIR]``.
 
 NaN escapes, invalid meshes and unexpected exceptions must be 0; every such scene is listed
-with its seed (``benchmarks.stress.make_scene(seed)`` rebuilds it).
+with its seed (``benchmarks.stress.make_scene(seed)`` rebuilds it).  Completions are counted
+per kind and in the classes of :func:`benchmarks.stress.completion`: ``ordinary`` (the
+must-hold: 95%), ``ordinary_t1_on``, ``fixed_topology`` (T1s off: a clean error that says a
+topological change was needed, confirmed by the T1-on twin, is the right answer; any other
+failure there is an engine failure and counts against ``ordinary``) and ``provoked``.  Every
+ordinary failure is listed with its cause (``ordinary_failures``).
 """
 
 from __future__ import annotations
