@@ -413,12 +413,11 @@ class _Run:
         if not ok:
             return None
         first = self._before
-        cid = self.dyn.tissue.cell_ids[fold[0]] if hasattr(self.dyn.tissue, "cell_ids") else fold[0]
+        cid = self.dyn.tissue.cell_ids[fold[0]]  # folds are planar: cells have ids
         for _ in range(FOLD_CHAIN):
             if self._valid_after(trial, probe, time):
                 return trial
-            c = int(np.flatnonzero(self.dyn.tissue.cell_ids == cid)[0]) if hasattr(self.dyn.tissue, "cell_ids") else cid
-            more = self._folds(trial, [c])
+            more = self._folds(trial, np.flatnonzero(self.dyn.tissue.cell_ids == cid))
             if not more:
                 break
             trial, ok = self._apply(trial, none, time, recorder, folds=(more[0][1:],))
