@@ -24,15 +24,19 @@ translated.
 
 Every accepted step is checked: finite positions and forces, every cell counter-clockwise
 and simple (the force pass flags cells for free; only non-convex ones get the full
-self-intersection test).  Topological events (:mod:`vmenv.surgery`) are applied between
+self-intersection test) and, in a tissue with a border, no two border edges crossing (a
+free border folded onto itself).  Topological events (:mod:`vmenv.surgery`) are applied between
 steps: T1s on edges below ``t1_threshold`` (in the bulk and at free, fixed and driven
 borders) and T2s of triangles below ``t2_area``.  An adaptive method rejects a failing step
 and shrinks it; when the step has shrunk 1e4-fold against a cell that keeps pinching (an
 edge next to a recent T1 buckling, a vertex pushed onto an edge of its own cell), it tries
 the event that unblocks it (a "rescue", listed with the others): a T2 of a small blocking
-triangle, or a T1 on an edge of the blocking cell or of its neighbours, with the new edge in
-one of several geometries; it is kept if the mesh is valid and the blocking cell can then
-move on further than before.  A fixed-step method raises :class:`vmenv.SimulationError`
+triangle, a T1 on an edge of the blocking cell or of its neighbours, with the new edge in
+one of several geometries, or a fold of a zero-width spike of the blocking cell (a T3-like
+event that moves no vertex, :func:`vmenv.tissue.surgery.plan_fold`); it is kept if the mesh
+is valid and the blocking cell can then move on further than before.  With ``t1=False`` a
+run that stops where its physics needed such an event says so (:data:`TOPOLOGY_NEEDED`,
+naming the collapsed edge or the pinching cells) and tells the user to switch T1s on.  A fixed-step method raises :class:`vmenv.SimulationError`
 naming the step, the time and the cells, with the last valid tissue and the trajectory so
 far attached; so does an adaptive one whose step underflows.  Every such decision uses
 lengths and areas only, so gauge-equivalent tissues make the same ones.
