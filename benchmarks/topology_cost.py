@@ -1,5 +1,5 @@
-"""Cost of the per-step topology checks (due T1s and T2s) against one force evaluation at
-1,600 cells: ``python -m benchmarks.topology_cost``."""
+"""Cost of the per-step topology checks (due T1s and T2s; the border test of a free patch)
+against one force evaluation at 1,600 cells: ``python -m benchmarks.topology_cost``."""
 import time
 
 import numpy as np
@@ -23,3 +23,17 @@ nv = t.n_vertices
 print(f"1600 cells, {tri.size} triangles: one checked evaluation {te*1e9/nv:.1f} ns/vertex; "
       f"T1 check {t1*1e9/nv:.2f} ns/vertex; T1+T2 check {t2*1e9/nv:.2f} ns/vertex "
       f"({100*t2/te:.1f}% of one evaluation, {100*t2/(6*te):.1f}% of a dopri5 step)")
+
+# the border test (issue 14): a free patch of 1,600 cells, every pair of border edges behind a
+# bounding box, once per accepted step (the stage-7 evaluation), against that evaluation
+from vmenv.kernels import mesh as km  # noqa: E402
+
+p = generate.voronoi_patch(1600, seed=1, lloyd=2)
+dp = p.dynamics(); xp = p.vertices.copy(); outp = np.empty_like(xp)
+mp, pp, sp = dp.kernel_tables()
+scene_p = (mp, pp, sp, cons, vb, g, 1.0)
+tep = bench(lambda: stepper._velocity(xp, outp, scene_p, True), 500)
+tb = bench(lambda: km.border_crossing(xp, dp.border_seg), 500)
+print(f"free patch, 1600 cells, {dp.border_seg.shape[0]} border edges: border test {tb*1e6:.1f} us against one "
+      f"checked evaluation {tep*1e6:.1f} us ({100*tb/tep:.1f}% of one evaluation, {100*tb/(6*tep):.1f}% of a "
+      "dopri5 step)")

@@ -229,28 +229,38 @@ def _segments_cross(ax, ay, bx, by, cx, cy, dx, dy):
 
 @njit(cache=True, error_model="numpy")
 def border_crossing(verts, seg):
-    """(k, l), the first two rows of seg (border segments i -> j, absolute positions: a tissue
-    with a border) that cross without sharing a vertex, or (-1, -1): the outline of a bordered
-    tissue must stay simple.  A free border that folds onto itself (a vertex crossing another
-    cell's border edge) passes every per-cell test.  O(Nb^2) pairs behind a bounding-box test;
-    Nb grows as sqrt(N), so the cost grows as N, like a force pass."""
+    """(k, l), two rows of seg (border segments i -> j, absolute positions: a tissue with a
+    border) that cross without sharing a vertex, or (-1, -1): the outline of a bordered tissue
+    must stay simple.  A free border that folds onto itself (a vertex crossing another cell's
+    border edge) passes every per-cell test.  A sweep along x: segments sorted by their left
+    end, each compared only with those that start before it ends (and overlap it in y), so
+    the cost is about Nb log Nb for Nb ~ sqrt(N) border segments."""
     nb = seg.shape[0]
+    x0 = np.empty(nb)
+    x1 = np.empty(nb)
     for k in range(nb):
+        a = verts[seg[k, 0], 0]
+        b = verts[seg[k, 1], 0]
+        x0[k] = min(a, b)
+        x1[k] = max(a, b)
+    order = np.argsort(x0)
+    for p in range(nb):
+        k = order[p]
         a = seg[k, 0]
         b = seg[k, 1]
         ax, ay, bx, by = verts[a, 0], verts[a, 1], verts[b, 0], verts[b, 1]
-        x0, x1 = min(ax, bx), max(ax, bx)
         y0, y1 = min(ay, by), max(ay, by)
-        for m in range(k + 1, nb):
+        for q in range(p + 1, nb):
+            m = order[q]
+            if x0[m] > x1[k]:
+                break
             c = seg[m, 0]
             d = seg[m, 1]
             cx, cy, dx, dy = verts[c, 0], verts[c, 1], verts[d, 0], verts[d, 1]
-            if max(cx, dx) < x0 or min(cx, dx) > x1 or max(cy, dy) < y0 or min(cy, dy) > y1:
-                continue
-            if c == a or c == b or d == a or d == b:
+            if max(cy, dy) < y0 or min(cy, dy) > y1 or c == a or c == b or d == a or d == b:
                 continue
             if _segments_cross(ax, ay, bx, by, cx, cy, dx, dy):
-                return k, m
+                return min(k, m), max(k, m)
     return -1, -1
 
 
