@@ -18,7 +18,7 @@ The final tyssue mesh is rebuilt as a :class:`vmenv.Tissue` and checked with our
 against ours (same physics).  The engine's own runs of the same scenes are in
 :mod:`benchmarks.ordinary_scenes`.
 
-``python -m benchmarks.peers_ordinary [--seeds 3] [--dt 0.01] [--budget 600] [--threshold 0.02]`` (the tyssue venv
+``python -m benchmarks.peers_ordinary [--seeds 3] [--dt 0.01] [--budget 600] [--threshold 0.02] [--t-end 20]`` (the tyssue venv
 of :mod:`benchmarks.peers` must exist: ``python -m benchmarks --only peers --peers``).
 """
 
@@ -141,14 +141,14 @@ def run_one(seed, p0, dt, budget, t_end=T_END, threshold=None):
             "energy_rel_diff": abs(out["energy0"] - vmenv.energy(t)) / abs(vmenv.energy(t))}
 
 
-def run(n_seeds=3, dt=0.01, budget=600.0, threshold=None):
+def run(n_seeds=3, dt=0.01, budget=600.0, threshold=None, t_end=T_END):
     if not peers.python().exists() or not peers._has_tyssue():
         print(f"  tyssue not installed in {peers.VENV}; run python -m benchmarks --only peers --peers")
         return {"skipped": "no tyssue venv"}
     rows = []
     for seed in range(1, n_seeds + 1):
         for p0 in P0S:
-            row = run_one(seed, p0, dt, budget, threshold=threshold)
+            row = run_one(seed, p0, dt, budget, t_end=t_end, threshold=threshold)
             rows.append(row)
             print(f"  tyssue patch seed {seed} p0 {p0}: {row['status']:9s} {row['seconds']:6.1f} s, t reached "
                   f"{row.get('t_reached', float('nan')):.2f}, cells {row.get('n_cells')}, valid by our validator: "
@@ -158,8 +158,8 @@ def run(n_seeds=3, dt=0.01, budget=600.0, threshold=None):
     valid = [r for r in done if r.get("valid")]
     thr = "tyssue's default" if threshold is None else f"{threshold:g} sqrt(<A>) (ours)"
     print(f"tyssue 0.8.0 EulerSolver dt={dt}, auto_reconnect, threshold_length {thr}: {len(done)}/{len(rows)} "
-          f"completed to t = {T_END}, {len(valid)}/{len(done)} of those valid by our validator")
-    return {"runs": rows, "completed": len(done), "valid": len(valid), "dt": dt, "threshold": threshold}
+          f"completed to t = {t_end}, {len(valid)}/{len(done)} of those valid by our validator")
+    return {"runs": rows, "completed": len(done), "valid": len(valid), "dt": dt, "threshold": threshold, "t_end": t_end}
 
 
 def main(argv=None):
@@ -169,8 +169,9 @@ def main(argv=None):
     p.add_argument("--budget", type=float, default=600.0, help="wall-time budget per run, seconds")
     p.add_argument("--threshold", type=float, default=None,
                    help="tyssue's threshold_length in units of sqrt(<A>) (default: tyssue's own, 1e-3); ours is 0.02")
+    p.add_argument("--t-end", type=float, default=T_END, help="end time (the engine's benchmark runs to 20)")
     a = p.parse_args(argv)
-    run(a.seeds, a.dt, a.budget, a.threshold)
+    run(a.seeds, a.dt, a.budget, a.threshold, a.t_end)
 
 
 if __name__ == "__main__":
