@@ -2,7 +2,12 @@
 outcomes.  ``python -m benchmarks.soak --n 10000 [--seed0 0] [--out DIR]``.
 
 NaN escapes, invalid meshes and unexpected exceptions must be 0; every such scene is listed
-with its seed (``benchmarks.stress.make_scene(seed)`` rebuilds it).
+with its seed (``benchmarks.stress.make_scene(seed)`` rebuilds it).  Completions are counted
+per kind and in the classes of :func:`benchmarks.stress.completion`: ``ordinary`` (the
+must-hold: 95%), ``ordinary_t1_on``, ``fixed_topology`` (T1s off: a clean error that says a
+topological change was needed, confirmed by the T1-on twin, is the right answer; any other
+failure there is an engine failure and counts against ``ordinary``) and ``provoked``.  Every
+ordinary failure is listed with its cause (``ordinary_failures``).
 """
 
 from __future__ import annotations
@@ -13,7 +18,7 @@ import time
 from collections import Counter
 from pathlib import Path
 
-from benchmarks.stress import FAILURES, completion, count, make_scene, run_scene
+from benchmarks.stress import FAILURES, PROVOKED, completion, count, make_scene, run_scene
 from vmenv.data.jsonio import write_json
 
 from . import common
@@ -45,6 +50,13 @@ def _summary(outcomes, n, seed0, t0):
         "by_kind": {f"{k}/{s}": v for (k, s), v in sorted(by_kind.items())},
         "failures": [{"seed": o.seed, "kind": o.kind, "status": o.status, "message": o.message}
                      for o in outcomes if o.status in FAILURES][:50],
+        # every ordinary scene that did not complete (bar the fixed-topology ones whose right
+        # answer was the topological error), with its cause
+        "ordinary_failures": [{"seed": o.seed, "kind": o.kind, "t1": o.details.get("t1"), "status": o.status,
+                               "message": o.message} for o in outcomes
+                              if o.kind not in PROVOKED and o.status != "completed"
+                              and not o.details.get("topology_needed")],
+        "topology_needed_seeds": [o.seed for o in outcomes if o.details.get("topology_needed")],
         "inaccurate": [{"seed": o.seed, "kind": o.kind, "error_in_rtol_ell": o.error}
                        for o in outcomes if o.status == "inaccurate"][:50],
         "outgrew_box_seeds": [o.seed for o in outcomes if o.status == "outgrew_box"][:50],
@@ -69,7 +81,10 @@ def main(argv=None):
     for kind, c in res["completion"].items():
         rate = "-" if c["rate"] is None else f"{100 * c['rate']:.1f}%"
         tag = " (built to fail)" if c.get("provoked") else ""
-        print(f"  {kind:12s} {c['completed']:5d}/{c['n']:5d} completed {rate}{tag}")
+        if "topology_needed" in c:
+            tag = (f"; {c['topology_needed']} clean 'topological change needed' errors (the right answer), "
+                   f"{c['engine_failures']} engine failures")
+        print(f"  {kind:15s} {c['completed']:5d}/{c['n']:5d} completed {rate}{tag}")
 
 
 if __name__ == "__main__":

@@ -30,9 +30,10 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..tissue.surgery import T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, short_edges, t1_moves
+from ..tissue.surgery import T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, fold_tips, short_edges, t1_moves
 
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
+FOLD_CHAIN = 3  # a rescue fold may zip a spike of up to this many vertices
 PROBE = 0.25  # a rescue must let the fastest vertex move further (up to this many t1_threshold) than before
 PROBE_HALVINGS = 16  # ... measured down to PROBE * 2^-16 t1_threshold
 PROBE_GAIN = 4.0  # ... by this factor at least
@@ -87,6 +88,7 @@ class TopologyEvents:
         self.tissue = tissue
         self.zpg = gauge == "zpg"
         self.dyn = tissue.dynamics(zpg=self.zpg)
+        self.t1_off = not t1  # the caller asked for a fixed topology (fail() then says when it needed a change)
         self.t1 = bool(t1) and self.dyn.supports_t1  # a geometry without neighbour exchange runs without
         ell = math.sqrt(abs(float(np.mean(tissue.areas()))))
         self.ell = ell
@@ -198,11 +200,14 @@ class TopologyEvents:
         self.dyn.update_geometry(verts)
         return verts, False
 
-    def _first_valid(self, verts, cand, tri, time, recorder, probe=None):
+    def _first_valid(self, verts, cand, tri, time, recorder, probe=None, folds=(), n_first=None):
         """(new verts or None, edges and triangles whose event was impossible or invalid).
 
         probe: a distance; an event is then kept only if the Euler step from the new state
-        that moves the fastest vertex that far is valid too (a rescue must unblock the run)."""
+        that moves the fastest vertex that far is valid too (a rescue must unblock the run).
+        folds: (width, cell, entry) of spike folds: those thinner than t1_threshold (a spike of
+        zero width, whose fold moves no vertex) are tried after the T2s and the first n_first
+        T1 candidates (the blocking cells' short edges), the others after every T1."""
         refused_t = []
         for c in tri:
             trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, np.array([c]))
@@ -211,27 +216,63 @@ class TopologyEvents:
             if ok:
                 self._undo()
             refused_t.append(int(c))
+        n_first = len(cand) if n_first is None else n_first
+        thin = [f for f in folds if f[0] < self.t1_threshold]
+        steps = [("t1", e) for e in cand[:n_first]] + [("fold", f) for f in thin] + \
+            [("t1", e) for e in cand[n_first:]] + [("fold", f) for f in folds if f[0] >= self.t1_threshold]
         refused_e = []
-        box, periodic = self.dyn.box, self.dyn.periodic
-        for e in cand:
-            trial, ok = self._apply(verts, np.array([e]), time, recorder)
-            if not ok:
-                refused_e.append(int(e))
-                continue
-            if self._valid_after(trial, probe, time):
+        for what, x in steps:
+            trial = self._try_t1(verts, x, time, recorder, probe) if what == "t1" else \
+                self._zip(verts, x[1:], time, recorder, probe)
+            if trial is not None:
                 return trial, None, None
-            ev = self.events[-1]
-            others = T1_GEOMETRIES[1:] if self.surgery and ev.kind != "corner" else ()
-            for f, centre, angle in others:  # same topology, the new edge in other places
-                length = max(f * self.t1_length, T1_MIN_OVER_THRESHOLD * self.t1_threshold)
-                moves = t1_moves(verts, box, periodic, ev.kind, *ev.vertices, length, centre, angle)
-                for v, r in moves.items():
-                    trial[v] = r
-                if self._valid_after(trial, probe, time):
-                    return trial, None, None
-            self._undo()
-            refused_e.append(int(e))
+            if what == "t1":
+                refused_e.append(int(x))
         return None, np.array(refused_e, np.int64), np.array(refused_t, np.int64)
+
+    def _try_t1(self, verts, e, time, recorder, probe):
+        """The T1 on edge e, its new edge in the first of T1_GEOMETRIES that passes
+        :meth:`_valid_after`; None (undone) if none does."""
+        trial, ok = self._apply(verts, np.array([e]), time, recorder)
+        if not ok:
+            return None
+        if self._valid_after(trial, probe, time):
+            return trial
+        ev = self.events[-1]
+        box, periodic = self.dyn.box, self.dyn.periodic
+        others = T1_GEOMETRIES[1:] if self.surgery and ev.kind not in ("corner", "merge") else ()
+        for f, centre, angle in others:  # same topology, the new edge in other places
+            length = max(f * self.t1_length, T1_MIN_OVER_THRESHOLD * self.t1_threshold)
+            moves = t1_moves(verts, box, periodic, ev.kind, *ev.vertices, length, centre, angle)
+            for v, r in moves.items():
+                trial[v] = r
+            if self._valid_after(trial, probe, time):
+                return trial
+        self._undo()
+        return None
+
+    def _zip(self, verts, fold, time, recorder, probe):
+        """The fold, then (while the cell is still blocked) up to FOLD_CHAIN - 1 more folds of
+        the same cell's narrowest spike (a spike with several vertices zips up one at a time);
+        the new vertices, or None with everything undone."""
+        none = np.zeros(0, np.int64)
+        trial, ok = self._apply(verts, none, time, recorder, folds=(fold,))
+        if not ok:
+            return None
+        first = self._before
+        cid = self.dyn.tissue.cell_ids[fold[0]]  # folds are planar: cells have ids
+        for _ in range(FOLD_CHAIN):
+            if self._valid_after(trial, probe, time):
+                return trial
+            more = self._folds(trial, np.flatnonzero(self.dyn.tissue.cell_ids == cid))
+            if not more:
+                break
+            trial, ok = self._apply(trial, none, time, recorder, folds=(more[0][1:],))
+            if not ok:
+                break
+        self._before = first
+        self._undo()
+        return None
 
     def _free_distance(self, verts, time, blocking):
         """How far (the largest vertex displacement, PROBE * t1_threshold halved down to
@@ -303,6 +344,9 @@ class TopologyEvents:
         keep = (lengths < RESCUE_FACTOR * self.t1_length) | (own & (lengths < 0.5 * self.ell))
         order = np.lexsort((lengths[keep], ~own[keep]))
         cand = edges[keep][order]
+        folds = self._folds(verts, cells)
+        # zero-width spike folds come after the blocking cells' short edges
+        n_first = int(np.count_nonzero((own & (lengths < RESCUE_FACTOR * self.t1_length))[keep]))
         if probe is not None:
             # a blocking cell must get PROBE_GAIN times further, and no cell around it that
             # much less far (else two rescues can undo each other for ever)
@@ -314,11 +358,11 @@ class TopologyEvents:
             # strict first (no cell around blocked instead), then lenient
             for strict in (True, False):
                 new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder,
-                                                    (blocking, watch, before, strict))
+                                                    (blocking, watch, before, strict), folds, n_first)
                 if new_verts is not None:
                     break
         else:
-            new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder)
+            new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder, folds=folds, n_first=n_first)
         if new_verts is not None:
             self.n_rescues += 1
             ev = self.events[-1]
@@ -327,18 +371,27 @@ class TopologyEvents:
         self.dyn.update_geometry(verts)
         return verts, False
 
+    def _folds(self, verts, cells):
+        """(width, cell, entry) of the spikes of the blocking cells narrower than RESCUE_FACTOR
+        t1_length, narrowest first (none where the geometry has no surgery)."""
+        if not self.surgery:
+            return []
+        dyn = self.dyn
+        return sorted((w, int(c), k) for c in cells
+                      for w, k in fold_tips(verts, dyn.topo, dyn.box, dyn.periodic, int(c), RESCUE_FACTOR * self.t1_length))
+
     def _undo(self):
         self.dyn, n_events, n_topo, rec, self.n_evals_before = self._before
         del self.events[n_events:]
         if rec is not None:
             rec.trim(n_topo)
 
-    def _apply(self, verts, cand, time, recorder, tri=(), length=None):
+    def _apply(self, verts, cand, time, recorder, tri=(), length=None, folds=()):
         before = (self.dyn, len(self.events), len(recorder.topologies) if recorder is not None else 0, recorder,
                   self.n_evals_before)
         length = self.t1_length if length is None else length
-        if len(tri):
-            new_verts, new_dyn, events = self.dyn.apply_events(verts, cand, tri, length, time)
+        if len(tri) or len(folds):
+            new_verts, new_dyn, events = self.dyn.apply_events(verts, cand, tri, length, time, folds)
         else:
             new_verts, new_dyn, events = self.dyn.apply_t1(verts, cand, length, time)
         if new_dyn is None:

@@ -27,16 +27,20 @@ translated.
 
 Every accepted step is checked: finite positions and forces, every cell counter-clockwise
 and simple (the force pass flags cells for free; only non-convex ones get the full
-self-intersection test).  Topological events (:mod:`vmenv.surgery`, through the one
+self-intersection test) and, in a tissue with a border, no two border edges crossing (a
+free border folded onto itself).  Topological events (:mod:`vmenv.surgery`, through the one
 hand-off :class:`vmenv.dynamics.events.TopologyEvents`) are applied between steps: T1s on
 edges below ``t1_threshold`` (in the bulk and at free, fixed and driven borders) and T2s of
 triangles below ``t2_area``.  An adaptive method rejects a failing step
 and shrinks it; when the step has shrunk 1e4-fold against a cell that keeps pinching (an
 edge next to a recent T1 buckling, a vertex pushed onto an edge of its own cell), it tries
 the event that unblocks it (a "rescue", listed with the others): a T2 of a small blocking
-triangle, or a T1 on an edge of the blocking cell or of its neighbours, with the new edge in
-one of several geometries; it is kept if the mesh is valid and the blocking cell can then
-move on further than before.  A fixed-step method raises :class:`vmenv.SimulationError`
+triangle, a T1 on an edge of the blocking cell or of its neighbours, with the new edge in
+one of several geometries, or a fold of a zero-width spike of the blocking cell (a T3-like
+event that moves no vertex, :func:`vmenv.tissue.surgery.plan_fold`); it is kept if the mesh
+is valid and the blocking cell can then move on further than before.  With ``t1=False`` a
+run that stops where its physics needed such an event says so (:data:`TOPOLOGY_NEEDED`,
+naming the collapsed edge or the pinching cells) and tells the user to switch T1s on.  A fixed-step method raises :class:`vmenv.SimulationError`
 naming the step, the time and the cells, with the last valid tissue and the trajectory so
 far attached; so does an adaptive one whose step underflows.  Every such decision uses
 lengths and areas only, so gauge-equivalent tissues make the same ones.
@@ -57,13 +61,16 @@ from ..physics import gauge as _gauge
 from ..kernels import stepper
 from ..tissue.tissue import AffineFlow, Tissue
 from ..tissue.surgery import T1Event, T2Event
-from .events import T2_AREA, EventOutcome, TopologyEvents  # noqa: F401  (the hand-off; T2_AREA re-exported)
+from .events import T2_AREA, EventOutcome, TopologyEvents, _cell_edges  # noqa: F401  (the hand-off; T2_AREA re-exported)
 
 METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf", "rkc")  # rosenbrock, bdf: vmenv.dynamics.stiff; rkc: .rkc
 RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
 UNDERFLOW_MESSAGE = ("dopri5 step size underflow: steps no longer advance the time (a mesh the state cannot be "
                      "advanced through, or a problem too stiff for dopri5: try method='rosenbrock' or 'bdf', or "
                      "rescale the parameters)")
+# what a run with T1s off says when its physics needed a neighbour exchange (the soak counts
+# these errors as the right answer of a fixed-topology scene)
+TOPOLOGY_NEEDED = "a topological change is needed here"
 
 
 class StepOptions(NamedTuple):
@@ -260,8 +267,36 @@ class _Run(TopologyEvents):
         traj = recorder.trajectory(last, self.events, counts, method, gauge) if recorder else None
         cells = [int(c) for c in np.asarray(cells).ravel()[:20] if c >= 0]
         where = f" (cells {cells})" if cells else ""
-        raise SimulationError(f"{message} at step {step}, time {time:.6g}{where}", step=step, time=time,
+        why = ""
+        if self.t1_off and step > 0 and method not in FIXED_STEP:  # a fixed step fails on its size
+            why = self.topology_needed(verts_valid, cells)
+        raise SimulationError(f"{message} at step {step}, time {time:.6g}{where}{why}", step=step, time=time,
                               cells=cells, last_valid=last, trajectory=traj)
+
+    def topology_needed(self, verts, cells):
+        """With T1s off: the sentence (starting with TOPOLOGY_NEEDED) that names the edge that
+        has collapsed (below the T1 threshold: the run would exchange neighbours there) or,
+        failing that, the cells that pinch (no step keeps them simple); "" if neither."""
+        dyn = self.dyn
+        dyn.update_geometry(verts)
+        topo = dyn.topo
+        edges = _cell_edges(topo, cells) if cells else np.arange(topo.edges.shape[0])
+        ids = getattr(dyn.tissue, "cell_ids", np.arange(topo.n_cells))
+        off = ("and t1=False asks for a fixed topology, so the run has no legal continuation: integrate with "
+               "t1=True to let cells exchange neighbours (T1s) and small triangles be removed (T2s)")
+        if edges.size:
+            e = int(edges[np.argmin(dyn.ev[edges, 2])])
+            if dyn.ev[e, 2] < self.t1_threshold:
+                i, j = (int(v) for v in topo.edges[e])
+                a, b = (int(ids[c]) if c >= 0 else -1 for c in topo.edge_cells[e])
+                between = f"cells {a} and {b}" if b >= 0 else f"cell {a} and the border"
+                return (f"; {TOPOLOGY_NEEDED}: edge {i}-{j} (between {between}) has shrunk to "
+                        f"{dyn.ev[e, 2] / self.ell:.2g} sqrt(<A>), below the T1 threshold "
+                        f"{self.t1_threshold / self.ell:.2g} sqrt(<A>), {off}")
+        if cells:
+            return (f"; {TOPOLOGY_NEEDED}: cells {[int(ids[c]) for c in cells]} pinch (no step keeps them simple "
+                    f"polygons) {off}")
+        return ""
 
 
 def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | None = None,
@@ -555,10 +590,10 @@ class _Compiled:
 
     def ctrl(self, run, scale, max_steps, rescue_ratio):
         """The loops' ``ctrl`` tuple: (scale, max_steps, check_simple, t1_threshold, skip,
-        rescue_ratio, tri, t2_area)."""
+        rescue_ratio, tri, t2_area, border segments)."""
         threshold = run.t1_threshold if run.t1 else 0.0
         return (float(scale), int(max_steps), bool(run.check_simple), float(threshold), self.skip,
-                float(rescue_ratio), self.tri, self.t2_area)
+                float(rescue_ratio), self.tri, self.t2_area, self.dyn.border_seg)
 
 
 def _compiled_start(run, y, time, k1):
@@ -575,10 +610,11 @@ def _compiled_restart(run, y_new, time):
     return y, _compiled_start(run, y, time, k1)
 
 
-def _after_kernel(run, evals, bar, advanced):
+def _after_kernel(run, evals, bar, advanced, kern):
     """Bring the dynamics up to date with what the compiled loop did to its scratch arrays
     (and the progress bar with the time it advanced)."""
     dyn = run.dyn
+    dyn.last_verts = kern.ys  # the state the scratch arrays were last evaluated at
     dyn.n_evals += int(evals)
     dyn.n_flagged = int(np.count_nonzero(dyn.flags))  # the flags of the last state tried
     if bar is not None:
@@ -615,7 +651,7 @@ def _adaptive_compiled(run, rec, verts, time, save_times, opts, bar):
             t_before, evals_before = st[0], cnt[2]
             status = stepper.dopri5(y, kern.ks, kern.ys, float(target), st, cnt,
                                     kern.ctrl(run, scale, max_steps, rescue_ratio), kern.scene())
-            dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before)
+            dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before, kern)
             time = float(st[0])
             if status == stepper.T1_DUE:
                 y, kern = _due_t1s(run, y, time, rec, kern)
@@ -651,7 +687,7 @@ def _fixed_compiled(run, rec, verts, time, save_times, opts, bar):
             status, done = stepper.fixed(y, kern.ks, kern.ys, n, h, method == "rk4", st, cnt,
                                          kern.ctrl(run, 0.0, max_steps, 0.0), kern.scene())
             n -= done
-            dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before)
+            dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before, kern)
             time = float(st[0])
             counts = (int(cnt[0]), 0, run.n_evals)
             if status == stepper.T1_DUE:

@@ -343,8 +343,9 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
                     bad = bc[0]
         else:
             n_left = n_sub - result[b, 1]
+            # no border-crossing test here (bseg empty): the batched envs check cells only
             ctrl = (0.0, icfg[I_MAX_STEPS], check_simple, fb[b, B_THR], skip[b, :ne], 0.0, tri[b, :n_tri],
-                    fb[b, B_T2AREA])
+                    fb[b, B_T2AREA], np.empty((0, 2), dtype=np.int64))
             cnt[b, 0] = 0
             st_loop, done = stepper.fixed(y, kb, ys[b, :nv], n_left, h, rk4, st[b], cnt[b], ctrl, scene)
             result[b, 1] += done
