@@ -45,7 +45,7 @@ from .forward import RelaxationModel, invariant_summaries
 from .problem import B_RANGE, LOGK_RANGE, build_problem, find_map, laplace_cov
 
 FULL_BUDGET = dict(rtol=1e-5, gf=(4, 12, 400, 100), logkb=(4, 12, 300, 50), raw=(4, 12, 200, 50),
-                   abc=(100, 30, 40000), sl_trials=10)
+                   abc=(100, 30, 150000), sl_trials=10)
 QUICK_BUDGET = dict(rtol=1e-4, gf=(4, 8, 300, 30), logkb=(4, 10, 60, 10), raw=(4, 10, 40, 10),
                     abc=(60, 30, 40000), sl_trials=5)
 
