@@ -122,3 +122,16 @@ def test_a_minimisation_out_of_iterations_says_so(method):
     with pytest.warns(vmenv.ConvergenceWarning, match="max_iter"):
         r = vmenv.relax(generate.periodic_voronoi(36, seed=1), max_iter=5, method=method)
     assert not r.converged and "max_iter (5)" in r.reason
+
+
+@pytest.mark.parametrize("seed", (1, 2))
+def test_lbfgs_relaxes_a_floppy_tissue_to_a_valid_zero_energy_mesh(seed):
+    """p0 = 4.7, K_L = 0.1: every polygon can reach its targets.  L-BFGS may not slide through
+    self-intersecting shapes onto a zero-energy state that is not a mesh (it did, and then
+    raised); where the line search is blocked by a pinching cell it takes the rescue FIRE takes."""
+    t = generate.periodic_voronoi(64, seed=seed).replace(K_A=1.0, A0=1.0, K_L=0.1, L0=4.7)
+    r = vmenv.relax(t, ftol=1e-8, method="lbfgs")
+    assert r.converged, r.reason
+    assert vmenv.energy(r.tissue) / r.tissue.n_cells < 1e-10
+    assert len(r.t1_events) > 0
+    r.tissue.validate()

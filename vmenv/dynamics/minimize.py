@@ -58,6 +58,8 @@ MU_MAX = 1e12
 MAX_STEP = 0.25  # largest vertex displacement of one step, in sqrt(<A>)
 ARMIJO = 1e-4
 MAX_HALVINGS = 12
+MAX_IDLE_RESCUES = 20  # rescues in a row after which the L-BFGS loop made no iteration: give up
+BLOCKING_HALVINGS = 30  # a stuck line search's blocking cells are looked for down to max_step * 2^-30
 NEWTON_STALL_WINDOW = 50  # iterations over which E must fall by 1e-9 relative or max |F| halve
 
 
@@ -113,6 +115,7 @@ def _lbfgs(run, x, ftol, max_iter, max_step, memory):
     last_valid = (x.copy(), run.dyn, 0)
     watch_topo = None
     rearmed_at = -1
+    idle = 0
     while True:
         dyn = run.dyn
         if watch_topo is not dyn.topo:
@@ -127,7 +130,8 @@ def _lbfgs(run, x, ftol, max_iter, max_step, memory):
         e_buf = np.empty(max(left, 1))
         ctrl = (float(ftol), int(left), float(max_step), float(ENERGY_NOISE),
                 float(run.t1_threshold) if run.t1 else 0.0)
-        status, k, fmax, n_eval = kl.lbfgs_loop(x, mesh, params, scratch, held, mem, ctrl, watch, e_buf)
+        status, k, fmax, n_eval = kl.lbfgs_loop(x, mesh, params, scratch, held, mem, ctrl, watch, e_buf,
+                                                dyn.border_seg)
         dyn.n_evals += n_eval
         it += k
         energies.extend(e_buf[:k].tolist())
@@ -143,6 +147,16 @@ def _lbfgs(run, x, ftol, max_iter, max_step, memory):
             if changed:
                 x = np.ascontiguousarray(x_new)
                 continue
+        if status == kl.STUCK and run.t1:
+            # pressed against a mesh barrier (a cell about to pinch): the event it needs, as FIRE;
+            # bounded: every round either iterates (max_iter) or counts as idle
+            idle = idle + 1 if k == 0 else 0
+            bad = _blocking_cells(dyn, x, held, max_step) if idle <= MAX_IDLE_RESCUES else np.zeros(0, np.int64)
+            if bad.size:
+                x_new, changed, _ = run.rescue(x, bad, 0.0, None, probe=True)
+                if changed:
+                    x = np.ascontiguousarray(x_new)
+                    continue
         if status != kl.T1_DUE:
             return x, status, it, fmax, energies, last_valid
         if dyn.bad_cells().size == 0:
@@ -153,6 +167,27 @@ def _lbfgs(run, x, ftol, max_iter, max_step, memory):
             x = np.ascontiguousarray(x_new)
         else:  # no valid T1 on them now: do not stop for these edges again in this topology
             watch[short] = False
+
+
+def _blocking_cells(dyn, x, held, max_step):
+    """The cells that stop a stuck line search: those a short step along the forces makes
+    invalid or self-intersecting (the shortest such step's; none if every step is valid).
+    Leaves the dynamics evaluated at x."""
+    f = dyn.raw_forces(x)
+    f[held] = 0.0
+    big = float(np.max(np.linalg.norm(f, axis=1)))
+    bad = np.zeros(0, np.int64)
+    if big > 0:
+        alpha = max_step / big
+        for _ in range(BLOCKING_HALVINGS):
+            dyn.update_geometry(x + alpha * f)
+            now = dyn.bad_cells(check_simple=True)
+            if not now.size:
+                break
+            bad = now
+            alpha *= 0.5
+    dyn.update_geometry(x)
+    return bad
 
 
 def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool = True, max_iter: int = 10_000,

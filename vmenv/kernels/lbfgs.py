@@ -5,8 +5,10 @@ Limited-memory BFGS (Nocedal 1980; two-loop recursion, initial inverse Hessian
 :func:`vmenv.kernels.mesh.evaluate`, with a backtracking line search that keeps the mesh
 valid:
 
-- a trial state with an inverted or degenerate cell (``INVALID`` flag) is never accepted;
-  a transient non-convexity is, as in FIRE (the driver checks the result);
+- a trial state with an inverted or degenerate cell (``INVALID`` flag) is never accepted,
+  nor, as in FIRE, one with a self-intersecting cell or a border that crosses itself (tested
+  on the step about to be accepted only: a floppy tissue otherwise slides through
+  self-intersecting shapes onto a zero-energy state that is not a mesh);
 - the step is accepted on the Armijo condition on the energy, or, when the energy change is
   below its round-off (``noise`` relative), if the energy stays within round-off and |F|
   falls: this is what lets it reach max |F| of 1e-8 and below, where scipy's L-BFGS-B stops
@@ -27,6 +29,7 @@ import numpy as np
 from numba import njit
 
 from .mesh import FASTMATH, INVALID, energy_from, evaluate
+from .stepper import _n_invalid
 
 CONVERGED, MAX_ITER, T1_DUE, STUCK, INVALID_START = 0, 1, 2, 3, 4
 ARMIJO = 1e-4
@@ -80,14 +83,15 @@ def _min_watched(ev, watch):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies):
+def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies, bseg):
     """Minimise from x (overwritten with the result) until max |F| < ftol.
 
     ``memory = (S, Y, rho, alpha_k)``: (m, 2 Nv), (m, 2 Nv), (m,), (m,) work arrays;
     ``ctrl = (ftol, max_iter, max_step, noise, t1_threshold)`` (t1_threshold <= 0: no T1
     watch); ``watch[e]``: edge e may stop the loop for a T1; ``energies``: the energy after
-    each iteration (its length bounds max_iter).  Returns (status, iterations, max |F|,
-    force evaluations).
+    each iteration (its length bounds max_iter); ``bseg``: the border segments (none when
+    periodic), tested for crossings.  Returns (status, iterations, max |F|, force
+    evaluations).
     """
     S, Y, rho, ak = memory
     ftol, max_iter, max_step, noise, t1_threshold = ctrl
@@ -188,6 +192,8 @@ def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies):
                     accepted = True
                 elif e_t <= e + noise * abs(e) and f2_t < f2:
                     accepted = True
+            if accepted and _n_invalid(x_try, 1, True, mesh, scratch, bseg) > 0:
+                accepted = False
             if accepted:
                 break
             alpha *= 0.5
