@@ -214,7 +214,7 @@ def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool =
         x, status, it, fmax, energies, (x_ok, dyn_ok, n_ev) = _lbfgs(run, x, ftol, max_iter, MAX_STEP * run.ell,
                                                                       LBFGS_MEMORY)
         converged = status == kl.CONVERGED
-        why = "" if converged else _why_stopped(run, x, status == kl.STUCK, max_iter, fmax)
+        why = "" if converged else _why_stopped(run, status == kl.STUCK, max_iter, fmax)
         return finish(run, x, (x_ok, dyn_ok, n_ev), it, fmax, converged, energies, method, why)
     run.dyn.require("has_hessian", f"relax(method={method!r})")
 
@@ -315,11 +315,11 @@ def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool =
         why = f"stalled: energy and max |F| did not fall over {NEWTON_STALL_WINDOW} iterations " \
               f"(E = {e:.3g}, max |F| = {fmax:.3g})" + _barrier(run, last_bad)
     else:
-        why = "" if fmax < ftol else _why_stopped(run, x, stuck, max_iter, fmax)
+        why = "" if fmax < ftol else _why_stopped(run, stuck, max_iter, fmax)
     return finish(run, x, last_simple, it, fmax, fmax < ftol, energies, method, why)
 
 
-def _why_stopped(run, x, stuck, max_iter, fmax):
+def _why_stopped(run, stuck, max_iter, fmax):
     """RelaxResult.reason of a minimisation that stopped short of ftol."""
     if not stuck:
         return f"max_iter ({max_iter}) reached with max |F| = {fmax:.3g}"
