@@ -527,3 +527,23 @@ def test_docs_have_one_observation_row_per_index(env_id):
     page = (Path(__file__).resolve().parents[1] / "docs" / "environments.md").read_text()
     table = rows_table(gym.make(env_id).unwrapped.core.layout)
     assert table in page, f"docs/environments.md: regenerate the table of {env_id} with rows_table"
+
+
+def test_an_env_stops_where_integrate_does_on_a_border_folding_onto_itself():
+    """The batched step runs the engine's border test too: a driven vertex pushed through
+    another cell's border edge ends the episode at the substep where integrate stops."""
+    from test_border_overlap import _pushed_down
+
+    t = _pushed_down()
+    scene = Scene(n_cells=12, geometry="driven", method="euler", dt=0.01, substeps=1)
+    env = gym.make("vmenv/ShapeTarget-v0", scene=scene)
+    env.reset(seed=0, options={"tissue": t})
+    for _ in range(20):
+        _, _, term, trunc, info = env.step(np.zeros(env.action_space.shape, np.float32))
+        if term or trunc:
+            break
+    assert term and "the border folded onto itself" in info["failure"]
+    with pytest.raises(vmenv.SimulationError) as ref:
+        vmenv.integrate(t, 0.2, method="euler", dt=0.01, t1=False)
+    assert info["time"] == pytest.approx(ref.value.time, abs=1e-12)
+    env.unwrapped.tissue.validate()

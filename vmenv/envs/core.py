@@ -67,11 +67,12 @@ class TissueBatch:
     """B tissues, each with its own tables, box, gamma, border and topological events."""
 
     # array name -> axis sized by (0: Nv, 1: Ne, 2: Nc, 3: Nc + 1, 4: half-edges, 5: border vertices,
-    # 6: 10 Nv)
+    # 6: 10 Nv, 7: border segments)
     _PADDED = {"verts": (1, 0), "edges": (1, 1), "shifts": (1, 1), "edge_cells": (1, 1), "ptr": (1, 3),
                "he_edge": (1, 4), "he_sign": (1, 4), "params": (2, 2), "ext": (1, 1), "cons": (1, 5),
                "vb": (1, 5), "ev": (1, 1), "cellw": (2, 2), "flags": (1, 2), "ks": (1, 6), "ys": (1, 0),
-               "skip": (1, 1), "groups": (1, 2), "slot": (1, 2), "tri": (1, 2)}
+               "skip": (1, 1), "groups": (1, 2), "slot": (1, 2), "tri": (1, 2),
+               "bseg": (1, 7)}
 
     def __init__(self, n, scene: Scene, plan, layout: ObservationLayout, task, amap: ActionMap, action_cost):
         self.n = n
@@ -80,7 +81,7 @@ class TissueBatch:
         self.layout = layout
         self.task = task
         z = np.zeros
-        self.sizes = z((n, 7), dtype=np.int64)
+        self.sizes = z((n, 8), dtype=np.int64)
         self.fb = z((n, sk.N_FB))
         self.fb[:, sk.B_GAMMA] = 1.0
         self.fb[:, sk.B_SCALE] = 1.0
@@ -109,6 +110,7 @@ class TissueBatch:
         self.groups = z((n, 0), dtype=np.int64)
         self.slot = z((n, 0), dtype=np.int64)  # action channel of each cell
         self.tri = z((n, 0), dtype=np.int64)  # three-sided cells that may T2
+        self.bseg = z((n, 0, 2), dtype=np.int64)  # border segments, tested for crossings as integrate does
         self.stats = z((n, layout.n_stats))
         self.obs = z((n, len(layout)), dtype=np.float32)
         self.fout = z((n, 6))
@@ -144,7 +146,7 @@ class TissueBatch:
                           ro(self.edge_cells), ro(self.ptr), ro(self.he_edge), ro(self.he_sign), self.params,
                           ro(self.params), self.ext, self.cons,
                           self.vb, self.grad, self.ev, self.cellw, self.flags, self.ks, self.ys, self.skip, self.st,
-                          self.cnt, self.result, self.actions, self.groups, self.slot, self.tri, self.stats,
+                          self.cnt, self.result, self.actions, self.groups, self.slot, self.tri, ro(self.bseg), self.stats,
                           self.layout.index, self.layout.affine, self.obs, self.task.achieved, self.task.desired,
                           self.task.weights, self.fout)
         return self._args
@@ -186,8 +188,11 @@ class TissueBatch:
         (edges, shifts, edge_cells, ptr, he_edge, he_sign), (_, _, _, _, ext, use_ext, _), _ = dyn.kernel_tables()
         cons = dyn.constrained if dyn.constrained is not None else np.zeros(0, dtype=np.int64)
         nv, ne, nc, nh, nb = verts.shape[0], edges.shape[0], ptr.shape[0] - 1, he_edge.shape[0], cons.shape[0]
-        self._reserve((nv, ne, nc, nc + 1, nh, nb, 10 * nv))
+        bseg = dyn.border_seg
+        self._reserve((nv, ne, nc, nc + 1, nh, nb, 10 * nv, bseg.shape[0]))
         self.sizes[b, :6] = (nv, ne, nc, nh, nb, int(use_ext))
+        self.sizes[b, 7] = bseg.shape[0]
+        self.bseg[b, :bseg.shape[0]] = bseg
         self.verts[b, :nv] = verts
         self.edges[b, :ne] = edges
         self.shifts[b, :ne] = shifts
@@ -429,10 +434,13 @@ class EnvCore:
         tb = self.batch
         done = int(tb.result[b, 1])
         when = float(tb.st[b, 0])
-        return (f"invalid mesh after substep {done + 1} of the control step (time {when:.6g}): cell "
-                f"{int(tb.result[b, 2])} inverted, degenerate or self-intersecting; state kept at the last valid "
-                f"substep; reward = -{self.worst_step:g} x the {int(max(self.horizon - self.steps[b] + 1, 1))} "
-                "remaining steps")
+        cell = int(tb.result[b, 2])
+        # the step loop names no cell when only the border test failed
+        what = f"cell {cell} inverted, degenerate or self-intersecting" if cell >= 0 else \
+            "the border folded onto itself (two border edges cross)"
+        return (f"invalid mesh after substep {done + 1} of the control step (time {when:.6g}): {what}; state kept "
+                f"at the last valid substep; reward = -{self.worst_step:g} x the "
+                f"{int(max(self.horizon - self.steps[b] + 1, 1))} remaining steps")
 
     def step_info(self, b, fail):
         tb = self.batch

@@ -15,7 +15,8 @@ the one T1 rule of :mod:`vmenv.tissue.surgery`, border and corner T1s, T2s) and 
 with phase ``RESUME`` for the rest of the control step.
 
 Tissues of different sizes share a batch: the tables are padded to the largest tissue and
-``sizes[b] = (Nv, Ne, Nc, half-edges, border vertices, use_ext, triangles that may T2)`` says
+``sizes[b] = (Nv, Ne, Nc, half-edges, border vertices, use_ext, triangles that may T2, border
+segments)`` says
 how much of each row is tissue b's.  Every tissue has its own box (in its periodic shifts),
 gamma, border velocity, T1 threshold and T2 area.  Actions address cells through
 ``slot[b, c]``, the action channel of cell c (0; its group; its index among the episode's
@@ -266,7 +267,7 @@ def _actions_finite(active, actions, result):
 @njit(cache=True, error_model="numpy")
 def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, params,
                  params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions, groups, slot,
-                 tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout):
+                 tri, bseg, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout):
     """One control step (or its rest after T1s) of every active tissue b; see the module doc.
 
     result[b] = (status, substeps done so far in this control step, first bad cell or -1).
@@ -301,6 +302,7 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
         ncons = sizes[b, 4]
         use_ext = sizes[b, 5] != 0
         n_tri = sizes[b, 6]
+        n_bseg = sizes[b, 7]
         y = verts[b, :nv]
         ka = params[b, 0, :nc]
         a0 = params[b, 1, :nc]
@@ -343,9 +345,8 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
                     bad = bc[0]
         else:
             n_left = n_sub - result[b, 1]
-            # no border-crossing test here (bseg empty): the batched envs check cells only
             ctrl = (0.0, icfg[I_MAX_STEPS], check_simple, fb[b, B_THR], skip[b, :ne], 0.0, tri[b, :n_tri],
-                    fb[b, B_T2AREA], np.empty((0, 2), dtype=np.int64))
+                    fb[b, B_T2AREA], bseg[b, :n_bseg])
             cnt[b, 0] = 0
             st_loop, done = stepper.fixed(y, kb, ys[b, :nv], n_left, h, rk4, st[b], cnt[b], ctrl, scene)
             result[b, 1] += done
@@ -394,7 +395,7 @@ def control_step(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells
 @njit(cache=True, error_model="numpy", parallel=True)
 def control_step_parallel(active, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign,
                           params, params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result,
-                          actions, groups, slot, tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout):
+                          actions, groups, slot, tri, bseg, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout):
     """:func:`control_step` with the tissues cut into ``PARALLEL_SHARES`` contiguous shares
     (contiguous: tissues next to each other share cache lines of the per-tissue tables) that
     numba's threads run with :func:`control_step` (each tissue's rows are its own, so the
@@ -410,4 +411,4 @@ def control_step_parallel(active, icfg, fcfg, sizes, fb, verts, edges, shifts, e
             mine[b] = active[b]
         control_step(mine, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, params,
                      params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions, groups,
-                     slot, tri, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout)
+                     slot, tri, bseg, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout)

@@ -65,7 +65,7 @@ _COMMON_DOC = """
     ### Termination
     On success (``info["is_success"]``: within tolerance on ``hold_steps`` consecutive
     steps; ``info["within_tolerance"]`` is this step's test), or on numerical failure: a substep made a cell
-    inverted, degenerate or self-intersecting.  Then the state and the observation are those
+    inverted, degenerate or self-intersecting, or a free border fold onto itself.  Then the state and the observation are those
     of the last valid substep, ``info["failure"]`` says what happened and the reward is
     ``-(reward_clip + action_cost) * (steps left in the episode, this one included)``: the
     worst possible cost of every remaining step, so breaking the mesh never pays.
