@@ -41,7 +41,7 @@ import numpy as np
 from ..kernels import step_control as ctl
 from ..kernels.chebyshev import rkc_error_norm, rkc_stage
 from ..physics.hessian import HessianBuilder
-from .stiff import ORDER, _first_step, accept_step, rescue_rejected
+from .stiff import ORDER, _first_step, accept_step, fail_on_underflow, rescue_rejected
 
 NAME = "rkc"
 DAMPING = 2.0 / 13.0
@@ -207,9 +207,7 @@ def rkc_steps(run, rec, verts, time, save_times, opts, bar):
                     rho = radius(run.dyn, y)
                     h = h_good
                     continue
-                if ctl.underflow(h, time, steps, rejected):
-                    run.fail(f"{NAME} step size underflow: the state cannot be advanced with a valid mesh",
-                             steps, time, bad, y, rec, (steps, rejected, run.n_evals), NAME, gauge)
+                fail_on_underflow(run, rec, NAME, gauge, h, time, steps, rejected, bad, y)
         rec.save(y, run.dyn)
     run.stiff_stats = {"n_rho_estimates": radius.n_estimates,
                        "mean_stages": float(np.mean(n_stages)) if n_stages else 0.0}

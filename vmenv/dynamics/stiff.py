@@ -137,6 +137,15 @@ def rescue_rejected(run, rec, y, bad, time, h_try, h_good):
     return None
 
 
+def fail_on_underflow(run, rec, name, gauge, h, time, steps, rejected, bad, y, t_check=None):
+    """After a rejected step that no rescue unblocked: the step size underflow error of the
+    stiff loops (rosenbrock, rkc, bdf), when ``h`` can no longer advance ``t_check`` (default
+    ``time``) or rejections swamp the accepted steps."""
+    if ctl.underflow(h, time if t_check is None else t_check, steps, rejected):
+        run.fail(f"{name} step size underflow: the state cannot be advanced with a valid mesh", steps, time, bad, y,
+                 rec, (steps, rejected, run.n_evals), name, gauge)
+
+
 def rosenbrock_steps(run, rec, verts, time, save_times, opts, bar, reuse_lu=True):
     """The adaptive loop of ``method="rosenbrock"``: the same contract as ``dopri5``'s.
 
@@ -184,9 +193,7 @@ def rosenbrock_steps(run, rec, verts, time, save_times, opts, bar, reuse_lu=True
                     lin.stale()
                     h = h_good
                     continue
-                if ctl.underflow(h, time, steps, rejected):
-                    run.fail(f"{NAME} step size underflow: the state cannot be advanced with a valid mesh",
-                             steps, time, bad, y, rec, (steps, rejected, run.n_evals), NAME, gauge)
+                fail_on_underflow(run, rec, NAME, gauge, h, time, steps, rejected, bad, y)
         rec.save(y, run.dyn)
     run.stiff_stats = {"n_jacobians": lin.n_jac, "n_factorisations": lin.n_lu}
     return (steps, rejected, run.n_evals), y
@@ -261,9 +268,8 @@ def bdf_steps(run, rec, verts, time, save_times, opts, bar):
                         run.evaluate(y, time)
                         solver = stepper(y, time, h_good)
                         continue
-            if ctl.underflow(h, t_prev, steps, rejected):
-                run.fail("bdf step size underflow: the state cannot be advanced with a valid mesh", steps, time,
-                         [] if singular else bad, y, rec, (steps, rejected, run.n_evals), BDF_NAME, gauge)
+            fail_on_underflow(run, rec, BDF_NAME, gauge, h, time, steps, rejected, [] if singular else bad, y,
+                              t_check=t_prev)
             solver = stepper(y, time, h)
             continue
         steps += 1
