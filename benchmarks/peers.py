@@ -19,6 +19,7 @@ import os
 import shutil
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -32,6 +33,25 @@ PACKAGES = ["tyssue==0.8.0", "numpy<1.24", "pandas<2", "scipy<1.12", "numba<0.59
 PYTHONS = ("python3.11", "python3.10", "python3")
 
 
+_PRUNE = r"""
+def pruned(sheet):
+    # planar_sheet_2d with noise leaves faces from the Voronoi's far side (one of area ~600 cells,
+    # and slivers) that no tissue has and no relaxation can fix; drop them as a modeller would,
+    # so that both engines relax a sheet with a minimum
+    for _ in range(10):
+        PlanarGeometry.update_all(sheet)
+        a = sheet.face_df.area
+        bad = a.index[(a > 3 * a.median()) | (a < 0.2 * a.median())]
+        if len(bad) == 0:
+            return sheet
+        sheet.remove(sheet.edge_df.index[sheet.edge_df.face.isin(bad)])
+        sheet.sanitize(trim_borders=True, order_edges=True)
+    raise RuntimeError("tyssue sheet still has degenerate faces after 10 prunings")
+"""
+
+# the sheet loses ~13 % of its faces to the pruning: a side of sqrt(n / 0.87) gives ~n cells
+_SIDE = "side = int(round((n / 0.87) ** 0.5))"
+
 # Runs inside the tyssue venv: a planar periodic-free hexagonal sheet of ~n cells, the
 # planar vertex model's gradient timed by the median of repeats.
 _SCRIPT = r"""
@@ -40,23 +60,25 @@ warnings.filterwarnings("ignore")
 import numpy as np
 from tyssue import Sheet, PlanarGeometry
 from tyssue.dynamics.planar_vertex_model import PlanarModel
+@PRUNE@
 n = int(sys.argv[1])
-side = int(round(n ** 0.5))
+@SIDE@
+np.random.seed(3)
 sheet = Sheet.planar_sheet_2d("bench", side, side, 1.0, 1.0, noise=0.1)
 sheet.sanitize(trim_borders=True, order_edges=True)
-PlanarGeometry.update_all(sheet)
+sheet = pruned(sheet)
 sheet.update_specs(PlanarModel.specs, reset=True)
 PlanarModel.compute_gradient(sheet)
-ts = []
+ts, cs = [], []
 for r in range(7):
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     for _ in range(3):
         PlanarModel.compute_gradient(sheet)
     ts.append((time.perf_counter() - t0) / 3)
-ts.sort()
+    cs.append((time.thread_time() - c0) / 3)
 import tyssue
-print(json.dumps({"n_cells": int(sheet.Nf), "n_vertices": int(sheet.Nv), "gradient_s": ts[len(ts) // 2],
-                  "version": getattr(tyssue, "__version__", "?")}))
+print(json.dumps({"n_cells": int(sheet.Nf), "n_vertices": int(sheet.Nv), "gradient_s": sorted(ts)[3],
+                  "gradient_cpu_s": sorted(cs)[3], "version": getattr(tyssue, "__version__", "?")}))
 """
 
 
@@ -111,7 +133,8 @@ def our_forces_time(n_cells):
     d = t.dynamics()
     x = np.array(t.vertices)
     out = np.empty_like(x)
-    return median_time(lambda: d.raw_forces(x, out)), t.n_vertices
+    wall = median_time(lambda: d.raw_forces(x, out))
+    return wall, median_time(lambda: d.raw_forces(x, out), clock=time.thread_time), t.n_vertices
 
 
 # Runs inside the tyssue venv: tyssue's own noisy planar sheet (free border) with a model of
@@ -127,13 +150,14 @@ from tyssue import Sheet, PlanarGeometry
 from tyssue.dynamics import effectors, model_factory
 from tyssue.solvers.quasistatic import QSSolver
 model = model_factory([effectors.PerimeterElasticity, effectors.FaceAreaElasticity])
+@PRUNE@
 n, p0, NOISE = int(sys.argv[1]), float(sys.argv[2]), float(sys.argv[3])
-side = int(round(n ** 0.5))
+@SIDE@
 def build():
     np.random.seed(3)
     sheet = Sheet.planar_sheet_2d("same", side, side, 1.0, 1.0, noise=NOISE)
     sheet.sanitize(trim_borders=True, order_edges=True)
-    PlanarGeometry.update_all(sheet)
+    sheet = pruned(sheet)
     sheet.update_specs(model.specs, reset=True)
     a0 = float(sheet.face_df.area.mean())
     sheet.face_df["prefered_area"] = a0
@@ -143,7 +167,16 @@ def build():
     PlanarGeometry.update_all(sheet)
     return sheet
 sheet = build()
-faces = [sheet.edge_df[sheet.edge_df.face == f].srce.tolist() for f in sheet.face_df.index]
+def loop(f):
+    # each face's vertices in boundary order, walked from its edges (a removal leaves some
+    # faces' edge rows out of order, which sanitize does not always restore)
+    e = sheet.edge_df[sheet.edge_df.face == f]
+    nxt = dict(zip(e.srce.tolist(), e.trgt.tolist()))
+    v = [e.srce.iloc[0]]
+    while len(v) < len(nxt) and nxt[v[-1]] != v[0]:
+        v.append(nxt[v[-1]])
+    return v
+faces = [loop(f) for f in sheet.face_df.index]
 vidx = {v: k for k, v in enumerate(sheet.vert_df.index)}
 export = {"vertices": sheet.vert_df[["x", "y"]].values.tolist(), "faces": [[vidx[v] for v in f] for f in faces],
           "A0": sheet.face_df.prefered_area.tolist(), "L0": sheet.face_df.prefered_perimeter.tolist(),
@@ -153,22 +186,26 @@ def one_eval():
     PlanarGeometry.update_all(sheet)
     model.compute_energy(sheet)
     model.compute_gradient(sheet)
-ts = []
+ts, cs = [], []
 for r in range(5):
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     for _ in range(3):
         one_eval()
     ts.append((time.perf_counter() - t0) / 3)
-ts.sort()
-out = {"export": export, "eval_s": ts[2], "relax": {}}
+    cs.append((time.thread_time() - c0) / 3)
+out = {"export": export, "eval_s": sorted(ts)[2], "eval_cpu_s": sorted(cs)[2], "relax": {}}
 for name, kw in (("default", {}), ("tight", {"options": {"gtol": 1e-8, "ftol": 0.0, "maxiter": 100000}})):
     sheet = build()
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.thread_time()
     res = QSSolver().find_energy_min(sheet, PlanarGeometry, model, **kw)
-    out["relax"][name] = {"seconds": time.perf_counter() - t0, "nit": int(res.nit), "message": str(res.message),
+    out["relax"][name] = {"seconds": time.perf_counter() - t0, "cpu_seconds": time.thread_time() - c0,
+                          "nit": int(res.nit), "message": str(res.message),
                           "vertices": sheet.vert_df[["x", "y"]].values.tolist()}
 print(json.dumps(out))
 """
+
+_SCRIPT, _SAME_TISSUE_SCRIPT = (x.replace("@PRUNE@", _PRUNE).replace("@SIDE@", _SIDE)
+                                 for x in (_SCRIPT, _SAME_TISSUE_SCRIPT))
 
 
 def same_tissue(n_cells=1600, p0=3.6, noise=0.1):
@@ -177,10 +214,8 @@ def same_tissue(n_cells=1600, p0=3.6, noise=0.1):
     against our forces) and per whole relaxation (QSSolver with its default and tight
     settings; relax, lbfgs and FIRE, to the max |F| tyssue reached, measured by our kernel).
     T1s off on both sides."""
-    import time
 
     import vmenv
-    from vmenv.kernels import mesh as km
 
     r = subprocess.run([str(python()), "-c", _SAME_TISSUE_SCRIPT, str(n_cells), str(p0), str(noise)], capture_output=True,
                        text=True, timeout=3600)
@@ -196,37 +231,55 @@ def same_tissue(n_cells=1600, p0=3.6, noise=0.1):
     d = t.dynamics()
     x = np.array(t.vertices)
     ours_eval = median_time(lambda: d.raw_forces(x))  # forces with validity flags, as relax evaluates
+    ours_eval_cpu = median_time(lambda: d.raw_forces(x), clock=time.thread_time)
     vmenv.relax(vmenv.generate.hexagonal(4, 4), ftol=1e-3, method="lbfgs")  # compile the loop before timing
     res = {"n_cells": t.n_cells, "n_vertices": t.n_vertices, "energy_rel_diff": same_energy,
            "gradient_max_abs_diff": same_gradient, "tyssue_eval_s": ty["eval_s"], "ours_eval_s": ours_eval,
-           "eval_ratio": ty["eval_s"] / ours_eval, "relax": {}}
+           "eval_ratio": ty["eval_s"] / ours_eval, "tyssue_eval_cpu_s": ty["eval_cpu_s"],
+           "ours_eval_cpu_s": ours_eval_cpu, "eval_cpu_ratio": ty["eval_cpu_s"] / ours_eval_cpu, "relax": {}}
     print(f"  same tissue ({t.n_cells} cells, tyssue's sheet, free border): energies agree to {same_energy:.1e} "
           f"(relative), tyssue's gradient = -our forces to {same_gradient:.1e}; per evaluation tyssue "
-          f"{ty['eval_s'] * 1e3:.2f} ms vs ours {ours_eval * 1e6:.1f} us: {res['eval_ratio']:.0f}x", flush=True)
+          f"{ty['eval_s'] * 1e3:.2f} ms vs ours {ours_eval * 1e6:.1f} us: {res['eval_ratio']:.0f}x "
+          f"(CPU time {ty['eval_cpu_s'] * 1e3:.2f} ms vs {ours_eval_cpu * 1e6:.1f} us: {res['eval_cpu_ratio']:.0f}x)",
+          flush=True)
     for name, rel in ty["relax"].items():
         # tyssue's QSSolver has no validity check: its result may hold inverted cells, so it is
         # evaluated without building a Tissue (which would refuse it), and they are counted
         fmax = float(np.max(np.linalg.norm(d.raw_forces(np.array(rel["vertices"])), axis=1)))
-        n_inverted = int(np.count_nonzero(d.flags == km.INVALID))
-        row = {"tyssue_s": rel["seconds"], "tyssue_nit": rel["nit"], "tyssue_max_force": fmax,
-               "tyssue_message": rel["message"], "tyssue_inverted_cells": n_inverted}
+        n_invalid = int(d.bad_cells().size)  # inverted and self-intersecting cells, a crossing border
+        row = {"tyssue_s": rel["seconds"], "tyssue_cpu_s": rel["cpu_seconds"], "tyssue_nit": rel["nit"],
+               "tyssue_max_force": fmax, "tyssue_message": rel["message"], "tyssue_invalid_cells": n_invalid}
         for method in ("lbfgs", "fire"):
-            t0 = time.perf_counter()
-            try:
-                rr = vmenv.relax(t, ftol=max(fmax, 1e-12), t1=False, method=method, max_iter=500_000)
-                row[f"{method}_max_force"] = rr.max_force
-            except vmenv.SimulationError as err:  # reported, not hidden
-                row[f"{method}_error"] = str(err)[:200]
-                row[f"{method}_max_force"] = None
-            row[f"{method}_s"] = time.perf_counter() - t0
-            row[f"tyssue_over_{method}"] = rel["seconds"] / row[f"{method}_s"]
+            row.update(_timed_relax(t, method, max(fmax, 1e-12), rel))
         res["relax"][name] = row
         print(f"  relaxation, QSSolver {name}: tyssue {rel['seconds']:.2f} s ({rel['nit']} it, max|F| {fmax:.1e}, "
-              f"{n_inverted} inverted cells) | "
-              f"relax lbfgs {row['lbfgs_s']:.3f} s ({row['tyssue_over_lbfgs']:.0f}x) | fire {row['fire_s']:.3f} s "
-              f"({row['tyssue_over_fire']:.0f}x), both to tyssue's max|F|"
-              + "".join(f" [{m}: {row[m + '_error']}]" for m in ("lbfgs", "fire") if m + "_error" in row), flush=True)
+              f"{n_invalid} invalid cells; {rel['message']}) | relax to tyssue's max|F|, CPU time: "
+              + " | ".join(f"{m} {row[m + '_cpu_s']:.3f} s ({row['tyssue_over_' + m + '_cpu']:.0f}x)"
+                           + (f" [{row[m + '_error']}]" if m + "_error" in row else "") for m in ("lbfgs", "fire")),
+              flush=True)
+    row = _timed_relax(t, "lbfgs", 1e-8, ty["relax"]["tight"])
+    res["relax"]["lbfgs_to_1e-8"] = row
+    print(f"  relax lbfgs to max|F| 1e-8: {row['lbfgs_cpu_s']:.3f} s CPU time (tyssue's tight QSSolver / this: "
+          f"{row['tyssue_over_lbfgs_cpu']:.0f}x)", flush=True)
     return res
+
+
+def _timed_relax(t, method, ftol, tyssue_run):
+    """relax(t) to ftol with T1s off, timed by wall and CPU time, against tyssue's run."""
+
+    import vmenv
+
+    t0, c0 = time.perf_counter(), time.process_time()
+    row = {}
+    try:
+        rr = vmenv.relax(t, ftol=ftol, t1=False, method=method, max_iter=500_000, warn=False)
+        row[f"{method}_max_force"], row[f"{method}_converged"] = rr.max_force, bool(rr.converged)
+    except vmenv.SimulationError as err:  # reported, not hidden
+        row[f"{method}_error"], row[f"{method}_max_force"] = str(err)[:200], None
+    row[f"{method}_s"], row[f"{method}_cpu_s"] = time.perf_counter() - t0, time.process_time() - c0
+    row[f"tyssue_over_{method}"] = tyssue_run["seconds"] / row[f"{method}_s"]
+    row[f"tyssue_over_{method}_cpu"] = tyssue_run["cpu_seconds"] / row[f"{method}_cpu_s"]
+    return row
 
 
 def _ccw(vertices, face):
@@ -248,17 +301,21 @@ def run(quick=False, install=False, n_cells=1600):
         print("  peers:", msg)
         return {"skipped": msg}
     ty = json.loads(r.stdout.strip().splitlines()[-1])
-    ours, nv = our_forces_time(n_cells)
+    ours, ours_cpu, nv = our_forces_time(n_cells)
+    # per vertex: the two tissues have about, not exactly, the same size
     res = {
         "tyssue": ty,
         "ours_forces_s": ours,
+        "ours_forces_cpu_s": ours_cpu,
         "ours_n_vertices": nv,
         "ours_ns_per_vertex": 1e9 * ours / nv,
         "tyssue_ns_per_vertex": 1e9 * ty["gradient_s"] / ty["n_vertices"],
-        "ratio_tyssue_over_ours": ty["gradient_s"] / ours,
+        "ratio_tyssue_over_ours": (ty["gradient_s"] / ty["n_vertices"]) / (ours / nv),
+        "cpu_ratio_tyssue_over_ours": (ty["gradient_cpu_s"] / ty["n_vertices"]) / (ours_cpu / nv),
     }
     print(f"  peers: tyssue {ty['gradient_s'] * 1e3:.2f} ms/gradient ({ty['n_cells']} cells), ours "
-          f"{ours * 1e6:.1f} us/forces ({n_cells} cells): ratio {res['ratio_tyssue_over_ours']:.0f}x")
+          f"{ours * 1e6:.1f} us/forces ({n_cells} cells): per vertex {res['ratio_tyssue_over_ours']:.0f}x "
+          f"(CPU time: {res['cpu_ratio_tyssue_over_ours']:.0f}x)")
     res["same_tissue"] = same_tissue(400 if quick else n_cells)
     return res
 
