@@ -347,14 +347,23 @@ def _topology_needed(scene, exc):
 
 
 def _global_error(scene, traj):
-    """Max vertex deviation at t_end from a run at rtol/1000, in units of sqrt(<A>)."""
-    try:
-        ref = integrate(scene.tissue, scene.t_end, method="dopri5", rtol=max(scene.rtol * 1e-3, 1e-12),
-                        t1=False, max_steps=20 * MAX_STEPS)
-    except SimulationError:
-        return None
+    """Max vertex deviation at t_end from a run at rtol/1000, in units of sqrt(<A>); None when
+    that reference cannot be trusted: a run at rtol/10^4 fails or lands elsewhere (more than a
+    tenth of the allowed error away).  A fixed-topology scene whose exact solution collapses an
+    edge has no continuation; a loose reference may step over the collapse and one tighter
+    stops at it (soak seed 1079: rtol/1000 completes, rtol/10^4 needs a T1), so an error
+    measured against it says nothing of the integrator's accuracy."""
     ell = math.sqrt(float(np.mean(scene.tissue.areas())))
-    return float(np.max(np.abs(ref.vertices[-1] - traj.vertices[-1])) / ell)
+    refs = []
+    for factor in (1e-3, 1e-4):
+        try:
+            refs.append(integrate(scene.tissue, scene.t_end, method="dopri5", rtol=max(scene.rtol * factor, 1e-12),
+                                  t1=False, max_steps=20 * MAX_STEPS).vertices[-1])
+        except SimulationError:
+            return None
+    if np.max(np.abs(refs[0] - refs[1])) / ell > 0.1 * ERROR_FACTOR * scene.rtol:
+        return None
+    return float(np.max(np.abs(refs[0] - traj.vertices[-1])) / ell)
 
 
 def completion(outcomes) -> dict:

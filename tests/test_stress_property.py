@@ -61,3 +61,38 @@ def test_soak_scenes_held_by_a_zero_width_spike_complete(seed):
     # each stopped on main at d94a69e with a step-size underflow on a cell folded onto itself
     out = run_scene(make_scene(seed))
     assert out.status == "completed", out.message
+
+
+def test_an_error_is_measured_only_against_a_reference_that_a_tighter_run_confirms(monkeypatch):
+    """The soak's accuracy check: a checked scene gets a number; when the tighter of the two
+    references fails (the exact fixed-topology solution collapses an edge, as at soak seed
+    1079) or lands elsewhere, the error is not measured instead of being counted inaccurate."""
+    import benchmarks.stress as stress
+    from vmenv.errors import SimulationError
+
+    scene = make_scene(27)  # a stiff scene that dopri5 completes and whose error is checked
+    out = run_scene(scene)
+    assert out.status == "completed" and out.error is not None and out.error < stress.ERROR_FACTOR * scene.rtol
+
+    real = stress.integrate
+    calls = []
+
+    def tighter_fails(t, t_end, **kw):
+        calls.append(kw["rtol"])
+        if len(calls) == 2:
+            raise SimulationError("max_steps exceeded (a collapsing edge)")
+        return real(t, t_end, **kw)
+
+    monkeypatch.setattr(stress, "integrate", tighter_fails)
+    traj = real(scene.tissue, scene.t_end, method=scene.method, rtol=scene.rtol, t1=scene.t1)
+    assert stress._global_error(scene, traj) is None
+    assert calls[1] < calls[0]
+
+    def tighter_elsewhere(t, t_end, **kw):
+        tr = real(t, t_end, **kw)
+        if kw["rtol"] < scene.rtol * 1e-3:
+            tr.vertices[-1] += 0.1 * stress.ERROR_FACTOR * scene.rtol * 2
+        return tr
+
+    monkeypatch.setattr(stress, "integrate", tighter_elsewhere)
+    assert stress._global_error(scene, traj) is None
