@@ -148,3 +148,21 @@ def test_regular_hexagon_shape_index():
 def test_randomise_helper_is_heterogeneous(rng):
     t = randomise(generate.periodic_voronoi(20, seed=1, lloyd=2), rng)
     assert np.std(t.K_A) > 0 and np.std(t.A0) > 0
+
+
+def test_a_zero_length_edge_flags_both_its_cells_invalid():
+    """The cell pass leaves the length test to a slow path run only when the edge pass found
+    a zero-length edge: the two cells of that edge are INVALID, no others flagged."""
+    from vmenv.kernels import mesh as km
+
+    t = generate.periodic_voronoi(30, seed=3, lloyd=2)
+    d = t.dynamics()
+    x = np.array(t.vertices)
+    e = 5
+    i, j = t.topology.edges[e]
+    x[j] = x[i] - d.shifts[e]  # r_j - r_i + shift = 0
+    for evaluate in (d.raw_forces, d.update_geometry):
+        evaluate(x)
+        flagged = np.flatnonzero(d.flags != km.OK)
+        assert set(np.flatnonzero(d.flags == km.INVALID)) == set(t.topology.edge_cells[e])
+        assert d.n_flagged == flagged.size and set(t.topology.edge_cells[e]) <= set(d.bad_cells())

@@ -20,6 +20,11 @@ The loops are written out in each kernel on purpose: factoring a loop body into 
 takes arrays made numba pass array structs per edge and ran 10x slower (measured); the
 threaded copies in :mod:`vmenv.kernels.parallel` are checked against these by the tests.
 
+Table entries used as indices are cast to ``uint64`` first: a signed index makes numba add a
+negative-index wraparound to every access, and without it the cell pass ran 8.9 -> 7.1 and
+the edge forces 6.1 -> 4.3 ns/vertex (1,600 cells).  Every such entry is a valid index by
+construction (the one -1, a border's missing cell, is tested before it is cast).
+
 fastmath drops only flags that keep NaN and inf meaningful, and ``error_model="numpy"`` makes
 1/0 an inf instead of a Python exception: a zero-length edge or a non-finite vertex must
 reach the validity flags, never crash a run or be optimised away.
@@ -30,7 +35,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+from numba import njit, uint64
 
 FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
@@ -39,7 +44,9 @@ OK, NONCONVEX, INVALID = 0, 1, 2
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def edge_vectors(verts, edges, shifts, ev):
-    """ev[e] = (dx, dy, length, 1/length) of edge e."""
+    """ev[e] = (dx, dy, length, 1/length) of edge e; returns the number of edges whose length
+    is not > 0 (zero or NaN), so the cell pass need not look for them."""
+    nshort = 0
     for e in range(edges.shape[0]):
         i = edges[e, 0]
         j = edges[e, 1]
@@ -50,15 +57,19 @@ def edge_vectors(verts, edges, shifts, ev):
         ev[e, 1] = dy
         ev[e, 2] = ln
         ev[e, 3] = 1.0 / ln
+        nshort += not (ln > 0.0)
+    return nshort
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags):
     """Areas, perimeters and validity flags of every cell; returns the number flagged.
 
-    A cell is INVALID when its area is not > 0 (clockwise, degenerate or NaN) or an edge has
-    zero or non-finite length, NONCONVEX when it turns right somewhere or its edge direction
-    winds more than once (then only the full self-intersection test can clear it), else OK.
+    A cell is INVALID when its area is not > 0 (clockwise, degenerate or NaN) or its perimeter
+    is not finite, NONCONVEX when it turns right somewhere or its edge direction winds more
+    than once (then only the full self-intersection test can clear it), else OK.  Cells with a
+    zero-length edge are flagged INVALID by :func:`flag_short_edges`, called only when
+    :func:`edge_vectors` found such an edge (a per-half-edge min here cost 1.1 of 20 ns/vertex).
     """
     nflag = 0
     for c in range(ptr.shape[0] - 1):
@@ -66,9 +77,9 @@ def cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags):
         p = 0.0
         px = 0.0
         py = 0.0
-        h0 = ptr[c]
-        h1 = ptr[c + 1]
-        e = he_edge[h1 - 1]
+        h0 = uint64(ptr[c])
+        h1 = uint64(ptr[c + 1])
+        e = uint64(he_edge[h1 - 1])
         s = he_sign[h1 - 1]
         qx = s * ev[e, 0]
         qy = s * ev[e, 1]
@@ -77,18 +88,15 @@ def cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags):
         # than integer counts of right turns and crossings (measured at 1,600 cells)
         turn = math.inf
         wraps = 0.0
-        shortest = math.inf
         for h in range(h0, h1):
-            e = he_edge[h]
+            e = uint64(he_edge[h])
             s = he_sign[h]
             dx = s * ev[e, 0]
             dy = s * ev[e, 1]
             a2 += px * dy - py * dx
             px += dx
             py += dy
-            ln = ev[e, 2]
-            p += ln
-            shortest = min(shortest, ln)
+            p += ev[e, 2]
             turn = min(turn, qx * dy - qy * dx)
             wraps += 1.0 if (qy < 0.0) and (dy >= 0.0) else 0.0
             qx = dx
@@ -96,7 +104,7 @@ def cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags):
         a = 0.5 * a2
         area[c] = a
         perim[c] = p
-        if not (a > 0.0) or not (shortest > 0.0) or not math.isfinite(p):
+        if not (a > 0.0) or not math.isfinite(p):
             flags[c] = INVALID
             nflag += 1
         elif not (turn > 0.0) or wraps != 1.0:
@@ -104,6 +112,19 @@ def cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags):
             nflag += 1
         else:
             flags[c] = OK
+    return nflag
+
+
+@njit(cache=True, error_model="numpy")
+def flag_short_edges(ptr, he_edge, ev, flags):
+    """Flag INVALID every cell with an edge whose length is not > 0; returns the number of
+    flagged cells (of any flag) after that.  The slow path of cell_pass's length test."""
+    nflag = 0
+    for c in range(ptr.shape[0] - 1):
+        for h in range(ptr[c], ptr[c + 1]):
+            if not (ev[he_edge[h], 2] > 0.0):
+                flags[c] = INVALID
+        nflag += flags[c] != OK
     return nflag
 
 
@@ -116,8 +137,8 @@ def cell_sizes(ptr, he_edge, he_sign, ev, area, perim):
         p = 0.0
         px = 0.0
         py = 0.0
-        for h in range(ptr[c], ptr[c + 1]):
-            e = he_edge[h]
+        for h in range(uint64(ptr[c]), uint64(ptr[c + 1])):
+            e = uint64(he_edge[h])
             s = he_sign[h]
             dx = s * ev[e, 0]
             dy = s * ev[e, 1]
@@ -153,9 +174,9 @@ def edge_forces(edges, edge_cells, ev, hp, tc, ext, use_ext, out):
     plus its tension (both cells' K_L (L - L0), plus any external line tension)."""
     out[:] = 0.0
     for e in range(edges.shape[0]):
-        cl = edge_cells[e, 0]
-        cr = edge_cells[e, 1]
-        if cr >= 0:
+        cl = uint64(edge_cells[e, 0])
+        if edge_cells[e, 1] >= 0:
+            cr = uint64(edge_cells[e, 1])
             dp = hp[cl] - hp[cr]
             t = tc[cl] + tc[cr]
         else:
@@ -168,8 +189,8 @@ def edge_forces(edges, edge_cells, ev, hp, tc, ext, use_ext, out):
         tu = t * ev[e, 3]
         fx = dp * dy
         fy = -dp * dx
-        i = edges[e, 0]
-        j = edges[e, 1]
+        i = uint64(edges[e, 0])
+        j = uint64(edges[e, 1])
         out[i, 0] += fx + tu * dx
         out[i, 1] += fy + tu * dy
         out[j, 0] += fx - tu * dx
@@ -180,8 +201,10 @@ def edge_forces(edges, edge_cells, ev, hp, tc, ext, use_ext, out):
 def evaluate(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
              ev, area, perim, flags, hp, tc, out):
     """One full force evaluation: out = -dE/dr; returns the number of flagged cells."""
-    edge_vectors(verts, edges, shifts, ev)
+    nshort = edge_vectors(verts, edges, shifts, ev)
     nflag = cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags)
+    if nshort:
+        nflag = flag_short_edges(ptr, he_edge, ev, flags)
     cell_stresses(ka, a0, kl, l0, area, perim, zpg, hp, tc)
     edge_forces(edges, edge_cells, ev, hp, tc, ext, use_ext, out)
     return nflag
@@ -200,8 +223,9 @@ def evaluate_unchecked(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def geometry(verts, edges, shifts, ptr, he_edge, he_sign, ev, area, perim, flags):
     """Edge vectors, areas, perimeters and flags without forces; returns the number flagged."""
-    edge_vectors(verts, edges, shifts, ev)
-    return cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags)
+    nshort = edge_vectors(verts, edges, shifts, ev)
+    nflag = cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags)
+    return flag_short_edges(ptr, he_edge, ev, flags) if nshort else nflag
 
 
 @njit(cache=True, error_model="numpy")
