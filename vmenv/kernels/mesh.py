@@ -20,7 +20,7 @@ The loops are written out in each kernel on purpose: factoring a loop body into 
 takes arrays made numba pass array structs per edge and ran 10x slower (measured); the
 threaded copies in :mod:`vmenv.kernels.parallel` are checked against these by the tests.
 
-Table entries used as indices are cast to ``uint64`` first: a signed index makes numba add a
+Table entries and loop bounds used as indices are cast to ``uint64`` first: a signed index makes numba add a
 negative-index wraparound to every access, and without it the cell pass ran 8.9 -> 7.1 and
 the edge forces 6.1 -> 4.3 ns/vertex (1,600 cells).  Every such entry is a valid index by
 construction (the one -1, a border's missing cell, is tested before it is cast).
@@ -46,8 +46,14 @@ OK, NONCONVEX, INVALID = 0, 1, 2
 def edge_vectors(verts, edges, shifts, ev):
     """ev[e] = (dx, dy, length, 1/length) of edge e; returns the number of edges whose length
     is not > 0 (zero or NaN), so the cell pass need not look for them."""
+    return edge_vectors_in(verts, edges, shifts, ev, 0, edges.shape[0])
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def edge_vectors_in(verts, edges, shifts, ev, e0, e1):
+    """edge_vectors on the edges e0 <= e < e1 (one thread's block in kernels.parallel)."""
     nshort = 0
-    for e in range(edges.shape[0]):
+    for e in range(uint64(e0), uint64(e1)):
         i = edges[e, 0]
         j = edges[e, 1]
         dx = verts[j, 0] - verts[i, 0] + shifts[e, 0]
@@ -71,8 +77,14 @@ def cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags):
     zero-length edge are flagged INVALID by :func:`flag_short_edges`, called only when
     :func:`edge_vectors` found such an edge (a per-half-edge min here cost 1.1 of 20 ns/vertex).
     """
+    return cell_pass_in(ptr, he_edge, he_sign, ev, area, perim, flags, 0, ptr.shape[0] - 1)
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def cell_pass_in(ptr, he_edge, he_sign, ev, area, perim, flags, c0, c1):
+    """cell_pass on the cells c0 <= c < c1 (one thread's block in kernels.parallel)."""
     nflag = 0
-    for c in range(ptr.shape[0] - 1):
+    for c in range(uint64(c0), uint64(c1)):
         a2 = 0.0
         p = 0.0
         px = 0.0

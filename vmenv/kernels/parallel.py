@@ -1,15 +1,20 @@
 """Layer 1: a threaded (numba ``prange``) force evaluation, for multi-core runs.
 
-The same passes as :func:`vmenv.kernels.mesh.evaluate`, each a parallel loop over its own
-items and each its own function, called in turn by :class:`ParallelForces`.  The cell pass
-is the serial one's branch-free loop: an earlier version with early-exit booleans ran slower
-on 2 threads than on 1 (measured 55 vs 41 ns/vertex at 1600 cells), while this one runs 1.7x
-faster on 2.  The single-threaded kernel scatters every edge's force into its two vertices;
-threads cannot share that scatter without races, so here each edge first stores its two
-contributions and every vertex then gathers from its incident edges (a vertex -> edge CSR
-table built once per topology); this measured faster than per-thread copies of the output.
-Sums run in a different order, so results agree with the single-threaded kernel to
-round-off, not bit for bit.
+Each thread runs the single-threaded kernel's own loops (:mod:`vmenv.kernels.mesh`) on a
+contiguous block of edges, of cells and of vertices: three parallel regions (edge vectors;
+areas, perimeters, flags and stresses; forces), each a ``prange`` over the blocks.  On a
+tissue numbered by :meth:`vmenv.tissue.Tissue.renumbered` (cells along a Morton curve,
+vertices and edges in the order the cells first use them) the first-use split makes the
+blocks match: a block's edges are those its cells use first, its vertices those its edges
+use first.  The forces are scattered as in the serial kernel, each thread writing only its
+own vertices; the few edges across a cut (an end in another thread's vertex block) are met
+by both threads, each writing its own end (owner computes).  So the threaded kernel on one thread costs about
+what the serial one does.  The split and the cut lists are built once per topology and
+thread count; on a tissue not renumbered the blocks are split by count instead, and the
+kernel is right but slower (many edges cross the cuts).
+
+The areas, perimeters, flags and (without ``zpg``) the forces are the serial kernel's bit for
+bit; with ``zpg`` the mean pressure is summed per block, so forces agree to round-off.
 
 The default path of the engine stays single-threaded; this module is opt-in
 (:class:`ParallelForces`, on one :class:`vmenv.geometry.planar.Dynamics`).
@@ -17,137 +22,146 @@ The default path of the engine stays single-threaded; this module is opt-in
 
 from __future__ import annotations
 
-import math
-
 import numba
 import numpy as np
-from numba import njit, prange
+from numba import njit, prange, uint64
 
-from .mesh import FASTMATH, INVALID, NONCONVEX, OK, cell_stresses
-
-
-@njit(cache=True, fastmath=FASTMATH, parallel=True, error_model="numpy")
-def edge_vectors_parallel(verts, edges, shifts, ev):
-    """ev[e] = (dx, dy, length, 1/length), threaded over edges."""
-    for e in prange(edges.shape[0]):
-        i = edges[e, 0]
-        j = edges[e, 1]
-        dx = verts[j, 0] - verts[i, 0] + shifts[e, 0]
-        dy = verts[j, 1] - verts[i, 1] + shifts[e, 1]
-        ln = math.sqrt(dx * dx + dy * dy)
-        ev[e, 0] = dx
-        ev[e, 1] = dy
-        ev[e, 2] = ln
-        ev[e, 3] = 1.0 / ln
+from .mesh import FASTMATH, cell_pass_in, edge_vectors_in, flag_short_edges
 
 
-@njit(cache=True, fastmath=FASTMATH, parallel=True, error_model="numpy")
-def cell_pass_parallel(ptr, he_edge, he_sign, ev, area, perim, flags):
-    """mesh.cell_pass threaded over cells; returns the number flagged."""
+@njit(cache=True, parallel=True)
+def edge_region(verts, edges, shifts, ev, eb):
+    """Edge vectors, each thread its edge block; returns the number of edges not > 0 long."""
+    nshort = 0
+    for t in prange(eb.shape[0] - 1):
+        nshort += edge_vectors_in(verts, edges, shifts, ev, eb[t], eb[t + 1])
+    return nshort
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def cell_stresses_in(ka, a0, kl, l0, area, perim, hp, tc, c0, c1):
+    """mesh.cell_stresses without the zpg shift on the cells c0 <= c < c1; returns the block's
+    sum of K_A (A - A0), from which the caller forms the shift."""
+    total = 0.0
+    for c in range(uint64(c0), uint64(c1)):
+        da = ka[c] * (area[c] - a0[c])
+        total += da
+        hp[c] = -0.5 * da
+        tc[c] = kl[c] * (perim[c] - l0[c])
+    return total
+
+
+@njit(cache=True, parallel=True)
+def cell_region(ptr, he_edge, he_sign, ev, area, perim, flags, ka, a0, kl, l0, hp, tc, cb):
+    """Areas, perimeters, flags and stresses, each thread its cell block; returns the number of
+    flagged cells and the sum of K_A (A - A0)."""
     nflag = 0
-    for c in prange(ptr.shape[0] - 1):
-        a2 = 0.0
-        p = 0.0
-        px = 0.0
-        py = 0.0
-        h0 = ptr[c]
-        h1 = ptr[c + 1]
-        e = he_edge[h1 - 1]
-        s = he_sign[h1 - 1]
-        qx = s * ev[e, 0]
-        qy = s * ev[e, 1]
-        right_turns = 0
-        wraps = 0
-        shortest = math.inf
-        for h in range(h0, h1):
-            e = he_edge[h]
-            s = he_sign[h]
-            dx = s * ev[e, 0]
-            dy = s * ev[e, 1]
-            a2 += px * dy - py * dx
-            px += dx
-            py += dy
-            ln = ev[e, 2]
-            p += ln
-            shortest = min(shortest, ln)
-            right_turns += qx * dy - qy * dx <= 0.0
-            wraps += (qy < 0.0) & (dy >= 0.0)
-            qx = dx
-            qy = dy
-        a = 0.5 * a2
-        area[c] = a
-        perim[c] = p
-        if not (a > 0.0) or not (shortest > 0.0) or not math.isfinite(p):
-            flags[c] = INVALID
-            nflag += 1
-        elif right_turns != 0 or wraps != 1:
-            flags[c] = NONCONVEX
-            nflag += 1
-        else:
-            flags[c] = OK
-    return nflag
+    pressure_sum = 0.0
+    for t in prange(cb.shape[0] - 1):
+        nflag += cell_pass_in(ptr, he_edge, he_sign, ev, area, perim, flags, cb[t], cb[t + 1])
+        pressure_sum += cell_stresses_in(ka, a0, kl, l0, area, perim, hp, tc, cb[t], cb[t + 1])
+    return nflag, pressure_sum
 
 
-@njit(cache=True, fastmath=FASTMATH, parallel=True, error_model="numpy")
-def edge_contributions_parallel(edges, edge_cells, ev, hp, tc, ext, use_ext, fe):
-    """fe[e] = (pressure part of F_ij, the same at both ends; tension part, + at i, - at j)."""
-    for e in prange(edges.shape[0]):
-        cl = edge_cells[e, 0]
-        cr = edge_cells[e, 1]
-        if cr >= 0:
-            dp = hp[cl] - hp[cr]
-            t = tc[cl] + tc[cr]
-        else:
-            dp = hp[cl]
-            t = tc[cl]
-        if use_ext:
-            t += ext[e]
-        tu = t * ev[e, 3]
-        fe[e, 0] = dp * ev[e, 1]
-        fe[e, 1] = -dp * ev[e, 0]
-        fe[e, 2] = tu * ev[e, 0]
-        fe[e, 3] = tu * ev[e, 1]
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def edge_forces_owned(edges, edge_cells, ev, hp, tc, ext, use_ext, half_shift, out, spans, v0, v1):
+    """mesh.edge_forces on the edges of the spans (rows e0, e1: e0 <= e < e1), adding only into
+    the vertices v0 <= v < v1 (zeroed first).  hp lacks the zpg shift, which cancels across an
+    inner edge and is added (half_shift) on a border edge.  Contiguous spans, not a list of
+    edges: a loop over a list or a mixed loop ran 25% slower (measured)."""
+    lo = uint64(v0)
+    n_own = uint64(v1) - lo  # v is this block's iff v - lo < n_own (unsigned: one compare)
+    for v in range(lo, uint64(v1)):
+        out[v, 0] = 0.0
+        out[v, 1] = 0.0
+    for k in range(spans.shape[0]):
+        for e in range(uint64(spans[k, 0]), uint64(spans[k, 1])):
+            cl = uint64(edge_cells[e, 0])
+            if edge_cells[e, 1] >= 0:
+                cr = uint64(edge_cells[e, 1])
+                dp = hp[cl] - hp[cr]
+                t = tc[cl] + tc[cr]
+            else:
+                dp = hp[cl] + half_shift
+                t = tc[cl]
+            if use_ext:
+                t += ext[e]
+            dx = ev[e, 0]
+            dy = ev[e, 1]
+            tu = t * ev[e, 3]
+            fx = dp * dy
+            fy = -dp * dx
+            i = uint64(edges[e, 0])
+            j = uint64(edges[e, 1])
+            if i - lo < n_own:
+                out[i, 0] += fx + tu * dx
+                out[i, 1] += fy + tu * dy
+            if j - lo < n_own:
+                out[j, 0] += fx - tu * dx
+                out[j, 1] += fy - tu * dy
 
 
-@njit(cache=True, fastmath=FASTMATH, parallel=True, error_model="numpy")
-def gather_forces_parallel(vptr, vedge, vsign, fe, out):
-    """out[v] = sum of the contributions of the edges at v (no two threads write one vertex)."""
-    for v in prange(vptr.shape[0] - 1):
-        fx = 0.0
-        fy = 0.0
-        for k in range(vptr[v], vptr[v + 1]):
-            e = vedge[k]
-            s = vsign[k]
-            fx += fe[e, 0] + s * fe[e, 2]
-            fy += fe[e, 1] + s * fe[e, 3]
-        out[v, 0] = fx
-        out[v, 1] = fy
+@njit(cache=True, parallel=True)
+def force_region(edges, edge_cells, ev, hp, tc, ext, use_ext, half_shift, out, vb, span_ptr, spans, cb, hp_out):
+    """The force pass; with hp_out (zpg), also each block's cells' shifted half pressures."""
+    for t in prange(vb.shape[0] - 1):
+        edge_forces_owned(edges, edge_cells, ev, hp, tc, ext, use_ext, half_shift, out,
+                          spans[span_ptr[t]:span_ptr[t + 1]], vb[t], vb[t + 1])
+        if hp_out.shape[0]:
+            for c in range(uint64(cb[t]), uint64(cb[t + 1])):
+                hp_out[c] = hp[c] + half_shift
 
 
-def vertex_edge_table(edges, n_vertices):
-    """CSR (vptr, vedge, vsign): edges at each vertex, +1 where it is the edge's i, -1 its j."""
-    ne = edges.shape[0]
-    v = np.concatenate([edges[:, 0], edges[:, 1]])
-    e = np.concatenate([np.arange(ne), np.arange(ne)])
-    s = np.concatenate([np.ones(ne), -np.ones(ne)])
-    order = np.argsort(v, kind="stable")
-    vptr = np.zeros(n_vertices + 1, dtype=np.int64)
-    np.cumsum(np.bincount(v, minlength=n_vertices), out=vptr[1:])
-    return vptr, e[order].astype(np.int64), s[order]
+def _bounds(first_use, n, n_blocks):
+    """Block bounds 0 = b_0 <= ... <= b_T = n: first_use (one past the last item the earlier
+    blocks use, renumbered tissues) unless a block would get over 1.5x its share, else by count."""
+    b = np.concatenate([[0], np.maximum.accumulate(np.minimum(first_use, n)), [n]]).astype(np.int64)
+    if np.max(np.diff(b)) > 1.5 * n / n_blocks:
+        b = np.round(np.linspace(0, n, n_blocks + 1)).astype(np.int64)
+    return b
+
+
+def thread_blocks(ptr, he_edge, edges, n_vertices, n_blocks):
+    """(cb, eb, vb, span_ptr, spans): cell, edge and vertex block bounds, and per block (CSR)
+    the spans of edges its force pass visits: its own edge block, then the runs of edges
+    outside it with an end in its vertex block."""
+    nc, ne = ptr.shape[0] - 1, edges.shape[0]
+    cb = np.round(np.linspace(0, nc, n_blocks + 1)).astype(np.int64)
+    last_edge = np.maximum.accumulate(np.concatenate([[-1], he_edge]))  # max edge of the first h half-edges
+    eb = _bounds(last_edge[ptr[cb[1:-1]]] + 1, ne, n_blocks)
+    last_vertex = np.maximum.accumulate(np.concatenate([[-1], edges.max(axis=1)]))
+    vb = _bounds(last_vertex[eb[1:-1]] + 1, n_vertices, n_blocks)
+    edge_block = np.searchsorted(eb, np.arange(ne), side="right") - 1
+    spans, span_ptr = [], [0]
+    for b in range(n_blocks):
+        mine = (edges >= vb[b]) & (edges < vb[b + 1])
+        away = np.flatnonzero(mine.any(axis=1) & (edge_block != b))
+        starts = away[np.r_[True, np.diff(away) > 1]] if away.size else away
+        ends = away[np.r_[np.diff(away) > 1, True]] + 1 if away.size else away
+        spans += [[eb[b], eb[b + 1]]] + np.stack([starts, ends], axis=1).tolist()
+        span_ptr.append(len(spans))
+    return cb, eb, vb, np.array(span_ptr, dtype=np.int64), np.array(spans, dtype=np.int64).reshape(-1, 2)
 
 
 class ParallelForces:
     """Threaded -dE/dr of one :class:`vmenv.geometry.planar.Dynamics` (its arrays and scratch reused).
 
-    ``n_threads`` sets numba's thread count for each call (None: numba's default); the
-    dynamics' ``n_flagged`` and geometry are updated as by ``Dynamics.raw_forces``.
+    ``n_threads`` sets numba's thread count for each call (None: numba's default) and the
+    number of blocks; the dynamics' ``n_flagged`` and geometry are updated as by
+    ``Dynamics.raw_forces``.
     """
 
     def __init__(self, dyn, n_threads=None):
         self.dyn = dyn
         self.n_threads = n_threads
-        self.vptr, self.vedge, self.vsign = vertex_edge_table(dyn.edges, dyn.tissue.n_vertices)
-        self.fe = np.empty((dyn.edges.shape[0], 4))
+        self._blocks = {}
+        self._hp_raw = np.empty_like(dyn.hp) if dyn.zpg else np.empty(0)
+
+    def blocks(self, n_blocks):
+        if n_blocks not in self._blocks:
+            d = self.dyn
+            self._blocks[n_blocks] = thread_blocks(d.ptr, d.he_edge, d.edges, d.tissue.n_vertices, n_blocks)
+        return self._blocks[n_blocks]
 
     def __call__(self, verts, out=None):
         d = self.dyn
@@ -155,12 +169,17 @@ class ParallelForces:
             out = np.empty_like(verts)
         if self.n_threads is not None:
             numba.set_num_threads(int(self.n_threads))
-        # four parallel regions called from here: the same calls made from inside one
-        # njit function ran 2x slower on 2 threads (measured)
-        edge_vectors_parallel(verts, d.edges, d.shifts, d.ev)
-        d.n_flagged = cell_pass_parallel(d.ptr, d.he_edge, d.he_sign, d.ev, d.area, d.perim, d.flags)
-        cell_stresses(d.ka, d.a0, d.kl, d.l0, d.area, d.perim, d.zpg, d.hp, d.tc)
-        edge_contributions_parallel(d.edges, d.edge_cells, d.ev, d.hp, d.tc, d.ext, d.use_ext, self.fe)
-        gather_forces_parallel(self.vptr, self.vedge, self.vsign, self.fe, out)
+        nb = numba.get_num_threads()
+        cb, eb, vb, span_ptr, spans = self.blocks(nb)
+        # three parallel regions called from here: calls made from inside one njit function
+        # ran 2x slower on 2 threads (measured)
+        nshort = edge_region(verts, d.edges, d.shifts, d.ev, eb)
+        hp = self._hp_raw if d.zpg else d.hp
+        nflag, pressure_sum = cell_region(d.ptr, d.he_edge, d.he_sign, d.ev, d.area, d.perim, d.flags, d.ka, d.a0,
+                                          d.kl, d.l0, hp, d.tc, cb)
+        d.n_flagged = flag_short_edges(d.ptr, d.he_edge, d.ev, d.flags) if nshort else nflag
+        half_shift = 0.5 * pressure_sum / d.area.shape[0] if d.zpg else 0.0
+        force_region(d.edges, d.edge_cells, d.ev, hp, d.tc, d.ext, d.use_ext, half_shift, out, vb, span_ptr, spans,
+                     cb, d.hp if d.zpg else self._hp_raw)
         d.n_evals += 1
         return out
