@@ -13,8 +13,9 @@ what the serial one does.  The split and the cut lists are built once per topolo
 thread count; on a tissue not renumbered the blocks are split by count instead, and the
 kernel is right but slower (many edges cross the cuts).
 
-The areas, perimeters, flags and (without ``zpg``) the forces are the serial kernel's bit for
-bit; with ``zpg`` the mean pressure is summed per block, so forces agree to round-off.
+Areas, perimeters, flags, tensions and (without ``zpg``) pressures are the serial kernel's bit
+for bit (its own loops); forces agree to round-off (cut edges are added to a vertex in another
+order, and with ``zpg`` the mean pressure is summed per block).
 
 The default path of the engine stays single-threaded; this module is opt-in
 (:class:`ParallelForces`, on one :class:`vmenv.geometry.planar.Dynamics`).
