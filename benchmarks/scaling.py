@@ -11,6 +11,8 @@ dynamics and taking steps: the engine's run state, not the tissue generator's.
 
 from __future__ import annotations
 
+import os
+import time
 import tracemalloc
 
 import numpy as np
@@ -50,6 +52,10 @@ def step_and_memory(t):
 
 
 def thread_speedup(t):
+    """Wall-time medians of the serial kernel and the threaded one on 1 and 2 threads, and the
+    thread CPU time of the serial kernel and the threaded one on 1 thread: their ratio, the
+    threaded kernel's own overhead, holds under load, where the 2-thread wall time does not
+    (each parallel region waits for the other core)."""
     import numba
 
     from vmenv.kernels.parallel import ParallelForces
@@ -58,14 +64,18 @@ def thread_speedup(t):
     x = np.array(t.vertices)
     out = np.empty_like(x)
     serial = median_time(lambda: d.raw_forces(x, out))
-    res = {"serial_s": serial}
+    res = {"serial_s": serial, "serial_cpu_s": median_time(lambda: d.raw_forces(x, out), clock=time.thread_time)}
     pf = ParallelForces(d)
     for nt in (1, 2):
         if nt > numba.config.NUMBA_NUM_THREADS:
             continue
         pf.n_threads = nt
         res[f"threads_{nt}_s"] = median_time(lambda: pf(x, out))
+        if nt == 1:
+            res["threads_1_cpu_s"] = median_time(lambda: pf(x, out), clock=time.thread_time)
+            res["threads_1_over_serial_cpu"] = res["threads_1_cpu_s"] / res["serial_cpu_s"]
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
+    res["load_average"] = os.getloadavg()[0]
     if "threads_2_s" in res:
         res["speedup_2_over_1"] = res["threads_1_s"] / res["threads_2_s"]
         res["speedup_2_over_serial"] = serial / res["threads_2_s"]
@@ -93,7 +103,9 @@ def run(quick=False, out_dir=None):
               f"renumbered), peak {peak / 2**20:7.2f} MiB ({r['peak_bytes_per_vertex']:.0f} B/v)"
               + (f", forces renumbered serial {th.get('serial_ns_per_vertex', float('nan')):.1f} / threaded x1 "
                  f"{th.get('threads_1_ns_per_vertex', float('nan')):.1f} / x2 "
-                 f"{th.get('threads_2_ns_per_vertex', float('nan')):.1f} ns/v" if th else ""), flush=True)
+                 f"{th.get('threads_2_ns_per_vertex', float('nan')):.1f} ns/v (x2 {th.get('speedup_2_over_serial', float('nan')):.2f}x "
+                 f"serial; x1 CPU time {th['threads_1_over_serial_cpu']:.2f}x serial's; load {th['load_average']:.1f})"
+                 if th else ""), flush=True)
     res = {"sizes": rows}
     if out_dir is not None:
         plt = figure()
