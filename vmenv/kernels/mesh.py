@@ -43,15 +43,10 @@ OK, NONCONVEX, INVALID = 0, 1, 2
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def edge_vectors(verts, edges, shifts, ev):
-    """ev[e] = (dx, dy, length, 1/length) of edge e; returns the number of edges whose length
-    is not > 0 (zero or NaN), so the cell pass need not look for them."""
-    return edge_vectors_in(verts, edges, shifts, ev, 0, edges.shape[0])
-
-
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def edge_vectors_in(verts, edges, shifts, ev, e0, e1):
-    """edge_vectors on the edges e0 <= e < e1 (one thread's block in kernels.parallel)."""
+def edge_vectors(verts, edges, shifts, ev, e0, e1):
+    """ev[e] = (dx, dy, length, 1/length) of the edges e0 <= e < e1 (all of them, or one
+    thread's block in kernels.parallel); returns the number of them whose length is not > 0
+    (zero or NaN), so the cell pass need not look for them."""
     nshort = 0
     for e in range(uint64(e0), uint64(e1)):
         i = edges[e, 0]
@@ -68,8 +63,9 @@ def edge_vectors_in(verts, edges, shifts, ev, e0, e1):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags):
-    """Areas, perimeters and validity flags of every cell; returns the number flagged.
+def cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags, c0, c1):
+    """Areas, perimeters and validity flags of the cells c0 <= c < c1 (all of them, or one
+    thread's block in kernels.parallel); returns the number flagged.
 
     A cell is INVALID when its area is not > 0 (clockwise, degenerate or NaN) or its perimeter
     is not finite, NONCONVEX when it turns right somewhere or its edge direction winds more
@@ -77,12 +73,6 @@ def cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags):
     zero-length edge are flagged INVALID by :func:`flag_short_edges`, called only when
     :func:`edge_vectors` found such an edge (a per-half-edge min here cost 1.1 of 20 ns/vertex).
     """
-    return cell_pass_in(ptr, he_edge, he_sign, ev, area, perim, flags, 0, ptr.shape[0] - 1)
-
-
-@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def cell_pass_in(ptr, he_edge, he_sign, ev, area, perim, flags, c0, c1):
-    """cell_pass on the cells c0 <= c < c1 (one thread's block in kernels.parallel)."""
     nflag = 0
     for c in range(uint64(c0), uint64(c1)):
         a2 = 0.0
@@ -213,8 +203,8 @@ def edge_forces(edges, edge_cells, ev, hp, tc, ext, use_ext, out):
 def evaluate(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
              ev, area, perim, flags, hp, tc, out):
     """One full force evaluation: out = -dE/dr; returns the number of flagged cells."""
-    nshort = edge_vectors(verts, edges, shifts, ev)
-    nflag = cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags)
+    nshort = edge_vectors(verts, edges, shifts, ev, 0, edges.shape[0])
+    nflag = cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags, 0, ptr.shape[0] - 1)
     if nshort:
         nflag = flag_short_edges(ptr, he_edge, ev, flags)
     cell_stresses(ka, a0, kl, l0, area, perim, zpg, hp, tc)
@@ -226,7 +216,7 @@ def evaluate(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl
 def evaluate_unchecked(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka, a0, kl, l0, ext, use_ext, zpg,
                        ev, area, perim, hp, tc, out):
     """evaluate without validity flags (flags are left as they were)."""
-    edge_vectors(verts, edges, shifts, ev)
+    edge_vectors(verts, edges, shifts, ev, 0, edges.shape[0])
     cell_sizes(ptr, he_edge, he_sign, ev, area, perim)
     cell_stresses(ka, a0, kl, l0, area, perim, zpg, hp, tc)
     edge_forces(edges, edge_cells, ev, hp, tc, ext, use_ext, out)
@@ -235,8 +225,8 @@ def evaluate_unchecked(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def geometry(verts, edges, shifts, ptr, he_edge, he_sign, ev, area, perim, flags):
     """Edge vectors, areas, perimeters and flags without forces; returns the number flagged."""
-    nshort = edge_vectors(verts, edges, shifts, ev)
-    nflag = cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags)
+    nshort = edge_vectors(verts, edges, shifts, ev, 0, edges.shape[0])
+    nflag = cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags, 0, ptr.shape[0] - 1)
     return flag_short_edges(ptr, he_edge, ev, flags) if nshort else nflag
 
 

@@ -28,7 +28,7 @@ import numba
 import numpy as np
 from numba import njit, prange, uint64
 
-from .mesh import FASTMATH, cell_pass_in, edge_vectors_in, flag_short_edges
+from .mesh import FASTMATH, cell_pass, edge_vectors, flag_short_edges
 
 
 @njit(cache=True, parallel=True)
@@ -36,7 +36,7 @@ def edge_region(verts, edges, shifts, ev, eb):
     """Edge vectors, each thread its edge block; returns the number of edges not > 0 long."""
     nshort = 0
     for t in prange(eb.shape[0] - 1):
-        nshort += edge_vectors_in(verts, edges, shifts, ev, eb[t], eb[t + 1])
+        nshort += edge_vectors(verts, edges, shifts, ev, eb[t], eb[t + 1])
     return nshort
 
 
@@ -60,7 +60,7 @@ def cell_region(ptr, he_edge, he_sign, ev, area, perim, flags, ka, a0, kl, l0, h
     nflag = 0
     pressure_sum = 0.0
     for t in prange(cb.shape[0] - 1):
-        nflag += cell_pass_in(ptr, he_edge, he_sign, ev, area, perim, flags, cb[t], cb[t + 1])
+        nflag += cell_pass(ptr, he_edge, he_sign, ev, area, perim, flags, cb[t], cb[t + 1])
         pressure_sum += cell_stresses_in(ka, a0, kl, l0, area, perim, hp, tc, cb[t], cb[t + 1])
     return nflag, pressure_sum
 
