@@ -70,7 +70,9 @@ def edge_forces_owned(edges, edge_cells, ev, hp, tc, ext, use_ext, half_shift, o
     """mesh.edge_forces on the edges of the spans (rows e0, e1: e0 <= e < e1), adding only into
     the vertices v0 <= v < v1 (zeroed first).  hp lacks the zpg shift, which cancels across an
     inner edge and is added (half_shift) on a border edge.  Contiguous spans, not a list of
-    edges: a loop over a list or a mixed loop ran 25% slower (measured)."""
+    edges: a loop over a list or a mixed loop ran 25% slower (measured).  The body is the
+    serial loop's, written out again: a per-edge helper shared by both, inlined by numba
+    (``inline="always"``), ran the serial kernel 4.6x slower (measured)."""
     lo = uint64(v0)
     n_own = uint64(v1) - lo  # v is this block's iff v - lo < n_own (unsigned: one compare)
     for v in range(lo, uint64(v1)):
