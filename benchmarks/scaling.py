@@ -74,6 +74,7 @@ def thread_speedup(t):
         if nt == 1:
             res["threads_1_cpu_s"] = median_time(lambda: pf(x, out), clock=time.thread_time)
             res["threads_1_over_serial_cpu"] = res["threads_1_cpu_s"] / res["serial_cpu_s"]
+    res["critical_path_speedup_2"] = res["serial_cpu_s"] / block_critical_path(d, x, 2)
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     res["load_average"] = os.getloadavg()[0]
     if "threads_2_s" in res:
@@ -82,6 +83,29 @@ def thread_speedup(t):
     nv = t.n_vertices
     res.update({k.replace("_s", "_ns_per_vertex"): 1e9 * v / nv for k, v in list(res.items()) if k.endswith("_s")})
     return res
+
+
+def block_critical_path(d, x, n_blocks):
+    """What n_blocks threads of the threaded kernel would take with no waiting: each block's
+    work in each of the three parallel regions timed alone (thread CPU time, one thread), the
+    slowest block summed over the regions.  Holds on a loaded machine, where the wall time of
+    a 2-thread call mostly measures the wait for the other core."""
+    import numba
+
+    from vmenv.kernels import mesh as km
+    from vmenv.kernels import parallel as kp
+
+    numba.set_num_threads(1)
+    cb, eb, vb, span_ptr, spans = kp.thread_blocks(d.ptr, d.he_edge, d.edges, x.shape[0], n_blocks)
+    out = np.empty_like(x)
+    regions = (
+        lambda b: km.edge_vectors(x, d.edges, d.shifts, d.ev, eb[b], eb[b + 1]),
+        lambda b: (km.cell_pass(d.ptr, d.he_edge, d.he_sign, d.ev, d.area, d.perim, d.flags, cb[b], cb[b + 1]),
+                   kp.cell_stresses_in(d.ka, d.a0, d.kl, d.l0, d.area, d.perim, d.hp, d.tc, cb[b], cb[b + 1])),
+        lambda b: kp.edge_forces_owned(d.edges, d.edge_cells, d.ev, d.hp, d.tc, d.ext, d.use_ext, 0.0, out,
+                                       spans[span_ptr[b]:span_ptr[b + 1]], vb[b], vb[b + 1]))
+    return sum(max(median_time(lambda: region(b), clock=time.thread_time) for b in range(n_blocks))
+               for region in regions)
 
 
 def run(quick=False, out_dir=None):
@@ -104,7 +128,8 @@ def run(quick=False, out_dir=None):
               + (f", forces renumbered serial {th.get('serial_ns_per_vertex', float('nan')):.1f} / threaded x1 "
                  f"{th.get('threads_1_ns_per_vertex', float('nan')):.1f} / x2 "
                  f"{th.get('threads_2_ns_per_vertex', float('nan')):.1f} ns/v (x2 {th.get('speedup_2_over_serial', float('nan')):.2f}x "
-                 f"serial; x1 CPU time {th['threads_1_over_serial_cpu']:.2f}x serial's; load {th['load_average']:.1f})"
+                 f"serial; x1 CPU time {th['threads_1_over_serial_cpu']:.2f}x serial's; critical path of 2 blocks "
+                 f"{th['critical_path_speedup_2']:.2f}x faster than serial; load {th['load_average']:.1f})"
                  if th else ""), flush=True)
     res = {"sizes": rows}
     if out_dir is not None:
