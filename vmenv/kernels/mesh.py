@@ -17,13 +17,16 @@ the appendix's cell-wise gradient).  :mod:`vmenv.kernels.reference` is the plain
 path that the tests compare against.
 
 The loops are written out in each kernel on purpose: factoring a loop body into a helper that
-takes arrays made numba pass array structs per edge and ran 10x slower (measured); the
-threaded copies in :mod:`vmenv.kernels.parallel` are checked against these by the tests.
+takes arrays made numba pass array structs per edge and ran 10x slower (measured).  The edge
+and cell passes take the range of edges or cells they cover, so :mod:`vmenv.kernels.parallel`
+runs these same loops on each thread's block; its force loop is a copy, checked against this
+one by the tests.
 
-Table entries and loop bounds used as indices are cast to ``uint64`` first: a signed index makes numba add a
-negative-index wraparound to every access, and without it the cell pass ran 8.9 -> 7.1 and
-the edge forces 6.1 -> 4.3 ns/vertex (1,600 cells).  Every such entry is a valid index by
-construction (the one -1, a border's missing cell, is tested before it is cast).
+Table entries and loop bounds used as indices are cast to ``uint64`` first: a signed index
+makes numba add a negative-index wraparound to every access; without it the cell pass ran
+8.9 -> 7.1 and the edge forces 6.1 -> 4.3 ns/vertex (1,600 cells).  Every such entry is a
+valid index by construction (the one -1, a border's missing cell, is tested before it is
+cast).
 
 fastmath drops only flags that keep NaN and inf meaningful, and ``error_model="numpy"`` makes
 1/0 an inf instead of a Python exception: a zero-length edge or a non-finite vertex must

@@ -2,17 +2,18 @@
 
 Each thread runs the single-threaded kernel's own loops (:mod:`vmenv.kernels.mesh`) on a
 contiguous block of edges, of cells and of vertices: three parallel regions (edge vectors;
-areas, perimeters, flags and stresses; forces), each a ``prange`` over the blocks, run in turn
-by :func:`evaluate_blocks`.  On a
-tissue numbered by :meth:`vmenv.tissue.Tissue.renumbered` (cells along a Morton curve,
-vertices and edges in the order the cells first use them) the first-use split makes the
-blocks match: a block's edges are those its cells use first, its vertices those its edges
-use first.  The forces are scattered as in the serial kernel, each thread writing only its
-own vertices; the few edges across a cut (an end in another thread's vertex block) are met
-by both threads, each writing its own end (owner computes).  So the threaded kernel on one thread costs about
-what the serial one does.  The split and the cut lists are built once per topology and
-thread count; on a tissue not renumbered the blocks are split by count instead, and the
-kernel is right but slower (many edges cross the cuts).
+areas, perimeters, flags and stresses; forces), each a ``prange`` over the blocks, run in
+turn by :func:`evaluate_blocks`.  On a tissue numbered by
+:meth:`vmenv.tissue.Tissue.renumbered` (cells along a Morton curve, vertices and edges in the
+order the cells first use them) the first-use split makes the blocks match: a block's edges
+are those its cells use first, its vertices those its edges use first.  The forces are
+scattered as in the serial kernel, each thread adding only into its own vertices; the few
+edges with an end in another thread's vertex block are visited by both threads, each adding
+its own end (owner computes).  So the threaded kernel on one thread costs about what the
+serial one does (1.08-1.15x, against 1.6-1.9x for the earlier per-edge store and per-vertex
+gather).  The blocks are built once per topology and thread count; on a tissue not
+renumbered they are split by count instead, and the kernel is right but slower (many edges
+cross the cuts).
 
 Areas, perimeters, flags, tensions and (without ``zpg``) pressures are the serial kernel's bit
 for bit (its own loops); forces agree to round-off (cut edges are added to a vertex in another
