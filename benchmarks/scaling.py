@@ -52,10 +52,11 @@ def step_and_memory(t):
 
 
 def thread_speedup(t):
-    """Wall-time medians of the serial kernel and the threaded one on 1 and 2 threads, and the
-    thread CPU time of the serial kernel and the threaded one on 1 thread: their ratio, the
-    threaded kernel's own overhead, holds under load, where the 2-thread wall time does not
-    (each parallel region waits for the other core)."""
+    """Wall-time medians of the serial kernel and the threaded one on 1 and 2 threads; the
+    thread CPU time of the serial kernel and the threaded one on 1 thread (their ratio, the
+    threaded kernel's own overhead, holds under load, where the 2-thread wall time does not:
+    each parallel region waits for the other core); the fast tail of single interleaved calls;
+    and the critical path of two blocks."""
     import numba
 
     from vmenv.kernels.parallel import ParallelForces
@@ -74,7 +75,10 @@ def thread_speedup(t):
         if nt == 1:
             res["threads_1_cpu_s"] = median_time(lambda: pf(x, out), clock=time.thread_time)
             res["threads_1_over_serial_cpu"] = res["threads_1_cpu_s"] / res["serial_cpu_s"]
-    res["critical_path_speedup_2"] = res["serial_cpu_s"] / block_critical_path(d, x, 2)
+    if numba.config.NUMBA_NUM_THREADS >= 2:
+        pf.n_threads = 2
+        res.update(single_call_speedup(lambda: d.raw_forces(x, out), lambda: pf(x, out), x.shape[0]))
+    res["critical_path_speedup_2"] = block_critical_path(d, x, 2)
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     res["load_average"] = os.getloadavg()[0]
     if "threads_2_s" in res:
@@ -85,11 +89,28 @@ def thread_speedup(t):
     return res
 
 
-def block_critical_path(d, x, n_blocks):
-    """What n_blocks threads of the threaded kernel would take with no waiting: each block's
-    work in each of the three parallel regions timed alone (thread CPU time, one thread), the
-    slowest block summed over the regions.  Holds on a loaded machine, where the wall time of
-    a 2-thread call mostly measures the wait for the other core."""
+def single_call_speedup(serial, threaded, n_vertices):
+    """Serial / 2-thread wall time of single calls, interleaved, at the fastest call and the
+    10th percentile: on a shared machine a batch of calls is almost always interrupted by a
+    wait for the other core, while the fast tail of single calls shows what the kernel does
+    when both cores are free."""
+    calls = max(200, int(2e7 / n_vertices))
+    ts = np.empty((calls, 2))
+    for k in range(calls):
+        for m, fn in enumerate((serial, threaded)):
+            t0 = time.perf_counter()
+            fn()
+            ts[k, m] = time.perf_counter() - t0
+    lo, p10 = np.min(ts, axis=0), np.percentile(ts, 10, axis=0)
+    return {"single_calls": calls, "speedup_2_fastest_call": lo[0] / lo[1], "speedup_2_p10_call": p10[0] / p10[1]}
+
+
+def block_critical_path(d, x, n_blocks, rounds=15):
+    """Serial time over what n_blocks threads of the threaded kernel would take with no
+    waiting: each block's work in each of the three parallel regions timed alone, the slowest
+    block summed over the regions.  Thread CPU time, one thread, every piece and the serial
+    kernel interleaved in each round (medians over rounds), so it holds on a loaded machine,
+    where the wall time of a 2-thread call mostly measures the wait for the other core."""
     import numba
 
     from vmenv.kernels import mesh as km
@@ -104,8 +125,19 @@ def block_critical_path(d, x, n_blocks):
                    kp.cell_stresses_in(d.ka, d.a0, d.kl, d.l0, d.area, d.perim, d.hp, d.tc, cb[b], cb[b + 1])),
         lambda b: kp.edge_forces_owned(d.edges, d.edge_cells, d.ev, d.hp, d.tc, d.ext, d.use_ext, 0.0, out,
                                        spans[span_ptr[b]:span_ptr[b + 1]], vb[b], vb[b + 1]))
-    return sum(max(median_time(lambda: region(b), clock=time.thread_time) for b in range(n_blocks))
-               for region in regions)
+    pieces = [lambda: d.raw_forces(x, out)] + [(lambda r, b: lambda: r(b))(r, b) for r in regions for b in range(n_blocks)]
+    reps = max(1, int(5e5 / x.shape[0]))
+    ts = np.empty((rounds, len(pieces)))
+    for f in pieces:
+        f()
+    for k in range(rounds):
+        for m, f in enumerate(pieces):
+            t0 = time.thread_time()
+            for _ in range(reps):
+                f()
+            ts[k, m] = time.thread_time() - t0
+    med = np.median(ts, axis=0)
+    return med[0] / med[1:].reshape(len(regions), n_blocks).max(axis=1).sum()
 
 
 def run(quick=False, out_dir=None):
@@ -128,7 +160,9 @@ def run(quick=False, out_dir=None):
               + (f", forces renumbered serial {th.get('serial_ns_per_vertex', float('nan')):.1f} / threaded x1 "
                  f"{th.get('threads_1_ns_per_vertex', float('nan')):.1f} / x2 "
                  f"{th.get('threads_2_ns_per_vertex', float('nan')):.1f} ns/v (x2 {th.get('speedup_2_over_serial', float('nan')):.2f}x "
-                 f"serial; x1 CPU time {th['threads_1_over_serial_cpu']:.2f}x serial's; critical path of 2 blocks "
+                 f"serial; single calls: fastest {th.get('speedup_2_fastest_call', float('nan')):.2f}x, 10th percentile "
+                 f"{th.get('speedup_2_p10_call', float('nan')):.2f}x; x1 CPU time {th['threads_1_over_serial_cpu']:.2f}x "
+                 f"serial's; critical path of 2 blocks "
                  f"{th['critical_path_speedup_2']:.2f}x faster than serial; load {th['load_average']:.1f})"
                  if th else ""), flush=True)
     res = {"sizes": rows}
