@@ -51,12 +51,13 @@ def step_and_memory(t):
     return median_time(step, repeats=5), peak
 
 
-def thread_speedup(t):
+def thread_speedup(t, single_calls=None):
     """Wall-time medians of the serial kernel and the threaded one on 1 and 2 threads; the
     thread CPU time of the serial kernel and the threaded one on 1 thread (their ratio, the
     threaded kernel's own overhead, holds under load, where the 2-thread wall time does not:
     each parallel region waits for the other core); the fast tail of single interleaved calls;
-    and the critical path of two blocks."""
+    and the critical path of two blocks.  single_calls: how many single calls (None: about
+    2e7 vertex-evaluations' worth)."""
     import numba
 
     from vmenv.kernels.parallel import ParallelForces
@@ -77,7 +78,7 @@ def thread_speedup(t):
             res["threads_1_over_serial_cpu"] = res["threads_1_cpu_s"] / res["serial_cpu_s"]
     if numba.config.NUMBA_NUM_THREADS >= 2:
         pf.n_threads = 2
-        res.update(single_call_speedup(lambda: d.raw_forces(x, out), lambda: pf(x, out), x.shape[0]))
+        res.update(single_call_speedup(lambda: d.raw_forces(x, out), lambda: pf(x, out), x.shape[0], single_calls))
     res["critical_path_speedup_2"] = block_critical_path(d, x, 2)
     numba.set_num_threads(numba.config.NUMBA_NUM_THREADS)
     res["load_average"] = os.getloadavg()[0]
@@ -89,12 +90,12 @@ def thread_speedup(t):
     return res
 
 
-def single_call_speedup(serial, threaded, n_vertices):
+def single_call_speedup(serial, threaded, n_vertices, calls=None):
     """Serial / 2-thread wall time of single calls, interleaved, at the fastest call and the
     10th percentile: on a shared machine a batch of calls is almost always interrupted by a
     wait for the other core, while the fast tail of single calls shows what the kernel does
     when both cores are free."""
-    calls = max(200, int(2e7 / n_vertices))
+    calls = calls or min(20_000, max(200, int(2e7 / n_vertices)))
     ts = np.empty((calls, 2))
     for k in range(calls):
         for m, fn in enumerate((serial, threaded)):

@@ -31,6 +31,15 @@ def test_scaling_step_and_memory_small():
     assert step > 0 and peak > 0
 
 
+def test_scaling_thread_speedup_small():
+    import vmenv
+
+    r = scaling.thread_speedup(vmenv.generate.periodic_voronoi(100, seed=1).renumbered(), single_calls=20)
+    keys = ("serial_ns_per_vertex", "threads_1_cpu_ns_per_vertex", "threads_1_over_serial_cpu", "critical_path_speedup_2")
+    assert all(r[k] > 0 and math.isfinite(r[k]) for k in keys)
+    assert _finite_numbers(r)
+
+
 def test_time_at_error_interpolates():
     rows = [{"method": "m", "error": 1e-4, "time_s": 1.0}, {"method": "m", "error": 1e-8, "time_s": 16.0}]
     assert work_precision.time_at_error(rows, "m", 1e-6) == 4.0 or abs(
