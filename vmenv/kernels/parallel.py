@@ -135,8 +135,9 @@ def evaluate_blocks(verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, ka,
 
 
 def _bounds(first_use, n, n_blocks):
-    """Block bounds 0 = b_0 <= ... <= b_T = n: first_use (one past the last item the earlier
-    blocks use, renumbered tissues) unless a block would get over 1.5x its share, else by count."""
+    """Block bounds 0 = b_0 <= ... <= b_T = n at first_use (for each inner bound, one past the
+    last item the earlier blocks use: matched blocks on a renumbered tissue), or by count when
+    that would give a block over 1.5x its share (a tissue not renumbered)."""
     b = np.concatenate([[0], np.maximum.accumulate(np.minimum(first_use, n)), [n]]).astype(np.int64)
     if np.max(np.diff(b)) > 1.5 * n / n_blocks:
         b = np.round(np.linspace(0, n, n_blocks + 1)).astype(np.int64)
@@ -168,9 +169,11 @@ def thread_blocks(ptr, he_edge, edges, n_vertices, n_blocks):
 class ParallelForces:
     """Threaded -dE/dr of one :class:`vmenv.geometry.planar.Dynamics` (its arrays and scratch reused).
 
-    ``n_threads`` sets numba's thread count for each call (None: numba's default) and the
-    number of blocks; the dynamics' ``n_flagged`` and geometry are updated as by
-    ``Dynamics.raw_forces``.
+    ``n_threads`` sets numba's thread count for each call (None: numba's default) and so the
+    number of blocks; the dynamics' ``n_flagged``, geometry and stresses are updated as by
+    ``Dynamics.raw_forces``.  Build the tissue with :meth:`vmenv.tissue.Tissue.renumbered`
+    for the speed-up: on another numbering the forces are the same but the blocks do not
+    match and many edges are visited twice.
     """
 
     def __init__(self, dyn, n_threads=None):
