@@ -30,7 +30,7 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..tissue.surgery import T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, fold_tips, short_edges, t1_moves
+from ..tissue.surgery import T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, fold_tips, pinch_points, short_edges, t1_moves
 
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
 FOLD_CHAIN = 3  # a rescue fold may zip a spike of up to this many vertices
@@ -200,14 +200,15 @@ class TopologyEvents:
         self.dyn.update_geometry(verts)
         return verts, False
 
-    def _first_valid(self, verts, cand, tri, time, recorder, probe=None, folds=(), n_first=None):
+    def _first_valid(self, verts, cand, tri, time, recorder, probe=None, folds=(), n_first=None, pinches=()):
         """(new verts or None, edges and triangles whose event was impossible or invalid).
 
         probe: a distance; an event is then kept only if the Euler step from the new state
         that moves the fastest vertex that far is valid too (a rescue must unblock the run).
         folds: (width, cell, entry) of spike folds: those thinner than t1_threshold (a spike of
         zero width, whose fold moves no vertex) are tried after the T2s and the first n_first
-        T1 candidates (the blocking cells' short edges), the others after every T1."""
+        T1 candidates (the blocking cells' short edges), the others after every T1.
+        pinches: (distance, cell, vertex entry, edge entry) of pinched cells, tried last."""
         refused_t = []
         for c in tri:
             trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, np.array([c]))
@@ -219,11 +220,16 @@ class TopologyEvents:
         n_first = len(cand) if n_first is None else n_first
         thin = [f for f in folds if f[0] < self.t1_threshold]
         steps = [("t1", e) for e in cand[:n_first]] + [("fold", f) for f in thin] + \
-            [("t1", e) for e in cand[n_first:]] + [("fold", f) for f in folds if f[0] >= self.t1_threshold]
+            [("t1", e) for e in cand[n_first:]] + [("fold", f) for f in folds if f[0] >= self.t1_threshold] + \
+            [("pinch", p) for p in pinches]
         refused_e = []
         for what, x in steps:
-            trial = self._try_t1(verts, x, time, recorder, probe) if what == "t1" else \
-                self._zip(verts, x[1:], time, recorder, probe)
+            if what == "t1":
+                trial = self._try_t1(verts, x, time, recorder, probe)
+            elif what == "fold":
+                trial = self._zip(verts, x[1:], time, recorder, probe)
+            else:
+                trial = self._cut(verts, x[1:], time, recorder, probe)
             if trial is not None:
                 return trial, None, None
             if what == "t1":
@@ -271,6 +277,17 @@ class TopologyEvents:
             if not ok:
                 break
         self._before = first
+        self._undo()
+        return None
+
+    def _cut(self, verts, pinch, time, recorder, probe):
+        """The cut of a pinched cell (:func:`vmenv.tissue.surgery.plan_pinch`); the new
+        vertices, or None (undone) if it does not pass :meth:`_valid_after`."""
+        trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, pinches=(pinch,))
+        if not ok:
+            return None
+        if self._valid_after(trial, probe, time):
+            return trial
         self._undo()
         return None
 
@@ -345,6 +362,8 @@ class TopologyEvents:
         order = np.lexsort((lengths[keep], ~own[keep]))
         cand = edges[keep][order]
         folds = self._folds(verts, cells)
+        pinches = self._pinches(verts, cells)
+        none = np.zeros(0, np.int64)
         # zero-width spike folds come after the blocking cells' short edges
         n_first = int(np.count_nonzero((own & (lengths < RESCUE_FACTOR * self.t1_length))[keep]))
         if probe is not None:
@@ -355,14 +374,23 @@ class TopologyEvents:
             blocking = cells if ids is None else ids[cells]
             watch = near if ids is None else ids[near]
             before = self._free_distance(verts, time, watch)
-            # strict first (no cell around blocked instead), then lenient
-            for strict in (True, False):
-                new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder,
-                                                    (blocking, watch, before, strict), folds, n_first)
+            # strict first (no cell around blocked instead), then lenient; the cuts of pinched
+            # cells only when nothing else unblocks the run
+            for strict, stage in ((True, 0), (False, 0), (True, 1), (False, 1)):
+                if stage == 1 and not pinches:
+                    break
+                if stage == 0:
+                    new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder,
+                                                        (blocking, watch, before, strict), folds, n_first)
+                else:
+                    new_verts, _, _ = self._first_valid(verts, none, none, time, recorder,
+                                                        (blocking, watch, before, strict), pinches=pinches)
                 if new_verts is not None:
                     break
         else:
             new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder, folds=folds, n_first=n_first)
+            if new_verts is None and pinches:
+                new_verts, _, _ = self._first_valid(verts, none, none, time, recorder, pinches=pinches)
         if new_verts is not None:
             self.n_rescues += 1
             ev = self.events[-1]
@@ -380,18 +408,27 @@ class TopologyEvents:
         return sorted((w, int(c), k) for c in cells
                       for w, k in fold_tips(verts, dyn.topo, dyn.box, dyn.periodic, int(c), RESCUE_FACTOR * self.t1_length))
 
+    def _pinches(self, verts, cells):
+        """(distance, cell, vertex entry, edge entry) of the blocking cells' pinches narrower
+        than t1_threshold, nearest first (none where the geometry has no surgery)."""
+        if not self.surgery:
+            return []
+        dyn = self.dyn
+        return sorted((d, int(c), k, m) for c in cells
+                      for d, k, m in pinch_points(verts, dyn.topo, dyn.box, dyn.periodic, int(c), self.t1_threshold))
+
     def _undo(self):
         self.dyn, n_events, n_topo, rec, self.n_evals_before = self._before
         del self.events[n_events:]
         if rec is not None:
             rec.trim(n_topo)
 
-    def _apply(self, verts, cand, time, recorder, tri=(), length=None, folds=()):
+    def _apply(self, verts, cand, time, recorder, tri=(), length=None, folds=(), pinches=()):
         before = (self.dyn, len(self.events), len(recorder.topologies) if recorder is not None else 0, recorder,
                   self.n_evals_before)
         length = self.t1_length if length is None else length
-        if len(tri) or len(folds):
-            new_verts, new_dyn, events = self.dyn.apply_events(verts, cand, tri, length, time, folds)
+        if len(tri) or len(folds) or len(pinches):
+            new_verts, new_dyn, events = self.dyn.apply_events(verts, cand, tri, length, time, folds, pinches)
         else:
             new_verts, new_dyn, events = self.dyn.apply_t1(verts, cand, length, time)
         if new_dyn is None:

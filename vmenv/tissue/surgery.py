@@ -404,6 +404,85 @@ def plan_fold(verts, topo, box, periodic, c, k, time):
     return Plan("fold", new, (), {}, ev, {near: s_} if gainer < 0 else {})
 
 
+def _unwrapped(verts, lst, box, periodic):
+    """Positions of the vertices of lst, each the minimum image of the next from the first."""
+    r = np.asarray(verts, dtype=np.float64)[lst]
+    d = _min_image(np.diff(r, axis=0), box, periodic)
+    return np.vstack([r[:1], r[:1] + np.cumsum(d, axis=0)])
+
+
+def _point_segment(p, a, b):
+    ab = b - a
+    den = float(np.dot(ab, ab))
+    u = 0.0 if den == 0 else min(1.0, max(0.0, float(np.dot(p - a, ab)) / den))
+    return float(np.hypot(*(a + u * ab - p)))
+
+
+def _shoelace(r):
+    x, y = r[:, 0], r[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def pinch_points(verts, topo, box, periodic, c, max_dist):
+    """[(distance, k, m)] of cell c, nearest first: its vertex list[k] closer than max_dist to
+    its edge list[m] -> list[m + 1], not one of that vertex's own edges (the cell is pinched
+    there: a neighbour pushed the vertex across the cell onto its far side).  Lengths only."""
+    lst = cell_list(topo, c)
+    n = len(lst)
+    r = _unwrapped(verts, lst, box, periodic)
+    out = []
+    for k in range(n):
+        for m in range(n):
+            if m == k or (m + 1) % n == k:
+                continue
+            d = _point_segment(r[k], r[m], r[(m + 1) % n])
+            if d < max_dist:
+                out.append((d, k, m))
+    return sorted(out)
+
+
+def plan_pinch(verts, topo, box, periodic, c, k, m, time):
+    """Cell c cut at its pinch (see :func:`pinch_points`): its vertex v = list[k] meets its edge
+    a -> b (list[m], list[m + 1]), which splits c into the lobes ``b .. v`` and ``v .. a``.  c
+    keeps the larger lobe (by area) and the smaller one goes to the cell Y across a -> b (or to
+    the outside, when a -> b is a border edge): ``c: a b p.. v q.. -> b p.. v`` and
+    ``Y: b a -> b v q.. a`` when ``v q.. a`` is the smaller, the mirror image otherwise.  No
+    vertex moves; v joins Y.  A flat triangle (v on its opposite edge) has two empty lobes and is
+    removed whole (a T2 without merging: Y gains v).  None if Y already has a vertex it would gain."""
+    lst = cell_list(topo, c)
+    n = len(lst)
+    k, m = k % n, m % n
+    if m == k or (m + 1) % n == k:
+        return None
+    a, b, v = lst[m], lst[(m + 1) % n], lst[k]
+    rot = lst[(m + 1) % n:] + lst[:(m + 1) % n]  # b first, a last
+    kv = rot.index(v)
+    lobe_b, lobe_a = rot[:kv + 1], rot[kv:]  # b .. v and v .. a
+    y = _across(topo, c, m)
+    if y == c:
+        return None
+    r = _unwrapped(verts, rot, box, periodic)
+    small_a = _shoelace(r[kv:]) <= _shoelace(r[:kv + 1])
+    keep, give = (lobe_b, lobe_a[:-1]) if small_a else (lobe_a, lobe_b[1:])
+    new = {}
+    if y >= 0:
+        ly = cell_list(topo, y)
+        if set(give) & set(ly) or ly[(ly.index(b) + 1) % len(ly)] != a:
+            return None
+        at = ly.index(b) + 1
+        new[y] = ly[:at] + give + ly[at:]
+    inherit = {w: a for w in give} if y < 0 else {}  # new border vertices take a's border velocity
+    if n == 3:
+        around = sorted({int(x) for w in lst for x in cells_at(topo, w)} - {c})
+        return Plan("t2", new, (c,), {}, T2Event(float(time), c, v, tuple(around)), inherit)
+    if len(keep) < 3:
+        return None
+    new[c] = keep
+    # c lost the lobe, y (or the outside, -1) gained it
+    ev = T1Event(float(time), (v, a if small_a else b), (c, -1), (y, -1), "pinch")
+    return Plan("pinch", new, (), {}, ev, inherit)
+
+
 def plan_t2(verts, topo, box, periodic, c, time):
     """Removal of the triangle c (its vertices merged at its centroid), or None if a cell
     around it would be left with fewer than three vertices."""
