@@ -30,7 +30,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..tissue.surgery import T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, fold_tips, pinch_points, short_edges, t1_moves
+from ..tissue.surgery import (T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, border_pinch_points, fold_tips, pinch_points,
+                              short_edges, t1_moves)
 
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
 FOLD_CHAIN = 3  # a rescue fold may zip a spike of up to this many vertices
@@ -208,7 +209,8 @@ class TopologyEvents:
         folds: (width, cell, entry) of spike folds: those thinner than t1_threshold (a spike of
         zero width, whose fold moves no vertex) are tried after the T2s and the first n_first
         T1 candidates (the blocking cells' short edges), the others after every T1.
-        pinches: (distance, cell, vertex entry, edge entry) of pinched cells, tried last."""
+        pinches: (distance, kind, where) of pinched cells and folding borders (:meth:`_pinches`),
+        tried last."""
         refused_t = []
         for c in tri:
             trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, np.array([c]))
@@ -281,9 +283,12 @@ class TopologyEvents:
         return None
 
     def _cut(self, verts, pinch, time, recorder, probe):
-        """The cut of a pinched cell (:func:`vmenv.tissue.surgery.plan_pinch`); the new
-        vertices, or None (undone) if it does not pass :meth:`_valid_after`."""
-        trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, pinches=(pinch,))
+        """The cut of a pinched cell or of a folding border (pinch: (kind, where), kind "cut"
+        or "t3", :func:`vmenv.tissue.surgery.plan_pinch` and :func:`~vmenv.tissue.surgery.plan_t3`);
+        the new vertices, or None (undone) if it does not pass :meth:`_valid_after`."""
+        kind, where = pinch
+        kw = {"pinches": (where,)} if kind == "cut" else {"t3s": (where,)}
+        trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, **kw)
         if not ok:
             return None
         if self._valid_after(trial, probe, time):
@@ -409,13 +414,17 @@ class TopologyEvents:
                       for w, k in fold_tips(verts, dyn.topo, dyn.box, dyn.periodic, int(c), RESCUE_FACTOR * self.t1_length))
 
     def _pinches(self, verts, cells):
-        """(distance, cell, vertex entry, edge entry) of the blocking cells' pinches narrower
-        than t1_threshold, nearest first (none where the geometry has no surgery)."""
+        """(distance, kind, where) of the blocking cells' pinches and of the folds of the
+        border at them narrower than t1_threshold, nearest first (none where the geometry has no
+        surgery): ("cut", (cell, vertex entry, edge entry)) and ("t3", (vertex, border segment))."""
         if not self.surgery:
             return []
         dyn = self.dyn
-        return sorted((d, int(c), k, m) for c in cells
-                      for d, k, m in pinch_points(verts, dyn.topo, dyn.box, dyn.periodic, int(c), self.t1_threshold))
+        out = [(d, "cut", (int(c), k, m)) for c in cells
+               for d, k, m in pinch_points(verts, dyn.topo, dyn.box, dyn.periodic, int(c), self.t1_threshold)]
+        if not dyn.periodic:
+            out += [(d, "t3", (v, s_)) for d, v, s_ in border_pinch_points(verts, dyn.topo, cells, self.t1_threshold)]
+        return sorted(out, key=lambda p: p[0])
 
     def _undo(self):
         self.dyn, n_events, n_topo, rec, self.n_evals_before = self._before
@@ -423,12 +432,12 @@ class TopologyEvents:
         if rec is not None:
             rec.trim(n_topo)
 
-    def _apply(self, verts, cand, time, recorder, tri=(), length=None, folds=(), pinches=()):
+    def _apply(self, verts, cand, time, recorder, tri=(), length=None, folds=(), pinches=(), t3s=()):
         before = (self.dyn, len(self.events), len(recorder.topologies) if recorder is not None else 0, recorder,
                   self.n_evals_before)
         length = self.t1_length if length is None else length
-        if len(tri) or len(folds) or len(pinches):
-            new_verts, new_dyn, events = self.dyn.apply_events(verts, cand, tri, length, time, folds, pinches)
+        if len(tri) or len(folds) or len(pinches) or len(t3s):
+            new_verts, new_dyn, events = self.dyn.apply_events(verts, cand, tri, length, time, folds, pinches, t3s)
         else:
             new_verts, new_dyn, events = self.dyn.apply_t1(verts, cand, length, time)
         if new_dyn is None:

@@ -128,10 +128,11 @@ class Dynamics(DynamicsBase):
         """T1s on the candidate edges; returns (verts, new Dynamics or None, events)."""
         return self.apply_events(verts, edge_ids, (), new_length, time)
 
-    def apply_events(self, verts, edge_ids, triangles, new_length, time, folds=(), pinches=()):
+    def apply_events(self, verts, edge_ids, triangles, new_length, time, folds=(), pinches=(), t3s=()):
         """T2s of the candidate triangles, then T1s (bulk and border, :mod:`vmenv.tissue.surgery`)
         on the candidate edges, then folds (cell, entry) of spikes and cuts (cell, vertex entry,
-        edge entry) of pinched cells, no two events touching the same cell; returns (verts, new Dynamics or None if nothing changed, events with cells
+        edge entry) of pinched cells and border T3s (vertex, border segment), no two events touching
+        the same cell; returns (verts, new Dynamics or None if nothing changed, events with cells
         named by their ids)."""
         topo = self.topo
         border = set(topo.border_vertices.tolist())
@@ -157,6 +158,10 @@ class Dynamics(DynamicsBase):
                 take(p)
         for c, k, m in pinches:
             p = surgery.plan_pinch(verts, topo, self.box, self.periodic, int(c), int(k), int(m), time)
+            if p is not None:
+                take(p)
+        for v, s_ in t3s:
+            p = surgery.plan_t3(verts, topo, self.box, self.periodic, int(v), int(s_), time)
             if p is not None:
                 take(p)
         if not plans:

@@ -483,6 +483,68 @@ def plan_pinch(verts, topo, box, periodic, c, k, m, time):
     return Plan("pinch", new, (), {}, ev, inherit)
 
 
+def border_pinch_points(verts, topo, cells, max_dist):
+    """[(distance, v, s)] nearest first: a border vertex v of one of cells closer than max_dist
+    to the border segment s (``topo.border_segments[s]``, a -> b) that does not end at v, and
+    an end of a border segment of one of cells that close to another border segment (the
+    outline is about to fold onto itself there).  Lengths only."""
+    seg = topo.border_segments
+    he = np.flatnonzero(topo.twin < 0)
+    mine = np.isin(topo.he_cell[he], np.asarray(list(cells), dtype=np.int64))
+    r = np.asarray(verts, dtype=np.float64)
+    ends = np.unique(seg[mine])
+    out = []
+    for v in ends:
+        for s_ in range(seg.shape[0]):
+            a, b = int(seg[s_, 0]), int(seg[s_, 1])
+            if v in (a, b):
+                continue
+            d = _point_segment(r[v], r[a], r[b])
+            if d < max_dist:
+                out.append((d, int(v), s_))
+    return sorted(out)
+
+
+def _outline_path(seg, start, stop):
+    """The border vertices from start to stop along the outline (cell orientation), or None
+    if stop is not reached (another piece of border)."""
+    nxt = {int(a): int(b) for a, b in seg}
+    path = [start]
+    while path[-1] != stop:
+        w = nxt.get(path[-1])
+        if w is None or len(path) > len(nxt):
+            return None
+        path.append(w)
+    return path
+
+
+def plan_t3(verts, topo, box, periodic, v, s_, time):
+    """A free border that folds onto itself, repaired (T3-like): the border vertex v meets the
+    border edge a -> b (``topo.border_segments[s_]``, of cell Y) from the outside, which cuts
+    the outside into the open part and a pocket closed by the outline from v to a (or from b to
+    v).  The pocket goes to Y, whose boundary now runs round it through v:
+    ``Y: a b -> a q_m .. q_1 v b`` for the pocket ``v q_1 .. q_m a`` (the mirror image for
+    ``b p_1 .. p_k v``), so v and the cells along the pocket become Y's neighbours and the
+    outline stays one simple loop (an enclosed hole is not a tissue the engine has).  No vertex
+    moves.  None if Y already has a vertex it would gain."""
+    seg = topo.border_segments
+    a, b = int(seg[s_, 0]), int(seg[s_, 1])
+    y = int(topo.he_cell[np.flatnonzero(topo.twin < 0)[s_]])
+    to_a, from_b = _outline_path(seg, v, a), _outline_path(seg, b, v)
+    if to_a is None or from_b is None:
+        return None
+    # the outline walks a pocket clockwise (the tissue is on its left) and the open side round
+    # the tissue: the pocket is the side of smaller signed area (an empty one has none)
+    pocket_a = _shoelace(_unwrapped(verts, to_a, box, periodic)) < _shoelace(_unwrapped(verts, from_b, box, periodic))
+    give = to_a[-2::-1] if pocket_a else from_b[-1:0:-1]  # q_m .. q_1 v, or v p_k .. p_1
+    ly = cell_list(topo, y)
+    if set(give) & set(ly) or ly[(ly.index(a) + 1) % len(ly)] != b:
+        return None
+    at = ly.index(a) + 1
+    ev = T1Event(float(time), (v, a if pocket_a else b), (-1, -1), (y, -1), "t3")  # y gained the pocket
+    return Plan("t3", {y: ly[:at] + give + ly[at:]}, (), {}, ev, {})
+
+
 def plan_t2(verts, topo, box, periodic, c, time):
     """Removal of the triangle c (its vertices merged at its centroid), or None if a cell
     around it would be left with fewer than three vertices."""
