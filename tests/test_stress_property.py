@@ -61,3 +61,20 @@ def test_soak_scenes_held_by_a_zero_width_spike_complete(seed):
     # each stopped on main at d94a69e with a step-size underflow on a cell folded onto itself
     out = run_scene(make_scene(seed))
     assert out.status == "completed", out.message
+
+
+@pytest.mark.parametrize("seed", [489, 513])
+def test_driven_soak_scenes_with_a_pinched_cell_complete_the_same_in_every_gauge_and_loop(seed):
+    # each stopped at dbfbd5d with a step-size underflow: a vertex pushed across its cell onto
+    # the cell's far edge (an hourglass), with no short edge for a T1
+    from vmenv import gauge, integrate
+
+    scene = make_scene(seed)
+    runs = [integrate(t, scene.t_end, method=scene.method, rtol=scene.rtol, compiled=compiled)
+            for t, compiled in ((scene.tissue, True), (gauge.transform(scene.tissue, 0.7), True),
+                                (scene.tissue, False))]
+    events = [[(e.vertices, e.lost, e.gained, e.kind) for e in r.t1_events] for r in runs]
+    assert [k for *_, k in events[0]].count("pinch") == 1
+    assert events[1] == events[0] and events[2] == events[0]
+    assert runs[2].n_steps == runs[0].n_steps
+    runs[0].tissue.validate()

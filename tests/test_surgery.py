@@ -256,3 +256,41 @@ def test_a_triangle_has_no_fold():
     tri = Tissue(np.array([[0, 0], [1, 0], [0, 1.0]]), [[0, 1, 2]])
     assert surgery.plan_fold(tri.vertices, tri.topology, None, False, 0, 0, 0.0) is None
     assert surgery.fold_tips(t.vertices, t.topology, t.box_lengths, True, 0, 0.1) == []  # no spike in a hexagon
+
+
+def _hourglass():
+    """Cell 0 pinched: the tip 4 of cell 1's V pushed down onto 0's bottom edge 0 -> 1 (1e-9
+    above it), which cuts 0 into the lobes 1 2 3 4 (area 3) and 4 5 6 0 (area 2.5); cell 2 is
+    below that edge."""
+    v = np.array([[0, 0], [4, 0], [4, 2], [3, 2], [2, 1e-9], [0.5, 2], [0, 2], [4, 4], [0, 4], [0, -1], [4, -1]],
+                 float)
+    return Tissue(v, [[0, 1, 2, 3, 4, 5, 6], [3, 2, 7, 8, 6, 5, 4], [9, 10, 1, 0]])
+
+
+def test_a_pinched_cell_gives_its_smaller_lobe_to_the_cell_across_without_moving_a_vertex():
+    t = _hourglass()
+    assert surgery.pinch_points(t.vertices, t.topology, None, False, 0, 1e-3) == [(pytest.approx(1e-9), 4, 0)]
+    assert surgery.pinch_points(t.vertices, t.topology, None, False, 1, 1e-3) == []
+    plan = surgery.plan_pinch(t.vertices, t.topology, None, False, 0, 4, 0, 0.5)
+    verts, topo, keep = surgery.rebuild(t.vertices, t.topology, [plan])
+    out = t.with_topology(topo, verts)
+    _check_mesh(out)
+    assert np.array_equal(verts, t.vertices)
+    assert surgery.cell_list(topo, 0) == [1, 2, 3, 4]
+    assert surgery.cell_list(topo, 2) == [9, 10, 1, 4, 5, 6, 0]  # runs round the lobe through 4
+    assert out.areas() - t.areas() == pytest.approx([-2.5, 0.0, 2.5], abs=1e-8)
+    assert plan.event.kind == "pinch" and plan.event.lost == (0, -1) and plan.event.gained == (2, -1)
+
+
+def test_a_flat_triangle_is_removed_whole_and_keeps_the_ids_of_the_others():
+    # triangle 0 with its vertex 2 on its edge 0 -> 1: a T2 that merges nothing (the centroid
+    # merge would move vertices 2 apart); cell 2 below gains vertex 2
+    v = np.array([[0, 0], [2, 0], [1, 1e-9], [0, -1], [2, -1], [2, 1], [0, 1]], float)
+    t = Tissue(v, [[0, 1, 2], [2, 1, 5, 6, 0], [3, 4, 1, 0]]).replace(cell_ids=[10, 11, 12])
+    plan = surgery.plan_pinch(t.vertices, t.topology, None, False, 0, 2, 0, 0.5)
+    assert plan.kind == "t2" and plan.removed == (0,) and plan.event.vertex == 2
+    verts, topo, keep = surgery.rebuild(t.vertices, t.topology, [plan])
+    out = t.after_surgery(topo, verts, keep, np.zeros(topo.border_segments.shape[0]), None)
+    _check_mesh(out)
+    assert out.cell_ids.tolist() == [11, 12] and surgery.cell_list(topo, 1) == [3, 4, 1, 2, 0]
+    assert np.array_equal(verts, t.vertices) and out.areas().sum() == pytest.approx(t.areas().sum(), abs=1e-15)
