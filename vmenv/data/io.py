@@ -572,7 +572,7 @@ def _write_t1(f, events):
     f["t1_kind"].attrs["flag_meanings"] = " ".join(T1_KINDS)
 
 
-T1_KINDS = ("bulk", "spoke", "border", "corner", "merge", "fold", "pinch", "t3")
+T1_KINDS = ("bulk", "spoke", "border", "corner", "merge", "fold", "pinch", "t3", "fourfold")
 
 
 def _write_t2(f, events):

@@ -227,6 +227,8 @@ def t1_form(topo, e, border):
             # a two-fold inner vertex (a fold left it between two cells): merged into the other end
             return ("merge", i, j, c1, c2, -1, -1) if deg[i] == 2 and not bi else ("merge", j, i, c1, c2, -1, -1)
         if not bi and not bj:
+            if sorted((int(deg[i]), int(deg[j]))) == [3, 4]:
+                return _fourfold_form(topo, i, j, c1, c2)
             if deg[i] != 3 or deg[j] != 3:
                 return None
             c3 = _other(cells_at(topo, i), (c1, c2))
@@ -254,6 +256,20 @@ def t1_form(topo, e, border):
     if c3 < 0 or c4 < 0 or c3 == c4:
         return None
     return "border", i, j, c1, -1, c3, c4
+
+
+def _fourfold_form(topo, i, j, c1, c2):
+    """The T1 of an inner edge with a four-fold end (a fold or a pinch leaves one): the
+    four-fold end first (i, cells c1, c2, d1, d2 round it, d2 next to c2) and the bulk exchange
+    with d2 in the place of c3, so the new edge is between d2 and c4 and i stays four-fold."""
+    if topo.vertex_degree[i] == 3:
+        i, j, c1, c2 = j, i, c2, c1
+    l2 = cell_list(topo, c2)
+    d2 = _across(topo, c2, l2.index(i))  # across c2's edge i -> e
+    c4 = _other(cells_at(topo, j), (c1, c2))
+    if d2 < 0 or c4 < 0 or len({c1, c2, d2, c4}) < 4 or c4 in cells_at(topo, i) or d2 in cells_at(topo, j):
+        return None
+    return "fourfold", i, j, c1, c2, d2, c4
 
 
 def _other(cells, exclude):
@@ -311,7 +327,7 @@ def plan_t1(verts, topo, box, periodic, e, border, new_length, time, lists=None,
             np.asarray(verts[j], dtype=np.float64) - np.asarray(verts[i], dtype=np.float64), box, periodic)
         ev = T1Event(float(time), (i, j), (c1, -1 if kind == "corner" else c2), (-1, -1), kind)
         return Plan(kind, new, (), {j: mid, i: mid}, ev, {})
-    if kind == "bulk":
+    if kind in ("bulk", "fourfold"):
         l1, l2, l3, l4 = get(c1), get(c2), get(c3), get(c4)
         if len(l1) < 4 or len(l2) < 4:
             return None
