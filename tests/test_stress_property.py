@@ -78,3 +78,11 @@ def test_driven_soak_scenes_with_a_pinched_cell_complete_the_same_in_every_gauge
     assert events[1] == events[0] and events[2] == events[0]
     assert runs[2].n_steps == runs[0].n_steps
     runs[0].tissue.validate()
+
+
+@pytest.mark.parametrize("seed", [284, 497, 828])
+def test_tiny_cell_soak_scenes_stuck_at_a_four_fold_vertex_complete(seed):
+    # each ran out of steps or stalled at dbfbd5d: an edge collapsed at a four-fold vertex (left
+    # by a fold or a cut), on which no T1 acted
+    out = run_scene(make_scene(seed))
+    assert out.status == "completed", out.message

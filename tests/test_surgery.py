@@ -294,3 +294,27 @@ def test_a_flat_triangle_is_removed_whole_and_keeps_the_ids_of_the_others():
     _check_mesh(out)
     assert out.cell_ids.tolist() == [11, 12] and surgery.cell_list(topo, 1) == [3, 4, 1, 2, 0]
     assert np.array_equal(verts, t.vertices) and out.areas().sum() == pytest.approx(t.areas().sum(), abs=1e-15)
+
+
+def _four_fold():
+    """Inner vertex 0, four-fold (cells 0 above, 2 and 3 to the left, 1 below), 0.005 from the
+    three-fold vertex 1 (cells 0, 1 and 4 to the right)."""
+    v = np.array([[0, 0], [0.005, 0], [-1, 1], [-1, 0], [-1, -1], [1, 1], [1, -1], [0, 1.5], [0, -1.5],
+                  [-2, 0.5], [-2, -0.5], [2, 0]], float)
+    return Tissue(v, [[0, 1, 5, 7, 2], [1, 0, 4, 8, 6], [3, 0, 2, 9], [4, 0, 3, 10], [5, 1, 6, 11]])
+
+
+def test_a_collapsed_edge_at_a_four_fold_vertex_gets_a_t1():
+    t = _four_fold()
+    topo = t.topology
+    e = int(np.flatnonzero(np.all(np.sort(topo.edges, axis=1) == [0, 1], axis=1))[0])
+    plan = surgery.plan_t1(t.vertices, topo, None, False, e, set(topo.border_vertices.tolist()), 0.1, 0.0)
+    assert plan is not None and plan.kind == "fourfold"
+    verts, new, keep = surgery.rebuild(t.vertices, topo, [plan])
+    out = t.with_topology(new, verts, line_tension=0.0)
+    _check_mesh(out)
+    # cells 0 and 1 stop being neighbours; 3 (next to 1 at the four-fold end) and 4 become neighbours
+    assert surgery.cell_list(new, 0) == [0, 5, 7, 2] and surgery.cell_list(new, 1) == [1, 4, 8, 6]
+    assert surgery.cell_list(new, 3) == [4, 1, 0, 3, 10] and surgery.cell_list(new, 4) == [5, 0, 1, 6, 11]
+    assert new.vertex_degree[:2].tolist() == [4, 3]
+    assert float(np.hypot(*(verts[1] - verts[0]))) == pytest.approx(0.1)
