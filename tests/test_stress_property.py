@@ -4,7 +4,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from benchmarks.stress import FAILURES, KINDS, make_scene, run_scene
+from benchmarks.stress import FAILURES, KINDS, MAX_STEPS, make_scene, run_scene
+from vmenv.errors import SimulationError
 
 
 @settings(max_examples=25, deadline=None)
@@ -86,3 +87,21 @@ def test_tiny_cell_soak_scenes_stuck_at_a_four_fold_vertex_complete(seed):
     # by a fold or a cut), on which no T1 acted
     out = run_scene(make_scene(seed))
     assert out.status == "completed", out.message
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_t1_off_run_crawling_at_collapsed_edges_stops_early_and_says_why(compiled):
+    # soak seed 44 (a stretched tissue, T1s off): at dbfbd5d it crawled at edges of 1e-7 to
+    # 1e-5 sqrt(<A>) (dt ~ 1e-6) to max_steps = 20,000 at t = 0.05 of 1.45
+    from vmenv import integrate
+    from vmenv.dynamics.integrate import CRAWL_CHECK, CRAWL_CHECKS, CRAWL_MESSAGE, TOPOLOGY_NEEDED
+
+    scene = make_scene(44)
+    assert not scene.t1
+    with pytest.raises(SimulationError) as info:
+        integrate(scene.tissue, scene.t_end, method=scene.method, rtol=scene.rtol, t1=False, max_steps=MAX_STEPS,
+                  compiled=compiled)
+    msg = str(info.value)
+    assert CRAWL_MESSAGE in msg and TOPOLOGY_NEEDED in msg and "max_steps exceeded" not in msg
+    assert info.value.step <= CRAWL_CHECK * CRAWL_CHECKS < MAX_STEPS
+    info.value.last_valid.validate()

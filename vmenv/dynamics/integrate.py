@@ -71,6 +71,14 @@ UNDERFLOW_MESSAGE = ("dopri5 step size underflow: steps no longer advance the ti
 # what a run with T1s off says when its physics needed a neighbour exchange (the soak counts
 # these errors as the right answer of a fixed-topology scene)
 TOPOLOGY_NEEDED = "a topological change is needed here"
+# a T1-off run checks its pace every CRAWL_CHECK steps + rejections, and stops when an edge has
+# been below CRAWL_LENGTH t1_threshold (collapsed) at CRAWL_CHECKS checks in a row
+# and, at the pace of the steps between them, t_end is out of reach of max_steps (it would crawl
+# at the collapsed edge to the step budget)
+CRAWL_CHECK = 1000
+CRAWL_CHECKS = 3
+CRAWL_LENGTH = 1e-3
+CRAWL_MESSAGE = "the run crawls at a collapsed edge"
 
 
 class StepOptions(NamedTuple):
@@ -272,6 +280,25 @@ class _Run(TopologyEvents):
             why = self.topology_needed(verts_valid, cells)
         raise SimulationError(f"{message} at step {step}, time {time:.6g}{where}{why}", step=step, time=time,
                               cells=cells, last_valid=last, trajectory=traj)
+
+    def crawling(self, y, time, count, t_end, max_steps):
+        """At a pace check of a T1-off run (every CRAWL_CHECK steps + rejections, count of them
+        so far): whether it crawls at a collapsed edge (see CRAWL_CHECK), and the message."""
+        dyn = self.dyn
+        dyn.update_geometry(y)
+        e = int(np.argmin(dyn.ev[:, 2])) if dyn.ev.shape[0] else -1
+        if e < 0 or not dyn.ev[e, 2] < CRAWL_LENGTH * self.t1_threshold:
+            self._crawl = []
+            return None
+        # the collapsed edge may change from check to check (several can be collapsed at once)
+        self._crawl = hist = (getattr(self, "_crawl", []) + [(count, time)])[-CRAWL_CHECKS:]
+        if len(hist) < CRAWL_CHECKS:
+            return None
+        (c0, t0), (c1, t1) = hist[0], hist[-1]
+        if t1 > t0 and (t_end - t1) * (c1 - c0) / (t1 - t0) <= max_steps - c1:
+            return None
+        return (f"{CRAWL_MESSAGE}: {c1 - c0} steps took it from t = {t0:.6g} to {t1:.6g}, a pace at which "
+                f"t_end = {t_end:.6g} is beyond max_steps = {max_steps}")
 
     def topology_needed(self, verts, cells):
         """With T1s off: the sentence (starting with TOPOLOGY_NEEDED) that names the edge that
@@ -498,10 +525,16 @@ def _adaptive(run, rec, verts, time, save_times, opts, bar):
     steps = rejected = 0
     err_prev = ctl.ERR_PREV_FLOOR
     h_good = h
+    t_end, next_check = float(save_times[-1]), CRAWL_CHECK if run.t1_off else max_steps
     for target in save_times[k:]:
         while time < target:
             if steps + rejected >= max_steps:
                 run.fail("max_steps exceeded", steps, time, [], y, rec, (steps, rejected, run.n_evals), "dopri5", gauge)
+            if steps + rejected >= next_check:  # a T1-off run's pace check
+                next_check += CRAWL_CHECK
+                crawl = run.crawling(y, time, steps + rejected, t_end, max_steps)
+                if crawl:
+                    run.fail(crawl, steps, time, [], y, rec, (steps, rejected, run.n_evals), "dopri5", gauge)
             last = target - time <= h * (1 + 1e-9)
             h_try = target - time if last else h
             y_new, k_new, err = _dopri_step(run.dyn, y, time, h_try, k1)
@@ -642,6 +675,7 @@ def _adaptive_compiled(run, rec, verts, time, save_times, opts, bar):
     cnt = np.zeros(3, dtype=np.int64)
     rescue_ratio = RESCUE_STEP_RATIO if run.t1 else 0.0
     kern = _compiled_start(run, y, time, k1)
+    t_end, next_check = float(save_times[-1]), CRAWL_CHECK if run.t1_off else max_steps
 
     def counts():
         return int(cnt[0]), int(cnt[1]), run.n_evals
@@ -650,7 +684,7 @@ def _adaptive_compiled(run, rec, verts, time, save_times, opts, bar):
         while st[0] < target:
             t_before, evals_before = st[0], cnt[2]
             status = stepper.dopri5(y, kern.ks, kern.ys, float(target), st, cnt,
-                                    kern.ctrl(run, scale, max_steps, rescue_ratio), kern.scene())
+                                    kern.ctrl(run, scale, min(max_steps, next_check), rescue_ratio), kern.scene())
             dyn = _after_kernel(run, cnt[2] - evals_before, bar, st[0] - t_before, kern)
             time = float(st[0])
             if status == stepper.T1_DUE:
@@ -666,7 +700,12 @@ def _adaptive_compiled(run, rec, verts, time, save_times, opts, bar):
                     status = stepper.UNDERFLOW
             if status == stepper.UNDERFLOW:
                 run.fail(UNDERFLOW_MESSAGE, int(cnt[0]), time, bad, y, rec, counts(), "dopri5", gauge)
-            if status == stepper.MAX_STEPS:
+            if status == stepper.MAX_STEPS and cnt[0] + cnt[1] < max_steps:  # a T1-off run's pace check
+                next_check += CRAWL_CHECK
+                crawl = run.crawling(y, time, int(cnt[0] + cnt[1]), t_end, max_steps)
+                if crawl:
+                    run.fail(crawl, int(cnt[0]), time, [], y, rec, counts(), "dopri5", gauge)
+            elif status == stepper.MAX_STEPS:
                 run.fail("max_steps exceeded", int(cnt[0]), time, [], y, rec, counts(), "dopri5", gauge)
         rec.save(y, run.dyn)
     return counts(), y
