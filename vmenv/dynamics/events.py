@@ -134,8 +134,10 @@ class TopologyEvents:
         around the blocking cells ``bad`` (and the cells at the vertex with the largest force):
         a T2 of a blocking triangle smaller than ``RESCUE_FACTOR`` times the T2 area, then T1s
         on the edges shorter than ``RESCUE_FACTOR * t1_length`` of the blocking cells and of
-        their neighbours, shortest first.  The first that leaves every cell simple is done
-        (``probe=True``: only if the blocking cells can then move further than before).
+        their neighbours, shortest first, and folds of zero-width spikes.  The first that leaves
+        every cell simple is done (``probe=True``: only if the blocking cells can then move
+        further than before).  When none does, the cut of a blocking cell pinched by its own
+        vertex, or the T3 of a border folding onto itself there, closer than ``t1_threshold``.
         Lengths and areas only decide, so gauge-equivalent tissues pick the same one.
         """
         n = len(self.events)

@@ -37,10 +37,13 @@ edge next to a recent T1 buckling, a vertex pushed onto an edge of its own cell)
 the event that unblocks it (a "rescue", listed with the others): a T2 of a small blocking
 triangle, a T1 on an edge of the blocking cell or of its neighbours, with the new edge in
 one of several geometries, or a fold of a zero-width spike of the blocking cell (a T3-like
-event that moves no vertex, :func:`vmenv.tissue.surgery.plan_fold`); it is kept if the mesh
-is valid and the blocking cell can then move on further than before.  With ``t1=False`` a
-run that stops where its physics needed such an event says so (:data:`TOPOLOGY_NEEDED`,
-naming the collapsed edge or the pinching cells) and tells the user to switch T1s on.  A fixed-step method raises :class:`vmenv.SimulationError`
+event that moves no vertex, :func:`vmenv.tissue.surgery.plan_fold`), and when none of these
+helps, the cut of a cell pinched by its own vertex (:func:`~vmenv.tissue.surgery.plan_pinch`)
+or the T3 of a free border folding onto itself (:func:`~vmenv.tissue.surgery.plan_t3`); it is
+kept if the mesh is valid and the blocking cell can then move on further than before.  With
+``t1=False`` a run that stops where its physics needed such an event says so
+(:data:`TOPOLOGY_NEEDED`, naming the collapsed edge or the pinching cells) and tells the user to
+switch T1s on; a dopri5 run that crawls at collapsed edges stops early (:data:`CRAWL_CHECK`).  A fixed-step method raises :class:`vmenv.SimulationError`
 naming the step, the time and the cells, with the last valid tissue and the trajectory so
 far attached; so does an adaptive one whose step underflows.  Every such decision uses
 lengths and areas only, so gauge-equivalent tissues make the same ones.

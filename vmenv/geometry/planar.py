@@ -137,33 +137,20 @@ class Dynamics(DynamicsBase):
         topo = self.topo
         border = set(topo.border_vertices.tolist())
         busy, plans = set(), []
-
-        def take(plan):
+        geo = (verts, topo, self.box, self.periodic)
+        wanted = [(surgery.plan_t2, (int(c), time)) for c in triangles] + \
+            [(surgery.plan_t1, (int(e), border, new_length, time)) for e in edge_ids] + \
+            [(surgery.plan_fold, (int(c), int(k), time)) for c, k in folds] + \
+            [(surgery.plan_pinch, (int(c), int(k), int(m), time)) for c, k, m in pinches] + \
+            [(surgery.plan_t3, (int(v), int(s_), time)) for v, s_ in t3s]
+        for plan_of, where in wanted:
+            plan = plan_of(*geo, *where)
+            if plan is None:
+                continue
             touched = set(plan.lists) | set(plan.removed)
             if not touched & busy:  # events on disjoint cells also move disjoint vertices
                 busy.update(touched)
                 plans.append(plan)
-
-        for c in triangles:
-            p = surgery.plan_t2(verts, topo, self.box, self.periodic, int(c), time)
-            if p is not None:
-                take(p)
-        for e in edge_ids:
-            p = surgery.plan_t1(verts, topo, self.box, self.periodic, int(e), border, new_length, time)
-            if p is not None:
-                take(p)
-        for c, k in folds:
-            p = surgery.plan_fold(verts, topo, self.box, self.periodic, int(c), int(k), time)
-            if p is not None:
-                take(p)
-        for c, k, m in pinches:
-            p = surgery.plan_pinch(verts, topo, self.box, self.periodic, int(c), int(k), int(m), time)
-            if p is not None:
-                take(p)
-        for v, s_ in t3s:
-            p = surgery.plan_t3(verts, topo, self.box, self.periodic, int(v), int(s_), time)
-            if p is not None:
-                take(p)
         if not plans:
             return verts, None, []
         new_verts, new_topo, keep = surgery.rebuild(verts, topo, plans)

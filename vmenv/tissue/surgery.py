@@ -48,6 +48,26 @@ and Y become neighbours along the spike, and s is left two-fold between them (or
 border, when the longer edge was a border edge).  Without it, a neighbour pressed into the
 spike can only cross its other edge: no step is valid and no edge is short.
 
+``fourfold`` an inner edge with a four-fold end i (cells c1, c2, d1, d2 round it, d2 next to c2;
+            a fold or a cut leaves one) and a three-fold end j: the bulk exchange with d2 in
+            the place of c3 (``d2: e i x -> e j i x``); c1 and c2 stop being neighbours, d2 and
+            c4 become neighbours, and i stays four-fold.  Without it an edge collapsed at a
+            four-fold vertex crawls (dt ~ its length) with nothing to act on it.
+
+Cut of a pinched cell (:func:`plan_pinch`, offered by the rescue when nothing else unblocks it):
+a vertex v of cell c meets an edge a -> b of c that is not one of v's (an hourglass: a
+neighbour pushed v across the cell onto its far side).  The two lobes ``b .. v`` and
+``v .. a`` meet at v; c keeps the larger, and the smaller goes to the cell across a -> b (or to
+the outside), which now runs round it through v.  No vertex moves.  A flat triangle (a vertex on
+its opposite edge) is removed whole: a T2 that merges no vertices.
+
+T3 at a free border (:func:`plan_t3`): a border vertex v meets another border edge a -> b from
+the outside (the outline folds onto itself).  Merging v into the edge would enclose a hole,
+which is no tissue of the engine's (a cell list has no holes and the outline is one loop), so the
+pocket of outside that the outline closes between v and the edge goes to the edge's cell,
+whose boundary now runs round it through v: the two cells become neighbours and the outline
+stays one simple loop.  No vertex moves.
+
 In each form the cells that lose a side need four sides or more (a triangle may gain a side,
 never lose one: a 2-gon is not a cell), so each keeps at least three.
 
@@ -72,7 +92,8 @@ class T1Event:
     vertices: tuple  # (i, j)
     lost: tuple  # cells that stopped being neighbours (c1, c2)
     gained: tuple  # cells that became neighbours (c3, c4); -1 for the outside at a border T1
-    kind: str = "bulk"  # "bulk", "spoke", "border" or "corner" (see above); cells named by their ids in a run
+    kind: str = "bulk"  # "bulk", "spoke", "border", "corner", "merge", "fourfold", "fold", "pinch" or "t3"
+    # (see above); cells named by their ids in a run
 
 
 def short_edges(edge_lengths, threshold):
