@@ -249,6 +249,10 @@ class _Run(TopologyEvents):
     """State shared by the steppers: the topological events (:class:`TopologyEvents`), plus
     validation, the start of a run and its failure report."""
 
+    def __init__(self, *args, **kwargs):
+        super().__init__(*args, **kwargs)
+        self._crawl = []  # (steps + rejections, time) at the last pace checks that found an edge collapsed
+
     def evaluate(self, verts, time):
         """Velocity at verts and the cells that make verts invalid (empty when valid)."""
         k = self.dyn.velocity(verts, time)
@@ -294,7 +298,7 @@ class _Run(TopologyEvents):
             self._crawl = []
             return None
         # the collapsed edge may change from check to check (several can be collapsed at once)
-        self._crawl = hist = (getattr(self, "_crawl", []) + [(count, time)])[-CRAWL_CHECKS:]
+        self._crawl = hist = (self._crawl + [(count, time)])[-CRAWL_CHECKS:]
         if len(hist) < CRAWL_CHECKS:
             return None
         (c0, t0), (c1, t1) = hist[0], hist[-1]
