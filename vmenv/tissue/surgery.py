@@ -38,6 +38,12 @@ T1, in three forms (an edge i->j with the cell c1 on its left and c2 on its righ
 ``merge``   an inner edge with a two-fold end i (left by a fold, below; shared by c1 and c2
             only): i is merged into j at the edge's midpoint and freed, ``c1, c2`` lose i.
 
+``fourfold`` an inner edge with a four-fold end i (cells c1, c2, d1, d2 round it, d2 next to c2;
+            a fold or a cut leaves one) and a three-fold end j: the bulk exchange with d2 in
+            the place of c3 (``d2: e i x -> e j i x``); c1 and c2 stop being neighbours, d2 and
+            c4 become neighbours, and i stays four-fold.  Without it an edge collapsed at a
+            four-fold vertex crawls (dt ~ its length) with nothing to act on it.
+
 Fold (:func:`plan_fold`, a T3-like event, offered by the rescue): a cell c whose boundary
 folds back on itself at a vertex s, ``a -> s -> b`` with the two edges nearly on top of each
 other (a zero-width spike pushed in by its neighbours X, across ``a s``, and Y, across
@@ -47,12 +53,6 @@ longer edge, whose boundary now runs through the nearer base vertex (``c: a s b 
 and Y become neighbours along the spike, and s is left two-fold between them (or on the
 border, when the longer edge was a border edge).  Without it, a neighbour pressed into the
 spike can only cross its other edge: no step is valid and no edge is short.
-
-``fourfold`` an inner edge with a four-fold end i (cells c1, c2, d1, d2 round it, d2 next to c2;
-            a fold or a cut leaves one) and a three-fold end j: the bulk exchange with d2 in
-            the place of c3 (``d2: e i x -> e j i x``); c1 and c2 stop being neighbours, d2 and
-            c4 become neighbours, and i stays four-fold.  Without it an edge collapsed at a
-            four-fold vertex crawls (dt ~ its length) with nothing to act on it.
 
 Cut of a pinched cell (:func:`plan_pinch`, offered by the rescue when nothing else unblocks it):
 a vertex v of cell c meets an edge a -> b of c that is not one of v's (an hourglass: a
