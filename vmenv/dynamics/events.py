@@ -301,22 +301,24 @@ class TopologyEvents:
     def _free_distance(self, verts, time, blocking):
         """How far (the largest vertex displacement, PROBE * t1_threshold halved down to
         2^-PROBE_HALVINGS of it) an Euler move along the velocity at verts keeps each cell
-        with an id in blocking valid (0 if not even the shortest), one entry per id."""
+        with an id in blocking valid, at that distance and at every shorter one tried (0 if not
+        even the shortest), one entry per id.  Shortest first: a long move can jump a vertex
+        clean across the edge it is about to cross, and look free."""
         dyn = self.dyn
         out = np.zeros(len(blocking))
         v = dyn.velocity(verts, time)
         vmax = float(np.max(np.hypot(v[:, 0], v[:, 1]))) if v.size else 0.0
         if vmax > 0 and math.isfinite(vmax):
             ids = getattr(dyn.tissue, "cell_ids", None)
-            d = PROBE * self.t1_threshold
-            for _ in range(PROBE_HALVINGS):
+            alive = np.ones(len(blocking), dtype=bool)
+            for k in range(PROBE_HALVINGS - 1, -1, -1):
+                d = PROBE * self.t1_threshold * 0.5 ** k
                 dyn.update_geometry(verts + (d / vmax) * v)
                 bad = dyn.bad_cells()
-                free = (out == 0) & ~np.isin(blocking, bad if ids is None else ids[bad])
-                out[free] = d
-                if np.all(out > 0):
+                alive &= ~np.isin(blocking, bad if ids is None else ids[bad])
+                out[alive] = d
+                if not alive.any():
                     break
-                d *= 0.5
         dyn.update_geometry(verts)
         return out
 
