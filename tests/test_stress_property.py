@@ -105,3 +105,12 @@ def test_a_t1_off_run_crawling_at_collapsed_edges_stops_early_and_says_why(compi
     assert CRAWL_MESSAGE in msg and TOPOLOGY_NEEDED in msg and "max_steps exceeded" not in msg
     assert info.value.step <= CRAWL_CHECK * CRAWL_CHECKS < MAX_STEPS
     info.value.last_valid.validate()
+
+
+@pytest.mark.parametrize("seed", [287, 514])
+def test_driven_soak_scenes_whose_blocking_cell_looked_free_to_the_probe_complete(seed):
+    # each stopped at dbfbd5d (and with the cuts alone, in another history) on a pinched cell
+    # that the rescue's Euler probe judged free: its longest move jumped a vertex clean across
+    # the edge it was about to cross, so no event could show a gain
+    out = run_scene(make_scene(seed))
+    assert out.status == "completed", out.message
