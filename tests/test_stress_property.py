@@ -4,7 +4,8 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from benchmarks.stress import FAILURES, KINDS, make_scene, run_scene
+from benchmarks.stress import FAILURES, KINDS, MAX_STEPS, make_scene, run_scene
+from vmenv.errors import SimulationError
 
 
 @settings(max_examples=25, deadline=None)
@@ -96,3 +97,54 @@ def test_an_error_is_measured_only_against_a_reference_that_a_tighter_run_confir
 
     monkeypatch.setattr(stress, "integrate", tighter_elsewhere)
     assert stress._global_error(scene, traj) is None
+
+@pytest.mark.parametrize("seed", [489, 513])
+def test_driven_soak_scenes_with_a_pinched_cell_complete_the_same_in_every_gauge_and_loop(seed):
+    # each stopped at dbfbd5d with a step-size underflow: a vertex pushed across its cell onto
+    # the cell's far edge (an hourglass), with no short edge for a T1
+    from vmenv import gauge, integrate
+
+    scene = make_scene(seed)
+    runs = [integrate(t, scene.t_end, method=scene.method, rtol=scene.rtol, compiled=compiled)
+            for t, compiled in ((scene.tissue, True), (gauge.transform(scene.tissue, 0.7), True),
+                                (scene.tissue, False))]
+    events = [[(e.vertices, e.lost, e.gained, e.kind) for e in r.t1_events] for r in runs]
+    assert [k for *_, k in events[0]].count("pinch") == 1
+    assert events[1] == events[0] and events[2] == events[0]
+    assert runs[2].n_steps == runs[0].n_steps
+    runs[0].tissue.validate()
+
+
+@pytest.mark.parametrize("seed", [284, 497, 828])
+def test_tiny_cell_soak_scenes_stuck_at_a_four_fold_vertex_complete(seed):
+    # each ran out of steps or stalled at dbfbd5d: an edge collapsed at a four-fold vertex (left
+    # by a fold or a cut), on which no T1 acted
+    out = run_scene(make_scene(seed))
+    assert out.status == "completed", out.message
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_a_t1_off_run_crawling_at_collapsed_edges_stops_early_and_says_why(compiled):
+    # soak seed 44 (a stretched tissue, T1s off): at dbfbd5d it crawled at edges of 1e-7 to
+    # 1e-5 sqrt(<A>) (dt ~ 1e-6) to max_steps = 20,000 at t = 0.05 of 1.45
+    from vmenv import integrate
+    from vmenv.dynamics.integrate import CRAWL_CHECK, CRAWL_CHECKS, CRAWL_MESSAGE, TOPOLOGY_NEEDED
+
+    scene = make_scene(44)
+    assert not scene.t1
+    with pytest.raises(SimulationError) as info:
+        integrate(scene.tissue, scene.t_end, method=scene.method, rtol=scene.rtol, t1=False, max_steps=MAX_STEPS,
+                  compiled=compiled)
+    msg = str(info.value)
+    assert CRAWL_MESSAGE in msg and TOPOLOGY_NEEDED in msg and "max_steps exceeded" not in msg
+    assert info.value.step <= CRAWL_CHECK * CRAWL_CHECKS < MAX_STEPS
+    info.value.last_valid.validate()
+
+
+@pytest.mark.parametrize("seed", [287, 514])
+def test_driven_soak_scenes_whose_blocking_cell_looked_free_to_the_probe_complete(seed):
+    # each stopped at dbfbd5d (and with the cuts alone, in another history) on a pinched cell
+    # that the rescue's Euler probe judged free: its longest move jumped a vertex clean across
+    # the edge it was about to cross, so no event could show a gain
+    out = run_scene(make_scene(seed))
+    assert out.status == "completed", out.message

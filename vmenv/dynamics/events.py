@@ -30,7 +30,8 @@ from typing import NamedTuple
 
 import numpy as np
 
-from ..tissue.surgery import T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, fold_tips, short_edges, t1_moves
+from ..tissue.surgery import (T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, border_pinch_points, fold_tips, pinch_points,
+                              short_edges, t1_moves)
 
 RESCUE_FACTOR = 5.0  # rescue T1 only on edges shorter than this many t1_length
 FOLD_CHAIN = 3  # a rescue fold may zip a spike of up to this many vertices
@@ -133,8 +134,10 @@ class TopologyEvents:
         around the blocking cells ``bad`` (and the cells at the vertex with the largest force):
         a T2 of a blocking triangle smaller than ``RESCUE_FACTOR`` times the T2 area, then T1s
         on the edges shorter than ``RESCUE_FACTOR * t1_length`` of the blocking cells and of
-        their neighbours, shortest first.  The first that leaves every cell simple is done
-        (``probe=True``: only if the blocking cells can then move further than before).
+        their neighbours, shortest first, and folds of zero-width spikes.  The first that leaves
+        every cell simple is done (``probe=True``: only if the blocking cells can then move
+        further than before).  When none does, the cut of a blocking cell pinched by its own
+        vertex, or the T3 of a border folding onto itself there, closer than ``t1_threshold``.
         Lengths and areas only decide, so gauge-equivalent tissues pick the same one.
         """
         n = len(self.events)
@@ -200,14 +203,16 @@ class TopologyEvents:
         self.dyn.update_geometry(verts)
         return verts, False
 
-    def _first_valid(self, verts, cand, tri, time, recorder, probe=None, folds=(), n_first=None):
+    def _first_valid(self, verts, cand, tri, time, recorder, probe=None, folds=(), n_first=None, pinches=()):
         """(new verts or None, edges and triangles whose event was impossible or invalid).
 
         probe: a distance; an event is then kept only if the Euler step from the new state
         that moves the fastest vertex that far is valid too (a rescue must unblock the run).
         folds: (width, cell, entry) of spike folds: those thinner than t1_threshold (a spike of
         zero width, whose fold moves no vertex) are tried after the T2s and the first n_first
-        T1 candidates (the blocking cells' short edges), the others after every T1."""
+        T1 candidates (the blocking cells' short edges), the others after every T1.
+        pinches: (distance, kind, where) of pinched cells and folding borders (:meth:`_pinches`),
+        tried last."""
         refused_t = []
         for c in tri:
             trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, np.array([c]))
@@ -219,11 +224,16 @@ class TopologyEvents:
         n_first = len(cand) if n_first is None else n_first
         thin = [f for f in folds if f[0] < self.t1_threshold]
         steps = [("t1", e) for e in cand[:n_first]] + [("fold", f) for f in thin] + \
-            [("t1", e) for e in cand[n_first:]] + [("fold", f) for f in folds if f[0] >= self.t1_threshold]
+            [("t1", e) for e in cand[n_first:]] + [("fold", f) for f in folds if f[0] >= self.t1_threshold] + \
+            [("pinch", p) for p in pinches]
         refused_e = []
         for what, x in steps:
-            trial = self._try_t1(verts, x, time, recorder, probe) if what == "t1" else \
-                self._zip(verts, x[1:], time, recorder, probe)
+            if what == "t1":
+                trial = self._try_t1(verts, x, time, recorder, probe)
+            elif what == "fold":
+                trial = self._zip(verts, x[1:], time, recorder, probe)
+            else:
+                trial = self._cut(verts, x[1:], time, recorder, probe)
             if trial is not None:
                 return trial, None, None
             if what == "t1":
@@ -274,25 +284,41 @@ class TopologyEvents:
         self._undo()
         return None
 
+    def _cut(self, verts, pinch, time, recorder, probe):
+        """The cut of a pinched cell or of a folding border (pinch: (kind, where), kind "cut"
+        or "t3", :func:`vmenv.tissue.surgery.plan_pinch` and :func:`~vmenv.tissue.surgery.plan_t3`);
+        the new vertices, or None (undone) if it does not pass :meth:`_valid_after`."""
+        kind, where = pinch
+        kw = {"pinches": (where,)} if kind == "cut" else {"t3s": (where,)}
+        trial, ok = self._apply(verts, np.zeros(0, np.int64), time, recorder, **kw)
+        if not ok:
+            return None
+        if self._valid_after(trial, probe, time):
+            return trial
+        self._undo()
+        return None
+
     def _free_distance(self, verts, time, blocking):
         """How far (the largest vertex displacement, PROBE * t1_threshold halved down to
         2^-PROBE_HALVINGS of it) an Euler move along the velocity at verts keeps each cell
-        with an id in blocking valid (0 if not even the shortest), one entry per id."""
+        with an id in blocking valid, at that distance and at every shorter one tried (0 if not
+        even the shortest), one entry per id.  Shortest first: a long move can jump a vertex
+        clean across the edge it is about to cross, and look free."""
         dyn = self.dyn
         out = np.zeros(len(blocking))
         v = dyn.velocity(verts, time)
         vmax = float(np.max(np.hypot(v[:, 0], v[:, 1]))) if v.size else 0.0
         if vmax > 0 and math.isfinite(vmax):
             ids = getattr(dyn.tissue, "cell_ids", None)
-            d = PROBE * self.t1_threshold
-            for _ in range(PROBE_HALVINGS):
+            alive = np.ones(len(blocking), dtype=bool)
+            for k in range(PROBE_HALVINGS - 1, -1, -1):
+                d = PROBE * self.t1_threshold * 0.5 ** k
                 dyn.update_geometry(verts + (d / vmax) * v)
                 bad = dyn.bad_cells()
-                free = (out == 0) & ~np.isin(blocking, bad if ids is None else ids[bad])
-                out[free] = d
-                if np.all(out > 0):
+                alive &= ~np.isin(blocking, bad if ids is None else ids[bad])
+                out[alive] = d
+                if not alive.any():
                     break
-                d *= 0.5
         dyn.update_geometry(verts)
         return out
 
@@ -345,6 +371,8 @@ class TopologyEvents:
         order = np.lexsort((lengths[keep], ~own[keep]))
         cand = edges[keep][order]
         folds = self._folds(verts, cells)
+        pinches = self._pinches(verts, cells)
+        none = np.zeros(0, np.int64)
         # zero-width spike folds come after the blocking cells' short edges
         n_first = int(np.count_nonzero((own & (lengths < RESCUE_FACTOR * self.t1_length))[keep]))
         if probe is not None:
@@ -355,14 +383,23 @@ class TopologyEvents:
             blocking = cells if ids is None else ids[cells]
             watch = near if ids is None else ids[near]
             before = self._free_distance(verts, time, watch)
-            # strict first (no cell around blocked instead), then lenient
-            for strict in (True, False):
-                new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder,
-                                                    (blocking, watch, before, strict), folds, n_first)
+            # strict first (no cell around blocked instead), then lenient; the cuts of pinched
+            # cells only when nothing else unblocks the run
+            for strict, stage in ((True, 0), (False, 0), (True, 1), (False, 1)):
+                if stage == 1 and not pinches:
+                    break
+                if stage == 0:
+                    new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder,
+                                                        (blocking, watch, before, strict), folds, n_first)
+                else:
+                    new_verts, _, _ = self._first_valid(verts, none, none, time, recorder,
+                                                        (blocking, watch, before, strict), pinches=pinches)
                 if new_verts is not None:
                     break
         else:
             new_verts, _, _ = self._first_valid(verts, cand, tri, time, recorder, folds=folds, n_first=n_first)
+            if new_verts is None and pinches:
+                new_verts, _, _ = self._first_valid(verts, none, none, time, recorder, pinches=pinches)
         if new_verts is not None:
             self.n_rescues += 1
             ev = self.events[-1]
@@ -380,18 +417,31 @@ class TopologyEvents:
         return sorted((w, int(c), k) for c in cells
                       for w, k in fold_tips(verts, dyn.topo, dyn.box, dyn.periodic, int(c), RESCUE_FACTOR * self.t1_length))
 
+    def _pinches(self, verts, cells):
+        """(distance, kind, where) of the blocking cells' pinches and of the folds of the
+        border at them narrower than t1_threshold, nearest first (none where the geometry has no
+        surgery): ("cut", (cell, vertex entry, edge entry)) and ("t3", (vertex, border segment))."""
+        if not self.surgery:
+            return []
+        dyn = self.dyn
+        out = [(d, "cut", (int(c), k, m)) for c in cells
+               for d, k, m in pinch_points(verts, dyn.topo, dyn.box, dyn.periodic, int(c), self.t1_threshold)]
+        if not dyn.periodic:
+            out += [(d, "t3", (v, s_)) for d, v, s_ in border_pinch_points(verts, dyn.topo, cells, self.t1_threshold)]
+        return sorted(out, key=lambda p: p[0])
+
     def _undo(self):
         self.dyn, n_events, n_topo, rec, self.n_evals_before = self._before
         del self.events[n_events:]
         if rec is not None:
             rec.trim(n_topo)
 
-    def _apply(self, verts, cand, time, recorder, tri=(), length=None, folds=()):
+    def _apply(self, verts, cand, time, recorder, tri=(), length=None, folds=(), pinches=(), t3s=()):
         before = (self.dyn, len(self.events), len(recorder.topologies) if recorder is not None else 0, recorder,
                   self.n_evals_before)
         length = self.t1_length if length is None else length
-        if len(tri) or len(folds):
-            new_verts, new_dyn, events = self.dyn.apply_events(verts, cand, tri, length, time, folds)
+        if len(tri) or len(folds) or len(pinches) or len(t3s):
+            new_verts, new_dyn, events = self.dyn.apply_events(verts, cand, tri, length, time, folds, pinches, t3s)
         else:
             new_verts, new_dyn, events = self.dyn.apply_t1(verts, cand, length, time)
         if new_dyn is None:

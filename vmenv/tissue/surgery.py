@@ -38,6 +38,12 @@ T1, in three forms (an edge i->j with the cell c1 on its left and c2 on its righ
 ``merge``   an inner edge with a two-fold end i (left by a fold, below; shared by c1 and c2
             only): i is merged into j at the edge's midpoint and freed, ``c1, c2`` lose i.
 
+``fourfold`` an inner edge with a four-fold end i (cells c1, c2, d1, d2 round it, d2 next to c2;
+            a fold or a cut leaves one) and a three-fold end j: the bulk exchange with d2 in
+            the place of c3 (``d2: e i x -> e j i x``); c1 and c2 stop being neighbours, d2 and
+            c4 become neighbours, and i stays four-fold.  Without it an edge collapsed at a
+            four-fold vertex crawls (dt ~ its length) with nothing to act on it.
+
 Fold (:func:`plan_fold`, a T3-like event, offered by the rescue): a cell c whose boundary
 folds back on itself at a vertex s, ``a -> s -> b`` with the two edges nearly on top of each
 other (a zero-width spike pushed in by its neighbours X, across ``a s``, and Y, across
@@ -47,6 +53,20 @@ longer edge, whose boundary now runs through the nearer base vertex (``c: a s b 
 and Y become neighbours along the spike, and s is left two-fold between them (or on the
 border, when the longer edge was a border edge).  Without it, a neighbour pressed into the
 spike can only cross its other edge: no step is valid and no edge is short.
+
+Cut of a pinched cell (:func:`plan_pinch`, offered by the rescue when nothing else unblocks it):
+a vertex v of cell c meets an edge a -> b of c that is not one of v's (an hourglass: a
+neighbour pushed v across the cell onto its far side).  The two lobes ``b .. v`` and
+``v .. a`` meet at v; c keeps the larger, and the smaller goes to the cell across a -> b (or to
+the outside), which now runs round it through v.  No vertex moves.  A flat triangle (a vertex on
+its opposite edge) is removed whole: a T2 that merges no vertices.
+
+T3 at a free border (:func:`plan_t3`): a border vertex v meets another border edge a -> b from
+the outside (the outline folds onto itself).  Merging v into the edge would enclose a hole,
+which is no tissue of the engine's (a cell list has no holes and the outline is one loop), so the
+pocket of outside that the outline closes between v and the edge goes to the edge's cell,
+whose boundary now runs round it through v: the two cells become neighbours and the outline
+stays one simple loop.  No vertex moves.
 
 In each form the cells that lose a side need four sides or more (a triangle may gain a side,
 never lose one: a 2-gon is not a cell), so each keeps at least three.
@@ -72,7 +92,8 @@ class T1Event:
     vertices: tuple  # (i, j)
     lost: tuple  # cells that stopped being neighbours (c1, c2)
     gained: tuple  # cells that became neighbours (c3, c4); -1 for the outside at a border T1
-    kind: str = "bulk"  # "bulk", "spoke", "border" or "corner" (see above); cells named by their ids in a run
+    kind: str = "bulk"  # "bulk", "spoke", "border", "corner", "merge", "fourfold", "fold", "pinch" or "t3"
+    # (see above); cells named by their ids in a run
 
 
 def short_edges(edge_lengths, threshold):
@@ -227,6 +248,8 @@ def t1_form(topo, e, border):
             # a two-fold inner vertex (a fold left it between two cells): merged into the other end
             return ("merge", i, j, c1, c2, -1, -1) if deg[i] == 2 and not bi else ("merge", j, i, c1, c2, -1, -1)
         if not bi and not bj:
+            if sorted((int(deg[i]), int(deg[j]))) == [3, 4]:
+                return _fourfold_form(topo, i, j, c1, c2)
             if deg[i] != 3 or deg[j] != 3:
                 return None
             c3 = _other(cells_at(topo, i), (c1, c2))
@@ -254,6 +277,20 @@ def t1_form(topo, e, border):
     if c3 < 0 or c4 < 0 or c3 == c4:
         return None
     return "border", i, j, c1, -1, c3, c4
+
+
+def _fourfold_form(topo, i, j, c1, c2):
+    """The T1 of an inner edge with a four-fold end (a fold or a pinch leaves one): the
+    four-fold end first (i, cells c1, c2, d1, d2 round it, d2 next to c2) and the bulk exchange
+    with d2 in the place of c3, so the new edge is between d2 and c4 and i stays four-fold."""
+    if topo.vertex_degree[i] == 3:
+        i, j, c1, c2 = j, i, c2, c1
+    l2 = cell_list(topo, c2)
+    d2 = _across(topo, c2, l2.index(i))  # across c2's edge i -> e
+    c4 = _other(cells_at(topo, j), (c1, c2))
+    if d2 < 0 or c4 < 0 or len({c1, c2, d2, c4}) < 4 or c4 in cells_at(topo, i) or d2 in cells_at(topo, j):
+        return None
+    return "fourfold", i, j, c1, c2, d2, c4
 
 
 def _other(cells, exclude):
@@ -311,7 +348,7 @@ def plan_t1(verts, topo, box, periodic, e, border, new_length, time, lists=None,
             np.asarray(verts[j], dtype=np.float64) - np.asarray(verts[i], dtype=np.float64), box, periodic)
         ev = T1Event(float(time), (i, j), (c1, -1 if kind == "corner" else c2), (-1, -1), kind)
         return Plan(kind, new, (), {j: mid, i: mid}, ev, {})
-    if kind == "bulk":
+    if kind in ("bulk", "fourfold"):
         l1, l2, l3, l4 = get(c1), get(c2), get(c3), get(c4)
         if len(l1) < 4 or len(l2) < 4:
             return None
@@ -402,6 +439,147 @@ def plan_fold(verts, topo, box, periodic, c, k, time):
         new[gainer] = lg
     ev = T1Event(float(time), (near, s_), (c, x if gainer == y else y), (x, y), "fold")
     return Plan("fold", new, (), {}, ev, {near: s_} if gainer < 0 else {})
+
+
+def _unwrapped(verts, lst, box, periodic):
+    """Positions of the vertices of lst, each the minimum image of the next from the first."""
+    r = np.asarray(verts, dtype=np.float64)[lst]
+    d = _min_image(np.diff(r, axis=0), box, periodic)
+    return np.vstack([r[:1], r[:1] + np.cumsum(d, axis=0)])
+
+
+def _point_segment(p, a, b):
+    ab = b - a
+    den = float(np.dot(ab, ab))
+    u = 0.0 if den == 0 else min(1.0, max(0.0, float(np.dot(p - a, ab)) / den))
+    return float(np.hypot(*(a + u * ab - p)))
+
+
+def _shoelace(r):
+    x, y = r[:, 0], r[:, 1]
+    return 0.5 * float(np.sum(x * np.roll(y, -1) - np.roll(x, -1) * y))
+
+
+def pinch_points(verts, topo, box, periodic, c, max_dist):
+    """[(distance, k, m)] of cell c, nearest first: its vertex list[k] closer than max_dist to
+    its edge list[m] -> list[m + 1], not one of that vertex's own edges (the cell is pinched
+    there: a neighbour pushed the vertex across the cell onto its far side).  Lengths only."""
+    lst = cell_list(topo, c)
+    n = len(lst)
+    r = _unwrapped(verts, lst, box, periodic)
+    out = []
+    for k in range(n):
+        for m in range(n):
+            if m == k or (m + 1) % n == k:
+                continue
+            d = _point_segment(r[k], r[m], r[(m + 1) % n])
+            if d < max_dist:
+                out.append((d, k, m))
+    return sorted(out)
+
+
+def plan_pinch(verts, topo, box, periodic, c, k, m, time):
+    """Cell c cut at its pinch (see :func:`pinch_points`): its vertex v = list[k] meets its edge
+    a -> b (list[m], list[m + 1]), which splits c into the lobes ``b .. v`` and ``v .. a``.  c
+    keeps the larger lobe (by area) and the smaller one goes to the cell Y across a -> b (or to
+    the outside, when a -> b is a border edge): ``c: a b p.. v q.. -> b p.. v`` and
+    ``Y: b a -> b v q.. a`` when ``v q.. a`` is the smaller, the mirror image otherwise.  No
+    vertex moves; v joins Y.  A flat triangle (v on its opposite edge) has two empty lobes and is
+    removed whole (a T2 without merging: Y gains v).  None if Y already has a vertex it would gain."""
+    lst = cell_list(topo, c)
+    n = len(lst)
+    k, m = k % n, m % n
+    if m == k or (m + 1) % n == k:
+        return None
+    a, b, v = lst[m], lst[(m + 1) % n], lst[k]
+    rot = lst[(m + 1) % n:] + lst[:(m + 1) % n]  # b first, a last
+    kv = rot.index(v)
+    lobe_b, lobe_a = rot[:kv + 1], rot[kv:]  # b .. v and v .. a
+    y = _across(topo, c, m)
+    if y == c:
+        return None
+    r = _unwrapped(verts, rot, box, periodic)
+    small_a = _shoelace(r[kv:]) <= _shoelace(r[:kv + 1])
+    keep, give = (lobe_b, lobe_a[:-1]) if small_a else (lobe_a, lobe_b[1:])
+    new = {}
+    if y >= 0:
+        ly = cell_list(topo, y)
+        if set(give) & set(ly) or ly[(ly.index(b) + 1) % len(ly)] != a:
+            return None
+        at = ly.index(b) + 1
+        new[y] = ly[:at] + give + ly[at:]
+    inherit = {w: a for w in give} if y < 0 else {}  # new border vertices take a's border velocity
+    if n == 3:
+        around = sorted({int(x) for w in lst for x in cells_at(topo, w)} - {c})
+        return Plan("t2", new, (c,), {}, T2Event(float(time), c, v, tuple(around)), inherit)
+    if len(keep) < 3:
+        return None
+    new[c] = keep
+    # c lost the lobe, y (or the outside, -1) gained it
+    ev = T1Event(float(time), (v, a if small_a else b), (c, -1), (y, -1), "pinch")
+    return Plan("pinch", new, (), {}, ev, inherit)
+
+
+def border_pinch_points(verts, topo, cells, max_dist):
+    """[(distance, v, s)] nearest first: a border vertex v of one of cells closer than max_dist
+    to the border segment s (``topo.border_segments[s]``, a -> b) that does not end at v, and
+    an end of a border segment of one of cells that close to another border segment (the
+    outline is about to fold onto itself there).  Lengths only."""
+    seg = topo.border_segments
+    he = np.flatnonzero(topo.twin < 0)
+    mine = np.isin(topo.he_cell[he], np.asarray(list(cells), dtype=np.int64))
+    r = np.asarray(verts, dtype=np.float64)
+    ends = np.unique(seg[mine])
+    out = []
+    for v in ends:
+        for s_ in range(seg.shape[0]):
+            a, b = int(seg[s_, 0]), int(seg[s_, 1])
+            if v in (a, b):
+                continue
+            d = _point_segment(r[v], r[a], r[b])
+            if d < max_dist:
+                out.append((d, int(v), s_))
+    return sorted(out)
+
+
+def _outline_path(seg, start, stop):
+    """The border vertices from start to stop along the outline (cell orientation), or None
+    if stop is not reached (another piece of border)."""
+    nxt = {int(a): int(b) for a, b in seg}
+    path = [start]
+    while path[-1] != stop:
+        w = nxt.get(path[-1])
+        if w is None or len(path) > len(nxt):
+            return None
+        path.append(w)
+    return path
+
+
+def plan_t3(verts, topo, box, periodic, v, s_, time):
+    """A free border that folds onto itself, repaired (T3-like): the border vertex v meets the
+    border edge a -> b (``topo.border_segments[s_]``, of cell Y) from the outside, which cuts
+    the outside into the open part and a pocket closed by the outline from v to a (or from b to
+    v).  The pocket goes to Y, whose boundary now runs round it through v:
+    ``Y: a b -> a q_m .. q_1 v b`` for the pocket ``v q_1 .. q_m a`` (the mirror image for
+    ``b p_1 .. p_k v``), so v and the cells along the pocket become Y's neighbours and the
+    outline stays one simple loop (an enclosed hole is not a tissue the engine has).  No vertex
+    moves.  None if Y already has a vertex it would gain."""
+    seg = topo.border_segments
+    a, b = int(seg[s_, 0]), int(seg[s_, 1])
+    y = int(topo.he_cell[np.flatnonzero(topo.twin < 0)[s_]])
+    to_a, from_b = _outline_path(seg, v, a), _outline_path(seg, b, v)
+    if to_a is None or from_b is None:
+        return None
+    # the outline walks a pocket clockwise (the tissue is on its left) and the open side round
+    # the tissue: the pocket is the side of smaller signed area (an empty one has none)
+    pocket_a = _shoelace(_unwrapped(verts, to_a, box, periodic)) < _shoelace(_unwrapped(verts, from_b, box, periodic))
+    give = to_a[-2::-1] if pocket_a else from_b[-1:0:-1]  # q_m .. q_1 v, or v p_k .. p_1
+    ly = cell_list(topo, y)
+    if set(give) & set(ly) or ly[(ly.index(a) + 1) % len(ly)] != b:
+        return None
+    at = ly.index(a) + 1
+    ev = T1Event(float(time), (v, a if pocket_a else b), (-1, -1), (y, -1), "t3")  # y gained the pocket
+    return Plan("t3", {y: ly[:at] + give + ly[at:]}, (), {}, ev, {})
 
 
 def plan_t2(verts, topo, box, periodic, c, time):
