@@ -98,6 +98,7 @@ def test_an_error_is_measured_only_against_a_reference_that_a_tighter_run_confir
     monkeypatch.setattr(stress, "integrate", tighter_elsewhere)
     assert stress._global_error(scene, traj) is None
 
+
 @pytest.mark.parametrize("seed", [489, 513])
 def test_driven_soak_scenes_with_a_pinched_cell_complete_the_same_in_every_gauge_and_loop(seed):
     # each stopped at dbfbd5d with a step-size underflow: a vertex pushed across its cell onto
