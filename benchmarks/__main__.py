@@ -26,6 +26,8 @@ def main(argv=None):
     p.add_argument("--only", nargs="+", choices=PIECES, help="run only these pieces")
     p.add_argument("--soak", type=int, default=None, help="scenes in the soak piece (default 1000, --quick 100; "
                    "the full 10,000 run: python -m benchmarks.soak)")
+    p.add_argument("--seeds", type=int, default=None, help="tissues per scene in the relaxation piece (default 3, "
+                   "--quick 1): its ratios are medians over them")
     a = p.parse_args(argv)
     a.out.mkdir(parents=True, exist_ok=True)
     import numba
@@ -50,7 +52,7 @@ def main(argv=None):
             res[name] = m.run(a.quick, a.out)
         elif name == "relaxation":
             from . import relaxation as m
-            res[name] = m.run(a.quick, a.out)
+            res[name] = m.run(a.quick, a.out, seeds=a.seeds)
         elif name == "stiff_scale":
             from . import stiff_scale as m
             res[name] = m.run(a.quick, a.out)

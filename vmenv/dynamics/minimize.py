@@ -52,6 +52,8 @@ from .relax import ENERGY_NOISE, RelaxResult, _barrier, finish
 
 METHODS = ("lbfgs", "newton")
 LBFGS_MEMORY = 10
+LBFGS_REFRESH = 10  # L-BFGS iterations between refreshes of its block-diagonal preconditioner (0: none)
+LBFGS_BLOCK_FLOOR = 1e-8  # smallest eigenvalue of a preconditioner block, relative to the mean block
 MU_MIN = 1e-12  # relative to the median |diagonal| of H: keeps H + mu I regular on its zero modes
 MU_START = 1e-8
 MU_MAX = 1e12
@@ -129,7 +131,7 @@ def _lbfgs(run, x, ftol, max_iter, max_step, memory):
         left = max_iter - it
         e_buf = np.empty(max(left, 1))
         ctrl = (float(ftol), int(left), float(max_step), float(ENERGY_NOISE),
-                float(run.t1_threshold) if run.t1 else 0.0)
+                float(run.t1_threshold) if run.t1 else 0.0, LBFGS_REFRESH, LBFGS_BLOCK_FLOOR)
         status, k, fmax, n_eval = kl.lbfgs_loop(x, mesh, params, scratch, held, mem, ctrl, watch, e_buf,
                                                 dyn.border_seg)
         dyn.n_evals += n_eval

@@ -155,3 +155,56 @@ def scatter_add(vals, slot, out):
     out[:] = 0.0
     for k in range(vals.shape[0]):
         out[slot[k]] += vals[k]
+
+
+@njit(cache=True)
+def diagonal_blocks(ptr, he_edge, he_sign, edges, ev, area, perim, ka, a0, kl, l0, ext, use_ext, out):
+    """The 2x2 diagonal blocks d2E/dr_v dr_v of the Hessian into out (Nv, 2, 2), one pass over
+    the half-edges (ev, area, perim at the state): the same terms as :func:`hessian_values`
+    restricted to a = b (the area's second derivative has no diagonal block), without its
+    triplets.  The vertex of half-edge h is where it starts: ``edges[e, 0]`` when it runs
+    along its edge (sign +1), ``edges[e, 1]`` otherwise."""
+    out[:] = 0.0
+    m = np.empty((2, 2))
+    for c in range(ptr.shape[0] - 1):
+        h0 = ptr[c]
+        n = ptr[c + 1] - h0
+        tl = kl[c] * (perim[c] - l0[c])
+        for a in range(n):
+            ha = h0 + a  # edge a: vertex a -> a+1
+            hb = h0 + (a - 1 if a > 0 else n - 1)  # edge a-1: vertex a-1 -> a
+            ea = he_edge[ha]
+            eb = he_edge[hb]
+            sa = he_sign[ha]
+            sb = he_sign[hb]
+            v = edges[ea, 0] if sa > 0 else edges[ea, 1]
+            dax = sa * ev[ea, 0]
+            day = sa * ev[ea, 1]
+            dbx = sb * ev[eb, 0]
+            dby = sb * ev[eb, 1]
+            gax = 0.5 * (day + dby)
+            gay = -0.5 * (dax + dbx)
+            glx = dbx * ev[eb, 3] - dax * ev[ea, 3]
+            gly = dby * ev[eb, 3] - day * ev[ea, 3]
+            out[v, 0, 0] += ka[c] * gax * gax + kl[c] * glx * glx
+            out[v, 0, 1] += ka[c] * gax * gay + kl[c] * glx * gly
+            out[v, 1, 1] += ka[c] * gay * gay + kl[c] * gly * gly
+            _edge_block(dax, day, ev[ea, 3], m)
+            out[v, 0, 0] += tl * m[0, 0]
+            out[v, 0, 1] += tl * m[0, 1]
+            out[v, 1, 1] += tl * m[1, 1]
+            _edge_block(dbx, dby, ev[eb, 3], m)
+            out[v, 0, 0] += tl * m[0, 0]
+            out[v, 0, 1] += tl * m[0, 1]
+            out[v, 1, 1] += tl * m[1, 1]
+    if use_ext:
+        for e in range(ext.shape[0]):
+            if ext[e] != 0.0:
+                _edge_block(ev[e, 0], ev[e, 1], ev[e, 3], m)
+                for k in range(2):
+                    v = edges[e, k]
+                    out[v, 0, 0] += ext[e] * m[0, 0]
+                    out[v, 0, 1] += ext[e] * m[0, 1]
+                    out[v, 1, 1] += ext[e] * m[1, 1]
+    for v in range(out.shape[0]):
+        out[v, 1, 0] = out[v, 0, 1]

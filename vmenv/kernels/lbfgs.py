@@ -28,6 +28,7 @@ import math
 import numpy as np
 from numba import njit
 
+from .hessian import diagonal_blocks
 from .mesh import FASTMATH, INVALID, energy_from, evaluate
 from .stepper import _n_invalid
 
@@ -74,6 +75,52 @@ def _dot(a, b):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
+def _block_preconditioner(mesh, params, scratch, held, blocks, pinv, floor_rel):
+    """pinv[v] = the inverse of the 2x2 diagonal Hessian block of vertex v at the state last
+    evaluated, made positive definite: its eigenvalues replaced by their absolute values and
+    floored at floor_rel times the mean trace / 2 (a far-from-minimum block can be
+    indefinite or singular); zero for held vertices."""
+    edges, shifts, edge_cells, ptr, he_edge, he_sign = mesh
+    ka, a0, kl, l0, ext, use_ext, zpg = params
+    ev, area, perim = scratch[0], scratch[1], scratch[2]
+    diagonal_blocks(ptr, he_edge, he_sign, edges, ev, area, perim, ka, a0, kl, l0, ext, use_ext, blocks)
+    n = blocks.shape[0]
+    tr = 0.0
+    for v in range(n):
+        tr += abs(blocks[v, 0, 0]) + abs(blocks[v, 1, 1])
+    floor = floor_rel * tr / (2.0 * n) if tr > 0.0 else 1.0
+    for v in range(n):
+        a = blocks[v, 0, 0]
+        b = blocks[v, 0, 1]
+        d = blocks[v, 1, 1]
+        half = 0.5 * (a + d)
+        r = math.sqrt(0.25 * (a - d) * (a - d) + b * b)
+        l1 = max(abs(half + r), floor)
+        l2 = max(abs(half - r), floor)
+        # eigenvector of l1: (b, l1_raw - a) or, for a diagonal block, the larger axis
+        if r > 0.0:
+            ux = b
+            uy = (half + r) - a
+            nu = math.hypot(ux, uy)
+            if nu == 0.0:
+                ux, uy = 1.0, 0.0
+            else:
+                ux /= nu
+                uy /= nu
+        else:
+            ux, uy = 1.0, 0.0
+        i1 = 1.0 / l1
+        i2 = 1.0 / l2
+        pinv[v, 0] = i1 * ux * ux + i2 * uy * uy
+        pinv[v, 1] = (i1 - i2) * ux * uy
+        pinv[v, 2] = i1 * uy * uy + i2 * ux * ux
+    for k in range(held.shape[0]):
+        pinv[held[k], 0] = 0.0
+        pinv[held[k], 1] = 0.0
+        pinv[held[k], 2] = 0.0
+
+
+@njit(cache=True, fastmath=FASTMATH, error_model="numpy")
 def _min_watched(ev, watch):
     m = math.inf
     for e in range(ev.shape[0]):
@@ -94,7 +141,7 @@ def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies, bs
     evaluations).
     """
     S, Y, rho, ak = memory
-    ftol, max_iter, max_step, noise, t1_threshold = ctrl
+    ftol, max_iter, max_step, noise, t1_threshold, refresh, bfloor = ctrl
     m = S.shape[0]
     n = x.shape[0]
     nd = 2 * n
@@ -107,6 +154,15 @@ def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies, bs
     n_eval = 1
     if invalid:
         return INVALID_START, 0, math.sqrt(fm), n_eval
+    blocks = np.empty((n, 2, 2))
+    pinv = np.empty((n, 3))
+    if refresh > 0:
+        _block_preconditioner(mesh, params, scratch, held, blocks, pinv, bfloor)
+    else:
+        for v in range(n):
+            pinv[v, 0] = 1.0
+            pinv[v, 1] = 0.0
+            pinv[v, 2] = 1.0
     ftol2 = ftol * ftol
     n_mem = 0
     newest = -1
@@ -144,12 +200,16 @@ def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies, bs
                     pf[i] = q
                     acc += sn[i] * q
                 a = rho[jn] * acc
-            else:  # the last pair: scale by gamma (H_0 = gamma I) and start loop 2 (oldest y)
+            else:  # the last pair: apply H_0 = gamma P and start loop 2 (oldest y)
                 yo = Y[oldest]
-                for i in range(nd):
-                    q = (pf[i] - a * yj[i]) * gamma
-                    pf[i] = q
-                    acc += yo[i] * q
+                for v in range(n):
+                    qx = pf[2 * v] - a * yj[2 * v]
+                    qy = pf[2 * v + 1] - a * yj[2 * v + 1]
+                    rx = gamma * (pinv[v, 0] * qx + pinv[v, 1] * qy)
+                    ry = gamma * (pinv[v, 1] * qx + pinv[v, 2] * qy)
+                    pf[2 * v] = rx
+                    pf[2 * v + 1] = ry
+                    acc += yo[2 * v] * rx + yo[2 * v + 1] * ry
                 b = ak[oldest] - rho[oldest] * acc
         for k in range(n_mem - 1, -1, -1):
             j = (newest - k) % m
@@ -190,8 +250,10 @@ def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies, bs
             if not inv_t:
                 if e_t <= e - ARMIJO * alpha * slope:
                     accepted = True
-                elif e_t <= e + noise * abs(e) and f2_t < f2:
-                    accepted = True
+                elif e_t <= e + noise * abs(e):
+                    # E no longer resolves the step: Armijo on the trapezoid estimate of its
+                    # change, -alpha/2 (F.p + F_try.p), exact to O(alpha^3) and free of round-off
+                    accepted = _dot(f_try, p) >= -(1.0 - 2.0 * ARMIJO) * slope
             if accepted and _n_invalid(x_try, 1, True, mesh, scratch, bseg) > 0:
                 accepted = False
             if accepted:
@@ -208,7 +270,6 @@ def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies, bs
         # s = x_try - x, y = grad_new - grad_old = f - f_try
         nxt = (newest + 1) % m
         sy = 0.0
-        yy = 0.0
         sn = S[nxt]
         yn = Y[nxt]
         xf = x.reshape(-1)
@@ -221,9 +282,15 @@ def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies, bs
             sn[i] = s_
             yn[i] = y_
             sy += s_ * y_
-            yy += y_ * y_
             xf[i] = xt[i]
             ff[i] = ft[i]
+        if refresh > 0 and it % refresh == 0:
+            _block_preconditioner(mesh, params, scratch, held, blocks, pinv, bfloor)  # scratch is at x
+        yy = 0.0  # y.P y, P the preconditioner
+        for v in range(n):
+            yx = yn[2 * v]
+            yv = yn[2 * v + 1]
+            yy += yx * (pinv[v, 0] * yx + pinv[v, 1] * yv) + yv * (pinv[v, 1] * yx + pinv[v, 2] * yv)
         if sy > 1e-300 and yy > 0.0:
             rho[nxt] = 1.0 / sy
             newest = nxt
