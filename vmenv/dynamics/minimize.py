@@ -52,7 +52,10 @@ from .relax import ENERGY_NOISE, RelaxResult, _barrier, finish
 
 METHODS = ("lbfgs", "newton")
 LBFGS_MEMORY = 10
-LBFGS_REFRESH = 10  # L-BFGS iterations between refreshes of its block-diagonal preconditioner (0: none)
+# L-BFGS iterations between refreshes of its block-diagonal preconditioner (0: none); periodic
+# tissues only: on a free patch it doubled the iterations (a border vertex's own block misses
+# the stiffness its neighbours give it), measured with benchmarks/relaxation.py
+LBFGS_REFRESH = 10
 LBFGS_BLOCK_FLOOR = 1e-8  # smallest eigenvalue of a preconditioner block, relative to the mean block
 MU_MIN = 1e-12  # relative to the median |diagonal| of H: keeps H + mu I regular on its zero modes
 MU_START = 1e-8
@@ -131,7 +134,8 @@ def _lbfgs(run, x, ftol, max_iter, max_step, memory):
         left = max_iter - it
         e_buf = np.empty(max(left, 1))
         ctrl = (float(ftol), int(left), float(max_step), float(ENERGY_NOISE),
-                float(run.t1_threshold) if run.t1 else 0.0, LBFGS_REFRESH, LBFGS_BLOCK_FLOOR)
+                float(run.t1_threshold) if run.t1 else 0.0, LBFGS_REFRESH if dyn.tissue.periodic else 0,
+                float(LBFGS_BLOCK_FLOOR))
         status, k, fmax, n_eval = kl.lbfgs_loop(x, mesh, params, scratch, held, mem, ctrl, watch, e_buf,
                                                 dyn.border_seg)
         dyn.n_evals += n_eval
