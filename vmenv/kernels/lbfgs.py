@@ -75,7 +75,7 @@ def _dot(a, b):
 
 
 @njit(cache=True, fastmath=FASTMATH, error_model="numpy")
-def _block_preconditioner(mesh, params, scratch, held, blocks, pinv, floor_rel):
+def block_preconditioner(mesh, params, scratch, held, blocks, pinv, floor_rel):
     """pinv[v] = the inverse of the 2x2 diagonal Hessian block of vertex v at the state last
     evaluated, made positive definite: its eigenvalues replaced by their absolute values and
     floored at floor_rel times the mean trace / 2 (a far-from-minimum block can be
@@ -157,7 +157,7 @@ def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies, bs
     blocks = np.empty((n, 2, 2))
     pinv = np.empty((n, 3))
     if refresh > 0:
-        _block_preconditioner(mesh, params, scratch, held, blocks, pinv, bfloor)
+        block_preconditioner(mesh, params, scratch, held, blocks, pinv, bfloor)
     else:
         for v in range(n):
             pinv[v, 0] = 1.0
@@ -285,7 +285,7 @@ def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies, bs
             xf[i] = xt[i]
             ff[i] = ft[i]
         if refresh > 0 and it % refresh == 0:
-            _block_preconditioner(mesh, params, scratch, held, blocks, pinv, bfloor)  # scratch is at x
+            block_preconditioner(mesh, params, scratch, held, blocks, pinv, bfloor)  # scratch is at x
         yy = 0.0  # y.P y, P the preconditioner
         for v in range(n):
             yx = yn[2 * v]
