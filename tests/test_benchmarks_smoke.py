@@ -76,6 +76,7 @@ def test_default_output_is_untracked_and_outside_the_reference_results(tmp_path,
 def test_relaxation_measure_small():
     from benchmarks import relaxation
 
-    r = relaxation.measure("small", relaxation.scan_step(60, 3.6), 1, ("lbfgs",))
-    assert r["info"]["lbfgs"]["converged"] and r["info"]["lbfgs"]["max_force"] < relaxation.FTOL
-    assert r["scipy_over_lbfgs"] > 0 and _finite_numbers(r["seconds"])
+    r = relaxation.measure("small", [relaxation.scan_step(60, 3.6, seed=s) for s in (1, 2)], 1, ("lbfgs",))
+    assert all(i["lbfgs"]["converged"] and i["lbfgs"]["max_force"] < relaxation.FTOL for i in r["info"])
+    assert r["scipy_over_lbfgs"] > 0 and r["plain_over_lbfgs"] > 0
+    assert all(_finite_numbers(s) for s in r["seconds"] + r["cpu_seconds"])
