@@ -2,10 +2,12 @@
 ``relax(t, method="lbfgs")`` and ``relax(t, method="newton")``.
 
 - ``"lbfgs"``: the compiled L-BFGS loop of :mod:`vmenv.kernels.lbfgs` (its docstring has the
-  line search and acceptance rules), returning to Python for T1s.  It needs about as many
-  iterations as scipy's L-BFGS-B but pays only a force pass and the two-loop recursion per
-  iteration, and it reaches max |F| of 1e-8 where L-BFGS-B stops on the energy's round-off.
-  Geometries with ``supports_compiled_loop`` (planar).
+  line search and acceptance rules), returning to Python for T1s.  On periodic tissues its
+  initial inverse Hessian is the inverse of the Hessian's 2x2 diagonal vertex blocks
+  (``LBFGS_REFRESH``), which takes out the single-vertex soft modes that otherwise set the
+  rate near the minimum; elsewhere ``gamma I``.  It pays only a force pass and the two-loop
+  recursion per iteration, and it reaches max |F| of 1e-8 where L-BFGS-B stops on the
+  energy's round-off.  Geometries with ``supports_compiled_loop`` (planar).
 - ``"newton"``: damped Newton on the sparse analytic Hessian
   (:class:`vmenv.physics.hessian.HessianBuilder`): tens of iterations instead of hundreds, but
   each is a sparse LU (SuperLU), which costs more than the iterations it saves from a few
@@ -52,10 +54,12 @@ from .relax import ENERGY_NOISE, RelaxResult, _barrier, finish
 
 METHODS = ("lbfgs", "newton")
 LBFGS_MEMORY = 10
-# L-BFGS iterations between refreshes of its block-diagonal preconditioner (0: none); periodic
-# tissues only: on a free patch it doubled the iterations (a border vertex's own block misses
-# the stiffness its neighbours give it), measured with benchmarks/relaxation.py
-LBFGS_REFRESH = 10
+# L-BFGS iterations between refreshes of its block-diagonal preconditioner (0: none; a refresh
+# costs about one iteration; 10, 20 and 40 need the same iterations at 1,600 cells).  Periodic
+# tissues only: on a free patch it made the iterations 1.2-1.3x more and the time 2x
+# (benchmarks/relaxation.py), presumably because a border vertex's own block misses most of
+# the stiffness its neighbours give it
+LBFGS_REFRESH = 20
 LBFGS_BLOCK_FLOOR = 1e-8  # smallest eigenvalue of a preconditioner block, relative to the mean block
 MU_MIN = 1e-12  # relative to the median |diagonal| of H: keeps H + mu I regular on its zero modes
 MU_START = 1e-8

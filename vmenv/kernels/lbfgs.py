@@ -1,18 +1,26 @@
 """Layer 1: the compiled L-BFGS loop of ``relax(method="lbfgs")`` (numba, arrays in / out).
 
-Limited-memory BFGS (Nocedal 1980; two-loop recursion, initial inverse Hessian
-``gamma I`` with ``gamma = s.y / y.y``) on the planar energy with the force kernel
-:func:`vmenv.kernels.mesh.evaluate`, with a backtracking line search that keeps the mesh
-valid:
+Limited-memory BFGS (Nocedal 1980; two-loop recursion) on the planar energy with the force
+kernel :func:`vmenv.kernels.mesh.evaluate`.  The initial inverse Hessian is ``gamma P`` with
+``gamma = s.y / y.P y``: ``P`` the inverse of the Hessian's 2x2 diagonal vertex blocks
+(:func:`block_preconditioner`, refreshed every ``refresh`` iterations), or ``P = I`` with
+``refresh = 0``.  Near a minimum of a disordered solid the softest Hessian modes are single
+vertices (participation ~1 vertex of 3,200, eigenvalues 1e-5 to 1e-4 against ~1e-3 for the
+softest extended mode): with ``gamma I`` they set the tail's rate, the blocks remove them
+(at 1,600 cells, p0 = 3.6: 470 iterations to max |F| < 1e-8 instead of 860 to 3,100).  The
+line search keeps the mesh valid:
 
 - a trial state with an inverted or degenerate cell (``INVALID`` flag) is never accepted,
   nor, as in FIRE, one with a self-intersecting cell or a border that crosses itself (tested
   on the step about to be accepted only: a floppy tissue otherwise slides through
   self-intersecting shapes onto a zero-energy state that is not a mesh);
 - the step is accepted on the Armijo condition on the energy, or, when the energy change is
-  below its round-off (``noise`` relative), if the energy stays within round-off and |F|
-  falls: this is what lets it reach max |F| of 1e-8 and below, where scipy's L-BFGS-B stops
-  ("relative reduction of f") because the energy no longer resolves its steps;
+  below its round-off (``noise`` relative), if the energy stays within round-off and the
+  trapezoid estimate of its change, ``-alpha/2 (F.p + F_try.p)`` (exact to O(alpha^3), free
+  of the energy's round-off), passes Armijo: this is what lets it reach max |F| of 1e-8 and
+  below, where scipy's L-BFGS-B stops ("relative reduction of f") because the energy no
+  longer resolves its steps (the test before, "|F| falls", rejected the steps along which
+  L-BFGS lets |F| rise for a while: 13 % more iterations at 1,600 cells);
 - no vertex moves by more than ``max_step`` in one step;
 - a pair with ``s.y <= 0`` is not stored; when no step along the L-BFGS direction is accepted
   the memory is dropped and steepest descent is tried before giving up.
@@ -134,14 +142,15 @@ def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies, bs
     """Minimise from x (overwritten with the result) until max |F| < ftol.
 
     ``memory = (S, Y, rho, alpha_k)``: (m, 2 Nv), (m, 2 Nv), (m,), (m,) work arrays;
-    ``ctrl = (ftol, max_iter, max_step, noise, t1_threshold)`` (t1_threshold <= 0: no T1
-    watch); ``watch[e]``: edge e may stop the loop for a T1; ``energies``: the energy after
-    each iteration (its length bounds max_iter); ``bseg``: the border segments (none when
-    periodic), tested for crossings.  Returns (status, iterations, max |F|, force
+    ``ctrl = (ftol, max_iter, max_step, noise, t1_threshold, refresh, floor_rel)``
+    (t1_threshold <= 0: no T1 watch; refresh: iterations between preconditioner refreshes,
+    0 for none; floor_rel: see :func:`block_preconditioner`); ``watch[e]``: edge e may
+    stop the loop for a T1; ``energies``: the energy after each iteration (its length bounds
+    max_iter); ``bseg``: the border segments (none when periodic), tested for crossings.  Returns (status, iterations, max |F|, force
     evaluations).
     """
     S, Y, rho, ak = memory
-    ftol, max_iter, max_step, noise, t1_threshold, refresh, bfloor = ctrl
+    ftol, max_iter, max_step, noise, t1_threshold, refresh, floor_rel = ctrl
     m = S.shape[0]
     n = x.shape[0]
     nd = 2 * n
@@ -157,7 +166,7 @@ def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies, bs
     blocks = np.empty((n, 2, 2))
     pinv = np.empty((n, 3))
     if refresh > 0:
-        block_preconditioner(mesh, params, scratch, held, blocks, pinv, bfloor)
+        block_preconditioner(mesh, params, scratch, held, blocks, pinv, floor_rel)
     else:
         for v in range(n):
             pinv[v, 0] = 1.0
@@ -285,7 +294,7 @@ def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies, bs
             xf[i] = xt[i]
             ff[i] = ft[i]
         if refresh > 0 and it % refresh == 0:
-            block_preconditioner(mesh, params, scratch, held, blocks, pinv, bfloor)  # scratch is at x
+            block_preconditioner(mesh, params, scratch, held, blocks, pinv, floor_rel)  # scratch is at x
         yy = 0.0  # y.P y, P the preconditioner
         for v in range(n):
             yx = yn[2 * v]
