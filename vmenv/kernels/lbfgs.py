@@ -146,8 +146,8 @@ def lbfgs_loop(x, mesh, params, scratch, held, memory, ctrl, watch, energies, bs
     (t1_threshold <= 0: no T1 watch; refresh: iterations between preconditioner refreshes,
     0 for none; floor_rel: see :func:`block_preconditioner`); ``watch[e]``: edge e may
     stop the loop for a T1; ``energies``: the energy after each iteration (its length bounds
-    max_iter); ``bseg``: the border segments (none when periodic), tested for crossings.  Returns (status, iterations, max |F|, force
-    evaluations).
+    max_iter); ``bseg``: the border segments (none when periodic), tested for crossings.
+    Returns (status, iterations, max |F|, force evaluations).
     """
     S, Y, rho, ak = memory
     ftol, max_iter, max_step, noise, t1_threshold, refresh, floor_rel = ctrl
