@@ -60,7 +60,10 @@ LBFGS_MEMORY = 10
 # (benchmarks/relaxation.py), presumably because a border vertex's own block misses most of
 # the stiffness its neighbours give it
 LBFGS_REFRESH = 20
-LBFGS_BLOCK_FLOOR = 1e-8  # smallest eigenvalue of a preconditioner block, relative to the mean block
+# smallest eigenvalue of a preconditioner block, relative to the mean block: 1e-8 and 1e-3 need
+# the same iterations at 1,600 cells; with 1e-8 (and 1e-2) one floppy tissue of
+# test_lbfgs_relaxes_a_floppy_tissue_to_a_valid_zero_energy_mesh ended stuck at max |F| 1e-2
+LBFGS_BLOCK_FLOOR = 1e-3
 MU_MIN = 1e-12  # relative to the median |diagonal| of H: keeps H + mu I regular on its zero modes
 MU_START = 1e-8
 MU_MAX = 1e12
