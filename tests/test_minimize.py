@@ -135,3 +135,21 @@ def test_lbfgs_relaxes_a_floppy_tissue_to_a_valid_zero_energy_mesh(seed):
     assert vmenv.energy(r.tissue) / r.tissue.n_cells < 1e-10
     assert len(r.t1_events) > 0
     r.tissue.validate()
+
+
+def test_a_stuck_lbfgs_relaxation_is_finished_by_fire_in_one_result():
+    """Seed 4 of the floppy tissue: L-BFGS (block-preconditioned on a periodic tissue) follows
+    its curvature model into a mesh barrier and finds no valid downhill step (max |F| 0.04);
+    relax goes on with FIRE from there and returns one result that converges."""
+    from vmenv.dynamics.minimize import minimize
+
+    t = generate.periodic_voronoi(64, seed=4).replace(K_A=1.0, A0=1.0, K_L=0.1, L0=4.7)
+    stuck = minimize(t, method="lbfgs", ftol=1e-8, max_iter=100_000)
+    assert not stuck.converged and stuck.reason.startswith("no valid downhill step left")
+    r = vmenv.relax(t, ftol=1e-8, method="lbfgs")
+    assert r.converged, r.reason
+    assert vmenv.energy(r.tissue) / r.tissue.n_cells < 1e-10
+    assert r.n_iter > stuck.n_iter
+    np.testing.assert_array_equal(r.energies[:stuck.energies.size], stuck.energies)
+    assert r.t1_events[:len(stuck.t1_events)] == stuck.t1_events
+    r.tissue.validate()

@@ -50,7 +50,7 @@ from ..kernels import mesh as km
 from ..physics.hessian import HessianBuilder
 from ..tissue.tissue import Tissue
 from .integrate import _progress, _Run
-from .relax import ENERGY_NOISE, RelaxResult, _barrier, finish
+from .relax import ENERGY_NOISE, STUCK, RelaxResult, _barrier, finish
 
 METHODS = ("lbfgs", "newton")
 LBFGS_MEMORY = 10
@@ -326,7 +326,8 @@ def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool =
         bar.close()
     if stalled:
         why = f"stalled: energy and max |F| did not fall over {NEWTON_STALL_WINDOW} iterations " \
-              f"(E = {e:.3g}, max |F| = {fmax:.3g})" + _barrier(run, last_bad)
+              f"(E = {e:.3g}, max |F| = {fmax:.3g})" \
+              + _barrier(run, last_bad if last_bad is not None else _blocking_cells(run.dyn, x, held_of(run.dyn), max_step))
     else:
         why = "" if fmax < ftol else _why_stopped(run, stuck, max_iter, fmax)
     return finish(run, x, last_simple, it, fmax, fmax < ftol, energies, method, why)
@@ -336,7 +337,7 @@ def _why_stopped(run, stuck, max_iter, fmax):
     """RelaxResult.reason of a minimisation that stopped short of ftol."""
     if not stuck:
         return f"max_iter ({max_iter}) reached with max |F| = {fmax:.3g}"
-    why = f"no valid downhill step left at max |F| = {fmax:.3g}: the line search found no step that lowers the " \
+    why = f"{STUCK} at max |F| = {fmax:.3g}: the line search found no step that lowers the " \
           "energy without inverting a cell or making one self-intersecting"
     if not run.t1:
         why += " (with t1=False no neighbour exchange can resolve it; t1=True lets the cells rearrange)"
