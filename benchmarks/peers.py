@@ -193,7 +193,16 @@ for r in range(5):
         one_eval()
     ts.append((time.perf_counter() - t0) / 3)
     cs.append((time.thread_time() - c0) / 3)
-out = {"export": export, "eval_s": sorted(ts)[2], "eval_cpu_s": sorted(cs)[2], "relax": {}}
+# a force evaluation as ours is one: geometry and gradient, no energy
+fs = []
+for r in range(5):
+    c0 = time.thread_time()
+    for _ in range(3):
+        PlanarGeometry.update_all(sheet)
+        model.compute_gradient(sheet)
+    fs.append((time.thread_time() - c0) / 3)
+out = {"export": export, "eval_s": sorted(ts)[2], "eval_cpu_s": sorted(cs)[2], "force_cpu_s": sorted(fs)[2],
+       "relax": {}}
 for name, kw in (("default", {}), ("tight", {"options": {"gtol": 1e-8, "ftol": 0.0, "maxiter": 100000}})):
     sheet = build()
     t0, c0 = time.perf_counter(), time.thread_time()
@@ -236,11 +245,14 @@ def same_tissue(n_cells=1600, p0=3.6, noise=0.1):
     res = {"n_cells": t.n_cells, "n_vertices": t.n_vertices, "energy_rel_diff": same_energy,
            "gradient_max_abs_diff": same_gradient, "tyssue_eval_s": ty["eval_s"], "ours_eval_s": ours_eval,
            "eval_ratio": ty["eval_s"] / ours_eval, "tyssue_eval_cpu_s": ty["eval_cpu_s"],
-           "ours_eval_cpu_s": ours_eval_cpu, "eval_cpu_ratio": ty["eval_cpu_s"] / ours_eval_cpu, "relax": {}}
+           "ours_eval_cpu_s": ours_eval_cpu, "eval_cpu_ratio": ty["eval_cpu_s"] / ours_eval_cpu,
+           "tyssue_force_cpu_s": ty["force_cpu_s"], "force_cpu_ratio": ty["force_cpu_s"] / ours_eval_cpu, "relax": {}}
     print(f"  same tissue ({t.n_cells} cells, tyssue's sheet, free border): energies agree to {same_energy:.1e} "
           f"(relative), tyssue's gradient = -our forces to {same_gradient:.1e}; per evaluation tyssue "
           f"{ty['eval_s'] * 1e3:.2f} ms vs ours {ours_eval * 1e6:.1f} us: {res['eval_ratio']:.0f}x "
-          f"(CPU time {ty['eval_cpu_s'] * 1e3:.2f} ms vs {ours_eval_cpu * 1e6:.1f} us: {res['eval_cpu_ratio']:.0f}x)",
+          f"(CPU time {ty['eval_cpu_s'] * 1e3:.2f} ms vs {ours_eval_cpu * 1e6:.1f} us: {res['eval_cpu_ratio']:.0f}x); per "
+          f"force evaluation (tyssue's geometry + gradient, no energy) {ty['force_cpu_s'] * 1e3:.2f} ms CPU time: "
+          f"{res['force_cpu_ratio']:.0f}x",
           flush=True)
     for name, rel in ty["relax"].items():
         # tyssue's QSSolver has no validity check: its result may hold inverted cells, so it is
