@@ -249,11 +249,11 @@ class TopologyEvents:
         if self._valid_after(trial, probe, time):
             return trial
         ev = self.events[-1]
-        box, periodic = self.dyn.box, self.dyn.periodic
+        # the other placements are planar surgery (a sphere has only its own T1)
         others = T1_GEOMETRIES[1:] if self.surgery and ev.kind not in ("corner", "merge") else ()
         for f, centre, angle in others:  # same topology, the new edge in other places
             length = max(f * self.t1_length, T1_MIN_OVER_THRESHOLD * self.t1_threshold)
-            moves = t1_moves(verts, box, periodic, ev.kind, *ev.vertices, length, centre, angle)
+            moves = t1_moves(verts, self.dyn.box, self.dyn.periodic, ev.kind, *ev.vertices, length, centre, angle)
             for v, r in moves.items():
                 trial[v] = r
             if self._valid_after(trial, probe, time):

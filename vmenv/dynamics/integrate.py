@@ -95,6 +95,7 @@ class StepOptions(NamedTuple):
     max_steps: int
     gauge: str | float
 FIXED_STEP = ("euler", "rk4")
+MAX_FIXED_RESCUES = 8  # rescue events in a row at one fixed step before the run gives up
 
 
 @dataclass
@@ -447,22 +448,26 @@ def _fixed_steps(run, rec, verts, time, save_times, opts, bar):
     step = 0
     y, k1, k = run.start(verts, time, save_times, rec, method, gauge)
     advance = _rk4 if method == "rk4" else _euler
+    rescues = 0
     for target in save_times[k:]:
         n = max(1, int(math.ceil((target - time) / dt - 1e-9)))
         h = (target - time) / n
-        for _ in range(n):
+        done = 0
+        while done < n:
             if step >= max_steps:
                 run.fail("max_steps exceeded", step, time, [], y, rec, (step, 0, run.n_evals), method, gauge)
             y_new = run.project(advance(run.dyn, y, time, h, k1))
             k_new, bad = run.evaluate(y_new, time + h)
             if bad.size:
                 run.dyn.update_geometry(y)
-                run.fail(f"{method} step of size {h:.3g} gave an invalid mesh (non-finite, inverted or "
-                         "self-intersecting cells); reduce dt or use method='dopri5'",
-                         step, time, bad, y, rec, (step, 0, run.n_evals), method, gauge)
+                y, rescues = _fixed_rescue(run, y, bad, time, rec, h, rescues, (step, 0, run.n_evals), opts)
+                k1, _ = run.evaluate(y, time)
+                continue
             y, k1 = y_new, k_new
             time += h
             step += 1
+            done += 1
+            rescues = 0
             y, changed, _ = run.apply_due(y, time, rec)
             if changed:
                 k1, _ = run.evaluate(y, time)
@@ -471,6 +476,26 @@ def _fixed_steps(run, rec, verts, time, save_times, opts, bar):
         time = target
         rec.save(y, run.dyn)
     return (step, 0, run.n_evals), y
+
+
+def _fixed_rescue(run, y, bad, time, rec, h, rescues, counts, opts):
+    """A fixed step from y gave an invalid mesh: the rescue event of the adaptive loops (a cell
+    pinching while its short edge is still above ``t1_threshold`` is not cured by a smaller
+    step), so the run goes on from the rescued state; ``rescues`` counts the rescues since
+    the last step taken, and the run fails with the reason when none helps or they repeat."""
+    if run.t1 and rescues < MAX_FIXED_RESCUES:
+        y_r, changed, _ = run.rescue(y, bad, time, rec, probe=True)
+        if changed:
+            return np.array(y_r, dtype=np.float64), rescues + 1
+        why = "no topological event (T1, T2, fold, cut) around them makes the step valid"
+    elif run.t1:
+        why = f"{MAX_FIXED_RESCUES} rescue events in a row did not let a step through"
+    else:
+        why = "with t1=False no neighbour exchange can resolve a pinching cell"
+    run.fail(f"{opts.method} step of size {h:.3g} gave an invalid mesh (non-finite, inverted or self-intersecting "
+             f"cells) and {why}: reduce dt if the step is too large for the forces, or use method='dopri5', "
+             "which chooses its steps", counts[0], time, bad, y, rec, counts, opts.method,
+             opts.gauge)
 
 
 def _euler(dyn, y, t, h, k1):
@@ -725,6 +750,7 @@ def _fixed_compiled(run, rec, verts, time, save_times, opts, bar):
     st = np.array([time, 0.0, 0.0, 0.0, 0.0])
     cnt = np.zeros(3, dtype=np.int64)
     kern = _compiled_start(run, y, time, k1)
+    rescues = 0
     for target in save_times[k:]:
         n = max(1, int(math.ceil((target - st[0]) / dt - 1e-9)))
         h = (target - st[0]) / n
@@ -741,9 +767,8 @@ def _fixed_compiled(run, rec, verts, time, save_times, opts, bar):
             elif status == stepper.INVALID_STEP:
                 bad = dyn.bad_cells(run.check_simple)
                 dyn.update_geometry(y)
-                run.fail(f"{method} step of size {h:.3g} gave an invalid mesh (non-finite, inverted or "
-                         "self-intersecting cells); reduce dt or use method='dopri5'",
-                         counts[0], time, bad, y, rec, counts, method, gauge)
+                y_r, rescues = _fixed_rescue(run, y, bad, time, rec, h, rescues if done == 0 else 0, counts, opts)
+                y, kern = _compiled_restart(run, y_r, time)
             elif status == stepper.MAX_STEPS:
                 run.fail("max_steps exceeded", counts[0], time, [], y, rec, counts, method, gauge)
         st[0] = target

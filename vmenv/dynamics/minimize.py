@@ -213,7 +213,8 @@ def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool =
     Returns a :class:`vmenv.RelaxResult` like :func:`vmenv.relax` (``n_iter`` counts Newton
     iterations, ``energies`` the energy after each).  ``relax(t, method="newton", ...)`` calls
     this.  Raises ValueError on a geometry without an analytic Hessian (the sphere) and a
-    :class:`SimulationError` (with the last valid state) if the result is not a valid mesh.
+    :class:`SimulationError` if the initial state is not a valid mesh; a run that ends on an
+    invalid iterate returns the last valid state it passed with ``converged=False``.
     """
     if method not in METHODS:
         raise ValueError(f"relax: method must be 'fire' or one of {METHODS}, got {method!r}")

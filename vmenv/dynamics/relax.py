@@ -214,26 +214,25 @@ def _barrier(run, bad):
 
 
 def finish(run, x, last_simple, it, fmax, converged, energies, method, reason=""):
-    """The RelaxResult of a minimiser that stopped at ``x`` (every method ends here): on a
-    valid mesh, or a SimulationError carrying the last valid state, ``last_simple`` =
-    (vertices, dynamics, number of events by then)."""
+    """The RelaxResult of a minimiser that stopped at ``x`` (every method ends here), always on
+    a valid mesh: if ``x`` is not one, the last valid state it passed, ``last_simple`` =
+    (vertices, dynamics, number of events by then), with ``converged=False`` and the reason."""
     run.dyn.update_geometry(x)
     bad = run.dyn.bad_cells()
     if bad.size:
+        # a minimiser that stopped on an invalid mesh (max_iter, a stall, or |F| < ftol reached on
+        # a self-intersecting iterate) hands back the valid state it passed last, as FIRE's always
+        # is, and says it did not converge: a minimum of an invalid mesh is no answer of the model
         x_ok, dyn_ok, n_ev = last_simple
         run.dyn = dyn_ok
         del run.events[n_ev:]
-        if not converged:
-            # a minimiser that stopped early (max_iter, a stall) hands back the valid state it
-            # passed last, as FIRE's always is, rather than an error
-            reason += (f"; its last iterate was self-intersecting (cells {bad[:10].tolist()}), so the result is "
-                       "the last valid state it passed")
-            fmax = _max_force(run.dyn, x_ok)
-            x = x_ok
-        else:
-            name = "relax" if method == "fire" else f"relax(method={method!r})"
-            run.fail(f"{name} ended on a self-intersecting mesh; the last valid state is attached", it, 0.0,
-                     bad, x_ok, None, (it, 0, run.n_evals), method, "raw")
+        if converged:
+            reason = "max |F| < ftol was reached on a self-intersecting mesh"
+            converged = False
+        reason += (f"; its last iterate was self-intersecting (cells {bad[:10].tolist()}), so the result is "
+                   "the last valid state it passed")
+        fmax = _max_force(run.dyn, x_ok)
+        x = x_ok
     t1s = [ev for ev in run.events if not isinstance(ev, T2Event)]
     t2s = [ev for ev in run.events if isinstance(ev, T2Event)]
     return RelaxResult(run.tissue_now(x), converged, it, fmax, np.array(energies), t1s, reason, t2s)
