@@ -520,17 +520,6 @@ def _print_report(r, out):
     print(f"  wrote {out / 'report.json'} and figures")
 
 
-def add_arguments(p):
-    from vmenv.cli import add_out_arguments
-
-    add_out_arguments(p, "demo-out", "output folder (vmenv demo writes to vmenv-demo-out)")
-    p.add_argument("--quick", action="store_true", help="small budget (for tests)")
-    p.add_argument("--seed", type=int, default=0)
-    p.add_argument("--workers", type=int, default=None,
-                   help="processes for the likelihood (default: 2, or 1 with --quick)")
-    p.add_argument("--no-progress", action="store_true")
-
-
 def run(args):
     workers = args.workers if args.workers is not None else (1 if args.quick else 2)
     if workers < 1:

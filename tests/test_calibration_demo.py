@@ -199,13 +199,13 @@ def test_engine_and_calibration_demos_write_to_different_default_folders():
     import argparse
     from pathlib import Path
 
-    from calibration import demo as calibration_demo
+    from calibration import cli as calibration_cli
     from vmenv.cli import demo as engine_demo
 
     outs = []
-    for mod in (engine_demo, calibration_demo):
+    for add_arguments in (engine_demo.add_arguments, calibration_cli.add_demo_arguments):
         p = argparse.ArgumentParser()
-        mod.add_arguments(p)
+        add_arguments(p)
         outs.append(p.get_default("out"))
     assert outs[0] != outs[1]
     ignored = (Path(__file__).parents[1] / ".gitignore").read_text().split()

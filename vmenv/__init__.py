@@ -15,28 +15,48 @@ The code is laid out by layer, lowest first; a layer imports only the layers bel
 
 This module is the public surface: the names below, and the flat module names
 ``vmenv.generate``, ``vmenv.observables``, ``vmenv.gauge``, ``vmenv.io``, ``vmenv.sphere``, ...
-(see :mod:`vmenv._compat`).  Importing vmenv does not import Gymnasium; the ``vmenv/``
+(see :mod:`vmenv._compat`).  Importing vmenv loads neither numba nor the kernels (the names
+above are imported on first use, so ``vmenv --help`` is fast), nor Gymnasium; the ``vmenv/``
 environment ids are registered as soon as Gymnasium is imported (:mod:`vmenv._gym`).
 """
 
-from . import _compat, _gym
-from .dynamics.integrate import Trajectory, integrate
-from .dynamics.relax import RelaxResult, relax
-from .errors import ConvergenceWarning, InputError, SimulationError, VmenvError
-from .physics.energy import energy, forces
-from .physics import gauge, observables
-from .tissue import generate
-from .tissue.sphere import SphereTissue
-from .tissue.surgery import T1Event
-from .tissue.tissue import AffineFlow, Tissue
+from typing import TYPE_CHECKING
 
-from ._version import __version__  # noqa: E402
+from . import _compat, _gym
+from ._version import __version__
+from .errors import ConvergenceWarning, InputError, SimulationError, VmenvError
+
+# name -> module defining it: imported on first use, so that ``import vmenv.cli`` (``vmenv
+# --help``) does not load numba and the kernels
+_LAZY = {
+    "Trajectory": "vmenv.dynamics.integrate", "integrate": "vmenv.dynamics.integrate",
+    "RelaxResult": "vmenv.dynamics.relax", "relax": "vmenv.dynamics.relax",
+    "energy": "vmenv.physics.energy", "forces": "vmenv.physics.energy",
+    "SphereTissue": "vmenv.tissue.sphere", "T1Event": "vmenv.tissue.surgery",
+    "AffineFlow": "vmenv.tissue.tissue", "Tissue": "vmenv.tissue.tissue",
+}
+
+if TYPE_CHECKING:  # the same names, eagerly, for type checkers and documentation tools
+    from .dynamics.integrate import Trajectory, integrate
+    from .dynamics.relax import RelaxResult, relax
+    from .physics import gauge, observables
+    from .physics.energy import energy, forces
+    from .tissue import generate
+    from .tissue.sphere import SphereTissue
+    from .tissue.surgery import T1Event
+    from .tissue.tissue import AffineFlow, Tissue
 
 _compat.install()
 _gym.register_when_imported()
 
 
 def __getattr__(name):
+    if name in _LAZY:
+        import importlib
+
+        value = getattr(importlib.import_module(_LAZY[name]), name)
+        globals()[name] = value
+        return value
     return _compat.package_getattr(name)
 
 
@@ -44,3 +64,7 @@ __all__ = [
     "Tissue", "AffineFlow", "SphereTissue", "energy", "forces", "integrate", "relax", "Trajectory", "RelaxResult", "T1Event",
     "SimulationError", "VmenvError", "InputError", "ConvergenceWarning", "generate", "observables", "gauge",
 ]
+
+
+def __dir__():
+    return sorted(set(globals()) | set(__all__))

@@ -172,13 +172,47 @@ def add_out_arguments(p, default, what="output folder"):
                    help="replace a non-empty --out folder (the new outputs are swapped in at the end)")
 
 
-def build_parser():
+def version_text(prog: str) -> str:
+    """``PROG VERSION`` and the git commit when vmenv runs from a checkout (``--version``)."""
+    from .._version import __version__
+    from ..data.provenance import git_commit
+
+    git = git_commit()
+    where = "" if git["commit"] is None else f" (commit {git['commit'][:12]}{', modified' if git['dirty'] else ''})"
+    return f"{prog} {__version__}{where}"
+
+
+class VersionAction(argparse.Action):
+    """``--version``: print :func:`version_text` and exit (the text is made only when asked)."""
+
+    def __init__(self, option_strings, dest, **kwargs):
+        super().__init__(option_strings, dest, nargs=0, default=argparse.SUPPRESS,
+                         help="print the version (and git commit) and exit", **kwargs)
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        print(version_text(parser.prog))
+        parser.exit()
+
+
+def chosen_command(argv, commands):
+    """The subcommand an argument list runs: its first word if that is one, else None (the
+    top-level options take no value, so the first word that is not an option is the command)."""
+    first = next((a for a in argv if not a.startswith("-")), None)
+    return first if first in commands else None
+
+
+def build_parser(commands=None):
+    """The parser; ``commands``: the subcommands whose arguments are added (default: all).  The
+    others are listed with their help but their modules are not imported, so ``vmenv --help``
+    and ``vmenv run --help`` import no other subcommand's dependencies."""
     parser = argparse.ArgumentParser(prog="vmenv", description="Heterogeneous 2D vertex-model engine.")
+    parser.add_argument("--version", action=VersionAction)
     sub = parser.add_subparsers(dest="command", required=True)
     for name, (module, help_text) in SUBCOMMANDS.items():
         p = sub.add_parser(name, help=help_text, description=help_text)
         p.set_defaults(_module=module)
-        importlib.import_module(module).add_arguments(p)
+        if commands is None or name in commands:
+            importlib.import_module(module).add_arguments(p)
     return parser
 
 
@@ -203,7 +237,8 @@ def main(argv=None) -> int:
 
 
 def _main(argv) -> int:
-    parser = build_parser()
+    argv = sys.argv[1:] if argv is None else list(argv)
+    parser = build_parser(commands=[chosen_command(argv, SUBCOMMANDS)])
     args = parser.parse_args(argv)
     return guarded(f"vmenv {args.command}", lambda: importlib.import_module(args._module).run(args))
 

@@ -1,0 +1,91 @@
+"""What a user meets first: fast --help and --version, provenance in the reports, the set-up
+script's extras and stamps, the files ParaView and netCDF tools read."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# modules that take seconds to import (or compile): none of them may load for --help
+HEAVY = ("numba", "matplotlib", "xarray", "h5py", "h5netcdf", "scipy", "arviz", "emcee", "gymnasium",
+         "vmenv.kernels", "vmenv.dynamics", "calibration.demo")
+
+
+def _loaded_after(main, argv):
+    """The HEAVY modules in sys.modules after ``main(argv)`` in a fresh interpreter, and its stdout."""
+    code = (f"import sys\nfrom {main} import main\n"
+            f"try:\n    main({argv!r})\nexcept SystemExit:\n    pass\n"
+            f"print('LOADED', sorted(m for m in {HEAVY!r} if m in sys.modules))")
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=ROOT)
+    assert proc.returncode == 0, proc.stderr
+    out, _, loaded = proc.stdout.rpartition("LOADED ")
+    return eval(loaded), out
+
+
+@pytest.mark.parametrize("main, argv", [
+    ("vmenv.cli", ["--help"]), ("vmenv.cli", ["--version"]), ("vmenv.cli", ["run", "--help"]),
+    ("vmenv.cli", ["render", "--help"]), ("vmenv.cli", ["demo", "--help"]), ("vmenv.cli", ["degeneracy", "--help"]),
+    ("vmenv.cli", ["observables", "--help"]), ("calibration.cli", ["--help"]), ("calibration.cli", ["--version"]),
+    ("calibration.cli", ["demo", "--help"]),
+])
+def test_help_and_version_import_no_heavy_module(main, argv):
+    loaded, out = _loaded_after(main, argv)
+    assert loaded == [], f"{main} {argv} imported {loaded}"
+    assert out.strip()
+
+
+@pytest.mark.parametrize("main, prog", [("vmenv.cli", "vmenv"), ("calibration.cli", "vmcal")])
+def test_version_names_the_package_version(main, prog):
+    from vmenv import __version__
+
+    _, out = _loaded_after(main, ["--version"])
+    assert out.split()[:2] == [prog, __version__]
+
+
+def test_every_vmcal_demo_option_has_a_help_string():
+    import argparse
+
+    from calibration import cli
+
+    sub = next(a for a in cli.build_parser()._actions if isinstance(a, argparse._SubParsersAction))
+    undocumented = [a.option_strings for a in sub.choices["demo"]._actions if not a.help]
+    assert undocumented == []
+
+
+# -- provenance ---------------------------------------------------------------------------------
+
+def test_provenance_names_version_commit_machine_and_libraries():
+    import numpy as np
+
+    from vmenv import __version__
+    from vmenv.data.provenance import provenance
+
+    p = provenance(packages=("emcee",))
+    assert p["vmenv_version"] == __version__
+    assert p["packages"]["numpy"] == np.__version__ and "numba" in p["packages"] and "emcee" in p["packages"]
+    assert p["cpu_count"] >= 1 and p["machine"] and p["python"] == ".".join(map(str, sys.version_info[:3]))
+    json.dumps(p)  # a JSON-ready record
+    if (ROOT / ".git").exists():  # a checkout (a worktree's .git is a file): the commit is known
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=ROOT, capture_output=True, text=True).stdout.strip()
+        assert p["git_commit"] == head and isinstance(p["git_dirty"], bool)
+
+
+def test_git_commit_is_none_outside_a_checkout(tmp_path, monkeypatch):
+    from vmenv.data import provenance
+
+    monkeypatch.setattr(provenance, "_PACKAGE_FILE", tmp_path / "__init__.py")
+    (tmp_path / "__init__.py").write_text("")
+    assert provenance.git_commit() == {"commit": None, "dirty": None}
+
+
+def test_git_commit_is_none_when_git_is_missing(monkeypatch):
+    from vmenv.data import provenance
+
+    monkeypatch.setenv("PATH", "/nonexistent")
+    assert provenance.git_commit() == {"commit": None, "dirty": None}
