@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# Install everything into .venv and run the main job on its built-in default.
+# Install the package (without the test extras) into .venv and run the main job on its built-in default.
 # Usage: bash scripts/demo.sh [OUT_DIR] [extra args passed to the demo...]
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 
-bash scripts/setup.sh
+bash scripts/setup.sh   # only what the commands run: no test extras
 
 OUT="demo-out"
 if [[ $# -gt 0 && "$1" != -* ]]; then

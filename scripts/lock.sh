@@ -8,7 +8,10 @@ set -euo pipefail
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 
-[[ -x .venv/bin/python ]] || { echo "lock: no .venv; run bash scripts/setup.sh first" >&2; exit 1; }
+[[ -x .venv/bin/python ]] || { echo "lock: no .venv; run bash scripts/setup.sh test first" >&2; exit 1; }
+# the lock pins the test extras too: a runtime-only .venv would drop their pins
+.venv/bin/python -m pip show -q pytest >/dev/null 2>&1 || {
+    echo "lock: .venv has no test extras (pytest); run bash scripts/setup.sh test first" >&2; exit 1; }
 tmp="$(mktemp requirements-lock.txt.XXXXXX)"
 trap 'rm -f "$tmp"' EXIT
 {

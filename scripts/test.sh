@@ -1,12 +1,12 @@
 #!/usr/bin/env bash
-# Install everything into .venv and run the tests. Arguments go to pytest,
+# Install the package with its test extras into .venv and run the tests. Arguments go to pytest,
 # e.g. `bash scripts/test.sh -m slow` for the slow tests.
 set -euo pipefail
 
 ROOT="$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)"
 cd "$ROOT"
 
-bash scripts/setup.sh
+bash scripts/setup.sh test   # the package and its test extras
 
 export MPLBACKEND=Agg
 # one BLAS thread: on 2 cores OpenBLAS threads fight numba and each other (an SVD ran 200x slower)

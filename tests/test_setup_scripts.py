@@ -1,4 +1,5 @@
-"""Tests for the set-up layer: the Python finder used by scripts/setup.sh."""
+"""Tests for the set-up layer: the Python finder used by scripts/setup.sh, and setup.sh's extras
+and stamps."""
 
 from __future__ import annotations
 
@@ -7,6 +8,8 @@ import shutil
 import subprocess
 import sys
 from pathlib import Path
+
+import pytest
 
 ROOT = Path(__file__).resolve().parents[1]
 FINDER = ROOT / "scripts" / "find_python.sh"
@@ -114,3 +117,68 @@ def test_scripts_have_valid_bash_syntax():
             [BASH, "-n", str(script)], capture_output=True, text=True, timeout=30
         )
         assert proc.returncode == 0, (script, proc.stderr)
+
+
+# -- setup.sh: extras and stamps ------------------------------------------------------------------
+
+def _fake_checkout(tmp_path: Path) -> Path:
+    """A copy of the set-up script beside a pyproject.toml and a lock, whose .venv python runs
+    this interpreter but only logs pip commands (so no install happens)."""
+    root = tmp_path / "repo"
+    (root / "scripts").mkdir(parents=True)
+    shutil.copy(ROOT / "scripts" / "setup.sh", root / "scripts" / "setup.sh")
+    (root / "pyproject.toml").write_text('[project]\nname = "x"\n[project.optional-dependencies]\ntest = ["pytest"]\n'
+                                         'dask = ["dask"]\n')
+    (root / "requirements-lock.txt").write_text("numpy==2.0\n")
+    (root / ".venv" / "bin").mkdir(parents=True)
+    write_exe(root / ".venv" / "bin" / "python",
+              f'#!{BASH}\nif [[ "$1 $2" == "-m pip" ]]; then echo "$@" >> "{root}/pip.log"; exit 0; fi\n'
+              f'exec "{sys.executable}" "$@"\n')
+    return root
+
+
+def _setup(root: Path, *args: str) -> tuple[subprocess.CompletedProcess[str], list[str]]:
+    log = root / "pip.log"
+    log.unlink(missing_ok=True)
+    env = {k: v for k, v in os.environ.items() if k != "VMENV_UNPINNED"}
+    proc = subprocess.run([BASH, str(root / "scripts" / "setup.sh"), *args], capture_output=True, text=True,
+                          timeout=120, env=env, stdin=subprocess.DEVNULL)
+    lines = log.read_text().splitlines() if log.exists() else []
+    installs = [line for line in lines if "install" in line.split() and "--upgrade pip" not in line]
+    return proc, installs
+
+
+def test_setup_installs_the_runtime_alone_and_the_extras_only_when_asked(tmp_path: Path):
+    root = _fake_checkout(tmp_path)
+    proc, installs = _setup(root)  # the demo's set-up: no test extras
+    assert proc.returncode == 0, proc.stderr
+    assert [i.split()[-1] for i in installs] == ["."]
+    proc, installs = _setup(root, "test")  # the tests after the demo: the extras are missing
+    assert proc.returncode == 0, proc.stderr
+    assert [i.split()[-1] for i in installs] == [".[test]"]
+    for args in ((), ("test",)):  # neither the demo nor the tests after that reinstall anything
+        proc, installs = _setup(root, *args)
+        assert proc.returncode == 0 and installs == [], (args, installs, proc.stdout)
+
+
+def test_setup_with_extras_first_leaves_nothing_for_the_runtime(tmp_path: Path):
+    root = _fake_checkout(tmp_path)
+    assert _setup(root, "test")[1] != []
+    proc, installs = _setup(root)
+    assert proc.returncode == 0 and installs == [], proc.stdout
+
+
+def test_setup_reinstalls_when_the_lock_changes(tmp_path: Path):
+    root = _fake_checkout(tmp_path)
+    _setup(root, "test")
+    (root / "requirements-lock.txt").write_text("numpy==2.1\n")
+    assert [i.split()[-1] for i in _setup(root)[1]] == ["."]
+    assert [i.split()[-1] for i in _setup(root, "test")[1]] == [".[test]"]
+
+
+@pytest.mark.parametrize("args, message", [(("tset",), "unknown extras"), (("test;rm",), "usage"),
+                                           (("test", "dask"), "usage")])
+def test_setup_refuses_unknown_or_malformed_extras(tmp_path: Path, args, message):
+    root = _fake_checkout(tmp_path)
+    proc, installs = _setup(root, *args)
+    assert proc.returncode == 2 and message in proc.stderr and installs == []
