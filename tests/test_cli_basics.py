@@ -89,3 +89,28 @@ def test_git_commit_is_none_when_git_is_missing(monkeypatch):
 
     monkeypatch.setenv("PATH", "/nonexistent")
     assert provenance.git_commit() == {"commit": None, "dirty": None}
+
+
+SCENE = """
+[tissue]
+generator = "periodic_voronoi"
+n_cells = 16
+
+[integrate]
+t_end = 0.5
+"""
+
+
+def test_vmenv_demo_summary_and_run_trajectory_record_their_provenance(tmp_path, capsys):
+    from vmenv import __version__, cli, io
+
+    assert cli.main(["demo", "--cells", "16", "--t-end", "0.5", "--out", str(tmp_path / "demo")]) == 0
+    summary = json.loads((tmp_path / "demo" / "summary.json").read_text())
+    assert summary["provenance"]["vmenv_version"] == __version__ and summary["provenance"]["python"]
+    (tmp_path / "scene.toml").write_text(SCENE)
+    assert cli.main(["run", str(tmp_path / "scene.toml"), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    with io.open_trajectory(tmp_path / "run" / "trajectory.nc") as ds:
+        attrs = dict(ds.attrs)
+    assert attrs["vmenv_version"] == __version__
+    assert attrs["provenance_numba_version"] and attrs["provenance_machine"] and attrs["provenance_cpu_count"] >= 1
+    assert "provenance_git_commit" in attrs and "provenance_created" in attrs

@@ -52,3 +52,10 @@ def test_report_writes_figures(report):
 def test_report_rejects_bad_arguments(tmp_path, capsys):
     assert cli.main(["degeneracy", "--out", str(tmp_path), "--cells", "3"]) == 2
     assert "--cells" in capsys.readouterr().err
+
+
+def test_report_json_records_its_provenance(report):
+    from vmenv import __version__
+
+    p = report[1]["provenance"]
+    assert p["vmenv_version"] == __version__ and p["packages"]["numba"] and p["cpu_count"] >= 1

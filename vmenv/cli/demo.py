@@ -16,6 +16,7 @@ import numpy as np
 from . import OutputDir, UserError, add_out_arguments
 from ..data.atomic import savefig
 from ..data.jsonio import write_json
+from ..data.provenance import provenance
 
 
 def add_arguments(p):
@@ -79,6 +80,7 @@ def _demo(args, out, shown):
     savefig(fig, out / "tissue.png", dpi=120)
     plt.close(fig)
     summary = {
+        "provenance": provenance(),
         "n_cells": final.n_cells,
         "n_vertices": final.n_vertices,
         "relax": {"converged": bool(relaxed.converged), "iterations": relaxed.n_iter,

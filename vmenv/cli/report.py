@@ -23,6 +23,7 @@ import numpy as np
 from . import OutputDir, UserError, add_out_arguments
 from ..data.atomic import savefig
 from ..data.jsonio import write_json
+from ..data.provenance import provenance
 
 DEFAULT_P0 = (3.55, 3.65, 3.75, 3.85, 3.95, 4.05)
 
@@ -243,7 +244,7 @@ def _report(args, out):
     periodic = heterogeneous_periodic(args.cells, args.seed)
     free = heterogeneous_patch(args.cells, args.seed)
     fixed = free.replace(border="fixed")
-    result = {"n_cells": args.cells, "seed": args.seed}
+    result = {"provenance": provenance(), "n_cells": args.cells, "seed": args.seed}
     result["null_space"] = null_space_section(periodic)
     result["finite_transformations"] = transformation_section(periodic, free, fixed)
     result["sigma_K"] = sigma_section(periodic)

@@ -405,6 +405,7 @@ def integrate_options(scene: Scene, t_end=None):
 
 def run(args) -> int:
     from ..data import io
+    from ..data.provenance import netcdf_attributes
     from ..dynamics.relax import relax
     from ..errors import SimulationError
     from ..dynamics.integrate import integrate
@@ -427,7 +428,8 @@ def run(args) -> int:
         out, final_dir = outdir.path, outdir.target
         shutil.copyfile(scene.path, out / "scene.toml")
         writer = io.TrajectoryWriter(out / "trajectory.nc", tissue, gauge=opts["gauge"], method=opts["method"],
-                                     units=units, attrs={"scene": scene.text, "scene_file": str(scene.path)})
+                                     units=units, attrs={"scene": scene.text, "scene_file": str(scene.path),
+                                                          **netcdf_attributes()})
         try:
             traj = integrate(tissue, t_end, progress=not args.quiet, on_save=writer, **opts)
             writer.finish(traj)
