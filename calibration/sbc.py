@@ -112,7 +112,7 @@ class SBCWarning(RuntimeWarning):
 
 
 def sbc_emcee(posterior_factory, param, prior, model, sigma, *, n_rep=20, n_walkers=None, n_steps=150, burn=50,
-              n_draws=50, seed=0, progress=False, start="map", sigma_fit=None, min_ess=None, pool=None):
+              n_draws=50, seed=0, progress=True, start="map", sigma_fit=None, min_ess=None, pool=None):
     """SBC with the emcee driver, started away from the truth.
 
     For each replicate: ``theta* ~ prior``, data = simulation + noise of ``sigma``,
@@ -128,6 +128,9 @@ def sbc_emcee(posterior_factory, param, prior, model, sigma, *, n_rep=20, n_walk
     A replicate whose tau-based ESS is below ``min_ess`` (default ``n_draws``: fewer
     effective draws than ranks, so ranks are correlated and the test loses its meaning)
     is counted in ``n_low_ess``; one :class:`SBCWarning` says so at the end.
+
+    ``progress`` shows a bar over the replicates on stderr (with the failed prior draws so
+    far); ``False`` runs silently.
 
     Returns dict: ``u`` (n_rep, k) normalised ranks, ``pvalues``, ``ess`` per replicate
     (minimum over coordinates), ``n_low_ess``, ``n_failed`` (prior draws the engine could not
@@ -159,7 +162,7 @@ def sbc_emcee(posterior_factory, param, prior, model, sigma, *, n_rep=20, n_walk
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=int(n_rep), desc="SBC")
+        bar = tqdm(total=int(n_rep), desc="SBC", unit="replicate")
     while len(ranks) < int(n_rep):
         if n_failed > 10 * int(n_rep):
             raise RuntimeError(f"SBC: {n_failed} prior draws could not be simulated for {len(ranks)} replicates; "
@@ -171,8 +174,6 @@ def sbc_emcee(posterior_factory, param, prior, model, sigma, *, n_rep=20, n_walk
             # SBC is run on the prior restricted to what can be simulated, consistently
             n_failed += 1
             continue
-        if bar is not None:
-            bar.update(1)
         post = posterior_factory(add_noise(x, sigma, rng), sigma_fit).silenced()
         if start == "map":
             # from the prior's centre (never the truth), or a prior draw the engine can simulate
@@ -222,6 +223,11 @@ def sbc_emcee(posterior_factory, param, prior, model, sigma, *, n_rep=20, n_walk
         f = param.many(param.identifiable, draws)
         ranks.append((np.sum(f < f_true, axis=0) + rng.uniform(0, 1, f_true.size) * (np.sum(f == f_true, axis=0)
                                                                                      + 1)) / (n_draws + 1))
+        if bar is not None:
+            bar.set_postfix(failed_draws=n_failed, refresh=False)
+            bar.update(1)
+    if bar is not None:
+        bar.close()
     u = np.array(ranks)
     ess = np.array(esses)
     n_low = int(np.sum(ess < min_ess))

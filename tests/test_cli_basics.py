@@ -114,3 +114,48 @@ def test_vmenv_demo_summary_and_run_trajectory_record_their_provenance(tmp_path,
     assert attrs["vmenv_version"] == __version__
     assert attrs["provenance_numba_version"] and attrs["provenance_machine"] and attrs["provenance_cpu_count"] >= 1
     assert "provenance_git_commit" in attrs and "provenance_created" in attrs
+
+
+# -- netCDF units ---------------------------------------------------------------------------------
+
+def _unit_attributes(path):
+    import h5netcdf
+
+    with h5netcdf.File(path, "r") as f:
+        return {name: v.attrs["units"] for name, v in f.variables.items() if "units" in v.attrs}
+
+
+def _driven_patch_run(tmp_path, units):
+    import numpy as np
+
+    from vmenv import generate, integrate, io
+
+    t = generate.voronoi_patch(12, seed=3, lloyd=2)
+    b = t.border_vertices
+    t = t.replace(border="driven", border_velocity=np.tile([0.01, 0.0], (b.size, 1)),
+                  line_tension=0.1)
+    traj = integrate(t, 0.2, save_every=0.1, gauge="zpg")
+    return io.save_trajectory(tmp_path / "run.nc", traj, initial=t, units=units)
+
+
+def test_every_units_attribute_is_dimensionless_1_in_model_units(tmp_path):
+    import h5netcdf
+
+    path = _driven_patch_run(tmp_path, None)
+    units = _unit_attributes(path)
+    assert {"time", "vertices", "mean_pressure", "target_area", "K_A", "A0", "K_L", "L0", "line_tension",
+            "border_velocity"} <= set(units)
+    assert set(units.values()) == {"1"}
+    with h5netcdf.File(path, "r") as f:  # the model units' dimensions are in the long name
+        assert "energy / length^4" in f.variables["K_A"].attrs["long_name"]
+
+
+def test_named_units_compose_into_udunits_strings_of_those_units_only(tmp_path):
+    import re
+
+    named = {"length": "um", "time": "min", "energy": "nN um"}
+    units = _unit_attributes(_driven_patch_run(tmp_path, named))
+    assert units["K_A"] == "(nN um)/um^4" and units["border_velocity"] == "um/min" and units["A0"] == "um^2"
+    for name, unit in units.items():  # a product of the named units' symbols with integer powers
+        assert set(re.findall(r"[A-Za-z_]+", unit)) <= {"um", "min", "nN"}, (name, unit)
+        assert re.fullmatch(r"[A-Za-z_ ()/^\-0-9]+", unit), (name, unit)

@@ -63,7 +63,50 @@ TRAJECTORY_FORMAT = "vmenv-trajectory"
 FORMAT_VERSION = 2  # 2: per-topology cell ids and sizes, so T2s and border T1s can change the counts
 DEFAULT_UNITS = {"length": "model length unit", "time": "model time unit", "energy": "model energy unit"}
 
-_PARAM_UNITS = {"K_A": "energy / length^4", "A0": "length^2", "K_L": "energy / length^2", "L0": "length"}
+# quantity -> its powers of the run's length, time and energy units
+DIMENSIONS = {
+    "length": {"length": 1}, "time": {"time": 1}, "area": {"length": 2},
+    "pressure": {"energy": 1, "length": -2}, "K_A": {"energy": 1, "length": -4}, "K_L": {"energy": 1, "length": -2},
+    "tension": {"energy": 1, "length": -1}, "velocity": {"length": 1, "time": -1},
+}
+_PARAM_QUANTITY = {"K_A": "K_A", "A0": "area", "K_L": "K_L", "L0": "length"}
+
+
+def _power(name, p):
+    return name if p == 1 else f"{name}^{p}"
+
+
+def dimension_text(quantity) -> str:
+    """``"energy / length^4"``: the quantity's dimensions in words."""
+    dims = DIMENSIONS[quantity]
+    num = " ".join(_power(k, p) for k, p in dims.items() if p > 0) or "1"
+    den = " ".join(_power(k, -p) for k, p in dims.items() if p < 0)
+    return f"{num} / {den}" if den else num
+
+
+def udunits(quantity, units) -> str | None:
+    """The quantity's unit in UDUNITS syntax from the run's named ``units`` ({"length": "um",
+    "energy": "nN um"} -> ``"(nN um)/um^2"`` for a pressure), or None when one of its
+    dimensions has no named unit (model units)."""
+    dims = DIMENSIONS[quantity]
+    if not all(units.get(k) for k in dims):
+        return None
+    word = lambda k: units[k] if units[k].isidentifier() else f"({units[k]})"  # noqa: E731
+    num = " ".join(_power(word(k), p) for k, p in dims.items() if p > 0) or "1"
+    den = [_power(word(k), -p) for k, p in dims.items() if p < 0]
+    if not den:
+        return num
+    return f"{num}/{den[0] if len(den) == 1 else '(' + ' '.join(den) + ')'}"
+
+
+def unit_attributes(quantity, long_name, units=None) -> dict:
+    """``units`` and ``long_name`` attributes of a variable: its UDUNITS unit when the run named
+    its units, else the dimensionless "1" (every ``units`` attribute parses) with the model
+    units' dimensions in the ``long_name``."""
+    unit = udunits(quantity, units or {})
+    if unit is None:
+        return {"units": "1", "long_name": f"{long_name} [model units: {dimension_text(quantity)}]"}
+    return {"units": unit, "long_name": long_name}
 
 
 # -- tissues ----------------------------------------------------------------------------------
@@ -252,11 +295,11 @@ def _existing_file(path) -> Path:
 
 
 # -- trajectories -----------------------------------------------------------------------------
-def _static_variables(t: Tissue):
+def _static_variables(t: Tissue, units=None):
     """(name, dims, values, attrs) of the per-run constants of a trajectory."""
     out = []
     for name, values in t.parameters().items():
-        out.append((name, ("cell",), values, {"units": _PARAM_UNITS[name], "long_name": f"{name} per cell"}))
+        out.append((name, ("cell",), values, unit_attributes(_PARAM_QUANTITY[name], f"{name} per cell", units)))
     if t.cell_types is not None:
         out.append(("cell_types", ("cell",), np.asarray(t.cell_types, dtype=np.int64), {"long_name": "cell type"}))
     out.append(("cell_ids", ("cell",), np.asarray(t.cell_ids, dtype=np.int64),
@@ -265,10 +308,10 @@ def _static_variables(t: Tissue):
                 {"long_name": "persistent id of each starting vertex (the rows of vertices)"}))
     if t.border_segments.shape[0]:
         out.append(("line_tension", ("border_edge",), np.asarray(t.line_tension, dtype=np.float64),
-                    {"units": "energy / length", "long_name": "external tension of each border edge"}))
+                    unit_attributes("tension", "external tension of each border edge", units)))
     if t.border_velocity is not None and not isinstance(t.border_velocity, AffineFlow):
         out.append(("border_velocity", ("border_vertex", "xy"), np.asarray(t.border_velocity, dtype=np.float64),
-                    {"units": "length / time", "long_name": "imposed velocity of each border vertex"}))
+                    unit_attributes("velocity", "imposed velocity of each border vertex", units)))
     return out
 
 
@@ -369,17 +412,16 @@ class TrajectoryWriter:
         self._first_ids = np.asarray(tissue.cell_ids, dtype=np.int64)
         self._first_vids = np.asarray(tissue.vertex_ids, dtype=np.int64)
         f.attrs.update(_global_attrs(tissue, gauge=gauge, method=method, units=units, attrs=attrs))
-        u = {k: f.attrs[f"units_{k}"] for k in ("length", "time", "energy")}
-        self._var("time", ("time",), np.float64, units=u["time"], long_name="time")
-        self._var("vertices", ("time", "vertex", "xy"), np.float64, units=u["length"],
-                  long_name="vertex positions (not wrapped into the periodic box; NaN rows past the "
-                            "topology's vertex count)")
-        self._var("mean_pressure", ("time",), np.float64, units="energy / length^2",
-                  long_name="mean cell pressure <P_c> in the gauge of the run")
+        self._var("time", ("time",), np.float64, **unit_attributes("time", "time", units))
+        self._var("vertices", ("time", "vertex", "xy"), np.float64, **unit_attributes(
+            "length", "vertex positions (not wrapped into the periodic box; NaN rows past the topology's vertex count)",
+            units))
+        self._var("mean_pressure", ("time",), np.float64,
+                  **unit_attributes("pressure", "mean cell pressure <P_c> in the gauge of the run", units))
         self._var("frame_topology", ("time",), np.int64, long_name="index of the topology of each frame")
         if self.zpg:
-            self._var("target_area", ("time", "cell"), np.float64, units="length^2",
-                      long_name="target areas A0c(t) of the zero-average-pressure gauge")
+            self._var("target_area", ("time", "cell"), np.float64,
+                      **unit_attributes("area", "target areas A0c(t) of the zero-average-pressure gauge", units))
         self._var("cell_size", ("topology", "cell"), np.int64, long_name="number of vertices of each cell")
         self._var("cell_vertices", ("topology", "half_edge"), np.int64,
                   long_name="vertex indices of the cells, counter-clockwise, concatenated (CSR)")
@@ -389,16 +431,17 @@ class TrajectoryWriter:
         self._var("topology_counts", ("topology", "count"), np.int64,
                   long_name="cells, vertices, half-edges, border edges, border vertices of each topology")
         if self._border_rows:
-            self._var("topology_line_tension", ("topology", "border_edge"), np.float64, units="energy / length",
-                      long_name="external tension of each border edge of the topology")
+            self._var("topology_line_tension", ("topology", "border_edge"), np.float64,
+                      **unit_attributes("tension", "external tension of each border edge of the topology", units))
         if self._velocity_rows:
             self._var("topology_border_velocity", ("topology", "border_vertex", "xy"), np.float64,
-                      units="length / time", long_name="imposed velocity of each border vertex of the topology")
+                      **unit_attributes("velocity", "imposed velocity of each border vertex of the topology",
+                                        units))
         if self._border_rows:
             f.resize_dimension("border_edge", int(tissue.border_segments.shape[0]))
         if self._velocity_rows:
             f.resize_dimension("border_vertex", int(tissue.border_vertices.size))
-        for name, dims, values, var_attrs in _static_variables(tissue):
+        for name, dims, values, var_attrs in _static_variables(tissue, units):
             v = f.create_variable(name, dims, data=values)
             v.attrs.update(var_attrs)
         self._n_vertices, self._n_cells = tissue.n_vertices, tissue.n_cells
