@@ -159,3 +159,31 @@ def test_named_units_compose_into_udunits_strings_of_those_units_only(tmp_path):
     for name, unit in units.items():  # a product of the named units' symbols with integer powers
         assert set(re.findall(r"[A-Za-z_]+", unit)) <= {"um", "min", "nN"}, (name, unit)
         assert re.fullmatch(r"[A-Za-z_ ()/^\-0-9]+", unit), (name, unit)
+
+
+# -- VTP connectivity ------------------------------------------------------------------------------
+
+def _edges(polygons):
+    from collections import Counter
+
+    return Counter(tuple(sorted((int(a), int(b)))) for p in polygons for a, b in zip(p, list(p[1:]) + [p[0]]))
+
+
+@pytest.mark.parametrize("kind", ["periodic", "patch"])
+def test_vtp_cells_share_their_vertices_points(tmp_path, kind):
+    import numpy as np
+
+    from vmenv import generate, io, observables as obs
+
+    t = generate.periodic_voronoi(30, seed=4, lloyd=2) if kind == "periodic" else generate.voronoi_patch(30, seed=4)
+    pts, polygons, _ = io.read_vtp(io.write_vtp(tmp_path / "t.vtp", t))
+    assert len(np.unique(pts, axis=0)) == len(pts)  # no point twice
+    areas = [io.polygon_area(pts[p]) for p in polygons]
+    assert np.allclose(areas, obs.areas(t), rtol=1e-12, atol=1e-12)  # each cell drawn whole
+    edges = _edges(polygons)
+    assert max(edges.values()) <= 2
+    shared = sum(1 for n in edges.values() if n == 2)
+    if kind == "patch":  # one point per vertex; every inner edge between two cells
+        assert len(pts) == t.n_vertices and shared == len(edges) - t.border_segments.shape[0]
+    else:  # cells across the box edge use other images: most edges are still shared
+        assert t.n_vertices <= len(pts) < sum(len(p) for p in polygons) and shared > 0.5 * len(edges)

@@ -958,19 +958,25 @@ def load_trajectory(path):
 
 # -- VTK ----------------------------------------------------------------------------------------
 def _vtk_geometry(t: Tissue):
-    """Points (with z = 0) and polygon lists; periodic cells are unwrapped, one copy per cell,
-    so that no polygon spans the box."""
+    """Points (with z = 0) and polygon lists, one point per vertex so that cells sharing a
+    vertex share its point (ParaView's edge and neighbour filters see the connectivity).  A
+    periodic cell is drawn unwrapped near the box: its corners are vertex images
+    ``r + n L``, one point per (vertex, image) used, so cells across the box edge from each
+    other use different images of their common vertices."""
+    sizes = np.diff(t.topology.ptr)
+    idx = np.asarray(t.topology.idx, dtype=np.int64)
+    v = np.asarray(t.vertices, dtype=np.float64)
     if t.periodic:
         from .render import cell_polygons
 
-        polys = cell_polygons(t)
-        pts = np.vstack(polys)
-        sizes = np.array([p.shape[0] for p in polys], dtype=np.int64)
-        conn = np.arange(pts.shape[0], dtype=np.int64)
+        box = np.asarray(t.box_lengths, dtype=np.float64)
+        corners = np.vstack(cell_polygons(t))
+        images = np.rint((corners - v[idx]) / box).astype(np.int64)
+        keys, conn = np.unique(np.column_stack([idx, images]), axis=0, return_inverse=True)
+        pts = v[keys[:, 0]] + keys[:, 1:] * box
+        conn = conn.ravel().astype(np.int64)
     else:
-        pts = np.asarray(t.vertices)
-        sizes = np.diff(t.topology.ptr)
-        conn = np.asarray(t.topology.idx, dtype=np.int64)
+        pts, conn = v, idx
     pts3 = np.column_stack([pts, np.zeros(pts.shape[0])])
     return pts3, conn, np.cumsum(sizes)
 
@@ -1014,8 +1020,9 @@ def write_vtp(path, t: Tissue, cell_data=None) -> Path:
 
     Notes
     -----
-    Coordinates are written with 17 significant digits, so they read back exactly.  A
-    periodic tissue is written with each cell unwrapped (its own copy of its corners).
+    Coordinates are written with 17 significant digits, so they read back exactly.  Cells
+    share the points of their common vertices; a periodic tissue is written with each cell
+    unwrapped near the box, one point per image of a vertex that some cell uses.
     """
     pts, conn, offsets = _vtk_geometry(t)
     data = _default_cell_data(t) if cell_data is None else dict(cell_data)
