@@ -187,3 +187,27 @@ def test_vtp_cells_share_their_vertices_points(tmp_path, kind):
         assert len(pts) == t.n_vertices and shared == len(edges) - t.border_segments.shape[0]
     else:  # cells across the box edge use other images: most edges are still shared
         assert t.n_vertices <= len(pts) < sum(len(p) for p in polygons) and shared > 0.5 * len(edges)
+
+
+# -- the scene schema ----------------------------------------------------------------------------
+
+def test_schema_lists_every_integration_method_the_engine_accepts():
+    from vmenv.cli import run as cli_run
+    from vmenv.dynamics.integrate import METHODS
+
+    line = next(ln for ln in cli_run.schema_text().splitlines() if ln.split()[:1] == ["method"])
+    assert all(f'"{m}"' in line for m in METHODS)
+
+
+@pytest.mark.parametrize("method, needs_dt", [("euler", True), ("rk4", True), ("rosenbrock", False),
+                                              ("bdf", False), ("rkc", False), ("dopri5", False)])
+def test_only_the_fixed_step_methods_need_dt(tmp_path, method, needs_dt):
+    from vmenv.cli import UserError, run as cli_run
+
+    (tmp_path / "s.toml").write_text(SCENE + f'method = "{method}"\n')
+    scene = cli_run.Scene(tmp_path / "s.toml")
+    if needs_dt:
+        with pytest.raises(UserError, match="needs integrate.dt"):
+            cli_run.integrate_options(scene)
+    else:
+        assert cli_run.integrate_options(scene)["method"] == method

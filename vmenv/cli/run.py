@@ -31,7 +31,25 @@ REQUIRED = _Required()  # a key without a default: the scene must give it
 _NOT_SET = None  # the key's absence has the meaning its text says
 _FROM_SCHEMA = object()
 
-# table -> (what the table is for, {key: (accepted Python types, default, meaning)}).
+
+def _method_meaning():
+    """The methods :func:`vmenv.integrate` accepts, from its own list (imported only when the
+    schema is printed: the engine is not loaded for ``--help``)."""
+    from ..dynamics.integrate import FIXED_STEP, METHODS
+
+    adaptive = [m for m in METHODS if m not in FIXED_STEP]
+    return (" | ".join(f'"{m}"' for m in METHODS) + f" ({', '.join(FIXED_STEP)}: fixed step dt; "
+            f"{', '.join(adaptive)}: adaptive; see vmenv.integrate)")
+
+
+def _dt_meaning():
+    from ..dynamics.integrate import FIXED_STEP
+
+    return f"step size: required for {' and '.join(FIXED_STEP)}; the adaptive methods' first trial step"
+
+
+# table -> (what the table is for, {key: (accepted Python types, default, meaning)}); a meaning
+# that lists what the engine accepts is a function reading the engine's own list.
 # Scenes are checked against it, Scene.get falls back to its defaults and
 # `vmenv run --help-schema` prints it: the one description of the scene file.
 TABLES = {
@@ -78,8 +96,8 @@ TABLES = {
     "integrate": ("the run (required, with t_end)", {
         "t_end": ((int, float), REQUIRED, "end time (`vmenv run --t-end` overrides it)"),
         "save_every": ((int, float), _NOT_SET, "time between saved frames (not set: the start and the end only)"),
-        "method": (str, "dopri5", '"dopri5" (adaptive) | "rk4" | "euler" (fixed step dt)'),
-        "dt": ((int, float), _NOT_SET, "step size: required for rk4 and euler; dopri5's first trial step"),
+        "method": (str, "dopri5", _method_meaning),
+        "dt": ((int, float), _NOT_SET, _dt_meaning),
         "rtol": ((int, float), 1e-6, "dopri5 local error bound per coordinate: atol + rtol sqrt(<A>)"),
         "atol": ((int, float), 0.0, "dopri5 absolute part of that bound"),
         "gauge": ((str, int, float), "raw", '"raw" (the targets as given) | "zpg" (target areas follow the '
@@ -113,13 +131,18 @@ def _toml(value):
     return repr(value)
 
 
+def _text(meaning):
+    return meaning() if callable(meaning) else meaning
+
+
 def schema_text() -> str:
     """The scene-file schema, one line per key (printed by ``vmenv run --help-schema``)."""
     lines = ["Scene file (TOML) of `vmenv run`: every table and key is optional unless marked required.",
              "Relative paths are relative to the scene file. Examples to copy: examples/scenes/.", ""]
     rows = {table: [(key, _type_names(types if isinstance(types, tuple) else (types,)),
                      "required" if default is REQUIRED else "not set" if default is None else f"= {_toml(default)}",
-                     meaning) for key, (types, default, meaning) in keys.items()] for table, (_, keys) in TABLES.items()}
+                     _text(meaning)) for key, (types, default, meaning) in keys.items()]
+            for table, (_, keys) in TABLES.items()}
     widths = [max(len(r[i]) for rs in rows.values() for r in rs) for i in range(3)]
     lines.append("  ".join(f"{h:<{w}}" for h, w in zip(("  key", "type", "default"), (widths[0] + 2, *widths[1:])))
                  + "  meaning")
@@ -371,7 +394,7 @@ def _border_velocity(scene, t):
 def integrate_options(scene: Scene, t_end=None):
     """Keyword arguments of :func:`vmenv.integrate` from the [integrate] table (``t_end``, if
     given, overrides integrate.t_end)."""
-    from ..dynamics.integrate import METHODS
+    from ..dynamics.integrate import FIXED_STEP, METHODS
 
     if t_end is None and scene.get("integrate", "t_end") is None:
         raise scene.error("integrate", None, "integrate.t_end is required")
@@ -384,7 +407,7 @@ def integrate_options(scene: Scene, t_end=None):
     if method not in METHODS:
         raise scene.error("integrate", "method", f"unknown method {method!r}; expected one of {list(METHODS)}")
     opts["method"] = method
-    if method != "dopri5" and scene.get("integrate", "dt") is None:
+    if method in FIXED_STEP and scene.get("integrate", "dt") is None:
         raise scene.error("integrate", "method", f"method {method!r} needs integrate.dt")
     for key in ("save_every", "dt", "rtol", "atol"):
         v = scene.get("integrate", key)
