@@ -211,3 +211,71 @@ def test_only_the_fixed_step_methods_need_dt(tmp_path, method, needs_dt):
             cli_run.integrate_options(scene)
     else:
         assert cli_run.integrate_options(scene)["method"] == method
+
+
+# -- figures ---------------------------------------------------------------------------------------
+
+@pytest.fixture(scope="module")
+def typed():
+    import numpy as np
+
+    from vmenv import generate
+
+    t = generate.periodic_voronoi(20, seed=5, lloyd=2)
+    return t.replace(cell_types=generate.assign_types(20, 2, seed=5), K_A=np.linspace(1, 2, 20))
+
+
+def test_draw_names_the_colourbar_and_the_cell_types(typed):
+    from matplotlib.figure import Figure
+
+    from vmenv.data import render
+
+    fig = Figure()
+    ax = render.draw(typed, typed.K_A, ax=fig.add_subplot(), label="K_A [model units]")
+    assert [t.get_text() for t in ax.get_legend().get_texts()] == ["type 0", "type 1"]
+    (cbar,) = [a for a in fig.axes if a is not ax]
+    assert cbar.get_ylabel() == "K_A [model units]"
+    ax = render.draw(typed, ax=Figure().add_subplot(), types="colour")
+    assert len(ax.get_legend().get_texts()) == 2 and len(ax.figure.axes) == 1  # a legend, no colourbar
+
+
+def test_render_colourbar_label_has_the_runs_units_or_the_model_dimensions():
+    from vmenv.cli.render import colourbar_label
+
+    named = {"units_length": "um", "units_time": "min", "units_energy": "nN um"}
+    assert colourbar_label("relative_pressure", named).endswith("[(nN um)/um^2]")
+    assert colourbar_label("area", {"units_length": "model length unit"}).endswith("[model units: length^2]")
+    assert colourbar_label("shape_index", named).endswith("(dimensionless)")
+
+
+def test_demo_panels_share_one_colour_scale_and_one_colourbar(typed):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from vmenv.cli import demo
+    from vmenv.data import render
+
+    dp0, dp = np.linspace(-3, 3, 20), np.linspace(-0.1, 0.1, 20)
+    fig = demo._figure(plt, render, typed, typed, dp0, dp, 5.0)
+    panels = fig.axes[:2]
+    assert [ax.collections[0].get_clim() for ax in panels] == [(-3.0, 3.0), (-3.0, 3.0)]
+    assert len(fig.axes) == 4 and fig.axes[2].get_legend() is not None  # three panels and one colourbar
+    plt.close(fig)
+
+
+def test_render_reports_progress_on_stderr_unless_quiet(tmp_path, capsys):
+    from vmenv import cli
+
+    (tmp_path / "scene.toml").write_text(SCENE.replace("t_end = 0.5", "t_end = 0.5\nsave_every = 0.25"))
+    assert cli.main(["run", str(tmp_path / "scene.toml"), "--out", str(tmp_path / "run"), "--quiet"]) == 0
+    capsys.readouterr()
+    nc = str(tmp_path / "run" / "trajectory.nc")
+    assert cli.main(["render", nc, "--out", str(tmp_path / "a")]) == 0
+    out, err = capsys.readouterr()
+    assert "rendering" in err and "frame" in err and out.strip().startswith("vmenv render: wrote 3 frames")
+    assert cli.main(["render", nc, "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    out, err = capsys.readouterr()
+    assert err == "" and out.count("\n") == 1

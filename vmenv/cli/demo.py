@@ -38,6 +38,23 @@ def build_default_tissue(n_cells=200, seed=1):
     return t.replace(K_A=k_a, A0=a0, K_L=1.0, L0=3.6 * np.sqrt(a0), cell_types=types)
 
 
+def _figure(plt, render, start, final, dp0, dp, t_end):
+    """Relative pressure at t = 0 and t = t_end on one colour scale (one colourbar for both),
+    and the cell types with their legend."""
+    import matplotlib.cm
+    from matplotlib.colors import Normalize
+
+    vmax = float(max(np.max(np.abs(dp0)), np.max(np.abs(dp)))) or 1.0
+    fig, axes = plt.subplots(1, 3, figsize=(17, 5.6), layout="constrained")
+    for ax, t, v, when in ((axes[0], start, dp0, 0.0), (axes[1], final, dp, t_end)):
+        render.draw(t, v, ax=ax, limits=(-vmax, vmax), colorbar=False, types=None,
+                    title=f"relative pressure at t = {when:g}")
+    fig.colorbar(matplotlib.cm.ScalarMappable(Normalize(-vmax, vmax), "coolwarm"), ax=axes[:2], shrink=0.85,
+                 label="relative pressure $\\Delta P_c$ [model units: energy / length^2]")
+    render.draw(final, ax=axes[2], types="colour", title="cell types (type 1: K_A=4, A0=0.8)")
+    return fig
+
+
 def run(args) -> int:
     if args.cells < 12:
         raise UserError(f"--cells must be at least 12, got {args.cells}")
@@ -69,14 +86,7 @@ def _demo(args, out, shown):
     t_run = time.perf_counter() - t1
     final = traj.tissue
     dp = obs.relative_pressure(final)
-    fig, axes = plt.subplots(1, 3, figsize=(16, 5))
-    render.draw(start, obs.relative_pressure(start), ax=axes[0], label="relative pressure $\\Delta P_c$",
-                title="relative pressure at t = 0")
-    render.draw(final, dp, ax=axes[1], label="relative pressure $\\Delta P_c$",
-                title=f"relative pressure at t = {args.t_end:g}")
-    render.draw(final, final.cell_types.astype(float), ax=axes[2], cmap="Set2", centered=False,
-                colorbar=False, title="cell types (type 1: K_A=4, A0=0.8)")
-    fig.tight_layout()
+    fig = _figure(plt, render, start, final, obs.relative_pressure(start), dp, args.t_end)
     savefig(fig, out / "tissue.png", dpi=120)
     plt.close(fig)
     summary = {

@@ -2,17 +2,25 @@
 
 Cells are coloured by a per-cell quantity on one colour scale for the whole run, so frames
 compare: ``relative_pressure`` (default, gauge invariant), ``pressure`` (the raw gauge of the
-file), ``area``, ``shape_index``, ``type`` or ``none``.
+file), ``area``, ``shape_index``, ``type`` or ``none``.  Each frame has a colourbar naming the
+quantity and its units (the run's named units, or the model units' dimensions) and, when the
+cells have types, a legend of the types (their colour, or their hatching over the colour scale).
 """
 
 from __future__ import annotations
 
+import sys
+from typing import NamedTuple
 
 import numpy as np
 
 from . import OutputDir, UserError, add_out_arguments
 
 COLOURS = ("relative_pressure", "pressure", "area", "shape_index", "type", "none")
+# colour -> (colourbar name, quantity of vmenv.data.io.DIMENSIONS or None: dimensionless)
+QUANTITIES = {"relative_pressure": ("relative pressure $\\Delta P_c$", "pressure"),
+              "pressure": ("pressure $P_c$ (gauge of the file)", "pressure"), "area": ("area $A_c$", "area"),
+              "shape_index": ("shape index $L_c / \\sqrt{A_c}$", None)}
 
 
 def add_arguments(p):
@@ -23,6 +31,7 @@ def add_arguments(p):
     p.add_argument("--gif", action="store_true", help="also write animation.gif (needs pillow)")
     p.add_argument("--fps", type=float, default=5.0, help="GIF frames per second (default: 5)")
     p.add_argument("--dpi", type=int, default=100, help="PNG resolution (default: 100)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
 
 
 def cell_values(t, colour):
@@ -51,14 +60,27 @@ def _limits(values, centred):
     return (lo, hi) if hi > lo else (lo - 0.5, hi + 0.5)
 
 
+def colourbar_label(colour, attrs) -> str:
+    """The quantity's name and units: the run's named units (attributes ``units_*`` of the
+    trajectory) in UDUNITS form, or the model units' dimensions."""
+    from ..data.io import DEFAULT_UNITS, dimension_text, udunits
+
+    name, quantity = QUANTITIES[colour]
+    if quantity is None:
+        return f"{name} (dimensionless)"
+    named = {k: str(attrs.get(f"units_{k}", "")) for k in DEFAULT_UNITS}
+    named = {k: v for k, v in named.items() if v and v != DEFAULT_UNITS[k]}
+    unit = udunits(quantity, named)
+    return f"{name} [{unit}]" if unit else f"{name} [model units: {dimension_text(quantity)}]"
+
+
 def run(args) -> int:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from ..data import io, render
-    from ..data.atomic import savefig
+    from ..data import io
 
     if args.every < 1:
         raise UserError(f"--every must be >= 1, got {args.every}")
@@ -67,31 +89,57 @@ def run(args) -> int:
     with io.open_trajectory(args.trajectory) as ds:
         ds = ds.load()
     ks = list(range(0, ds.sizes["time"], args.every))
-    tissues = [io.read_frame(ds, k) for k in ks]
+    tissues = [io.read_frame(ds, k) for k in _bar(ks, "reading frames", args.quiet)]
     times = ds["time"].values[ks]
     values = [cell_values(t, args.color) for t in tissues]
     centred = args.color in ("relative_pressure", "pressure")
-    lims = _limits(values, centred)
-    extent = _extent(tissues)
+    frames = Frames(colour=args.color, limits=_limits(values, centred), extent=_extent(tissues),
+                    label=colourbar_label(args.color, ds.attrs) if args.color in QUANTITIES else None)
     with OutputDir(args.out, overwrite=args.overwrite) as outdir:
-        paths, gif = _render(args, outdir.path, plt, render, savefig, ks, tissues, values, times, lims, extent)
+        paths, gif = _render(args, outdir.path, plt, frames, ks, tissues, values, times)
     msg = f"vmenv render: wrote {len(paths)} frames to {outdir.target}"
     print(msg + (f"; {gif}" if gif else ""))
     return 0
 
 
-def _render(args, out, plt, render, savefig, ks, tissues, values, times, lims, extent):
+class Frames(NamedTuple):
+    """What every frame shares: the colouring, its scale and label, the axes' extent."""
+
+    colour: str
+    limits: tuple | None
+    extent: tuple
+    label: str | None
+
+
+def _bar(items, what, quiet):
+    """``items``, with a progress bar on stderr unless ``quiet`` (stdout stays the summary)."""
+    if quiet:
+        return items
+    from tqdm.auto import tqdm
+
+    return tqdm(items, desc=what, unit="frame", file=sys.stderr, leave=False)
+
+
+def _render(args, out, plt, frames, ks, tissues, values, times):
     """Draw the frames (and the GIF) into ``out``; returns the frame paths and the GIF note."""
-    fig, ax = plt.subplots(figsize=(6, 6))
+    from ..data import render
+    from ..data.atomic import savefig
+
+    fig, ax = plt.subplots(figsize=(6.6, 6.6))
+    if frames.label is not None and frames.limits is not None:  # one colourbar for every frame
+        import matplotlib.cm
+        from matplotlib.colors import Normalize
+
+        fig.colorbar(matplotlib.cm.ScalarMappable(Normalize(*frames.limits), "coolwarm"), ax=ax, shrink=0.8,
+                     label=frames.label)
+    types = "colour" if frames.colour == "type" else "hatch" if tissues[0].cell_types is not None else None
     paths = []
-    for k, t, v, time in zip(ks, tissues, values, times):
+    for k, t, v, time in zip(ks, tissues, _bar(values, "rendering", args.quiet), times):
         ax.clear()
-        render.draw(t, v, ax=ax, colorbar=False, centered=False, cmap="Set2" if args.color == "type" else "coolwarm",
-                    title=f"{args.color.replace('_', ' ')}, t = {time:.4g}")
-        if v is not None and lims is not None:
-            ax.collections[0].set_clim(*lims)
-        ax.set_xlim(extent[0], extent[1])
-        ax.set_ylim(extent[2], extent[3])
+        render.draw(t, v, ax=ax, colorbar=False, limits=frames.limits, cmap="coolwarm", types=types,
+                    title=f"{frames.colour.replace('_', ' ')}, t = {time:.4g}")
+        ax.set_xlim(frames.extent[0], frames.extent[1])
+        ax.set_ylim(frames.extent[2], frames.extent[3])
         p = out / f"frame_{k:05d}.png"
         savefig(fig, p, dpi=args.dpi)
         paths.append(p)
