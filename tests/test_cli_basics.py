@@ -279,3 +279,14 @@ def test_render_reports_progress_on_stderr_unless_quiet(tmp_path, capsys):
     assert cli.main(["render", nc, "--out", str(tmp_path / "b"), "--quiet"]) == 0
     out, err = capsys.readouterr()
     assert err == "" and out.count("\n") == 1
+
+
+def test_run_shows_the_relaxation_with_its_max_force_unless_quiet(tmp_path, capsys):
+    from vmenv import cli
+
+    (tmp_path / "scene.toml").write_text(SCENE + "\n[relax]\nftol = 1e-6\n")
+    assert cli.main(["run", str(tmp_path / "scene.toml"), "--out", str(tmp_path / "a")]) == 0
+    err = capsys.readouterr().err
+    assert "relax: " in err and "max |F| = " in err and "iterations" in err
+    assert cli.main(["run", str(tmp_path / "scene.toml"), "--out", str(tmp_path / "b"), "--quiet"]) == 0
+    assert "relax" not in capsys.readouterr().err

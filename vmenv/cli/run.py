@@ -237,7 +237,7 @@ def add_arguments(p):
     add_out_arguments(p, "run-out")
     p.add_argument("--t-end", type=float, default=None, metavar="T",
                    help="end time, overriding the scene's integrate.t_end")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.add_argument("--quiet", action="store_true", help="no progress bars (relaxation, run) on stderr")
 
 
 def build_tissue(scene: Scene):
@@ -440,7 +440,7 @@ def run(args) -> int:
     if units is not None and not set(units) <= {"length", "time", "energy"}:
         raise scene.error("output", "units", f"keys must be among length, time, energy; got {sorted(units)}")
     if "relax" in scene.data:
-        tissue = _relaxed(scene, tissue, relax)
+        tissue = _relaxed(scene, tissue, relax, progress=not args.quiet)
     t_end = opts.pop("t_end")
     if not isinstance(opts["gauge"], str):  # a fixed gauge: the file stores the targets of gauge pressure P_g
         from ..physics.gauge import regauge
@@ -472,7 +472,7 @@ def run(args) -> int:
     return 0
 
 
-def _relaxed(scene, tissue, relax):
+def _relaxed(scene, tissue, relax, progress=False):
     """The [relax] step: its tissue, or a one-line failure naming the table (a run does not go
     on from a state the scene asked to be relaxed but is not)."""
     ftol = float(scene.get("relax", "ftol"))
@@ -484,7 +484,7 @@ def _relaxed(scene, tissue, relax):
     from ..errors import SimulationError
 
     try:
-        result = relax(tissue, ftol=ftol, max_iter=max_iter, warn=False)
+        result = relax(tissue, ftol=ftol, max_iter=max_iter, warn=False, progress=progress)
     except SimulationError as exc:
         raise scene.error("relax", None, f"the relaxation failed: {exc}") from None
     if not result.converged:

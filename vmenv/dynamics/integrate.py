@@ -440,6 +440,26 @@ def _progress(enabled, total):
     return tqdm(total=float(total), unit="t", desc="integrate", bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} [{elapsed}<{remaining}]")
 
 
+class _RelaxBar:
+    """Progress of a minimisation on stderr: iterations and the running max |F| against ftol
+    (a tqdm bar without a total: how many iterations convergence takes is not known)."""
+
+    def __init__(self, ftol, every):
+        from tqdm.auto import tqdm
+
+        self.ftol, self.every, self.done = ftol, every, 0
+        self.bar = tqdm(desc="relax", unit="it", bar_format="{desc}: {n} iterations [{elapsed}, {rate_fmt}{postfix}]")
+
+    def show(self, it, fmax):
+        if it - self.done >= self.every:
+            self.bar.set_postfix_str(f"max |F| = {fmax:.2e}, ftol {self.ftol:g}", refresh=False)
+            self.bar.update(it - self.done)
+            self.done = it
+
+    def close(self):
+        self.bar.close()
+
+
 def _fixed_steps(run, rec, verts, time, save_times, opts, bar):
     """euler / rk4 in Python: the reference path of :func:`_fixed_compiled`, and the path of
     scenes the compiled loop does not cover."""

@@ -49,7 +49,7 @@ from ..kernels import lbfgs as kl
 from ..kernels import mesh as km
 from ..physics.hessian import HessianBuilder
 from ..tissue.tissue import Tissue
-from .integrate import _progress, _Run
+from .integrate import _RelaxBar, _Run
 from .relax import ENERGY_NOISE, STUCK, RelaxResult, _barrier, finish
 
 METHODS = ("lbfgs", "newton")
@@ -247,7 +247,7 @@ def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool =
     mu_rel = MU_START
     max_step = MAX_STEP * run.ell
     it = 0
-    bar = _progress(progress, 1.0) if progress else None
+    bar = _RelaxBar(ftol, every=10) if progress else None
     stuck = False
     last_simple = (x.copy(), run.dyn, 0)
     e_window, f_window = e, math.inf
@@ -321,7 +321,7 @@ def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool =
         energies.append(e)
         fmax = float(np.max(np.linalg.norm(f, axis=1)))
         if bar is not None:
-            bar.set_postfix(fmax=f"{fmax:.2e}")
+            bar.show(it, fmax)
     if bar is not None:
         bar.close()
     if stalled:

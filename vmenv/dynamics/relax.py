@@ -13,7 +13,7 @@ from .. import validate
 from ..errors import ConvergenceWarning, SimulationError
 from ..tissue.surgery import T2Event
 from ..tissue.tissue import Tissue
-from .integrate import RESCUE_STEP_RATIO, _progress, _Run
+from .integrate import RESCUE_STEP_RATIO, _RelaxBar, _Run
 
 STUCK = "no valid downhill step left"  # how a reason begins when no valid step lowers the energy
 ENERGY_NOISE = 1e-14  # relative round-off of E: near the minimum E cannot resolve |F|^2 dt
@@ -121,7 +121,7 @@ border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed 
     last_simple = (x.copy(), run.dyn, 0)
     fmax = float(np.max(np.linalg.norm(f, axis=1)))  # 2D or 3D vertices
     reason = ""
-    bar = _progress(progress, 1.0) if progress else None
+    bar = _RelaxBar(ftol, every=100) if progress else None
     while fmax >= ftol and it < max_iter:
         it += 1
         power = float(np.sum(f * v))
@@ -193,8 +193,8 @@ border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed 
                 last_simple = (x.copy(), run.dyn, len(run.events))
             elif fmax < ftol:
                 fmax = math.inf  # converged to a self-intersecting mesh: keep minimising
-        if bar is not None and it % 100 == 0:
-            bar.set_postfix(fmax=f"{fmax:.2e}")
+        if bar is not None:
+            bar.show(it, fmax)
     if bar is not None:
         bar.close()
     if fmax >= ftol and not reason:
