@@ -1,10 +1,16 @@
 """Shared fixtures: small heterogeneous tissues of every border kind."""
 
-import numpy as np
-import pytest
+import os
 
-import vmenv
-from vmenv import generate
+# no "compiling kernels" notice in the tests' processes and subprocesses (tests that read
+# stderr would see it on a cold cache); tests/test_cli_basics.py checks the notice itself
+os.environ.setdefault("VMENV_QUIET", "1")
+
+import numpy as np  # noqa: E402
+import pytest  # noqa: E402
+
+import vmenv  # noqa: E402
+from vmenv import generate  # noqa: E402
 
 
 def randomise(t, rng, *, ka=(0.2, 5.0), a0=(0.6, 1.4), kl=(0.2, 2.0), p0=(3.3, 3.9)):

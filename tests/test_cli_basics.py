@@ -290,3 +290,34 @@ def test_run_shows_the_relaxation_with_its_max_force_unless_quiet(tmp_path, caps
     assert "relax: " in err and "max |F| = " in err and "iterations" in err
     assert cli.main(["run", str(tmp_path / "scene.toml"), "--out", str(tmp_path / "b"), "--quiet"]) == 0
     assert "relax" not in capsys.readouterr().err
+
+
+# -- the compile notice ----------------------------------------------------------------------------
+
+def _stderr_of(code, tmp_path, **env):
+    import os
+
+    environ = {k: v for k, v in os.environ.items() if k != "VMENV_QUIET"}
+    environ.update(env)
+    proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=300, cwd=tmp_path,
+                          env=environ)
+    assert proc.returncode == 0, proc.stderr
+    return proc.stderr
+
+
+def test_a_cold_kernel_cache_is_announced_once_on_stderr(tmp_path):
+    from vmenv.kernels.cache import MESSAGE
+
+    cold = {"NUMBA_CACHE_DIR": str(tmp_path / "empty-cache")}
+    err = _stderr_of("import vmenv.kernels.stepper, vmenv.envs.step_kernel", tmp_path, **cold)
+    assert err.splitlines() == [MESSAGE]
+    assert _stderr_of("import vmenv.kernels.stepper", tmp_path, VMENV_QUIET="1", **cold) == ""
+
+
+def test_is_cold_follows_numbas_cache(tmp_path):
+    """A kernel is cold until a process compiled it into the cache, warm in the next process."""
+    (tmp_path / "tiny_kernel.py").write_text("from numba import njit\n\n@njit(cache=True)\ndef f(x):\n    return x + 1\n")
+    env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(tmp_path)}
+    code = "import tiny_kernel, sys\nfrom vmenv.kernels.cache import is_cold\nprint(is_cold(tiny_kernel.f), file=sys.stderr)\n"
+    assert _stderr_of(code + "tiny_kernel.f(1)\n", tmp_path, **env).strip() == "True"
+    assert _stderr_of(code, tmp_path, **env).strip() == "False"

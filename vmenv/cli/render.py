@@ -75,6 +75,10 @@ def colourbar_label(colour, attrs) -> str:
 
 
 def run(args) -> int:
+    if getattr(args, "quiet", False):
+        from ..kernels.cache import silence
+
+        silence()
     import matplotlib
 
     matplotlib.use("Agg")

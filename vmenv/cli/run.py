@@ -427,6 +427,10 @@ def integrate_options(scene: Scene, t_end=None):
 
 
 def run(args) -> int:
+    if getattr(args, "quiet", False):
+        from ..kernels.cache import silence
+
+        silence()
     from ..data import io
     from ..data.provenance import netcdf_attributes
     from ..dynamics.relax import relax

@@ -35,6 +35,7 @@ import numpy as np
 from numba import njit, prange
 
 from ..kernels import stepper
+from ..kernels.cache import announce_if_cold
 from ..kernels.mesh import FASTMATH, bad_cells
 
 # status codes in result[b, 0]
@@ -412,3 +413,7 @@ def control_step_parallel(active, icfg, fcfg, sizes, fb, verts, edges, shifts, e
         control_step(mine, icfg, fcfg, sizes, fb, verts, edges, shifts, edge_cells, ptr, he_edge, he_sign, params,
                      params_ro, ext, cons, vb, grad, ev, cellw, flags, ks, ys, skip, st, cnt, result, actions, groups,
                      slot, tri, bseg, stats, obs_idx, obs_aff, obs, goal_a, goal_d, goal_w, fout)
+
+
+# the first call compiles this (and what it calls) when numba's cache is cold: say so, once
+announce_if_cold(control_step)

@@ -40,6 +40,8 @@ import math
 import numpy as np
 from numba import njit, uint64
 
+from .cache import announce_if_cold
+
 FASTMATH = {"nsz", "arcp", "contract", "afn", "reassoc"}
 
 OK, NONCONVEX, INVALID = 0, 1, 2
@@ -366,3 +368,7 @@ def cell_stress_tensors(ptr, he_edge, he_sign, ev, area, pressure, edge_tension)
         out[c, 1, 0] = f * sxy
         out[c, 1, 1] = -pressure[c] + f * syy
     return out
+
+
+# the first call compiles this (and what it calls) when numba's cache is cold: say so, once
+announce_if_cold(evaluate)

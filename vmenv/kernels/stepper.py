@@ -35,6 +35,7 @@ import math
 import numpy as np
 from numba import njit
 
+from .cache import announce_if_cold
 from .mesh import INVALID, bad_cells, border_crossing, evaluate, evaluate_unchecked
 from .step_control import (DOPRI5_ALPHA, DOPRI5_BETA, DOPRI5_ORDER, err_memory, reject_factor, stalled, step_factor,
                            underflow)
@@ -294,3 +295,7 @@ def fixed(y, ks, ys, n_left, h, rk4, st, cnt, ctrl, scene):
         if _event_due(ev, scratch[1], t1_threshold, skip, tri, t2_area):
             return T1_DUE, done
     return REACHED, done
+
+
+# the first call compiles this (and what it calls) when numba's cache is cold: say so, once
+announce_if_cold(dopri5)
