@@ -316,8 +316,10 @@ def test_a_cold_kernel_cache_is_announced_once_on_stderr(tmp_path):
 
 def test_is_cold_follows_numbas_cache(tmp_path):
     """A kernel is cold until a process compiled it into the cache, warm in the next process."""
-    (tmp_path / "tiny_kernel.py").write_text("from numba import njit\n\n@njit(cache=True)\ndef f(x):\n    return x + 1\n")
+    (tmp_path / "tiny_kernel.py").write_text("from numba import njit\n\n\n@njit(cache=True)\ndef f(x):\n"
+                                             "    return x + 1\n")
     env = {"NUMBA_CACHE_DIR": str(tmp_path / "cache"), "PYTHONPATH": str(tmp_path)}
-    code = "import tiny_kernel, sys\nfrom vmenv.kernels.cache import is_cold\nprint(is_cold(tiny_kernel.f), file=sys.stderr)\n"
+    code = ("import sys\nimport tiny_kernel\nfrom vmenv.kernels.cache import is_cold\n"
+            "print(is_cold(tiny_kernel.f), file=sys.stderr)\n")
     assert _stderr_of(code + "tiny_kernel.f(1)\n", tmp_path, **env).strip() == "True"
     assert _stderr_of(code, tmp_path, **env).strip() == "False"
