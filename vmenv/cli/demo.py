@@ -78,7 +78,7 @@ def _demo(args, out, shown):
     t0 = time.perf_counter()
     tissue = build_default_tissue(args.cells, args.seed)
     homogeneous = tissue.replace(K_A=1.0, A0=float(np.mean(tissue.areas())), L0=3.6)
-    relaxed = relax(homogeneous, ftol=1e-6)
+    relaxed = relax(homogeneous, ftol=1e-6, progress=True)
     start = relaxed.tissue.replace(K_A=tissue.K_A, A0=tissue.A0, L0=tissue.L0)
     t_relax = time.perf_counter() - t0
     t1 = time.perf_counter()
