@@ -16,6 +16,7 @@ import numpy as np
 from . import OutputDir, UserError, add_out_arguments
 from ..data.atomic import savefig
 from ..data.jsonio import write_json
+from ..data.provenance import provenance
 
 
 def add_arguments(p):
@@ -35,6 +36,23 @@ def build_default_tissue(n_cells=200, seed=1):
     a0 = np.where(types == 1, 0.8, 1.1)
     # target shape index 3.6 < 3.81 in both types: a solid tissue, whose minimum is a point
     return t.replace(K_A=k_a, A0=a0, K_L=1.0, L0=3.6 * np.sqrt(a0), cell_types=types)
+
+
+def _figure(plt, render, start, final, dp0, dp, t_end):
+    """Relative pressure at t = 0 and t = t_end on one colour scale (one colourbar for both),
+    and the cell types with their legend."""
+    import matplotlib.cm
+    from matplotlib.colors import Normalize
+
+    vmax = float(max(np.max(np.abs(dp0)), np.max(np.abs(dp)))) or 1.0
+    fig, axes = plt.subplots(1, 3, figsize=(17, 5.6), layout="constrained")
+    for ax, t, v, when in ((axes[0], start, dp0, 0.0), (axes[1], final, dp, t_end)):
+        render.draw(t, v, ax=ax, limits=(-vmax, vmax), colorbar=False, types=None,
+                    title=f"relative pressure at t = {when:g}")
+    fig.colorbar(matplotlib.cm.ScalarMappable(Normalize(-vmax, vmax), "coolwarm"), ax=axes[:2], shrink=0.85,
+                 label="relative pressure $\\Delta P_c$ [model units: energy / length^2]")
+    render.draw(final, ax=axes[2], types="colour", title="cell types (type 1: K_A=4, A0=0.8)")
+    return fig
 
 
 def run(args) -> int:
@@ -60,7 +78,7 @@ def _demo(args, out, shown):
     t0 = time.perf_counter()
     tissue = build_default_tissue(args.cells, args.seed)
     homogeneous = tissue.replace(K_A=1.0, A0=float(np.mean(tissue.areas())), L0=3.6)
-    relaxed = relax(homogeneous, ftol=1e-6)
+    relaxed = relax(homogeneous, ftol=1e-6, progress=True)
     start = relaxed.tissue.replace(K_A=tissue.K_A, A0=tissue.A0, L0=tissue.L0)
     t_relax = time.perf_counter() - t0
     t1 = time.perf_counter()
@@ -68,17 +86,11 @@ def _demo(args, out, shown):
     t_run = time.perf_counter() - t1
     final = traj.tissue
     dp = obs.relative_pressure(final)
-    fig, axes = plt.subplots(1, 3, figsize=(16, 5))
-    render.draw(start, obs.relative_pressure(start), ax=axes[0], label="relative pressure $\\Delta P_c$",
-                title="relative pressure at t = 0")
-    render.draw(final, dp, ax=axes[1], label="relative pressure $\\Delta P_c$",
-                title=f"relative pressure at t = {args.t_end:g}")
-    render.draw(final, final.cell_types.astype(float), ax=axes[2], cmap="Set2", centered=False,
-                colorbar=False, title="cell types (type 1: K_A=4, A0=0.8)")
-    fig.tight_layout()
+    fig = _figure(plt, render, start, final, obs.relative_pressure(start), dp, args.t_end)
     savefig(fig, out / "tissue.png", dpi=120)
     plt.close(fig)
     summary = {
+        "provenance": provenance(),
         "n_cells": final.n_cells,
         "n_vertices": final.n_vertices,
         "relax": {"converged": bool(relaxed.converged), "iterations": relaxed.n_iter,
