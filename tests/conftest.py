@@ -83,6 +83,21 @@ def global_error_bound(rtol, tissue):
     return 2 * 3 * rtol * np.sqrt(np.mean(tissue.areas()))
 
 
+NUDGE = 1e-12  # relative size of the vertex perturbations that make a family of one scene
+
+
+def nudged(t, k, rel=NUDGE):
+    """t with every vertex moved by ``rel`` sqrt(<A>) times standard normal draws of seed k
+    (k = 0: t itself).  A chaotic run's history depends on the last bits of rounding, which
+    differ between CPUs and builds; the runs of such nudges are the nearby histories another
+    machine may take, so a test asks how many of them complete instead of asking one to."""
+    if k == 0:
+        return t
+    ell = float(np.sqrt(np.mean(t.areas())))
+    rng = np.random.default_rng(k)
+    return t.replace(vertices=t.vertices + rel * ell * rng.standard_normal(t.vertices.shape))
+
+
 def euler_characteristic(t):
     return t.n_vertices - t.n_edges + t.n_cells
 
@@ -94,4 +109,4 @@ def assert_valid_mesh(t):
     assert np.all(np.isfinite(t.vertices))
 
 
-__all__ = ["randomise", "step_time_resolution", "global_error_bound", "EPS", "central_difference_forces", "euler_characteristic", "assert_valid_mesh", "vmenv"]
+__all__ = ["randomise", "nudged", "NUDGE", "step_time_resolution", "global_error_bound", "EPS", "central_difference_forces", "euler_characteristic", "assert_valid_mesh", "vmenv"]

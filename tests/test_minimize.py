@@ -124,7 +124,7 @@ def test_a_minimisation_out_of_iterations_says_so(method):
     assert not r.converged and "max_iter (5)" in r.reason
 
 
-@pytest.mark.parametrize("seed", (1, 2))
+@pytest.mark.parametrize("seed", (1, 2, 4))  # 4 met a barrier L-BFGS alone could not pass
 def test_lbfgs_relaxes_a_floppy_tissue_to_a_valid_zero_energy_mesh(seed):
     """p0 = 4.7, K_L = 0.1: every polygon can reach its targets.  L-BFGS may not slide through
     self-intersecting shapes onto a zero-energy state that is not a mesh (it did, and then
@@ -137,19 +137,29 @@ def test_lbfgs_relaxes_a_floppy_tissue_to_a_valid_zero_energy_mesh(seed):
     r.tissue.validate()
 
 
-def test_a_stuck_lbfgs_relaxation_is_finished_by_fire_in_one_result():
-    """Seed 4 of the floppy tissue: L-BFGS (block-preconditioned on a periodic tissue) follows
-    its curvature model into a mesh barrier and finds no valid downhill step (max |F| 0.04);
-    relax goes on with FIRE from there and returns one result that converges."""
-    from vmenv.dynamics.minimize import minimize
+def test_a_stuck_lbfgs_relaxation_is_finished_by_fire_in_one_result(monkeypatch, solid):
+    """An L-BFGS run that finds no valid downhill step goes on with FIRE from where it stopped,
+    in one result.  Floppy seed 4 (block preconditioner) stopped so at max |F| 0.04; whether
+    one tissue's L-BFGS run meets such a barrier depends on its rounding, so here L-BFGS is
+    stopped early and says it is stuck, on every machine alike."""
+    import dataclasses
 
-    t = generate.periodic_voronoi(64, seed=4).replace(K_A=1.0, A0=1.0, K_L=0.1, L0=4.7)
-    stuck = minimize(t, method="lbfgs", ftol=1e-8, max_iter=100_000)
-    assert not stuck.converged and stuck.reason.startswith("no valid downhill step left")
-    r = vmenv.relax(t, ftol=1e-8, method="lbfgs")
-    assert r.converged, r.reason
-    assert vmenv.energy(r.tissue) / r.tissue.n_cells < 1e-10
-    assert r.n_iter > stuck.n_iter
-    np.testing.assert_array_equal(r.energies[:stuck.energies.size], stuck.energies)
-    assert r.t1_events[:len(stuck.t1_events)] == stuck.t1_events
+    from vmenv.dynamics import minimize as mn
+    from vmenv.dynamics.relax import STUCK
+
+    real, stuck = mn.minimize, []
+
+    def stuck_early(t, **kw):
+        r = real(t, **dict(kw, max_iter=20))
+        stuck.append(dataclasses.replace(r, converged=False, reason=f"{STUCK} (stopped by the test)"))
+        return stuck[-1]
+
+    monkeypatch.setattr(mn, "minimize", stuck_early)
+    r = vmenv.relax(solid, ftol=1e-8, method="lbfgs")
+    (first,) = stuck
+    assert r.converged and r.max_force < 1e-8, r.reason
+    assert r.n_iter > first.n_iter == 20
+    np.testing.assert_array_equal(r.energies[:first.energies.size], first.energies)
+    assert r.energies[-1] < first.energies[-1]
+    assert r.t1_events[:len(first.t1_events)] == first.t1_events
     r.tissue.validate()

@@ -135,15 +135,36 @@ def test_bdf_restarts_after_a_t1_close_to_the_end_of_the_run():
         tr.tissue.validate()
 
 
-def test_bdf_treats_a_singular_newton_matrix_as_a_failed_step():
-    """Stress scene 1745 (K_A over 4 decades, no T1s): its state degenerates and SuperLU
-    raised 'Factor is exactly singular' from inside scipy's BDF step.  It must end like every
-    other method: a clean SimulationError with a valid last state."""
-    from benchmarks.stress import make_scene
+def _singular_from(monkeypatch, first, last):
+    """scipy's BDF steps raise SuperLU's 'Factor is exactly singular' from call ``first`` to
+    ``last`` (1-based, inclusive); returns the list of the calls made."""
+    from scipy.integrate import BDF
 
-    sc = make_scene(1745)
-    assert sc.method == "bdf"
+    real, calls = BDF.step, []
+
+    def step(self):
+        calls.append(len(calls) + 1)
+        if first <= calls[-1] <= last:
+            raise RuntimeError("Factor is exactly singular")
+        return real(self)
+
+    monkeypatch.setattr(BDF, "step", step)
+    return calls
+
+
+def test_bdf_treats_a_singular_newton_matrix_as_a_failed_step(monkeypatch):
+    """Stress scene 1745 (K_A over 4 decades, no T1s) degenerated until SuperLU raised 'Factor
+    is exactly singular' from inside scipy's BDF step.  Whether one scene's history reaches
+    such a state depends on its rounding; here scipy raises it on demand.  Once: the step is
+    retried smaller and the run goes on to its end.  For ever: a clean SimulationError with a
+    valid last state, like every other method."""
+    t = _stiff_tissue()
+    calls = _singular_from(monkeypatch, 5, 5)
+    tr = vmenv.integrate(t, 1.0, method="bdf", rtol=1e-5, t1=False)
+    assert len(calls) > 5 and tr.n_rejected >= 1 and tr.times[-1] == 1.0
+    tr.tissue.validate()
+    _singular_from(monkeypatch, 5, 10**9)
     with pytest.raises(vmenv.SimulationError) as err:
-        vmenv.integrate(sc.tissue, sc.t_end, method="bdf", rtol=sc.rtol, t1=sc.t1, max_steps=3000)
+        vmenv.integrate(t, 1.0, method="bdf", rtol=1e-5, t1=False, max_steps=3000)
     err.value.last_valid.validate()
     assert np.all(np.isfinite(err.value.trajectory.vertices))
