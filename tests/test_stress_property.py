@@ -63,12 +63,14 @@ def test_a_solid_scene_with_t1s_off_is_not_counted_as_needing_a_topological_chan
 
 
 # Soak scenes that stopped on an engine bug, each fixed since.  A driven or fluid scene's history
-# depends on the last bits of rounding: driven seed 514 ran out of steps on an AMD EPYC, and
-# does here too at 55787d0, where 3 of 3 nudges of it complete.  So no test asks one scene to
-# complete: each asks a family (the seeds that stopped, and in the slow tests 1e-12 nudges of
-# each, tests/conftest.py:nudged) to end clean, every member, and mostly to complete.  Each
-# fix's mechanism is checked deterministically on its own (tests/test_surgery.py, and the
-# probe below), so the families with chaotic members run only with the slow tests.
+# can depend on the last bits of rounding: driven seed 514 ran out of steps on an AMD EPYC, and
+# does here too at 55787d0, where 3 of 3 1e-12 nudges of it complete.  So no test asks one
+# scene to complete: each asks a family (the seeds that stopped, and in the slow tests nudges
+# of each, tests/conftest.py:nudged) to end clean, every member, and mostly to complete.  The
+# spike, four-fold and pinch seeds are not chaotic (all their nudges take the same steps and
+# events); the probe seeds are (each nudge its own history), so their family runs with the
+# slow tests and the probe's verdict is checked deterministically below.  Each fix's own
+# mechanism is also checked alone (tests/test_surgery.py).
 CLEAN = ("completed", "clean_error")
 SLOW_NUDGES = 8  # members per seed in the slow families: the scene and seven nudges
 SLOW_RATE = 0.6  # ... of which this fraction must complete (measured: 83% to 100%; before the fixes 0% to 20%)
@@ -163,6 +165,22 @@ def test_driven_soak_scenes_with_a_pinched_cell_end_clean_and_mostly_complete_by
     kinds = _recording_event_kinds(monkeypatch)
     _assert_clean_and_mostly_complete(_family(PINCH_SEEDS), len(PINCH_SEEDS) - 1)
     assert "pinch" in kinds  # the rescue did cut a pinched cell
+
+
+def test_a_driven_soak_scene_cuts_its_pinched_cell_the_same_in_every_gauge_and_loop():
+    # seed 513 is not chaotic: its 1e-12 nudges take the same 262 steps and 21 events, so the
+    # two gauges and the two loops, which round differently, must agree on every event
+    from vmenv import gauge, integrate
+
+    scene = make_scene(513)
+    runs = [integrate(t, scene.t_end, method=scene.method, rtol=scene.rtol, compiled=compiled)
+            for t, compiled in ((scene.tissue, True), (gauge.transform(scene.tissue, 0.7), True),
+                                (scene.tissue, False))]
+    events = [[(e.vertices, e.lost, e.gained, e.kind) for e in r.t1_events] for r in runs]
+    assert "pinch" in [k for *_, k in events[0]]
+    assert events[1] == events[0] and events[2] == events[0]
+    assert runs[2].n_steps == runs[0].n_steps
+    runs[0].tissue.validate()
 
 
 def test_tiny_cell_soak_scenes_stuck_at_a_four_fold_vertex_end_clean_and_mostly_complete():
