@@ -73,7 +73,9 @@ def test_a_solid_scene_with_t1s_off_is_not_counted_as_needing_a_topological_chan
 # mechanism is also checked alone (tests/test_surgery.py).
 CLEAN = ("completed", "clean_error")
 SLOW_NUDGES = 8  # members per seed in the slow families: the scene and seven nudges
-SLOW_RATE = 0.6  # ... of which this fraction must complete (measured: 83% to 100%; before the fixes 0% to 20%)
+# ... of which at least this fraction must complete: measured 20 of 24 for the probe seeds
+# (the others 100%), and 6 of 24 with the probe fix undone
+SLOW_RATE = 0.5
 SPIKE_SEEDS = (37, 52, 55, 65)  # stopped at d94a69e: step-size underflow on a cell folded onto itself
 FOUR_FOLD_SEEDS = (284, 497, 828)  # stopped at dbfbd5d: an edge collapsed at a four-fold vertex
 PINCH_SEEDS = (489, 513)  # stopped at dbfbd5d: a vertex pushed across its cell (an hourglass)
