@@ -163,6 +163,7 @@ def test_bdf_treats_a_singular_newton_matrix_as_a_failed_step(monkeypatch):
     tr = vmenv.integrate(t, 1.0, method="bdf", rtol=1e-5, t1=False)
     assert len(calls) > 5 and tr.n_rejected >= 1 and tr.times[-1] == 1.0
     tr.tissue.validate()
+    monkeypatch.undo()
     _singular_from(monkeypatch, 5, 10**9)
     with pytest.raises(vmenv.SimulationError) as err:
         vmenv.integrate(t, 1.0, method="bdf", rtol=1e-5, t1=False, max_steps=3000)
