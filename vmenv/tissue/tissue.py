@@ -6,6 +6,7 @@ or vertices that shares the (read-only) topology tables.
 
 from __future__ import annotations
 
+import importlib
 import math
 from dataclasses import dataclass
 from typing import Callable
@@ -242,6 +243,7 @@ def _check_energy_scales(K_A, area, K_L, perimeter, names):
 # tissue type -> the dynamics of its geometry; filled by vmenv.geometry (a higher layer), so
 # that a tissue can hand out its dynamics without this layer importing the geometries
 _GEOMETRIES: dict[type, type] = {}
+GEOMETRY_PACKAGE = "vmenv.geometry"  # importing it registers the planar and sphere geometries
 
 
 def register_geometry(tissue_type: type, dynamics_type: type):
@@ -324,9 +326,13 @@ class CellTissueBase:
         """The right-hand side of this tissue's ODE: the dynamics of its geometry
         (:class:`vmenv.geometry.planar.Dynamics`, :class:`vmenv.geometry.sphere.SphereDynamics`),
         target areas following the zero-average-pressure gauge with ``zpg``."""
-        for cls in type(self).__mro__:
-            if cls in _GEOMETRIES:
-                return _GEOMETRIES[cls](self, zpg=zpg)
+        for _ in range(2):
+            for cls in type(self).__mro__:
+                if cls in _GEOMETRIES:
+                    return _GEOMETRIES[cls](self, zpg=zpg)
+            # the package loads its names lazily (a fast command-line start), so the geometries
+            # may not have registered yet: load them by name, as a plug-in table would
+            importlib.import_module(GEOMETRY_PACKAGE)
         raise TypeError(f"no geometry is registered for {type(self).__name__}")
 
 
