@@ -26,11 +26,12 @@ as a program killed by SIGPIPE does.
 from __future__ import annotations
 
 import argparse
+import contextlib
+import errno
 import importlib
 import os
-import shutil
 import sys
-import tempfile
+import signal
 from pathlib import Path
 
 # name -> (module, one-line help)
@@ -54,15 +55,49 @@ REPORT_HINT = ("this is a bug in vmenv: please report it (the command line and t
 
 
 def _one_line(exc) -> str:
-    """The exception's message on one line (some libraries write several)."""
-    text = " ".join(str(exc).split())
-    return text or type(exc).__name__
+    """The exception's message on one line (some libraries write several), with its notes
+    (e.g. where the output of a failed run went)."""
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return "; ".join([text, *(" ".join(str(n).split()) for n in getattr(exc, "__notes__", ()))])
 
 
 def _os_error_text(exc: OSError) -> str:
     """'PATH: reason' for an OSError about a file (PermissionError, IsADirectoryError...)."""
     name = exc.filename if exc.filename2 is None else f"{exc.filename} -> {exc.filename2}"
-    return f"{name}: {exc.strerror or _one_line(exc)}"
+    notes = "".join(f"; {n}" for n in getattr(exc, "__notes__", ()))
+    return f"{name}: {exc.strerror or _one_line(exc)}{notes}"
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread so that the command cleans up as on Ctrl-C."""
+
+
+EXIT_TERMINATED = 128 + signal.SIGTERM
+# a full or failing disk, a quota or a file-size limit: the machine's state, not a bug
+_DISK_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO, errno.EROFS}
+
+
+def _on_sigterm(signum, frame):
+    raise Terminated()
+
+
+@contextlib.contextmanager
+def _signals():
+    """SIGTERM ends the command like Ctrl-C (its temporary outputs removed), and SIGXFSZ (a
+    file-size limit, ``ulimit -f``) is ignored so that the write fails with EFBIG, which is
+    reported, instead of killing the process."""
+    saved = {}
+    try:
+        for sig, handler in ((signal.SIGTERM, _on_sigterm), (getattr(signal, "SIGXFSZ", None), signal.SIG_IGN)):
+            if sig is not None:
+                saved[sig] = signal.signal(sig, handler)
+    except ValueError:  # not the main thread: leave the signals alone
+        pass
+    try:
+        yield
+    finally:
+        for sig, handler in saved.items():
+            signal.signal(sig, handler)
 
 
 def guarded(prog: str, func, *args) -> int:
@@ -72,7 +107,8 @@ def guarded(prog: str, func, *args) -> int:
     from ..errors import InputError, SimulationError
 
     try:
-        return int(func(*args) or 0)
+        with _signals():
+            return int(func(*args) or 0)
     except BrokenPipeError:
         raise
     except (UserError, InputError) as exc:
@@ -82,10 +118,13 @@ def guarded(prog: str, func, *args) -> int:
         print(f"{prog}: error: the run failed: {_one_line(exc)}", file=sys.stderr)
         return EXIT_USER
     except OSError as exc:
-        if exc.filename is None and not isinstance(exc, FileNotFoundError):  # not about the user's files: a bug
-            return _bug(prog, exc)
+        if exc.filename is None and exc.errno not in _DISK_ERRNOS and not isinstance(exc, FileNotFoundError):
+            return _bug(prog, exc)  # not about the user's files or disk: a bug
         print(f"{prog}: error: {_os_error_text(exc) if exc.filename else _one_line(exc)}", file=sys.stderr)
         return EXIT_USER
+    except Terminated:
+        print(f"{prog}: terminated (SIGTERM)", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print(f"{prog}: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -102,67 +141,7 @@ def _bug(prog, exc) -> int:
     return EXIT_BUG
 
 
-class OutputDir:
-    """The ``--out`` folder of a command, so that a run never leaves old and new outputs mixed.
-
-    A missing or empty folder is written in place (an interrupted run leaves what it wrote,
-    e.g. every completed trajectory frame).  A non-empty one is refused unless ``overwrite``;
-    with it, the outputs go to a fresh hidden folder beside it, which :meth:`commit` swaps in
-    at the end (:meth:`discard` drops it and leaves the old folder as it was).  A path that is
-    a file, or a folder that cannot be written, is a :class:`UserError`.
-    """
-
-    def __init__(self, path, *, overwrite=False, option="--out"):
-        self.target = Path(path)
-        if self.target.exists() and not self.target.is_dir():
-            raise UserError(f"{option} {self.target}: is a file, not a folder")
-        nonempty = self.target.is_dir() and any(self.target.iterdir())
-        if nonempty and not overwrite:
-            raise UserError(f"{option} {self.target}: the folder is not empty (an earlier run?); pass --overwrite "
-                            "to replace it, or choose another folder")
-        try:
-            if nonempty:
-                self.path = Path(tempfile.mkdtemp(prefix=f".{self.target.name}.", suffix=".new", dir=self.target.parent))
-                os.chmod(self.path, 0o755)  # mkdtemp makes it private; the output folder is not
-            else:
-                self.target.mkdir(parents=True, exist_ok=True)
-                self.path = self.target
-        except OSError as exc:
-            raise UserError(f"{option} {self.target}: cannot create the folder ({exc.strerror or exc})") from None
-        if not os.access(self.path, os.W_OK | os.X_OK):
-            raise UserError(f"{option} {self.target}: the folder is not writable")
-
-    @property
-    def swapping(self) -> bool:
-        return self.path != self.target
-
-    def commit(self):
-        """Put the new outputs at the target (the old folder, if any, is removed)."""
-        if not self.swapping:
-            return
-        old = self.target.with_name(f".{self.target.name}.{os.getpid()}.old")
-        os.replace(self.target, old)
-        os.replace(self.path, self.target)
-        shutil.rmtree(old, ignore_errors=True)
-        self.path = self.target
-
-    def discard(self):
-        """Drop the new outputs of a failed command; the target stays as it was."""
-        if self.swapping:
-            shutil.rmtree(self.path, ignore_errors=True)
-            self.path = self.target
-
-    def __enter__(self):
-        return self
-
-    def __exit__(self, exc_type, exc, tb):
-        """Commit on success; on a failure drop what a swapped run wrote (an in-place one keeps
-        it: nothing older was there to mix with)."""
-        if exc_type is None:
-            self.commit()
-        else:
-            self.discard()
-        return False
+from .outdir import OutputDir  # noqa: E402  (needs UserError, defined above)
 
 
 def add_out_arguments(p, default, what="output folder"):

@@ -40,7 +40,8 @@ def build_default_tissue(n_cells=200, seed=1):
 def run(args) -> int:
     if args.cells < 12:
         raise UserError(f"--cells must be at least 12, got {args.cells}")
-    with OutputDir(args.out, overwrite=args.overwrite) as outdir:
+    with OutputDir(args.out, overwrite=args.overwrite, command="vmenv demo",
+                   expected=("tissue.png", "summary.json")) as outdir:
         _demo(args, outdir.path, outdir.target)
     return 0
 

@@ -73,7 +73,8 @@ def run(args) -> int:
     centred = args.color in ("relative_pressure", "pressure")
     lims = _limits(values, centred)
     extent = _extent(tissues)
-    with OutputDir(args.out, overwrite=args.overwrite) as outdir:
+    with OutputDir(args.out, overwrite=args.overwrite, inputs=[args.trajectory], command="vmenv render",
+                   expected=("frame_*.png", "animation.gif")) as outdir:
         paths, gif = _render(args, outdir.path, plt, render, savefig, ks, tissues, values, times, lims, extent)
     msg = f"vmenv render: wrote {len(paths)} frames to {outdir.target}"
     print(msg + (f"; {gif}" if gif else ""))

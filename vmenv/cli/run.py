@@ -13,7 +13,6 @@ from __future__ import annotations
 
 import argparse
 import re
-import shutil
 import tomllib
 import warnings
 from pathlib import Path
@@ -403,8 +402,22 @@ def integrate_options(scene: Scene, t_end=None):
     return opts
 
 
+RUN_FILES = ("scene.toml", "trajectory.nc", "final.npz")  # what `vmenv run` writes into its folder
+
+
+def scene_inputs(scene: Scene):
+    """The files a run reads: the scene and the tissue file or mask it names (an --overwrite'd
+    folder holding one of them is never replaced)."""
+    out = [scene.path]
+    for key in ("file", "mask"):
+        name = scene.get("tissue", key)
+        if name is not None:
+            out.append(scene.resolve(name))
+    return out
+
+
 def run(args) -> int:
-    from ..data import io
+    from ..data import atomic, io
     from ..dynamics.relax import relax
     from ..errors import SimulationError
     from ..dynamics.integrate import integrate
@@ -423,21 +436,22 @@ def run(args) -> int:
 
         tissue = regauge(tissue, opts["gauge"])
     # every check passed: only now touch the output folder (a refused scene leaves it as it was)
-    with OutputDir(args.out, overwrite=args.overwrite) as outdir:
+    with OutputDir(args.out, overwrite=args.overwrite, inputs=scene_inputs(scene), command="vmenv run",
+                   expected=RUN_FILES) as outdir:
         out, final_dir = outdir.path, outdir.target
-        shutil.copyfile(scene.path, out / "scene.toml")
+        atomic.write_text(out / "scene.toml", scene.text)
         writer = io.TrajectoryWriter(out / "trajectory.nc", tissue, gauge=opts["gauge"], method=opts["method"],
                                      units=units, attrs={"scene": scene.text, "scene_file": str(scene.path)})
         try:
             traj = integrate(tissue, t_end, progress=not args.quiet, on_save=writer, **opts)
             writer.finish(traj)
         except SimulationError as exc:
-            # the failed run is the new output, whole (its trajectory has complete = 0 and there is
-            # no final.npz): it replaces an --overwrite'd folder instead of mixing with it
+            # the failed run's frames (complete = 0, no final.npz) stay where it wrote them: in place
+            # for a new folder, beside an --overwrite'd one (OutputDir keeps that one as it was)
             writer.close()
-            outdir.commit()
-            raise SimulationError(f"{exc}; the frames saved before it are in {final_dir / 'trajectory.nc'} "
-                                  "(no final.npz)", step=exc.step, time=exc.time, cells=exc.cells,
+            where = "" if outdir.swapping else f"; the frames saved before it are in {final_dir / 'trajectory.nc'} " \
+                                                "(no final.npz)"
+            raise SimulationError(f"{exc}{where}", step=exc.step, time=exc.time, cells=exc.cells,
                                   last_valid=exc.last_valid, trajectory=exc.trajectory) from None
         finally:
             writer.close()

@@ -19,11 +19,13 @@ next to the target); it never takes the target's name.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import re
 import uuid
 from pathlib import Path
 
-__all__ = ["atomic_path", "temporary_name", "write_text", "savez", "savefig", "write_json"]
+__all__ = ["atomic_path", "file_error", "temporary_name", "write_text", "savez", "savefig", "write_json"]
 
 
 def temporary_name(path) -> Path:
@@ -75,10 +77,29 @@ def atomic_path(path, *, mkdir=True):
         yield tmp
         _fsync(tmp)
         os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        if exc.filename is None:  # a full disk inside numpy, zipfile or matplotlib: say which file
+            raise file_error(exc, path) from exc
+        raise
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+def file_error(exc: BaseException, path) -> OSError:
+    """``exc`` (an OSError without a file name, or an h5py error whose text carries the errno)
+    as an OSError naming ``path``: a full disk (ENOSPC), a quota, a file-size limit (EFBIG)
+    or an I/O error then reads "PATH: No space left on device"."""
+    code = getattr(exc, "errno", None)
+    if code is None:
+        m = re.search(r"errno = (\d+)", str(exc))
+        code = int(m.group(1)) if m else None
+    if code is None:  # no errno to go by: keep the library's words
+        return OSError(errno.EIO, " ".join(str(exc).split()) or type(exc).__name__, str(path))
+    return OSError(code, os.strerror(code), str(path))
 
 
 def write_text(path, text: str, *, encoding="utf-8") -> Path:

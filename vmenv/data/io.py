@@ -45,6 +45,7 @@ run finished), the run counters, and anything passed as ``attrs``.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import xml.etree.ElementTree as ET
 import zipfile
@@ -53,7 +54,7 @@ from pathlib import Path
 
 import numpy as np
 
-from . import atomic
+from . import atomic, safefile
 from .. import validate
 from ..errors import InputError, deprecated_alias
 from ..tissue.tissue import AffineFlow, Tissue, build_topology
@@ -224,6 +225,8 @@ def load_tissue(path, *, frame: int = -1) -> Tissue:
             ds.close()
     try:
         arrays = _read_npz(path)
+    except InputError:
+        raise
     except (OSError, ValueError, EOFError, zipfile.BadZipFile, zlib.error, KeyError) as exc:
         # truncated or empty files fail in zipfile, zlib or numpy, each in its own way
         raise InputError(f"{path}: not a readable .npz tissue file ({type(exc).__name__}: {exc})") from None
@@ -234,21 +237,13 @@ def load_tissue(path, *, frame: int = -1) -> Tissue:
 
 
 def _read_npz(path):
-    loaded = np.load(path, allow_pickle=False)
-    if not hasattr(loaded, "files"):  # a .npy array
-        raise ValueError("a single .npy array, not a .npz archive")
-    with loaded as z:
-        return {k: z[k] for k in z.files}
+    return safefile.read_npz(path)
 
 
 def _existing_file(path) -> Path:
-    """``path`` as a Path: FileNotFoundError if missing, InputError if it is a folder."""
-    path = Path(path)
-    if not path.exists():
-        raise FileNotFoundError(f"{path}: no such file")
-    if path.is_dir():
-        raise InputError(f"{path}: is a folder, not a file")
-    return path
+    """``path`` as a Path: FileNotFoundError if missing, InputError if it is a folder, a FIFO
+    or a device (see :func:`vmenv.data.safefile.regular_file`)."""
+    return safefile.regular_file(path)
 
 
 # -- trajectories -----------------------------------------------------------------------------
@@ -306,7 +301,12 @@ class TrajectoryWriter:
     made under a temporary name and replaces ``path`` (atomically) once its first frame is
     written, so a run that fails before it leaves an older file at ``path`` untouched.  The file is
     opened and closed for each frame: HDF5 only guarantees a consistent file on disk once it
-    is closed (a flush is not enough when the process is killed).
+    is closed (a flush is not enough when the process is killed).  It is opened without an
+    HDF5 file lock, so a reader keeping the file open (:func:`open_trajectory`, or
+    ``h5py.File(path, "r")``) never stops the run; the attribute ``n_frames``, written after
+    each frame's values, tells readers (:func:`open_trajectory` does it) how many frames are
+    finished.  A write that fails (a full disk, ``ulimit -f``) raises an ``OSError`` naming
+    the file, after closing it.
 
     Parameters
     ----------
@@ -352,7 +352,15 @@ class TrajectoryWriter:
         self._last_idx = None
         self._n_half_edges = int(tissue.topology.idx.size)
         self._closed = False
-        f = h5netcdf.File(self._file, "w")
+        try:
+            self._write_header(h5netcdf.File(self._file, "w", locking=False), tissue, gauge, method, units, attrs)
+        except BaseException as exc:
+            self._abandon()
+            if isinstance(exc, OSError) or "errno" in str(exc):
+                raise atomic.file_error(exc, self.path) from None
+            raise
+
+    def _write_header(self, f, tissue, gauge, method, units, attrs):
         self._f = f
         f.dimensions["count"] = 5
         # cells and vertices only disappear (T2s); half-edges and border edges come and go
@@ -402,20 +410,37 @@ class TrajectoryWriter:
             v = f.create_variable(name, dims, data=values)
             v.attrs.update(var_attrs)
         self._n_vertices, self._n_cells = tissue.n_vertices, tissue.n_cells
-        f.close()
-        self._f = None
+        f.attrs["n_frames"] = 0
+        self._done()
 
     def _open(self):
+        """The file, opened for this frame without an HDF5 file lock (h5py ``locking=False``):
+        a reader holding the file open (``h5py.File(path, "r")`` takes a shared lock) never
+        stops the run; what readers see is bounded by ``n_frames``, written last."""
         import h5netcdf
 
         if self._closed:
             raise InputError(f"{self.path}: the writer is closed")
-        self._f = h5netcdf.File(self._file, "a")
+        self._f = h5netcdf.File(self._file, "a", locking=False)
         return self._f
 
     def _done(self):
-        self._f.close()
-        self._f = None
+        """Close the file now, also after an error (an h5py object left to the interpreter's
+        teardown after a failed write can crash it)."""
+        f, self._f = self._f, None
+        if f is not None:
+            f.close()
+
+    def _abandon(self):
+        """After a failed write: close whatever is open (ignoring a second failure) and, if the
+        file was never published, remove it."""
+        try:
+            self._done()
+        except Exception:  # noqa: BLE001 - the first error is the one reported
+            self._f = None
+        if not self._published:
+            Path(self._file).unlink(missing_ok=True)
+        self._closed = True
 
     def _publish(self):
         """Move the file, now closed and complete up to its last frame, onto the target."""
@@ -452,15 +477,33 @@ class TrajectoryWriter:
                              "the file was created for a different tissue")
         if mean_pressure is None:
             mean_pressure = float(np.mean(-tissue.K_A * (tissue.areas() - tissue.A0)))
-        f = self._open()
         k = self.n_frames
-        try:
+        with self._failing_write():
+            f = self._open()
             self._maybe_new_topology(tissue, k)
             self._write_frame(f, k, time, tissue, mean_pressure)
-        finally:
+            f.attrs["n_frames"] = k + 1  # last: a reader never counts a frame whose values are not written
             self._done()
         self.n_frames = k + 1
         self._publish()
+
+    @contextlib.contextmanager
+    def _failing_write(self):
+        """A write that fails (a full disk, an I/O error, a size limit) closes the file and
+        ends the writer, with an OSError naming the file (the frames published so far stay)."""
+        try:
+            yield
+        except InputError:
+            self._abandon()
+            raise
+        except Exception as exc:
+            self._abandon()
+            if isinstance(exc, OSError) or "errno" in str(exc):
+                raise atomic.file_error(exc, self.path) from None
+            raise
+        except BaseException:
+            self._abandon()
+            raise
 
     def _write_frame(self, f, k, time, tissue, mean_pressure):
         f.resize_dimension("time", k + 1)
@@ -531,14 +574,15 @@ class TrajectoryWriter:
         """
         if self._closed:
             return
-        f = self._open()
-        if trajectory is not None:
-            f.attrs.update({"n_steps": int(trajectory.n_steps), "n_rejected": int(trajectory.n_rejected),
-                            "n_force_evals": int(trajectory.n_force_evals), "method": str(trajectory.method)})
-            _write_t1(f, trajectory.t1_events)
-            _write_t2(f, getattr(trajectory, "t2_events", []))
-        f.attrs["complete"] = 1
-        self._done()
+        with self._failing_write():
+            f = self._open()
+            if trajectory is not None:
+                f.attrs.update({"n_steps": int(trajectory.n_steps), "n_rejected": int(trajectory.n_rejected),
+                                "n_force_evals": int(trajectory.n_force_evals), "method": str(trajectory.method)})
+                _write_t1(f, trajectory.t1_events)
+                _write_t2(f, getattr(trajectory, "t2_events", []))
+            f.attrs["complete"] = 1
+            self._done()
         self._publish()
         self.close()
 
@@ -546,7 +590,7 @@ class TrajectoryWriter:
         """Stop writing (the file holds every frame appended so far).  A writer closed before
         its first frame leaves the target as it was (its temporary file is removed)."""
         if self._f is not None:
-            self._done()
+            self._abandon()
         if not self._published and not self._closed:
             Path(self._file).unlink(missing_ok=True)
         self._closed = True
@@ -624,22 +668,53 @@ def open_trajectory(path):
     xarray.Dataset
         Lazily loaded; close it (or use ``with``) when done.
     """
-    import xarray as xr
-
-    path = _existing_file(path)
-    try:
-        ds = xr.open_dataset(path, engine="h5netcdf")
-    except Exception as exc:  # h5py/h5netcdf raise OSError or their own errors for non-HDF5 files
-        raise InputError(f"{path}: not a readable netCDF-4 file ({type(exc).__name__}: {exc})") from None
+    path = safefile.check_hdf5(_existing_file(path))  # nothing that points outside the file is followed
+    ds = _open_unlocked(path)
     if ds.attrs.get("format") != TRAJECTORY_FORMAT:
         ds.close()
         raise InputError(f"{path}: not a vmenv trajectory (attribute format={ds.attrs.get('format')!r})")
     try:
         _check_layout(ds, path)
+        ds = _written_prefix(ds, path)
     except InputError:
         ds.close()
         raise
     return ds
+
+
+def _open_unlocked(path):
+    """The file as an xarray Dataset, opened without an HDF5 file lock (h5py
+    ``locking=False``): a reader never blocks the writer of a live run."""
+    import h5netcdf
+    import xarray as xr
+
+    try:
+        f = safefile.open_unlocked(h5netcdf.File, path)
+    except Exception as exc:  # h5py/h5netcdf raise OSError or their own errors for non-HDF5 files
+        raise InputError(f"{path}: not a readable netCDF-4 file ({type(exc).__name__}: {' '.join(str(exc).split())})") \
+            from None
+    try:
+        ds = xr.open_dataset(xr.backends.H5NetCDFStore(f))
+    except Exception as exc:
+        f.close()
+        raise InputError(f"{path}: not a readable netCDF-4 file ({type(exc).__name__}: {' '.join(str(exc).split())})") \
+            from None
+    ds.encoding.setdefault("source", str(path))
+    return ds
+
+
+def _written_prefix(ds, path):
+    """The frames the writer has finished (``n_frames``, updated last for each frame): a file
+    read while its run goes on may already hold the next frame's rows, not yet its values."""
+    n = ds.attrs.get("n_frames")
+    if n is None:
+        return ds
+    n = validate.integer("n_frames", n, where=str(path))
+    if n < 1 or n > ds.sizes["time"]:
+        if n < 1:
+            raise InputError(f"{path}: the trajectory holds no finished frame (n_frames = {n})")
+        raise InputError(f"{path}: attribute n_frames = {n}, but the file has {ds.sizes['time']} time rows")
+    return ds if n == ds.sizes["time"] else ds.isel(time=slice(0, n))
 
 
 # what every trajectory file holds (format_version 1); optional ones are checked when present
