@@ -255,23 +255,25 @@ def _build(verts, times, cells, box, groups, K_L, L0, sigma, truth, source, tiss
 
 def load_dataset(path):
     """Read a data set from ``.npz`` or ``.json`` (layouts in the module docstring)."""
-    path = Path(path)
-    if path.suffix == ".npz":
-        with np.load(path) as z:
-            ptr, idx = z["cell_ptr"], z["cell_idx"]
-            cells = [idx[ptr[c]:ptr[c + 1]] for c in range(len(ptr) - 1)]
-            truth = None
-            if "truth_K_A" in z:
-                truth = {"K_A": z["truth_K_A"].tolist(), "A0": z["truth_A0"].tolist()}
-            groups = z["groups"] if "groups" in z else None
-            tissue = None
-            stored = {k[len(TISSUE_PREFIX):]: z[k] for k in z.files if k.startswith(TISSUE_PREFIX)}
-            if stored:
-                from vmenv.data.io import tissue_from_arrays
+    from vmenv.data import safefile
 
-                tissue = tissue_from_arrays(stored, source=str(path))
-            return _build(z["vertices"], z["times"], cells, z["box"], groups, z["K_L"], z["L0"], float(z["sigma"]),
-                          truth, str(path), tissue=tissue)
+    path = safefile.regular_file(path)  # a FIFO or a device would block the read
+    if path.suffix == ".npz":
+        z = safefile.read_npz(path)  # no pickles, no zip bombs
+        ptr, idx = z["cell_ptr"], z["cell_idx"]
+        cells = [idx[ptr[c]:ptr[c + 1]] for c in range(len(ptr) - 1)]
+        truth = None
+        if "truth_K_A" in z:
+            truth = {"K_A": z["truth_K_A"].tolist(), "A0": z["truth_A0"].tolist()}
+        groups = z["groups"] if "groups" in z else None
+        tissue = None
+        stored = {k[len(TISSUE_PREFIX):]: z[k] for k in z if k.startswith(TISSUE_PREFIX)}
+        if stored:
+            from vmenv.data.io import tissue_from_arrays
+
+            tissue = tissue_from_arrays(stored, source=str(path))
+        return _build(z["vertices"], z["times"], cells, z["box"], groups, z["K_L"], z["L0"], float(z["sigma"]),
+                      truth, str(path), tissue=tissue)
     if path.suffix == ".json":
         d = json.loads(path.read_text())
         for key in ("cells", "frames", "sigma"):

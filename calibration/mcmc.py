@@ -10,6 +10,11 @@ an uninterrupted run.
 
 from __future__ import annotations
 
+import contextlib
+import hashlib
+import json
+import os
+import socket
 import time
 import warnings
 from dataclasses import dataclass
@@ -19,10 +24,14 @@ import emcee
 import h5py
 import numpy as np
 
+from vmenv.data import safefile
+from vmenv.errors import InputError
+
 from .likelihood import ForwardModelWarning, Posterior
 from .parallel import as_pool
 
-__all__ = ["EmceeRun", "run_ensembles", "initial_ball", "initial_from_prior", "load_run", "GaussianIndependenceMove"]
+__all__ = ["EmceeRun", "run_ensembles", "initial_ball", "initial_from_prior", "load_run", "GaussianIndependenceMove",
+           "BackendLock", "posterior_fingerprint", "BACKEND_FORMAT"]
 
 
 class _WriterBackend(emcee.backends.HDFBackend):
@@ -112,6 +121,7 @@ class EmceeRun:
     seed: int | None = None
     n_evaluations: int = 0
     n_failed: int = 0
+    complete: bool = True  # False for a run read back (load_run) whose writer has not finished or died
 
     @property
     def n_ensembles(self):
@@ -266,12 +276,26 @@ def run_ensembles(log_prob_fn, initial, n_steps, *, seed, backend=None, pool=Non
         starts outside the prior support, or a backend made with other settings.
     """
     x = _check(initial, n_steps, names)
+    if backend is None:
+        return _run_ensembles(log_prob_fn, x, int(n_steps), seed, None, pool, progress, moves, names, label,
+                              warn_failures)
+    path = Path(backend)
+    with BackendLock(path):
+        fingerprint = posterior_fingerprint(log_prob_fn)
+        if _check_backend_file(path):
+            _check_fingerprint(path, fingerprint)
+        run = _run_ensembles(log_prob_fn, x, int(n_steps), seed, path, pool, progress, moves, names, label,
+                             warn_failures, lambda: _mark_running(path, int(n_steps), fingerprint))
+        _mark_complete(path, int(n_steps))
+    return run
+
+
+def _run_ensembles(log_prob_fn, x, n_steps, seed, path, pool, progress, moves, names, label, warn_failures,
+                   before_first_step=None):
     n_ens, n_walk, ndim = x.shape
     if isinstance(log_prob_fn, Posterior):
         log_prob_fn = log_prob_fn.silenced()
-    n_steps = int(n_steps)
     seeds = _ensemble_seeds(seed, n_ens)
-    path = None if backend is None else Path(backend)
     backends = [_backend(path, k, n_walk, ndim, seeds[k]) for k in range(n_ens)]
     # every check and every initial log-probability happens before the first step
     starts = []
@@ -281,6 +305,8 @@ def run_ensembles(log_prob_fn, initial, n_steps, *, seed, backend=None, pool=Non
             starts.append(_initial_state(log_prob_fn, x[k], rstate, k))
         else:
             starts.append(None)
+    if before_first_step is not None:
+        before_first_step()
     mapper = _CountingMap(as_pool(pool))
     t0 = time.perf_counter()
     for k in range(n_ens):
@@ -323,6 +349,207 @@ class _CountingMap:
         return out
 
 
+BACKEND_FORMAT = "vmcal-emcee-backend"
+_COUNTERS = {"n_failed", "n_calls", "n_evals", "warn"}  # state of an evaluator, not of the posterior
+
+
+def _feed(h, obj, seen, depth=0):
+    """Feed a canonical description of ``obj`` (values, not addresses) to the hash ``h``."""
+    if depth > 30:
+        h.update(b"<deep>")
+        return
+    if obj is None or isinstance(obj, (bool, int, float, complex, str, bytes)):
+        h.update(f"{type(obj).__name__}:{obj!r};".encode())
+        return
+    if isinstance(obj, (np.ndarray, np.generic)):
+        a = np.ascontiguousarray(obj)
+        h.update(f"nd:{a.dtype.str}:{a.shape};".encode())
+        h.update(a.tobytes() if a.dtype.kind != "O" else repr(a.tolist()).encode())
+        return
+    if isinstance(obj, (list, tuple)):
+        h.update(b"[")
+        for x in obj:
+            _feed(h, x, seen, depth + 1)
+        h.update(b"]")
+        return
+    if isinstance(obj, dict):
+        h.update(b"{")
+        for key in sorted(obj, key=str):
+            h.update(f"{key!s}=".encode())
+            _feed(h, obj[key], seen, depth + 1)
+        h.update(b"}")
+        return
+    if id(obj) in seen:
+        h.update(b"<seen>")
+        return
+    seen.add(id(obj))
+    import vmenv
+
+    if isinstance(obj, vmenv.Tissue):
+        try:
+            _feed(h, vmenv.io.tissue_arrays(obj), seen, depth + 1)
+            return
+        except ValueError:
+            pass
+    h.update(f"<{type(obj).__module__}.{type(obj).__qualname__}>".encode())
+    if callable(obj) and not hasattr(obj, "__dict__"):
+        h.update(getattr(obj, "__qualname__", "").encode())
+        return
+    attrs = {k: v for k, v in getattr(obj, "__dict__", {}).items() if not k.startswith("_") and k not in _COUNTERS}
+    _feed(h, attrs, seen, depth + 1)
+
+
+def _digest(*objs):
+    h = hashlib.sha256()
+    seen = set()
+    for o in objs:
+        _feed(h, o, seen)
+    return h.hexdigest()[:16]
+
+
+def posterior_fingerprint(log_prob_fn):
+    """Hashes of what defines a :class:`~calibration.likelihood.Posterior`, by part: ``data``
+    (the observed frames or summaries, times, initial tissue), ``sigma``, ``parameterisation``,
+    ``prior`` and ``model`` (the forward model's settings and the likelihood's others); None
+    for another callable (nothing to compare)."""
+    if not isinstance(log_prob_fn, Posterior):
+        return None
+    ll = log_prob_fn.loglike
+    model = getattr(ll, "model", None)
+    data_keys = ("frames", "observed", "groups")
+    def settings(obj, *skip):
+        return {k: v for k, v in vars(obj).items() if k not in skip and not k.startswith("_") and k not in _COUNTERS}
+
+    prior = settings(log_prob_fn.prior, "param")
+    model_attrs = settings(model, "tissue0", "times") if model is not None else {}
+    other = settings(ll, *data_keys, "sigma", "model")
+    return {
+        "data": _digest([getattr(ll, k, None) for k in data_keys], getattr(model, "times", None),
+                        getattr(model, "tissue0", None)),
+        "sigma": _digest(getattr(ll, "sigma", None)),
+        "parameterisation": _digest(log_prob_fn.param),
+        "prior": _digest(type(log_prob_fn.prior).__qualname__, prior),
+        "model": _digest(type(ll).__qualname__, type(model).__qualname__, model_attrs, other),
+    }
+
+
+def _check_backend_file(path: Path):
+    """Refuse, before anything is written, a file that is not a backend of ours (it stays as it was)."""
+    if not (path.exists() or path.is_symlink()):
+        return False
+    safefile.regular_file(path)
+    if not h5py.is_hdf5(path):
+        raise InputError(f"{path}: not an HDF5 file; refusing to use it as an emcee backend (it is left as it was)")
+    safefile.check_hdf5(path)
+    with safefile.open_unlocked(h5py.File, path) as f:
+        fmt = f.attrs.get("format")
+        if isinstance(fmt, bytes):
+            fmt = fmt.decode(errors="replace")
+        if fmt != BACKEND_FORMAT:
+            raise InputError(f"{path}: not a vmcal backend (attribute format={fmt!r}, expected {BACKEND_FORMAT!r}); "
+                             "refusing to write to it (it is left as it was); give a new file")
+    return True
+
+
+def _check_fingerprint(path: Path, fingerprint):
+    """Refuse to resume a backend against another posterior (nothing is written)."""
+    if fingerprint is None:
+        return
+    with safefile.open_unlocked(h5py.File, path) as f:
+        stored = f.attrs.get("vmcal_fingerprint")
+        if stored is None or not any(g.startswith("ensemble_") for g in f):
+            return
+    try:
+        old = json.loads(stored)
+    except (TypeError, ValueError):
+        raise InputError(f"{path}: its posterior fingerprint is damaged; use another file to start afresh") from None
+    differ = sorted(k for k in set(old) | set(fingerprint) if old.get(k) != fingerprint.get(k))
+    if differ:
+        raise InputError(f"{path}: holds a run of another posterior (its {', '.join(differ)} differ from this "
+                         "run's); resuming would mix two problems. Use another file to start afresh")
+
+
+class BackendLock:
+    """One writer per backend: ``PATH.lock`` made with O_CREAT|O_EXCL holds the writer's pid
+    and host; a lock whose process is dead (same host) is stale and taken over."""
+
+    def __init__(self, path):
+        self.path = Path(path)
+        self.lock = self.path.with_name(self.path.name + ".lock")
+        self._held = False
+
+    def _holder(self):
+        try:
+            pid, host = self.lock.read_text().split()[:2]
+            return int(pid), host
+        except (OSError, ValueError):
+            return None, None
+
+    def acquire(self):
+        for _ in range(3):
+            try:
+                fd = os.open(self.lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                pid, host = self._holder()
+                if pid is not None and host == socket.gethostname() and not _alive(pid):
+                    with contextlib.suppress(FileNotFoundError):
+                        self.lock.unlink()  # stale: its writer died
+                    continue
+                if pid is None:  # being written this instant, or damaged: look again
+                    time.sleep(0.05)
+                    pid, host = self._holder()
+                    if pid is None:
+                        raise InputError(f"{self.path}: its lock file {self.lock} is damaged; remove it if no run "
+                                         "uses this backend") from None
+                    continue
+                raise InputError(f"{self.path}: another run (pid {pid} on {host}) is writing this backend; wait for it "
+                                 f"to end, or remove {self.lock} if no run uses it") from None
+            with os.fdopen(fd, "w") as f:
+                f.write(f"{os.getpid()} {socket.gethostname()}\n")
+            self._held = True
+            return self
+        raise InputError(f"{self.path}: could not take its lock file {self.lock}")
+
+    def release(self):
+        if self._held:
+            with contextlib.suppress(FileNotFoundError):
+                self.lock.unlink()
+            self._held = False
+
+    def __enter__(self):
+        return self.acquire()
+
+    def __exit__(self, *exc):
+        self.release()
+        return False
+
+
+def _alive(pid):
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def _mark_running(path: Path, n_steps, fingerprint):
+    """Create the backend file (or mark an existing one) as running towards ``n_steps``, before its first step."""
+    with h5py.File(path, "a") as f:
+        f.attrs["format"] = BACKEND_FORMAT
+        f.attrs["vmcal_complete"] = 0
+        f.attrs["vmcal_n_steps"] = int(n_steps)
+        if fingerprint is not None:
+            f.attrs["vmcal_fingerprint"] = json.dumps(fingerprint, sort_keys=True)
+
+
+def _mark_complete(path: Path, n_steps):
+    with h5py.File(path, "a") as f:
+        f.attrs["vmcal_n_steps"] = int(n_steps)
+        f.attrs["vmcal_complete"] = 1
+
+
 def _backend(path, k, n_walk, ndim, seed):
     if path is None:
         be = emcee.backends.Backend()
@@ -331,12 +558,12 @@ def _backend(path, k, n_walk, ndim, seed):
     be = _WriterBackend(str(path), name=f"ensemble_{k}")
     if _iteration(be) > 0:
         if be.shape != (n_walk, ndim):
-            raise ValueError(f"{path}: ensemble_{k} holds {be.shape} (walkers, ndim); this run has "
+            raise InputError(f"{path}: ensemble_{k} holds {be.shape} (walkers, ndim); this run has "
                              f"({n_walk}, {ndim}). Use another file to start afresh.")
         with h5py.File(path, "r") as f:
             stored = f[f"ensemble_{k}"].attrs.get("vmcal_seed")
         if stored is not None and int(stored) != seed:
-            raise ValueError(f"{path}: ensemble_{k} was started with another seed; use the same seed to "
+            raise InputError(f"{path}: ensemble_{k} was started with another seed; use the same seed to "
                              "resume or another file to start afresh")
     return be
 
@@ -372,20 +599,33 @@ def load_run(path, names=None, *, retries=20):
     Safe while the run is sampling: the file is opened without HDF5 file locks (h5py
     ``locking=False``), so the writer is never blocked, and the steps read are the first
     ``n`` every ensemble holds.  A read that meets the writer half-way through a step
-    (an HDF5 error) is retried up to ``retries`` times."""
+    (an HDF5 error) is retried up to ``retries`` times.  ``complete`` of the result is True
+    only if the writer finished every step it was asked for (not for a run still sampling,
+    or whose writer died).  A file that is not a backend of ours, or points outside itself
+    (:func:`vmenv.data.safefile.check_hdf5`), is refused with an InputError."""
+    path = Path(path)
+    safefile.regular_file(path)
+    if not h5py.is_hdf5(path):
+        raise InputError(f"{path}: not an HDF5 file, so not a run written by run_ensembles")
+    safefile.check_hdf5(path)
     for attempt in range(retries + 1):
         try:
-            with h5py.File(path, "r", locking=False) as f:
-                groups = sorted((g for g in f if g.startswith("ensemble_")), key=lambda s: int(s.split("_")[1]))
+            with safefile.open_unlocked(h5py.File, path) as f:
+                groups = sorted((g for g in f if g.startswith("ensemble_") and g[9:].isdigit()),
+                                key=lambda s: int(s.split("_")[1]))
+                complete = int(f.attrs.get("vmcal_complete", 1 if "format" not in f.attrs else 0)) == 1
+                target = int(f.attrs.get("vmcal_n_steps", 0))
             if not groups:
-                raise ValueError(f"{path}: no ensemble_* group; not a file written by run_ensembles")
+                raise InputError(f"{path}: no ensemble_* group; not a file written by run_ensembles")
             bes = [_ReaderBackend(str(path), g) for g in groups]
             n = min(be.iteration for be in bes)
             if n == 0:
-                raise ValueError(f"{path}: the run has not stored a step yet")
+                raise InputError(f"{path}: the run has not stored a step yet")
             ndim = bes[0].shape[1]
-            return _collect(bes, n, names or [f"x{i}" for i in range(ndim)], 0.0, None)
+            run = _collect(bes, n, names or [f"x{i}" for i in range(ndim)], 0.0, None)
+            run.complete = complete and n >= target and all(be.iteration == n for be in bes)
+            return run
         except (OSError, KeyError, RuntimeError, AttributeError) as exc:  # the writer is mid-step
             if attempt == retries:
-                raise ValueError(f"{path}: could not read a consistent state of the run ({exc})") from exc
+                raise InputError(f"{path}: could not read a consistent state of the run ({exc})") from exc
             time.sleep(0.05)

@@ -210,13 +210,16 @@ def test_run_over_an_earlier_run_is_refused_and_overwrite_swaps_whole(tmp_path, 
     rc, _, err = run_cli(["run", tmp_path / "bad.toml", "--out", out, "--quiet"], capsys)
     assert rc == 2 and one_line(err) and "not empty" in err and "--overwrite" in err
     assert np.array_equal(io.load_trajectory(out / "trajectory.nc").vertices, good.vertices)
-    # with --overwrite the failed run replaces the folder as a whole: no stale final.npz beside it
+    # with --overwrite the failed run goes beside the good output, whole, and the message says where
     rc, _, err = run_cli(["run", tmp_path / "bad.toml", "--out", out, "--quiet", "--overwrite"], capsys)
-    assert rc == 2 and one_line(err) and "the run failed" in err
-    assert not (out / "final.npz").exists()
-    with io.open_trajectory(out / "trajectory.nc") as ds:
+    assert rc == 2 and one_line(err) and "the run failed" in err and "out.failed" in err
+    assert np.array_equal(io.load_trajectory(out / "trajectory.nc").vertices, good.vertices)
+    failed = tmp_path / "out.failed"
+    assert not (failed / "final.npz").exists()
+    with io.open_trajectory(failed / "trajectory.nc") as ds:
         assert ds.attrs["complete"] == 0
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml", "out", "s.toml"]  # no temporary folder left
+    # no temporary folder left
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["bad.toml", "out", "out.failed", "s.toml"]
     # and a good run with --overwrite replaces it again
     assert run_cli(["run", tmp_path / "s.toml", "--out", out, "--quiet", "--overwrite"], capsys)[0] == 0
     assert (out / "final.npz").exists()

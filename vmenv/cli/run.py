@@ -268,7 +268,9 @@ def _from_file(scene):
 def _from_mask(scene):
     from ..data.segmentation import from_mask
 
-    path = _scene_file(scene, "mask", " (a .npy label image)")
+    from ..data.safefile import regular_file
+
+    path = regular_file(_scene_file(scene, "mask", " (a .npy label image)"))  # a FIFO would block np.load
     try:
         mask = np.load(path, allow_pickle=False)
     except (OSError, ValueError) as exc:

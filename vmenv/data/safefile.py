@@ -111,7 +111,7 @@ def check_hdf5(path, h5file=None) -> Path:
         try:
             f = open_unlocked(h5py.File, path)
         except OSError as exc:
-            raise InputError(f"{path}: not a readable HDF5/netCDF-4 file ({' '.join(str(exc).split())})") from None
+            raise InputError(f"{path}: not a readable netCDF-4/HDF5 file ({' '.join(str(exc).split())})") from None
     try:
         _walk(f, path, file_size)
     finally:
