@@ -43,6 +43,10 @@ class _WriterBackend(emcee.backends.HDFBackend):
     wait_s = 30.0
 
     def open(self, mode="r"):
+        if mode != "r":  # HDF5 crashes the process after a failed write: never let it meet a full disk
+            from vmenv.data.atomic import ensure_room
+
+            ensure_room(self.filename, 1 << 16)
         t_end = time.monotonic() + self.wait_s
         delay = 0.01
         while True:

@@ -25,7 +25,7 @@ import re
 import uuid
 from pathlib import Path
 
-__all__ = ["atomic_path", "file_error", "temporary_name", "write_text", "savez", "savefig", "write_json"]
+__all__ = ["atomic_path", "ensure_room", "file_error", "temporary_name", "write_text", "savez", "savefig", "write_json"]
 
 
 def temporary_name(path) -> Path:
@@ -87,6 +87,38 @@ def atomic_path(path, *, mkdir=True):
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+ROOM_MARGIN = 1 << 20  # bytes kept free beyond a write's own: HDF5 adds metadata when it closes a file
+
+
+def ensure_room(path, nbytes: int, *, name=None):
+    """Raise an OSError naming ``path`` -- ENOSPC (disk or quota full) or EFBIG (the file-size
+    limit, ``ulimit -f``) -- unless ``nbytes`` more bytes (plus :data:`ROOM_MARGIN`) fit.
+
+    HDF5 cannot recover from a failed write: the library is left in a state where closing the
+    file, or the interpreter's exit, crashes the process (SIGSEGV).  Its writers therefore
+    check before each write that it will fit.  Another process filling the disk between the
+    check and the write is not covered.  ``name`` is the file named in the error (default
+    ``path``; e.g. the target of a temporary file)."""
+    import resource
+
+    path = Path(path)
+    need = int(nbytes) + ROOM_MARGIN
+    folder = path.parent if not path.is_dir() else path
+    try:
+        st = os.statvfs(folder)
+    except OSError:
+        return
+    if st.f_bavail * st.f_frsize < need:
+        raise OSError(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} ({st.f_bavail * st.f_frsize:,} bytes free, "
+                      f"about {need:,} needed)", str(name or path))
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if limit != resource.RLIM_INFINITY:
+        size = path.stat().st_size if path.is_file() else 0
+        if size + need > limit:
+            raise OSError(errno.EFBIG, f"{os.strerror(errno.EFBIG)} (the file-size limit, ulimit -f, is {limit:,} "
+                          "bytes)", str(name or path))
 
 
 def file_error(exc: BaseException, path) -> OSError:

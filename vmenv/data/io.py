@@ -352,6 +352,11 @@ class TrajectoryWriter:
         self._last_idx = None
         self._n_half_edges = int(tissue.topology.idx.size)
         self._closed = False
+        # a frame's values, and its topology when it changes (HDF5 must never meet a full disk)
+        self._frame_bytes = 8 * (2 * tissue.n_vertices + 2 * tissue.n_cells + 4) + 8 * (
+            3 * tissue.topology.idx.size + 3 * tissue.n_cells + tissue.n_vertices + 2 * tissue.border_segments.shape[0])
+        atomic.ensure_room(self._file, 8 * 8 * (tissue.n_cells + tissue.n_vertices) + self._frame_bytes,
+                           name=self.path)
         try:
             self._write_header(h5netcdf.File(self._file, "w", locking=False), tissue, gauge, method, units, attrs)
         except BaseException as exc:
@@ -478,6 +483,7 @@ class TrajectoryWriter:
         if mean_pressure is None:
             mean_pressure = float(np.mean(-tissue.K_A * (tissue.areas() - tissue.A0)))
         k = self.n_frames
+        atomic.ensure_room(self._file, self._frame_bytes, name=self.path)
         with self._failing_write():
             f = self._open()
             self._maybe_new_topology(tissue, k)
@@ -574,6 +580,8 @@ class TrajectoryWriter:
         """
         if self._closed:
             return
+        n_events = 0 if trajectory is None else len(trajectory.t1_events) + len(getattr(trajectory, "t2_events", []))
+        atomic.ensure_room(self._file, 64 * n_events + 4096, name=self.path)
         with self._failing_write():
             f = self._open()
             if trajectory is not None:
