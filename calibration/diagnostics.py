@@ -220,8 +220,10 @@ def abc_to_datatree(res, param, *, n_draws=None, seed=0):
 def save_netcdf(dt, path):
     """Write a DataTree to netCDF (h5netcdf engine: no netCDF C library needed), atomically
     (a temporary file in the same folder, then ``os.replace``)."""
-    from vmenv.data.atomic import atomic_path
+    from vmenv.data.atomic import atomic_path, ensure_room
 
+    # HDF5 crashes the process after a failed write: never let it meet a full disk
+    ensure_room(path, sum(int(node.dataset.nbytes) for node in dt.subtree))
     with atomic_path(path) as tmp:
         dt.to_netcdf(str(tmp), engine="h5netcdf")
     return path
