@@ -26,7 +26,6 @@ import pytest
 
 from vmenv import generate, io
 from vmenv.cli import main as vmenv_main
-from vmenv.cli.outdir import MANIFEST, recover
 from vmenv.errors import InputError
 
 SCENE = """
@@ -39,6 +38,7 @@ seed = 2
 t_end = 0.5
 save_every = 0.25
 """
+MANIFEST = ".vmenv-output.json"
 FAILING = SCENE.replace("t_end = 0.5", 't_end = 50.0\nmethod = "euler"\ndt = 40.0')
 LONG = SCENE.replace("t_end = 0.5\nsave_every = 0.25", "t_end = 2000.0\nsave_every = 0.5")
 
@@ -156,6 +156,8 @@ def test_recovery_after_a_kill_between_the_two_renames(done, tmp_path):
     foreign = tmp_path / f".out.vmenv-{pid}-89abcdef.new"  # a look-alike without our manifest: not touched
     foreign.mkdir()
     (foreign / "x").write_text("y")
+    from vmenv.cli.outdir import recover
+
     recover(done)
     assert snapshot(done) == before and not old.exists() and (foreign / "x").exists()
 
@@ -471,6 +473,8 @@ def _kill_attempt(tmp_path, out, before, rng, i):
     time.sleep(rng.uniform(0.0, 4.0))
     p.kill()
     p.communicate(timeout=60)
+    from vmenv.cli.outdir import recover
+
     recover(out)
     ok = out.is_dir() and snapshot(out) == before
     if not ok and out.is_dir():  # the new output, committed: it is whole and vmenv's

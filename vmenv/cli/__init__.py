@@ -17,8 +17,11 @@ Every failure is one line on stderr, never a traceback (:func:`guarded`, shared 
 
 A ``ValueError`` that is not an ``InputError`` is a bug, not a user error: the CLI does not
 turn every ValueError into "user error".  Commands writing an ``--out`` folder use
-:class:`OutputDir`: a non-empty folder is refused unless ``--overwrite``, and then the new
-output is written beside it and swapped in at the end, so old and new outputs never mix.  Output piped to a reader that stops early
+:class:`OutputDir` (:mod:`vmenv.cli.outdir`): a non-empty folder is refused unless
+``--overwrite``, which replaces only a folder vmenv wrote (its manifest lists every file in
+it) and never one holding the run's inputs, ``.``, ``..`` or a home; the new output is
+written beside it and swapped in at the end, so old and new outputs never mix, and a failed
+run's output goes to ``NAME.failed``.  SIGTERM is handled as Ctrl-C (exit 143).  Output piped to a reader that stops early
 (``vmenv observables t.npz --json | head``) ends the command quietly with exit code 141,
 as a program killed by SIGPIPE does.
 """
@@ -77,7 +80,14 @@ EXIT_TERMINATED = 128 + signal.SIGTERM
 _DISK_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO, errno.EROFS}
 
 
+_MAIN_PID = os.getpid()
+
+
 def _on_sigterm(signum, frame):
+    if os.getpid() != _MAIN_PID:  # a forked worker (a pool): die as SIGTERM says, quietly
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTERM)
+        return
     raise Terminated()
 
 
@@ -86,6 +96,8 @@ def _signals():
     """SIGTERM ends the command like Ctrl-C (its temporary outputs removed), and SIGXFSZ (a
     file-size limit, ``ulimit -f``) is ignored so that the write fails with EFBIG, which is
     reported, instead of killing the process."""
+    global _MAIN_PID
+    _MAIN_PID = os.getpid()
     saved = {}
     try:
         for sig, handler in ((signal.SIGTERM, _on_sigterm), (getattr(signal, "SIGXFSZ", None), signal.SIG_IGN)):

@@ -273,7 +273,11 @@ class OutputDir:
         """Commit on success; keep a failed run's output beside the old one (and say where in
         the error); drop an interrupted one."""
         if exc_type is None:
-            self.commit()
+            try:
+                self.commit()
+            except BaseException:  # e.g. a full disk while writing the manifest: the old output stays
+                self.discard()
+                raise
         elif issubclass(exc_type, (KeyboardInterrupt, SystemExit)):
             if self.swapping:
                 self.discard()
