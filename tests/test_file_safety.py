@@ -518,3 +518,52 @@ def test_disk_full_harness(tmp_path, scene, capsys, limit):
         assert proc.returncode in (0, 2) and one_line(proc.stderr) if proc.returncode else True, proc.stderr[-2000:]
         if args[0] == "run" and proc.returncode:
             assert snapshot(out) == before
+
+
+BACKEND_WRITER = """
+import sys
+from calibration import data, mcmc
+from calibration.problem import build_problem
+
+ds = data.synthetic_dataset(n_cells=16, times=(0.25, 0.5), sigma=0.002, seed=2)
+posts = build_problem(ds, 1e-4)[3]
+init = mcmc.initial_ball(ds.truth_identifiable(), 0.01, 1, 6, 0)
+print("ready", flush=True)
+mcmc.run_ensembles(posts["gauge_fixed"], init, int(sys.argv[2]), seed=1, backend=sys.argv[1], progress=False)
+"""
+
+
+def _backend_kill_attempts(problem, tmp_path, n):
+    """SIGKILL a backend's writer at a random moment: the file is never read as complete, its
+    lock is stale, and a resume of the same posterior finishes the run."""
+    from calibration import mcmc
+
+    ds, (_, _, _, posts) = problem
+    rng = random.Random(5)
+    clean = 0
+    for i in range(n):
+        path = tmp_path / f"b{i}.h5"
+        p = subprocess.Popen([sys.executable, "-c", BACKEND_WRITER, str(path), "400"], stdout=subprocess.PIPE,
+                             text=True)
+        assert p.stdout.readline().strip() == "ready"
+        time.sleep(rng.uniform(0.0, 3.0))
+        p.kill()
+        p.communicate(timeout=60)
+        try:
+            read_complete = mcmc.load_run(path).complete
+        except (InputError, FileNotFoundError):
+            read_complete = False  # killed before the first step: nothing to read, said in one error
+        run = mcmc.run_ensembles(posts["gauge_fixed"], _walkers(ds), 3, seed=1, backend=path, progress=False)
+        clean += (not read_complete or p.returncode == 0) and run.n_steps >= 3 and not path.with_name(
+            path.name + ".lock").exists()
+    print(f"backend SIGKILL harness: {n} attempts, {clean} clean")
+    return clean
+
+
+def test_sigkill_of_a_backend_writer(problem, tmp_path):
+    assert _backend_kill_attempts(problem, tmp_path, 1) == 1
+
+
+@pytest.mark.slow
+def test_sigkill_of_a_backend_writer_many(problem, tmp_path):
+    assert _backend_kill_attempts(problem, tmp_path, 12) == 12
