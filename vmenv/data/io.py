@@ -674,7 +674,16 @@ def open_trajectory(path):
     Returns
     -------
     xarray.Dataset
-        Lazily loaded; close it (or use ``with``) when done.
+        Lazily loaded; close it (or use ``with``) when done.  Opened without an HDF5 file
+        lock (a run writing the file is never stopped) and cut to the frames the writer has
+        finished (attribute ``n_frames``).
+
+    Raises
+    ------
+    InputError
+        Not a regular file (a FIFO, a device), not a vmenv trajectory, or a file that points
+        outside itself (HDF5 external storage, virtual datasets, soft or external links) or
+        declares more data than it holds (:func:`vmenv.data.safefile.check_hdf5`).
     """
     path = safefile.check_hdf5(_existing_file(path))  # nothing that points outside the file is followed
     ds = _open_unlocked(path)
