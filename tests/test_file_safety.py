@@ -173,8 +173,8 @@ def test_litter_of_a_killed_swap_is_removed_by_the_next_run(done, scene, tmp_pat
     assert not litter.exists()
 
 
-def _start_long_run(tmp_path, out, *extra):
-    (tmp_path / "long.toml").write_text(LONG)
+def _start_long_run(tmp_path, out, *extra, text=LONG):
+    (tmp_path / "long.toml").write_text(text)
     return subprocess.Popen([sys.executable, "-m", "vmenv", "run", str(tmp_path / "long.toml"), "--out", str(out),
                              "--quiet", *extra], stderr=subprocess.PIPE, text=True)
 
@@ -467,10 +467,11 @@ def test_ensure_room_names_the_file(tmp_path):
 
 # -- 6. the kill and disk-full harnesses ---------------------------------------------------
 def _kill_attempt(tmp_path, out, before, rng, i):
-    """One `vmenv run --overwrite` SIGKILLed at a random moment; then the next command on
-    the same target: the target is the old output or the new one, whole, and no litter is left."""
-    p = _start_long_run(tmp_path, out, "--overwrite")
-    time.sleep(rng.uniform(0.0, 4.0))
+    """One `vmenv run --overwrite` SIGKILLed at a random moment (from its start to after its
+    end: a short run, so some kills land in the swap); then the recovery the next command on
+    the same target makes: the target is the old output or the new one, whole, and no litter is left."""
+    p = _start_long_run(tmp_path, out, "--overwrite", text=SCENE.replace("t_end = 0.5", "t_end = 1.5"))
+    time.sleep(rng.uniform(0.0, 5.0))
     p.kill()
     p.communicate(timeout=60)
     from vmenv.cli.outdir import recover
@@ -478,7 +479,9 @@ def _kill_attempt(tmp_path, out, before, rng, i):
     recover(out)
     ok = out.is_dir() and snapshot(out) == before
     if not ok and out.is_dir():  # the new output, committed: it is whole and vmenv's
-        ok = json.loads((out / MANIFEST).read_text())["command"] == "vmenv run"
+        m = json.loads((out / MANIFEST).read_text())
+        ok = m["complete"] and sorted(m["files"]) == ["final.npz", "scene.toml", "trajectory.nc"] \
+            and len(io.load_trajectory(out / "trajectory.nc").times) == 7
     litter = [q.name for q in tmp_path.glob(".out*")]
     return ok and not litter
 
