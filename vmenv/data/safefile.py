@@ -114,6 +114,11 @@ def check_hdf5(path, h5file=None) -> Path:
             raise InputError(f"{path}: not a readable netCDF-4/HDF5 file ({' '.join(str(exc).split())})") from None
     try:
         _walk(f, path, file_size)
+    except InputError:
+        raise
+    except (KeyError, OSError, RuntimeError, ValueError, TypeError) as exc:  # a damaged file, in h5py's words
+        raise InputError(f"{path}: not a readable netCDF-4/HDF5 file ({type(exc).__name__}: "
+                         f"{' '.join(str(exc).split())})") from None
     finally:
         if h5file is None:
             f.close()
