@@ -538,7 +538,9 @@ def run(args):
     from vmenv.cli import OutputDir
 
     # a non-empty folder only with --overwrite, and then swapped in whole at the end
-    with OutputDir(args.out, overwrite=args.overwrite) as outdir:
+    with OutputDir(args.out, overwrite=args.overwrite, command="vmcal demo",
+                   expected=("data.npz", "chains_*.h5", "chains_*.h5.lock", "posterior_*.nc", "summary_*.txt",
+                             "summary_*.csv", "*.png", "report.json")) as outdir:
         run_demo(outdir.path, quick=args.quick, seed=args.seed, workers=workers, progress=not args.no_progress,
                  shown=outdir.target)
     return 0

@@ -232,7 +232,8 @@ def run(args) -> int:
         raise UserError(f"--rigidity-cells must be at least 12, got {args.rigidity_cells}")
     if args.steps < 1:
         raise UserError(f"--steps must be >= 1, got {args.steps}")
-    with OutputDir(args.out, overwrite=args.overwrite) as outdir:
+    with OutputDir(args.out, overwrite=args.overwrite, command="vmenv degeneracy",
+                   expected=("degeneracy.json", "*.png")) as outdir:
         result = _report(args, outdir.path)
     _print_summary(result, outdir.target)
     return 0
