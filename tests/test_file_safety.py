@@ -518,7 +518,8 @@ def test_disk_full_harness(tmp_path, scene, capsys, limit):
     for args in (["run", tmp_path / "big.toml", "--out", out, "--overwrite", "--quiet"],
                  ["render", out / "trajectory.nc", "--out", tmp_path / "r", "--overwrite"]):
         proc = _run_limited(args, limit)
-        assert proc.returncode in (0, 2) and one_line(proc.stderr) if proc.returncode else True, proc.stderr[-2000:]
+        print(f"disk-full harness: vmenv {args[0]} under ulimit -f {limit:,} bytes: exit {proc.returncode}")
+        assert proc.returncode in (0, 2) and (proc.returncode == 0 or one_line(proc.stderr)), proc.stderr[-2000:]
         if args[0] == "run" and proc.returncode:
             assert snapshot(out) == before
 
