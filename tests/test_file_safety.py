@@ -101,6 +101,19 @@ def test_overwrite_refuses_a_vmenv_folder_holding_a_file_of_the_users(done, scen
     assert snapshot(done) == before
 
 
+def test_a_killed_run_can_be_replaced_but_a_users_file_beside_its_output_cannot(done, scene, capsys):
+    """The command's file patterns stand in for the list of a run killed before writing it,
+    never for a finished run's list: a user's frame_9.png beside a finished render stays."""
+    m = json.loads((done / MANIFEST).read_text())
+    (done / MANIFEST).write_text(json.dumps(dict(m, complete=False, listed=False, files=[])))
+    assert cli(["run", scene, "--out", done, "--overwrite", "--quiet"], capsys)[0] == 0
+    assert cli(["render", done / "trajectory.nc", "--out", done.parent / "r"], capsys)[0] == 0
+    (done.parent / "r" / "frame_99999.png").write_bytes(b"mine")
+    rc, err = cli(["render", done / "trajectory.nc", "--out", done.parent / "r", "--overwrite"], capsys)
+    assert rc == 2 and "frame_99999.png" in err
+    assert (done.parent / "r" / "frame_99999.png").read_bytes() == b"mine"
+
+
 def test_overwrite_refuses_the_folder_of_an_input(done, scene, tmp_path, capsys):
     before = snapshot(done)
     # render a trajectory into its own folder
@@ -146,6 +159,17 @@ def test_overwrite_replaces_a_folder_vmenv_wrote_and_records_a_manifest(done, sc
     assert sorted(p.name for p in done.parent.iterdir()) == ["out", "scenes"]  # no litter beside it
 
 
+def test_the_two_rename_fallback_of_the_swap(done, scene, capsys, monkeypatch):
+    """Where renameat2(RENAME_EXCHANGE) is not supported, the swap is two renames."""
+    from vmenv.cli import outdir
+
+    monkeypatch.setattr(outdir, "_exchange", lambda a, b: False)
+    old = (done / "trajectory.nc").read_bytes()
+    assert cli(["run", scene, "--out", done, "--overwrite", "--quiet", "--t-end", "0.75"], capsys)[0] == 0
+    assert (done / "trajectory.nc").read_bytes() != old and (done / "final.npz").exists()
+    assert sorted(p.name for p in done.parent.iterdir()) == ["out", "scenes"]
+
+
 def test_recovery_after_a_kill_between_the_two_renames(done, tmp_path):
     """The two-step fallback of the swap killed between its renames: the target is missing,
     old and new are hidden; the next command on that target puts the completed output back."""
@@ -168,7 +192,8 @@ def test_litter_of_a_killed_swap_is_removed_by_the_next_run(done, scene, tmp_pat
     litter.mkdir()
     (litter / "trajectory.nc").write_bytes(b"half")
     (litter / MANIFEST).write_text(json.dumps({"format": "vmenv-output", "target": "out", "pid": pid,
-                                               "complete": False, "files": [], "expected": ["trajectory.nc"]}))
+                                               "complete": False, "listed": False, "files": [],
+                                               "expected": ["trajectory.nc"]}))
     assert cli(["run", scene, "--out", done, "--overwrite", "--quiet"], capsys)[0] == 0
     assert not litter.exists()
 

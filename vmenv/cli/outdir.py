@@ -84,10 +84,11 @@ def _entries(folder):
 
 
 def _foreign_entries(folder, manifest):
-    """Entries of ``folder`` that its manifest does not account for."""
+    """Entries of ``folder`` that its manifest does not account for (the command's expected
+    patterns count only for a run killed before it listed its files)."""
     files = set(manifest["files"])
     parents = {p.as_posix() for f in files for p in Path(f).parents if str(p) != "."}
-    expected = list(manifest.get("expected", []))
+    expected = [] if manifest.get("listed", True) else list(manifest.get("expected", []))
     return [e for e in _entries(folder) if e != MANIFEST and e not in files and e not in parents
             and not any(fnmatch.fnmatchcase(e, pat) for pat in expected) and not _ATOMIC_TMP.match(Path(e).name)]
 
@@ -194,7 +195,7 @@ class OutputDir:
             else:
                 self.target.mkdir(parents=True, exist_ok=True)
                 self.path = self.target
-            self._write_manifest(self.path, complete=False)
+            self._write_manifest(self.path, complete=False, listed=False)
         except OSError as exc:
             raise UserError(f"{option} {self.target}: cannot create the folder ({exc.strerror or exc})") from None
         if not os.access(self.path, os.W_OK | os.X_OK):
@@ -219,7 +220,7 @@ class OutputDir:
     def swapping(self) -> bool:
         return self.path != self.target
 
-    def _write_manifest(self, folder, *, complete, failed=False):
+    def _write_manifest(self, folder, *, complete, failed=False, listed=True):
         import socket
 
         from .._version import __version__
@@ -230,7 +231,8 @@ class OutputDir:
         write_json(Path(folder) / MANIFEST, {
             "format": MANIFEST_FORMAT, "command": self.command, "vmenv_version": __version__,
             "target": self.target.name, "pid": os.getpid(), "host": socket.gethostname(),
-            "complete": bool(complete), "failed": bool(failed), "files": files, "expected": self.expected})
+            "complete": bool(complete), "failed": bool(failed), "listed": bool(listed), "files": files,
+            "expected": self.expected})
 
     def commit(self):
         """Put the new outputs at the target (an old output of vmenv, if any, is removed)."""

@@ -89,7 +89,7 @@ def atomic_path(path, *, mkdir=True):
         raise
 
 
-ROOM_MARGIN = 1 << 20  # bytes kept free beyond a write's own: HDF5 adds metadata when it closes a file
+ROOM_MARGIN = 1 << 18  # bytes kept free beyond a write's own: HDF5 adds metadata (a few kB) when it closes a file
 
 
 def ensure_room(path, nbytes: int, *, name=None):
