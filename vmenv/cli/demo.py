@@ -58,7 +58,8 @@ def _figure(plt, render, start, final, dp0, dp, t_end):
 def run(args) -> int:
     if args.cells < 12:
         raise UserError(f"--cells must be at least 12, got {args.cells}")
-    with OutputDir(args.out, overwrite=args.overwrite) as outdir:
+    with OutputDir(args.out, overwrite=args.overwrite, command="vmenv demo",
+                   expected=("tissue.png", "summary.json")) as outdir:
         _demo(args, outdir.path, outdir.target)
     return 0
 

@@ -99,7 +99,8 @@ def run(args) -> int:
     centred = args.color in ("relative_pressure", "pressure")
     frames = Frames(colour=args.color, limits=_limits(values, centred), extent=_extent(tissues),
                     label=colourbar_label(args.color, ds.attrs) if args.color in QUANTITIES else None)
-    with OutputDir(args.out, overwrite=args.overwrite) as outdir:
+    with OutputDir(args.out, overwrite=args.overwrite, inputs=[args.trajectory], command="vmenv render",
+                   expected=("frame_*.png", "animation.gif")) as outdir:
         paths, gif = _render(args, outdir.path, plt, frames, ks, tissues, values, times)
     msg = f"vmenv render: wrote {len(paths)} frames to {outdir.target}"
     print(msg + (f"; {gif}" if gif else ""))

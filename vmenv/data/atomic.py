@@ -19,11 +19,13 @@ next to the target); it never takes the target's name.
 from __future__ import annotations
 
 import contextlib
+import errno
 import os
+import re
 import uuid
 from pathlib import Path
 
-__all__ = ["atomic_path", "temporary_name", "write_text", "savez", "savefig", "write_json"]
+__all__ = ["atomic_path", "ensure_room", "file_error", "temporary_name", "write_text", "savez", "savefig", "write_json"]
 
 
 def temporary_name(path) -> Path:
@@ -75,10 +77,61 @@ def atomic_path(path, *, mkdir=True):
         yield tmp
         _fsync(tmp)
         os.replace(tmp, path)
+    except OSError as exc:
+        with contextlib.suppress(OSError):
+            tmp.unlink()
+        if exc.filename is None:  # a full disk inside numpy, zipfile or matplotlib: say which file
+            raise file_error(exc, path) from exc
+        raise
     except BaseException:
         with contextlib.suppress(OSError):
             tmp.unlink()
         raise
+
+
+ROOM_MARGIN = 1 << 18  # bytes kept free beyond a write's own: HDF5 adds metadata (a few kB) when it closes a file
+
+
+def ensure_room(path, nbytes: int, *, name=None):
+    """Raise an OSError naming ``path`` -- ENOSPC (disk or quota full) or EFBIG (the file-size
+    limit, ``ulimit -f``) -- unless ``nbytes`` more bytes (plus :data:`ROOM_MARGIN`) fit.
+
+    HDF5 cannot recover from a failed write: the library is left in a state where closing the
+    file, or the interpreter's exit, crashes the process (SIGSEGV).  Its writers therefore
+    check before each write that it will fit.  Another process filling the disk between the
+    check and the write is not covered.  ``name`` is the file named in the error (default
+    ``path``; e.g. the target of a temporary file)."""
+    import resource
+
+    path = Path(path)
+    need = int(nbytes) + ROOM_MARGIN
+    folder = path.parent if not path.is_dir() else path
+    try:
+        st = os.statvfs(folder)
+    except OSError:
+        return
+    if st.f_bavail * st.f_frsize < need:
+        raise OSError(errno.ENOSPC, f"{os.strerror(errno.ENOSPC)} ({st.f_bavail * st.f_frsize:,} bytes free, "
+                      f"about {need:,} needed)", str(name or path))
+    limit = resource.getrlimit(resource.RLIMIT_FSIZE)[0]
+    if limit != resource.RLIM_INFINITY:
+        size = path.stat().st_size if path.is_file() else 0
+        if size + need > limit:
+            raise OSError(errno.EFBIG, f"{os.strerror(errno.EFBIG)} (the file-size limit, ulimit -f, is {limit:,} "
+                          "bytes)", str(name or path))
+
+
+def file_error(exc: BaseException, path) -> OSError:
+    """``exc`` (an OSError without a file name, or an h5py error whose text carries the errno)
+    as an OSError naming ``path``: a full disk (ENOSPC), a quota, a file-size limit (EFBIG)
+    or an I/O error then reads "PATH: No space left on device"."""
+    code = getattr(exc, "errno", None)
+    if code is None:
+        m = re.search(r"errno = (\d+)", str(exc))
+        code = int(m.group(1)) if m else None
+    if code is None:  # no errno to go by: keep the library's words
+        return OSError(errno.EIO, " ".join(str(exc).split()) or type(exc).__name__, str(path))
+    return OSError(code, os.strerror(code), str(path))
 
 
 def write_text(path, text: str, *, encoding="utf-8") -> Path:
