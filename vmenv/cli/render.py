@@ -92,15 +92,16 @@ def run(args) -> int:
         raise UserError(f"--fps must be > 0, got {args.fps}")
     with io.open_trajectory(args.trajectory) as ds:
         ds = ds.load()
-    ks = list(range(0, ds.sizes["time"], args.every))
-    tissues = [io.read_frame(ds, k) for k in _bar(ks, "reading frames", args.quiet)]
-    times = ds["time"].values[ks]
-    values = [cell_values(t, args.color) for t in tissues]
-    centred = args.color in ("relative_pressure", "pressure")
-    frames = Frames(colour=args.color, limits=_limits(values, centred), extent=_extent(tissues),
-                    label=colourbar_label(args.color, ds.attrs) if args.color in QUANTITIES else None)
+    # the output folder is checked before the frames are read: a refused --out costs no work
     with OutputDir(args.out, overwrite=args.overwrite, inputs=[args.trajectory], command="vmenv render",
                    expected=("frame_*.png", "animation.gif")) as outdir:
+        ks = list(range(0, ds.sizes["time"], args.every))
+        tissues = [io.read_frame(ds, k) for k in _bar(ks, "reading frames", args.quiet)]
+        times = ds["time"].values[ks]
+        values = [cell_values(t, args.color) for t in tissues]
+        centred = args.color in ("relative_pressure", "pressure")
+        frames = Frames(colour=args.color, limits=_limits(values, centred), extent=_extent(tissues),
+                        label=colourbar_label(args.color, ds.attrs) if args.color in QUANTITIES else None)
         paths, gif = _render(args, outdir.path, plt, frames, ks, tissues, values, times)
     msg = f"vmenv render: wrote {len(paths)} frames to {outdir.target}"
     print(msg + (f"; {gif}" if gif else ""))
