@@ -15,6 +15,8 @@ from __future__ import annotations
 import numpy as np
 
 import vmenv
+from vmenv.kernels import mesh as km
+from vmenv.tissue.tissue import edge_shifts
 
 from .params import check_groups
 
@@ -130,12 +132,34 @@ def invariant_summaries(tissue0, frames, groups):
     lead = f.shape[:-2]
     flat = f.reshape(-1, f.shape[-2], 2)
     out = np.empty((flat.shape[0], 2 * G))
-    topo = tissue0.topology
+    geometry = _FrameGeometry(tissue0)
     for k, verts in enumerate(flat):
-        _, area, perim, _ = tissue0.with_topology(topo, verts).geometry()
+        area, perim = geometry(verts)
         out[k, :G] = np.bincount(groups, weights=area, minlength=G) / counts
         out[k, G:] = np.bincount(groups, weights=perim, minlength=G) / counts
     return out.reshape(lead[:-1] + (lead[-1] * 2 * G,)) if lead else out.ravel()
+
+
+class _FrameGeometry:
+    """Cell areas and perimeters of ``tissue0``'s cells at other vertex positions: what
+    ``tissue0.with_topology(tissue0.topology, verts).geometry()`` gives, without building
+    (and checking the parameters of) a Tissue per frame, which cost more than the
+    geometry itself in ABC and the synthetic likelihood (thousands of frames per run)."""
+
+    def __init__(self, tissue0):
+        topo = tissue0.topology
+        self.topo = topo
+        self.box = None if tissue0.box is None else np.asarray(tissue0.box, dtype=float)
+        self.ev = np.empty((topo.edges.shape[0], 4))
+        self.flags = np.empty(topo.n_cells, dtype=np.int8)
+
+    def __call__(self, verts):
+        topo = self.topo
+        verts = np.ascontiguousarray(verts, dtype=float)
+        area, perim = np.empty(topo.n_cells), np.empty(topo.n_cells)
+        km.geometry(verts, topo.edges, edge_shifts(verts, topo.edges, self.box, self.box is not None), topo.ptr,
+                    topo.he_edge, topo.he_sign, self.ev, area, perim, self.flags)
+        return area, perim
 
 
 def summary_names(n_obs, n_groups):

@@ -586,13 +586,39 @@ class Tissue(CellTissueBase):
         )
         if "border" in changes and changes["border"] != "driven" and "border_velocity" not in changes:
             kw["border_velocity"] = None
+        if changes and set(changes) <= set(self._params) and type(self) is Tissue:
+            return self._with_parameters(changes)
         kw.update({k: v for k, v in changes.items() if k != "vertices"})
         vertices = changes.get("vertices", self._v)
         geometry_changed = "vertices" in changes or "box" in changes
         return Tissue(vertices, None, _topology=self._topo, _validate=geometry_changed, **kw)
 
+    def _with_parameters(self, changes):
+        """replace() of cell parameters only: those are checked as the constructor checks
+        them, every other field is this tissue's, already checked.  A calibration makes one
+        such copy per forward run, where rebuilding every field cost more than a 16-cell run."""
+        nc = self._topo.n_cells
+        checks = {"K_A": dict(positive=True), "A0": {}, "K_L": dict(positive=True), "L0": dict(nonnegative=True)}
+        params = dict(self._params)
+        params.update({k: _as_parameter(k, v, nc, **checks[k]) for k, v in changes.items()})
+        _check_energy_scales(params["K_A"], params["A0"], params["K_L"], params["L0"], ("A0", "L0"))
+        return self._copy(_params=params)
+
+    def _copy(self, **fields):
+        """A copy with some internal fields replaced by values the caller has checked."""
+        new = object.__new__(Tissue)
+        new.__dict__.update(self.__dict__)
+        new.__dict__.update(fields)
+        return new
+
     def with_topology(self, topology: Topology, vertices, *, line_tension=None) -> "Tissue":
         """A copy on a new topology (after T1 transitions); parameters stay per cell."""
+        if topology is self._topo and line_tension is None and type(self) is Tissue \
+                and np.shape(vertices) == self._v.shape:
+            # the same cells at new positions (every run's last frame): only the positions
+            # and the edges' periodic images are new
+            v = _readonly(_as_vertices(vertices))
+            return self._copy(_v=v, _shifts=_readonly(edge_shifts(v, topology.edges, self._box, self._periodic)))
         lt = self._line_tension if line_tension is None else line_tension
         return Tissue(vertices, None, _topology=topology, _validate=False, box=self.box, K_A=self.K_A,
                       A0=self.A0, K_L=self.K_L, L0=self.L0, border=self._border, line_tension=lt,
