@@ -12,7 +12,7 @@ import os
 import gymnasium as gym
 import numpy as np
 
-import vmenv  # noqa: F401  (registers the vmenv/ environments)
+import vmenv  # registers the vmenv/ environments
 
 
 def main():
@@ -27,7 +27,7 @@ def main():
     env.action_space.seed(args.seed)
     obs, info = env.reset(seed=args.seed)
     names = env.unwrapped.observation_names
-    print("observation:", ", ".join(f"{n}={v:.3g}" for n, v in zip(names, obs)))
+    print("observation (scaled to order 1):", ", ".join(f"{n}={v:.3g}" for n, v in zip(names, obs)))
     total, pure = 0.0, []
     for step in range(args.steps):
         obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
@@ -37,7 +37,11 @@ def main():
             why = info.get("failure", "success" if info["is_success"] else "time limit")
             print(f"episode ended after {step + 1} steps ({why})")
             break
-    print(f"return {total:.3f}; final q = {obs[0]:.4f}; mean pure-gauge fraction of the actions {np.mean(pure):.3f}")
+    # obs[0] is q_mean scaled to order 1, (q - 3.81) / 0.1 (vmenv.envs.observations): the
+    # shape index itself comes from the tissue
+    q = vmenv.observables.shape_index(env.unwrapped.tissue)
+    print(f"return {total:.3f}; final shape index q = {q:.4f} (observed as {obs[0]:.3f}); mean pure-gauge fraction "
+          f"of the actions {np.mean(pure):.3f}")
     if args.out:
         import matplotlib.pyplot as plt
 
