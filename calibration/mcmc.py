@@ -32,6 +32,41 @@ class _WriterBackend(emcee.backends.HDFBackend):
     take the error for an empty file (and the run would start afresh)."""
 
     wait_s = 30.0
+    # steps are written in batches, at most this many seconds apart: emcee opens the file
+    # and checks it at every step otherwise (about 10 ms a step, 40% of a 16-cell demo's
+    # sampling time); a run killed between two writes resumes from the last one written
+    flush_s = 2.0
+
+    def save_step(self, state, accepted):
+        pending = self.__dict__.setdefault("_pending", [])
+        if not pending:
+            self._last_flush = time.monotonic()
+        pending.append((state.coords.copy(), state.log_prob.copy(),
+                        None if state.blobs is None else np.array(state.blobs), np.array(accepted),
+                        state.random_state))
+        if time.monotonic() - self._last_flush >= self.flush_s:
+            self.flush()
+
+    def flush(self):
+        """Write the buffered steps in one go (checked as emcee checks each step)."""
+        pending = self.__dict__.get("_pending")
+        if not pending:
+            return
+        coords, log_prob, blobs, accepted, rstate = pending[0]
+        self._check(emcee.State(coords, log_prob=log_prob, blobs=blobs, random_state=rstate), accepted)
+        with self.open("a") as f:
+            g = f[self.name]
+            it = int(g.attrs["iteration"])
+            n = len(pending)
+            g["chain"][it:it + n] = np.array([p[0] for p in pending])
+            g["log_prob"][it:it + n] = np.array([p[1] for p in pending])
+            if pending[0][2] is not None:
+                g["blobs"][it:it + n] = np.array([p[2] for p in pending])
+            g["accepted"][:] += np.sum([p[3] for p in pending], axis=0)
+            for i, v in enumerate(pending[-1][4]):
+                g.attrs[f"random_state_{i}"] = v
+            g.attrs["iteration"] = it + n
+        pending.clear()
 
     def open(self, mode="r"):
         t_end = time.monotonic() + self.wait_s
@@ -290,12 +325,16 @@ def run_ensembles(log_prob_fn, initial, n_steps, *, seed, backend=None, pool=Non
             continue
         sampler = emcee.EnsembleSampler(n_walk, ndim, log_prob_fn, pool=mapper, moves=moves, backend=be)
         bar = {"desc": f"{label + ': ' if label else ''}ensemble {k + 1}/{n_ens}"}
-        if starts[k] is None:
-            sampler.run_mcmc(None, remaining, progress=progress, progress_kwargs=bar)
-        else:
-            be.reset(n_walk, ndim)
-            _tag(path, k, seeds[k])
-            sampler.run_mcmc(starts[k], remaining, progress=progress, progress_kwargs=bar)
+        try:
+            if starts[k] is None:
+                sampler.run_mcmc(None, remaining, progress=progress, progress_kwargs=bar)
+            else:
+                be.reset(n_walk, ndim)
+                _tag(path, k, seeds[k])
+                sampler.run_mcmc(starts[k], remaining, progress=progress, progress_kwargs=bar)
+        finally:  # also on Ctrl-C: every step sampled is on disk
+            if isinstance(be, _WriterBackend):
+                be.flush()
     runtime = time.perf_counter() - t0
     run = _collect(backends, n_steps, names or [f"x{i}" for i in range(ndim)], runtime, seed)
     run.n_evaluations, run.n_failed = mapper.n_evaluations, mapper.n_failed
