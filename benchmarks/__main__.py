@@ -15,7 +15,7 @@ from pathlib import Path
 from . import common
 
 PIECES = ("engine", "work_precision", "scaling", "relaxation", "stiff_scale", "peers", "skips", "soak",
-          "ordinary_scenes", "fuzz")
+          "ordinary_scenes", "fuzz", "demo")
 
 
 def main(argv=None):
@@ -72,6 +72,9 @@ def main(argv=None):
         elif name == "ordinary_scenes":
             from . import ordinary_scenes as m
             res[name] = m.run(a.quick, a.out)
+        elif name == "demo":
+            from . import demo as m
+            res[name] = m.run(a.quick)
         elif name == "fuzz":
             from . import fuzz as m
             res[name] = m.run(3 if a.quick else 10)

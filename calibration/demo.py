@@ -44,10 +44,19 @@ from . import data, diagnostics as diag, likelihood, mcmc, params, regauge
 from .forward import RelaxationModel, invariant_summaries
 from .problem import B_RANGE, LOGK_RANGE, build_problem, find_map, laplace_cov
 
-FULL_BUDGET = dict(rtol=1e-5, gf=(4, 12, 400, 100), logkb=(4, 12, 300, 50), raw=(4, 12, 200, 50),
-                   abc=(100, 30, 150000), sl_trials=10)
+# (ensembles, walkers, steps, burn-in) per coordinate system; ABC (ESS per generation,
+# generations, simulations).  Sized so the quick demo takes under a minute of CPU and the
+# full one about three (the README quotes them, `python -m benchmarks --only demo` measures
+# them).  The gauge-fixed chains stay longer than emcee's 50 autocorrelation times (with 6
+# walkers instead of 8 tau grows from about 5 to 7 steps, and they fall short).  ABC's budget
+# is the largest cost per result: the quick demo's stops on its budget, before epsilon
+# reaches the distance of simulations at the truth, and says so; the full one goes further.
+FULL_BUDGET = dict(rtol=1e-5, gf=(4, 8, 300, 50), logkb=(4, 12, 200, 50), raw=(4, 12, 100, 30),
+                   abc=(50, 30, 40000), sl_trials=10)
 QUICK_BUDGET = dict(rtol=1e-4, gf=(4, 8, 300, 30), logkb=(4, 10, 60, 10), raw=(4, 10, 40, 10),
-                    abc=(60, 30, 40000), sl_trials=5)
+                    abc=(30, 30, 10000), sl_trials=5)
+# draws kept in the gauge-fixed DataTree's predictive groups (one forward run each)
+PREDICTIVE_DRAWS = 1000
 
 # ABC samples the prior directly; stiffnesses near the edges of LOGK_RANGE with extreme B make
 # many meshes fail, so its prior on log K_A is narrower (stated in the report).
@@ -89,8 +98,38 @@ RUN_LABELS = {"gauge_fixed": "gauge-fixed", "logkb": "log K-B", "raw": "raw"}
 N_STAGES = 8
 
 
-def _stage(k, text, t_start):
-    print(f"{k}/{N_STAGES} {text}... [{time.perf_counter() - t_start:.0f} s]", flush=True)
+class _Stages:
+    """Prints one line per stage (with the wall time so far) and records each stage's wall
+    and CPU seconds for ``report.json``'s ``timing``.  CPU is this process's plus that of
+    the pool workers once they have ended (``RUSAGE_CHILDREN``): per stage it covers this
+    process only, which with ``--workers 1`` is all of it."""
+
+    def __init__(self):
+        self.t0, self.c0 = time.perf_counter(), time.process_time()
+        self.rows = []
+
+    def __call__(self, k, text):
+        self._close()
+        print(f"{k}/{N_STAGES} {text}... [{time.perf_counter() - self.t0:.0f} s]", flush=True)
+        self.rows.append({"stage": k, "text": text, "wall_s": -time.perf_counter(), "cpu_s": -time.process_time()})
+
+    def _close(self):
+        if self.rows and self.rows[-1]["wall_s"] < 0:
+            self.rows[-1]["wall_s"] += time.perf_counter()
+            self.rows[-1]["cpu_s"] += time.process_time()
+
+    def report(self, children_cpu_s):
+        self._close()
+        return {"stages": self.rows, "wall_s": time.perf_counter() - self.t0,
+                "cpu_s_this_process": time.process_time() - self.c0, "cpu_s_pool_workers": children_cpu_s,
+                "note": "per-stage cpu_s is this process only; cpu_s_pool_workers is the workers' total"}
+
+
+def _children_cpu_s():
+    import resource
+
+    r = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return r.ru_utime + r.ru_stime
 
 
 def _note(text):
@@ -110,6 +149,21 @@ def _engine_cache_is_warm():
         return False
 
 
+def _pool(workers, posts, ds):
+    """The worker processes, forked once this process has run every kind of evaluation they
+    will make (a likelihood evaluation in each coordinate system, a summary simulation), so
+    they inherit the compiled kernels instead of each loading or compiling them again."""
+    if workers <= 1:
+        return None
+    import multiprocessing as mp
+
+    K = np.asarray(ds.truth["K_A"])
+    theta = posts["logkb"].param.from_logkb(np.log(K), K * np.asarray(ds.truth["A0"]))
+    posts["logkb"].silenced()(theta)
+    invariant_summaries(ds.tissue0, ds.frames, ds.groups)
+    return mp.get_context("fork").Pool(workers)
+
+
 def _failure_note(label, n_failed, n_total, what="likelihood evaluations", fate="counted as -inf"):
     return (f"{label} run: {n_failed:,} of {n_total:,} {what} ({100 * n_failed / max(n_total, 1):.2g}%) hit a "
             f"forward-model failure and {fate}: proposals the engine could not simulate (the mesh became "
@@ -126,24 +180,21 @@ def _tau_note(c):
 def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
     """Run the demonstration; returns the report dict (also written to out/report.json).
     ``shown`` is the folder that messages name (where ``out`` ends up, if the caller moves it)."""
-    t_start = time.perf_counter()
+    stage = _Stages()
+    children0 = _children_cpu_s()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     budget = QUICK_BUDGET if quick else FULL_BUDGET
     cfg = dict(data.QUICK if quick else data.DEFAULT)
     if not _engine_cache_is_warm():
         print("compiling the engine's kernels (first run only, ~15 s; cached for the next runs)...", flush=True)
-    _stage(1, f"synthetic data ({cfg['n_cells']} cells, {len(cfg['times'])} frames)", t_start)
+    stage(1, f"synthetic data ({cfg['n_cells']} cells, {len(cfg['times'])} frames)")
     ds = data.synthetic_dataset(**cfg)
     data.save_dataset(ds, out / "data.npz")
     like, pars, priors, posts = build_problem(ds, budget["rtol"])
     gf = pars["gauge_fixed"]
     truth_id = ds.truth_identifiable()
     pool = None
-    if workers > 1:
-        import multiprocessing as mp
-
-        pool = mp.get_context("fork").Pool(workers)
     report = {"config": {"quick": quick, "seed": seed, "workers": workers, "data": cfg, "budget": budget,
                          "n_vertices": ds.tissue0.n_vertices}}
     failures = report["forward_model_failures"] = {
@@ -152,7 +203,7 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
                    "proposal; ABC: a rejected particle), over every worker"}
     try:
         # starting points: MAP + Laplace in gauge-fixed coordinates (from the prior centre)
-        _stage(2, "starting point: MAP and Laplace approximation in gauge-fixed coordinates", t_start)
+        stage(2, "starting point: MAP and Laplace approximation in gauge-fixed coordinates")
         t0 = time.perf_counter()
         x0 = np.array([np.mean(LOGK_RANGE)] * ds.n_groups + [0.0] * (ds.n_groups - 1))
         post_map = posts["gauge_fixed"].silenced()  # serial: its own counters are the totals
@@ -163,11 +214,12 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
         failures["map"] = {"n_evaluations": post_map.n_calls, "n_failed": post_map.n_failed}
         if post_map.n_failed:
             _note(_failure_note("MAP search", post_map.n_failed, post_map.n_calls, "posterior evaluations"))
+        pool = _pool(workers, posts, ds)
         runs, dts = {}, {}
         for k, key in enumerate(("gauge_fixed", "logkb", "raw")):
             n_ens, n_walk, n_steps, burn = budget["gf" if key == "gauge_fixed" else key]
-            _stage(3 + k, f"emcee, {RUN_LABELS[key]} coordinates ({n_ens} ensembles x {n_walk} walkers x "
-                          f"{n_steps} steps)", t_start)
+            stage(3 + k, f"emcee, {RUN_LABELS[key]} coordinates ({n_ens} ensembles x {n_walk} walkers x "
+                         f"{n_steps} steps)")
             init = gf_initial(x_map, cov, n_ens, n_walk, seed + 10 + k)
             if key != "gauge_fixed":
                 init = ridge_initial(pars[key], gf, init, seed + 20 + k)
@@ -186,10 +238,10 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
             failures[key] = {"n_evaluations": runs[key].n_evaluations, "n_failed": runs[key].n_failed}
             if key == "gauge_fixed":
                 # the modeller's groups (log_likelihood, posterior_predictive, observed_data,
-                # prior) for az.loo / az.plot_ppc; thinned to at most ~3000 draws to keep the
-                # file small (every walker stays a chain)
+                # prior) for az.loo / az.plot_ppc; thinned to at most ~PREDICTIVE_DRAWS draws to
+                # keep the file small and the forward runs few (every walker stays a chain)
                 draws = n_ens * n_walk * (n_steps - burn)
-                dts[key] = diag.to_datatree(runs[key], pars[key], burn=burn, thin=max(1, -(-draws // 3000)),
+                dts[key] = diag.to_datatree(runs[key], pars[key], burn=burn, thin=max(1, -(-draws // PREDICTIVE_DRAWS)),
                                             posterior=posts[key].silenced(), prior=priors[key], seed=seed)
             else:
                 dts[key] = diag.to_datatree(runs[key], pars[key], burn=burn, prior=priors[key], seed=seed)
@@ -205,7 +257,7 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
                                    moves=[(emcee.moves.DEMove(), 0.8), (emcee.moves.DESnookerMove(), 0.2)],
                                    names=pars["logkb"].names, label="log K-B small start", warn_failures=False)
         failures["logkb_small_start"] = {"n_evaluations": small.n_evaluations, "n_failed": small.n_failed}
-        _stage(6, "diagnostics (R-hat, ESS, the ridge and its collapse), tables and figures", t_start)
+        stage(6, "diagnostics (R-hat, ESS, the ridge and its collapse), tables and figures")
         report.update(_mcmc_report(runs, dts, pars, priors, budget, truth_id, ds, out, small))
         for key, run in runs.items():
             notes = [run.failure_summary(RUN_LABELS[key])] if run.n_failed else []
@@ -215,8 +267,8 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
             if notes:
                 _note("; ".join(notes))
         n_part, n_gen, _ = budget["abc"]
-        _stage(7, f"ABC-SMC on gauge-invariant summaries (ESS {n_part} per generation, up to {n_gen} generations "
-                  f"or {budget['abc'][2]:,} simulations; adaptive distance, local kernel)", t_start)
+        stage(7, f"ABC-SMC on gauge-invariant summaries (ESS {n_part} per generation, up to {n_gen} generations "
+                 f"or {budget['abc'][2]:,} simulations; adaptive distance, local kernel)")
         gfc = report["coordinate_systems"]["gauge_fixed"]
         lkc = report["coordinate_systems"]["logkb"]
         emcee_cost = {"emcee_gauge_fixed_evals_per_ess": gfc["n_evals"] / min(gfc["ess"].values()),
@@ -231,14 +283,15 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
             notes.append(("it " if notes else "ABC run: ") + report["abc"]["stop_reason"])
         if notes:
             _note("; ".join(notes))
-        _stage(8, "synthetic likelihood and likelihood slices", t_start)
+        stage(8, "synthetic likelihood and likelihood slices")
         report["synthetic_likelihood"] = _sl_report(ds, budget, seed)
         report["likelihood_slices"] = _slices(posts["logkb"], ds, out)
     finally:
         if pool is not None:
             pool.close()
             pool.join()
-    report["runtime_s"] = time.perf_counter() - t_start
+    report["timing"] = stage.report(_children_cpu_s() - children0)
+    report["runtime_s"] = report["timing"]["wall_s"]
     write_json(out / "report.json", report)
     _print_report(report, Path(shown) if shown is not None else out)
     return report
