@@ -420,6 +420,14 @@ def pair_plot(samples, names, *, truth=None, title=None, max_points=4000, seed=0
                 ax.set_xlabel(names[j])
             if j == 0 and i > 0:
                 ax.set_ylabel(names[i])
+            if i == j:
+                ax.set_ylabel("count" if j == 0 else "")
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], ls="", marker="s", color=color, alpha=0.7, label=f"posterior samples ({s.shape[0]:,})")]
+    if truth is not None:
+        handles.append(Line2D([], [], color="k", marker="+", ms=10, lw=1, label="truth"))
+    axes[0, k - 1].legend(handles=handles, loc="upper right", fontsize=8, frameon=False)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
@@ -458,7 +466,7 @@ def ridge_plot(raw_before, raw_after, truth_K, truth_A0, *, ax=None, max_points=
 def trace_plot(run, names, *, burn=0, title=None):
     """Trace of every walker of every ensemble (one colour per ensemble)."""
     k = len(names)
-    fig = figure(figsize=(8, 1.6 * k))
+    fig = figure(figsize=(9.5, 1.6 * k))
     axes = fig.subplots(k, 1, sharex=True, squeeze=False)
     for i in range(k):
         ax = axes[i, 0]
@@ -468,6 +476,13 @@ def trace_plot(run, names, *, burn=0, title=None):
             ax.axvline(burn, color="k", ls=":", lw=1)
         ax.set_ylabel(names[i])
     axes[-1, 0].set_xlabel("step")
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], color=f"C{e}", lw=1.5, label=f"ensemble {e + 1} (every walker)")
+               for e in range(run.n_ensembles)]
+    if burn:
+        handles.append(Line2D([], [], color="k", ls=":", lw=1, label="end of burn-in"))
+    axes[0, 0].legend(handles=handles, loc="upper left", bbox_to_anchor=(1.01, 1.0), fontsize=7, frameon=False)
     if title:
         fig.suptitle(title)
     fig.tight_layout()
