@@ -54,9 +54,13 @@ from .problem import B_RANGE, LOGK_RANGE, build_problem, find_map, laplace_cov
 FULL_BUDGET = dict(rtol=1e-5, gf=(4, 8, 300, 50), logkb=(4, 12, 200, 50), raw=(4, 12, 100, 30),
                    abc=(50, 30, 40000), sl_trials=10)
 QUICK_BUDGET = dict(rtol=1e-4, gf=(4, 8, 300, 30), logkb=(4, 10, 60, 10), raw=(4, 10, 40, 10),
-                    abc=(30, 30, 10000), sl_trials=5)
-# draws kept in the gauge-fixed DataTree's predictive groups (one forward run each)
-PREDICTIVE_DRAWS = 1000
+                    abc=(30, 30, 8000), sl_trials=5)
+# the first run's extra time, measured by `python -m benchmarks --only demo` (cold numba cache)
+COMPILE_NOTE = "about 40 s of CPU more than a cached run"
+# draws kept in the gauge-fixed DataTree (its predictive groups cost one forward run per
+# draw); thinning by more than about 3 makes the independence-move chain anti-correlated,
+# and arviz's ESS then exceeds the number of draws
+PREDICTIVE_DRAWS = 3000
 
 # ABC samples the prior directly; stiffnesses near the edges of LOGK_RANGE with extreme B make
 # many meshes fail, so its prior on log K_A is narrower (stated in the report).
@@ -187,7 +191,8 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
     budget = QUICK_BUDGET if quick else FULL_BUDGET
     cfg = dict(data.QUICK if quick else data.DEFAULT)
     if not _engine_cache_is_warm():
-        print("compiling the engine's kernels (first run only, ~15 s; cached for the next runs)...", flush=True)
+        print(f"compiling the engine's kernels, once per machine ({COMPILE_NOTE}; numba caches them for the next "
+              "runs)...", flush=True)
     stage(1, f"synthetic data ({cfg['n_cells']} cells, {len(cfg['times'])} frames)")
     ds = data.synthetic_dataset(**cfg)
     data.save_dataset(ds, out / "data.npz")

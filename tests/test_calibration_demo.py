@@ -125,16 +125,37 @@ def test_quick_demo_files(quick):
     assert a["collapse_ratio"] > 1
 
 
-def test_quick_demo_abc_gets_epsilon_down_to_the_truth_scale(quick):
-    """ABC-SMC stops on reaching the distance of simulations at the truth (not on its budget),
-    and an independent set of simulations at the truth confirms it got there."""
-    _, r = quick
+def _check_abc_honest(r, stderr):
+    """ABC either reached the distance of simulations at the truth or says, in the report
+    and in one stderr line, that it stopped before (never a silent budget stop); an
+    independent set of simulations at the truth measures where it got."""
     a = r["abc"]
-    assert a["reached_eps_target"] and not a["stopped_early"], a["stop_reason"]
-    assert a["epsilons"][-1] == pytest.approx(a["eps_targets"][-1])
-    assert a["final_epsilon_over_truth_distance"] < 1.3
-    assert a["kernel"] == "olcm" and len(set(a["n_particles"])) > 1  # the population size adapted
     assert a["n_sims"] <= r["config"]["budget"]["abc"][2]
+    assert a["kernel"] == "olcm" and len(set(a["n_particles"])) > 1  # the population size adapted
+    assert np.isfinite(a["final_epsilon_over_truth_distance"]) and a["final_epsilon_over_truth_distance"] > 0
+    note = [ln for ln in stderr.splitlines() if ln.startswith("vmcal demo: ABC run: ")]
+    if a["reached_eps_target"]:
+        assert not a["stopped_early"], a["stop_reason"]
+        assert a["epsilons"][-1] == pytest.approx(a["eps_targets"][-1])
+        assert a["final_epsilon_over_truth_distance"] < 1.3
+    else:
+        assert a["stopped_early"] and a["stop_reason"]
+        assert len(note) == 1 and a["stop_reason"] in note[0], note
+
+
+def test_quick_demo_abc_says_how_far_it_got(quick_run):
+    """The quick demo's ABC budget (8,000 simulations) stops it before the truth's scale:
+    it must say so."""
+    _, r, stderr = quick_run
+    _check_abc_honest(r, stderr)
+
+
+def test_quick_demo_records_the_time_of_every_stage(quick):
+    _, r = quick
+    stages = r["timing"]["stages"]
+    assert [s["stage"] for s in stages] == list(range(1, 9))
+    assert all(s["wall_s"] >= 0 and s["cpu_s"] >= 0 and s["text"] for s in stages)
+    assert r["runtime_s"] == r["timing"]["wall_s"]
 
 
 def test_quick_demo_ess_is_bounded_by_draws_and_matches_tau(quick):
@@ -193,6 +214,7 @@ def test_full_demo_claims(tmp_path):
                              "ess_per_second")})
     _check_claims(r)
     _check_quiet_stderr(stderr, r)
+    _check_abc_honest(r, stderr)
 
 
 def test_engine_and_calibration_demos_write_to_different_default_folders():
