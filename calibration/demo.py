@@ -45,18 +45,19 @@ from .forward import RelaxationModel, invariant_summaries
 from .problem import B_RANGE, LOGK_RANGE, build_problem, find_map, laplace_cov
 
 # (ensembles, walkers, steps, burn-in) per coordinate system; ABC (ESS per generation,
-# generations, simulations).  Sized so the quick demo takes under a minute of CPU and the
-# full one about three (the README quotes them, `python -m benchmarks --only demo` measures
-# them).  The gauge-fixed chains stay longer than emcee's 50 autocorrelation times (with 6
-# walkers instead of 8 tau grows from about 5 to 7 steps, and they fall short).  ABC's budget
+# generations, simulations).  Sized so the quick demo takes about a minute of CPU and the
+# full one about two and a half minutes of wall time on two cores (the README quotes them,
+# `python -m benchmarks --only demo` measures them).  The gauge-fixed chains stay longer
+# than emcee's 50 autocorrelation times: about 5 steps in the quick demo (with 6 walkers
+# instead of 8 it grows to 7 and they fall short), 8.4 in the full one (300 steps fell short).  ABC's budget
 # is the largest cost per result: the quick demo's stops on its budget, before epsilon
 # reaches the distance of simulations at the truth, and says so; the full one goes further.
-FULL_BUDGET = dict(rtol=1e-5, gf=(4, 8, 300, 50), logkb=(4, 12, 200, 50), raw=(4, 12, 100, 30),
+FULL_BUDGET = dict(rtol=1e-5, gf=(4, 8, 500, 50), logkb=(4, 12, 200, 50), raw=(4, 12, 100, 30),
                    abc=(50, 30, 40000), sl_trials=10)
 QUICK_BUDGET = dict(rtol=1e-4, gf=(4, 8, 300, 30), logkb=(4, 10, 60, 10), raw=(4, 10, 40, 10),
                     abc=(30, 30, 8000), sl_trials=5)
 # the first run's extra time, measured by `python -m benchmarks --only demo` (cold numba cache)
-COMPILE_NOTE = "about 40 s of CPU more than a cached run"
+COMPILE_NOTE = "about 30 s of CPU more than a cached run"
 # draws kept in the gauge-fixed DataTree (its predictive groups cost one forward run per
 # draw); thinning by more than about 3 makes the independence-move chain anti-correlated,
 # and arviz's ESS then exceeds the number of draws
