@@ -57,7 +57,7 @@ FULL_BUDGET = dict(rtol=1e-5, gf=(4, 8, 500, 50), logkb=(4, 12, 200, 50), raw=(4
 QUICK_BUDGET = dict(rtol=1e-4, gf=(4, 8, 300, 30), logkb=(4, 10, 60, 10), raw=(4, 10, 40, 10),
                     abc=(30, 30, 8000), sl_trials=5)
 # the first run's extra time, measured by `python -m benchmarks --only demo` (cold numba cache)
-COMPILE_NOTE = "about 30 s of CPU more than a cached run"
+COMPILE_NOTE = "about 35 s of CPU more than a cached run"
 # draws kept in the gauge-fixed DataTree (its predictive groups cost one forward run per
 # draw); thinning by more than about 3 makes the independence-move chain anti-correlated,
 # and arviz's ESS then exceeds the number of draws
