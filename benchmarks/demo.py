@@ -82,7 +82,7 @@ def _notebook(tmp, env):
             "cpu_s": cpu, "stages": _stages(report)}
 
 
-def run(quick=False, out=None):
+def run(quick=False):
     """Measure and print; returns the figures for results.json."""
     res = {"load_average_before": os.getloadavg()}
     env = dict(os.environ, PYTHONPATH=str(ROOT))
