@@ -36,6 +36,7 @@ import emcee
 import numpy as np
 
 from vmenv.data.atomic import savefig, write_text
+from vmenv.data.provenance import provenance
 from vmenv.errors import InputError
 from vmenv.data.jsonio import write_json
 
@@ -56,8 +57,6 @@ FULL_BUDGET = dict(rtol=1e-5, gf=(4, 8, 500, 50), logkb=(4, 12, 200, 50), raw=(4
                    abc=(50, 30, 40000), sl_trials=10)
 QUICK_BUDGET = dict(rtol=1e-4, gf=(4, 8, 300, 30), logkb=(4, 10, 60, 10), raw=(4, 10, 40, 10),
                     abc=(30, 30, 8000), sl_trials=5)
-# the first run's extra time, measured by `python -m benchmarks --only demo` (cold numba cache)
-COMPILE_NOTE = "about 35 s of CPU more than a cached run"
 # draws kept in the gauge-fixed DataTree (its predictive groups cost one forward run per
 # draw); thinning by more than about 3 makes the independence-move chain anti-correlated,
 # and arviz's ESS then exceeds the number of draws
@@ -143,17 +142,6 @@ def _note(text):
     print(f"vmcal demo: {text}", file=sys.stderr, flush=True)
 
 
-def _engine_cache_is_warm():
-    """Does numba's on-disk cache hold the compiled dopri5 loop (the first kernel the demo
-    needs) for the current source?  False when it is cold or cannot be read."""
-    try:
-        from vmenv.kernels import stepper
-
-        return bool(stepper.dopri5._cache._cache_file._load_index())
-    except Exception:  # numba internals: if they change, say "compiling" rather than fail
-        return False
-
-
 def _pool(workers, posts, ds):
     """The worker processes, forked once this process has run every kind of evaluation they
     will make (a likelihood evaluation in each coordinate system, a summary simulation), so
@@ -191,9 +179,6 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
     out.mkdir(parents=True, exist_ok=True)
     budget = QUICK_BUDGET if quick else FULL_BUDGET
     cfg = dict(data.QUICK if quick else data.DEFAULT)
-    if not _engine_cache_is_warm():
-        print(f"compiling the engine's kernels, once per machine ({COMPILE_NOTE}; numba caches them for the next "
-              "runs)...", flush=True)
     stage(1, f"synthetic data ({cfg['n_cells']} cells, {len(cfg['times'])} frames)")
     ds = data.synthetic_dataset(**cfg)
     data.save_dataset(ds, out / "data.npz")
@@ -202,7 +187,8 @@ def run_demo(out, *, quick=False, seed=0, workers=1, progress=True, shown=None):
     truth_id = ds.truth_identifiable()
     pool = None
     report = {"config": {"quick": quick, "seed": seed, "workers": workers, "data": cfg, "budget": budget,
-                         "n_vertices": ds.tissue0.n_vertices}}
+                         "n_vertices": ds.tissue0.n_vertices},
+              "provenance": provenance(packages=("emcee", "arviz", "h5py", "xarray"))}
     failures = report["forward_model_failures"] = {
         "meaning": "evaluations whose forward run failed (the engine could not simulate the proposal: invalid "
                    "mesh or step-size underflow); each counted as log-likelihood -inf (emcee: a rejected "

@@ -13,7 +13,7 @@ import os
 import sys
 
 QUIET_VARIABLE = "VMENV_QUIET"
-MESSAGE = "vmenv: compiling kernels (once per machine, cached) ..."
+MESSAGE = "vmenv: compiling kernels, once per machine (about 30 s of CPU; numba caches them) ..."
 _done = False
 
 
