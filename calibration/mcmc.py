@@ -25,6 +25,7 @@ import h5py
 import numpy as np
 
 from vmenv.data import safefile
+from vmenv.data.atomic import pid_alive
 from vmenv.errors import InputError
 
 from .likelihood import ForwardModelWarning, Posterior
@@ -534,7 +535,7 @@ class BackendLock:
                 fd = os.open(self.lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
             except FileExistsError:
                 pid, host = self._holder()
-                if pid is not None and host == socket.gethostname() and not _alive(pid):
+                if pid is not None and host == socket.gethostname() and not pid_alive(pid):
                     with contextlib.suppress(FileNotFoundError):
                         self.lock.unlink()  # stale: its writer died
                     continue
@@ -566,15 +567,6 @@ class BackendLock:
         self.release()
         return False
 
-
-def _alive(pid):
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def _mark_running(path: Path, n_steps, fingerprint):

@@ -40,6 +40,7 @@ import sys
 import uuid
 from pathlib import Path
 
+from ..data.atomic import pid_alive
 from . import UserError
 
 MANIFEST = ".vmenv-output.json"
@@ -92,15 +93,6 @@ def _foreign_entries(folder, manifest):
     return [e for e in _entries(folder) if e != MANIFEST and e not in files and e not in parents
             and not any(fnmatch.fnmatchcase(e, pat) for pat in expected) and not _ATOMIC_TMP.match(Path(e).name)]
 
-
-def _pid_alive(pid):
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 def _exchange(a, b) -> bool:
@@ -315,7 +307,7 @@ def _litter(target: Path):
     out = []
     for p in target.parent.iterdir() if target.parent.is_dir() else ():
         m = pattern.match(p.name)
-        if not m or p.is_symlink() or not p.is_dir() or (int(m.group(1)) != os.getpid() and _pid_alive(int(m.group(1)))):
+        if not m or p.is_symlink() or not p.is_dir() or (int(m.group(1)) != os.getpid() and pid_alive(int(m.group(1)))):
             continue
         manifest = read_manifest(p)
         if manifest is None or manifest.get("target") != target.name or _foreign_entries(p, manifest):

@@ -172,3 +172,15 @@ def write_json(path, obj, *, indent=2, default=None) -> Path:
     from .jsonio import write_json as _write_json
 
     return _write_json(path, obj, indent=indent, default=default)
+
+
+def pid_alive(pid: int) -> bool:
+    """Whether process ``pid`` of this machine still runs (a lock or a temporary output whose
+    writer is gone may be taken over or cleaned)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # it exists, owned by someone else
+        return True
+    return True
