@@ -36,7 +36,7 @@ import emcee
 import numpy as np
 
 from vmenv.data.atomic import savefig, write_text
-from vmenv.errors import InputError
+from vmenv import validate
 from vmenv.data.jsonio import write_json
 
 from . import abc as abcmod
@@ -87,6 +87,7 @@ def _identifiable_vars(par):
 
 RUN_LABELS = {"gauge_fixed": "gauge-fixed", "logkb": "log K-B", "raw": "raw"}
 N_STAGES = 8
+MAX_WORKERS = 1024  # processes of the likelihood pool
 
 
 def _stage(k, text, t_start):
@@ -532,9 +533,10 @@ def add_arguments(p):
 
 
 def run(args):
+    # every argument checked before any work (a bad seed used to fail after the first stage)
     workers = args.workers if args.workers is not None else (1 if args.quick else 2)
-    if workers < 1:
-        raise InputError(f"--workers must be >= 1, got {workers}")
+    validate.integer("--workers", workers, minimum=1, maximum=MAX_WORKERS)
+    validate.integer("--seed", args.seed, minimum=0, maximum=2**32 - 1)
     from vmenv.cli import OutputDir
 
     # a non-empty folder only with --overwrite, and then swapped in whole at the end

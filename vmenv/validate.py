@@ -30,12 +30,20 @@ from .errors import InputError
 
 __all__ = [
     "EPS", "MIN_RTOL", "MAX_SCALE", "number", "finite", "positive", "nonnegative", "in_range", "integer",
-    "tolerance", "scale", "finite_array", "one_of", "instance",
+    "tolerance", "scale", "finite_array", "one_of", "instance", "times", "memory", "memory_limit",
+    "INT64_MIN", "INT64_MAX", "MAX_CELLS", "MAX_ITERATIONS",
 ]
 
 EPS = float(np.finfo(np.float64).eps)
 MIN_RTOL = 1e-14
 MAX_SCALE = 1e100
+INT64_MIN, INT64_MAX = -(2**63), 2**63 - 1
+# Upper bounds of what a call may ask for, so that a mistyped size ends at once, not after hours:
+# a million cells is far above every study of the project (tessellated in about a minute)...
+MAX_CELLS = 1_000_000
+# ... and a million iterations of a generator's or an environment's inner loop (Lloyd steps,
+# settle steps, substeps) is far beyond where any of them stops changing anything
+MAX_ITERATIONS = 1_000_000
 
 
 def _prefix(where):
@@ -102,14 +110,17 @@ def in_range(name, value, lo=None, hi=None, *, where="", closed=(True, True)) ->
 
 
 def integer(name, value, *, where="", minimum=None, maximum=None) -> int:
-    """An integer (Python or numpy; not bool, not a float such as 3.0) within the bounds."""
+    """An integer (Python or numpy; not bool, not a float such as 3.0) within the bounds, and
+    always within int64 (the compiled loops take int64: a larger one is a typing error there)."""
     if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
         raise InputError(f"{_prefix(where)}{name} must be an integer, got {_show(value)} ({type(value).__name__})")
     n = int(value)
-    if minimum is not None and n < minimum:
-        raise InputError(f"{_prefix(where)}{name} must be >= {minimum}, got {n}")
-    if maximum is not None and n > maximum:
-        raise InputError(f"{_prefix(where)}{name} must be <= {maximum}, got {n}")
+    low = INT64_MIN if minimum is None else max(minimum, INT64_MIN)
+    high = INT64_MAX if maximum is None else min(maximum, INT64_MAX)
+    if n < low:
+        raise InputError(f"{_prefix(where)}{name} must be >= {low}, got {_show(n)}")
+    if n > high:
+        raise InputError(f"{_prefix(where)}{name} must be <= {high}, got {_show(n)}")
     return n
 
 
@@ -176,3 +187,49 @@ def instance(name, value, types, *, where="", what=None):
         wanted = what or " or ".join(t.__name__ for t in (types if isinstance(types, tuple) else (types,)))
         raise InputError(f"{_prefix(where)}{name} must be {wanted}, got {type(value).__name__}")
     return value
+
+
+def times(name, value, lo, hi, *, where="") -> np.ndarray:
+    """A non-empty list of finite, strictly increasing times inside [lo, hi] (a float64 array)."""
+    a = finite_array(name, value, where=where).ravel()
+    if a.size == 0:
+        raise InputError(f"{_prefix(where)}{name} is empty; give at least one time")
+    down = np.flatnonzero(np.diff(a) <= 0)
+    if down.size:
+        k = int(down[0]) + 1
+        raise InputError(f"{_prefix(where)}{name} must increase strictly, but entry {k} ({a[k]:g}) follows {a[k - 1]:g}")
+    slack = 1e-12 * max(1.0, abs(hi))
+    outside = np.flatnonzero((a < lo) | (a > hi + slack))
+    if outside.size:
+        k = int(outside[0])
+        raise InputError(f"{_prefix(where)}{name} entry {k} ({a[k]:g}) is outside [{lo:g}, {hi:g}]")
+    return a
+
+
+def memory_limit() -> int:
+    """Bytes one array a call asks for may take: the machine's physical memory (anything larger
+    could only swap or be killed), or 64 GiB where the system does not say."""
+    import os
+
+    try:
+        return int(os.sysconf("SC_PAGE_SIZE")) * int(os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, ValueError, OSError):
+        return 64 * 2**30
+
+
+def _bytes(n):
+    for unit, size in (("TiB", 2**40), ("GiB", 2**30), ("MiB", 2**20), ("KiB", 2**10)):
+        if n >= size:
+            return f"{n / size:.3g} {unit}"
+    return f"{int(n)} bytes"
+
+
+def memory(what, n_bytes, *, where="", hint="") -> int:
+    """``n_bytes`` (what ``what`` would allocate) if it fits in :func:`memory_limit`, else an
+    InputError naming the size asked for and the limit, before anything is allocated."""
+    limit = memory_limit()
+    if not n_bytes <= limit:
+        more = f"; {hint}" if hint else ""
+        raise InputError(f"{_prefix(where)}{what} would take {_bytes(n_bytes)}, more than this machine's memory "
+                         f"({_bytes(limit)}){more}")
+    return int(n_bytes)

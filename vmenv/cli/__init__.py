@@ -7,10 +7,12 @@ stays fast to start.  A subcommand module provides ``add_arguments(parser)`` and
 Every failure is one line on stderr, never a traceback (:func:`guarded`, shared with ``vmcal``):
 
 * exit 2, ``PROG: error: ...``: the user's input is wrong: a :class:`UserError`, a
-  :class:`vmenv.errors.InputError` (vmenv's own checks of arguments, files and tissues), a
-  missing or unwritable file (an ``OSError`` naming its file), or a scene that cannot be
-  simulated (:class:`vmenv.errors.SimulationError`: the scene's parameters or step make the
-  run fail; the message gives the cause);
+  :class:`vmenv.errors.InputError` or a subclass (vmenv's own checks of arguments, files and
+  tissues, e.g. :class:`vmenv.gauge.GaugeSymmetryBroken`), a missing or unwritable file (an
+  ``OSError`` naming its file, or one of a full disk, a quota, a read-only file system or a
+  refused permission), or a scene that cannot be simulated
+  (:class:`vmenv.errors.SimulationError`: the scene's parameters or step make the run fail;
+  the message gives the cause);
 * exit 1, ``PROG: internal error: ...``: anything else is a bug in vmenv; the line asks for a
   report, and ``VMENV_DEBUG=1`` prints the traceback too;
 * exit 130 on Ctrl-C.
@@ -26,6 +28,7 @@ as a program killed by SIGPIPE does.
 from __future__ import annotations
 
 import argparse
+import errno
 import importlib
 import os
 import shutil
@@ -51,6 +54,11 @@ EXIT_USER, EXIT_BUG, EXIT_INTERRUPTED = 2, 1, 130
 DEBUG_VARIABLE = "VMENV_DEBUG"
 REPORT_HINT = ("this is a bug in vmenv: please report it (the command line and this message) on the vmenv "
                f"issue tracker; {DEBUG_VARIABLE}=1 prints the traceback")
+
+
+# the machine's state, not vmenv's: a full disk or quota, a file too large for the limit, a
+# read-only file system, no permission (even when the library reporting it names no file)
+_USER_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM}
 
 
 def _one_line(exc) -> str:
@@ -82,8 +90,8 @@ def guarded(prog: str, func, *args) -> int:
         print(f"{prog}: error: the run failed: {_one_line(exc)}", file=sys.stderr)
         return EXIT_USER
     except OSError as exc:
-        if exc.filename is None and not isinstance(exc, FileNotFoundError):  # not about the user's files: a bug
-            return _bug(prog, exc)
+        if exc.filename is None and not isinstance(exc, FileNotFoundError) and exc.errno not in _USER_ERRNOS:
+            return _bug(prog, exc)  # not about the user's files or disk: a bug
         print(f"{prog}: error: {_os_error_text(exc) if exc.filename else _one_line(exc)}", file=sys.stderr)
         return EXIT_USER
     except KeyboardInterrupt:

@@ -10,8 +10,10 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import validate
 from . import OutputDir, UserError, add_out_arguments
 
+MAX_DPI = 1200  # a frame at 1200 dpi is already ~60 megapixels; more only exhausts memory
 COLOURS = ("relative_pressure", "pressure", "area", "shape_index", "type", "none")
 
 
@@ -60,10 +62,9 @@ def run(args) -> int:
     from ..data import io, render
     from ..data.atomic import savefig
 
-    if args.every < 1:
-        raise UserError(f"--every must be >= 1, got {args.every}")
-    if args.fps <= 0:
-        raise UserError(f"--fps must be > 0, got {args.fps}")
+    validate.integer("--every", args.every, minimum=1)
+    validate.positive("--fps", args.fps)
+    validate.integer("--dpi", args.dpi, minimum=1, maximum=MAX_DPI)
     with io.open_trajectory(args.trajectory) as ds:
         ds = ds.load()
     ks = list(range(0, ds.sizes["time"], args.every))

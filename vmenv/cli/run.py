@@ -28,6 +28,7 @@ class _Required:
 
 
 REQUIRED = _Required()  # a key without a default: the scene must give it
+MAX_SCENE_BYTES = 1_000_000  # scene files are a few hundred bytes; a larger one is some other file
 _NOT_SET = None  # the key's absence has the meaning its text says
 _FROM_SCHEMA = object()
 
@@ -147,13 +148,24 @@ class Scene:
 
     def __init__(self, path):
         self.path = Path(path)
-        if not self.path.is_file():
+        if not self.path.exists():
             raise UserError(f"{self.path}: no such scene file")
-        self.text = self.path.read_text()
+        if not self.path.is_file():  # a folder, a FIFO (reading it would block) or a device
+            raise UserError(f"{self.path}: not a regular file; give a scene file (TOML)")
+        if self.path.stat().st_size > MAX_SCENE_BYTES:
+            raise UserError(f"{self.path}: {self.path.stat().st_size} bytes, larger than a scene file can be "
+                            f"({MAX_SCENE_BYTES}); is it the right file?")
+        try:
+            self.text = self.path.read_bytes().decode("utf-8")
+        except UnicodeDecodeError as exc:
+            raise UserError(f"{self.path}: not a UTF-8 text file (byte {exc.start}: {exc.reason}); "
+                            "a scene file is TOML, which is UTF-8") from None
         try:
             self.data = tomllib.loads(self.text)
         except tomllib.TOMLDecodeError as exc:
             raise UserError(f"{self.path}: invalid TOML: {exc}") from None
+        except RecursionError:
+            raise UserError(f"{self.path}: the TOML nests arrays or tables too deeply to read") from None
         self._check_schema()
 
     def line_of(self, table, key=None):
@@ -257,6 +269,8 @@ def _scene_file(scene, key, what):
     path = scene.resolve(name)
     if not path.exists():
         raise scene.error("tissue", key, f"{path}: no such file")
+    if not path.is_file():  # a folder, or a FIFO that np.load would wait on forever
+        raise scene.error("tissue", key, f"{path}: not a regular file")
     return path
 
 
@@ -412,9 +426,7 @@ def run(args) -> int:
     scene = Scene(args.scene)
     tissue = build_tissue(scene)
     opts = integrate_options(scene, t_end=getattr(args, "t_end", None))
-    units = scene.get("output", "units")
-    if units is not None and not set(units) <= {"length", "time", "energy"}:
-        raise scene.error("output", "units", f"keys must be among length, time, energy; got {sorted(units)}")
+    units = _units(scene)
     if "relax" in scene.data:
         tissue = _relaxed(scene, tissue, relax)
     t_end = opts.pop("t_end")
@@ -445,6 +457,20 @@ def run(args) -> int:
     print(f"vmenv run: {tissue.n_cells} cells, t = 0..{t_end:g}, {len(traj.times)} frames, "
           f"{traj.n_steps} steps, {traj.n_t1} T1s; wrote {final_dir / 'trajectory.nc'} and {final_dir / 'final.npz'}")
     return 0
+
+
+def _units(scene):
+    """The [output] units table: names (strings) of the length, time and energy units."""
+    units = scene.get("output", "units")
+    if units is None:
+        return None
+    if not set(units) <= {"length", "time", "energy"}:
+        raise scene.error("output", "units", f"keys must be among length, time, energy; got {sorted(units)}")
+    for key, value in units.items():
+        if not isinstance(value, str) or not value.strip() or len(value) > 100 or not value.isprintable():
+            raise scene.error("output", "units", f"{key} must be the name of a unit (a short string such as "
+                              f'"um"), got {value!r}')
+    return units
 
 
 def _relaxed(scene, tissue, relax):

@@ -61,6 +61,7 @@ from ..tissue.tissue import AffineFlow, Tissue, build_topology
 TISSUE_FORMAT = "vmenv-tissue"
 TRAJECTORY_FORMAT = "vmenv-trajectory"
 FORMAT_VERSION = 2  # 2: per-topology cell ids and sizes, so T2s and border T1s can change the counts
+KNOWN_FORMAT_VERSIONS = (1, 2)  # what the readers understand; a newer file is refused, not misread
 DEFAULT_UNITS = {"length": "model length unit", "time": "model time unit", "energy": "model energy unit"}
 
 _PARAM_UNITS = {"K_A": "energy / length^4", "A0": "length^2", "K_L": "energy / length^2", "L0": "length"}
@@ -230,7 +231,19 @@ def load_tissue(path, *, frame: int = -1) -> Tissue:
     fmt = str(arrays.get("format", ""))
     if fmt != TISSUE_FORMAT:
         raise InputError(f"{path}: not a vmenv tissue file (format {fmt!r}, expected {TISSUE_FORMAT!r})")
+    _check_format_version(arrays.get("format_version"), path)
     return tissue_from_arrays(arrays, source=str(path))
+
+
+def _check_format_version(value, source):
+    """A file's ``format_version`` is one this reader knows (absent: the first files, version 1)."""
+    if value is None:
+        return
+    v = np.asarray(value)
+    if v.ndim != 0 or v.dtype.kind not in "iu" or int(v) not in KNOWN_FORMAT_VERSIONS:
+        shown = v.tolist() if v.size <= 4 else f"an array of shape {v.shape}"
+        raise InputError(f"{source}: format_version {shown!r} is not one this vmenv reads "
+                         f"({', '.join(map(str, KNOWN_FORMAT_VERSIONS))}); a file from a newer vmenv needs that version")
 
 
 def _read_npz(path):
@@ -248,6 +261,8 @@ def _existing_file(path) -> Path:
         raise FileNotFoundError(f"{path}: no such file")
     if path.is_dir():
         raise InputError(f"{path}: is a folder, not a file")
+    if not path.is_file():  # a FIFO or a device: reading it would block, or never end
+        raise InputError(f"{path}: is not a regular file (a FIFO, socket or device); give a saved file")
     return path
 
 
@@ -635,6 +650,7 @@ def open_trajectory(path):
         ds.close()
         raise InputError(f"{path}: not a vmenv trajectory (attribute format={ds.attrs.get('format')!r})")
     try:
+        _check_format_version(ds.attrs.get("format_version"), path)
         _check_layout(ds, path)
     except InputError:
         ds.close()
@@ -712,9 +728,7 @@ def _live_rows(ds, j, nv):
         return np.arange(nv)
     vids = np.asarray(ds["topology_vertex_id"].values[j][:nv], dtype=np.int64)
     first = np.asarray(ds["vertex_ids"].values, dtype=np.int64)
-    if np.any(~np.isin(vids, first)):
-        raise InputError(f"{_source(ds)}: topology {j} names vertex ids that the file does not hold")
-    return _rows(first, vids)
+    return _rows(first, vids, "vertex", f"{_source(ds)}: topology {j}")
 
 
 def _check_cell_table(sizes, idx, n_vertices, where):
@@ -752,10 +766,23 @@ def to_dataset(trajectory, *, initial=None, units=None, attrs=None):
     return out
 
 
-def _rows(first_ids, ids):
-    """Row of each id of ids among first_ids (the starting tissue's)."""
-    order = np.argsort(first_ids)
-    return order[np.searchsorted(first_ids, ids, sorter=order)]
+def _rows(first_ids, ids, what="vertex", source="trajectory"):
+    """Row of each id of ids among first_ids (the starting tissue's): an InputError naming
+    the table if first_ids repeats an id or ids names one it does not hold."""
+    first_ids = np.asarray(first_ids, dtype=np.int64)
+    ids = np.asarray(ids, dtype=np.int64)
+    order = np.argsort(first_ids, kind="stable")
+    ranked = first_ids[order]
+    if np.any(ranked[1:] == ranked[:-1]):
+        k = int(np.flatnonzero(ranked[1:] == ranked[:-1])[0])
+        raise InputError(f"{source}: {what}_ids holds id {int(ranked[k])} twice")
+    pos = np.minimum(np.searchsorted(ranked, ids), max(ranked.size - 1, 0))
+    missing = np.flatnonzero(ranked[pos] != ids) if ranked.size else np.arange(ids.size)
+    if missing.size:
+        k = int(missing[0])
+        raise InputError(f"{source}: topology_{what}_id entry {k} is {what} id {int(ids[k])}, which {what}_ids "
+                         "does not hold")
+    return order[pos]
 
 
 def _counts(ds, j):
@@ -767,8 +794,7 @@ def _counts(ds, j):
 
 def _columns_of(ds, ids):
     first = np.asarray(ds["cell_ids"].values, dtype=np.int64) if "cell_ids" in ds else np.arange(ds.sizes["cell"])
-    order = np.argsort(first)
-    return order[np.searchsorted(first, ids, sorter=order)]
+    return _rows(first, ids, "cell", _source(ds))
 
 
 def _base_tissue(ds, topology_index):
@@ -843,7 +869,7 @@ def read_frame(ds, k: int = -1) -> Tissue:
         verts = np.asarray(ds["vertices"].values[k], dtype=np.float64)
         if "topology_vertex_id" in ds:
             vids = np.asarray(ds["topology_vertex_id"].values[j][:nv], dtype=np.int64)
-            verts = verts[_rows(np.asarray(ds["vertex_ids"].values, dtype=np.int64), vids)]
+            verts = verts[_rows(np.asarray(ds["vertex_ids"].values, dtype=np.int64), vids, "vertex", source)]
             kw["vertex_ids"] = vids
         else:
             verts = verts[:nv]
@@ -870,7 +896,6 @@ def load_trajectory(path):
         and the T1 events are restored; counters of an interrupted run are -1.
     """
     from ..dynamics.integrate import Trajectory
-    from ..tissue.surgery import T1Event
 
     ds = open_trajectory(path)
     try:
@@ -887,30 +912,88 @@ def load_trajectory(path):
         template = read_frame(ds, start)
         topologies.append((start, template.topology))
         tissues.append((start, template))
-    events = []
-    if "t1_time" in ds:
-        kinds = ds["t1_kind"].values if "t1_kind" in ds else np.zeros(ds.sizes["t1"], dtype=np.int64)
-        for i in range(ds.sizes["t1"]):
-            events.append(T1Event(float(ds["t1_time"].values[i]), tuple(int(x) for x in ds["t1_vertices"].values[i]),
-                                  tuple(int(x) for x in ds["t1_lost"].values[i]),
-                                  tuple(int(x) for x in ds["t1_gained"].values[i]), T1_KINDS[int(kinds[i])]))
-    t2 = []
-    if "t2_time" in ds:
-        from ..tissue.surgery import T2Event
-
-        t2 = [T2Event(float(ds["t2_time"].values[i]), int(ds["t2_cell"].values[i]), -1, ())
-              for i in range(ds.sizes["t2"])]
-    gauge = ds.attrs.get("gauge", "raw")
-    gauge = ("raw" if gauge == "none" else str(gauge)) if isinstance(gauge, str) else float(gauge)
+    events, t2 = _events(ds, path)
+    gauge = _stored_gauge(ds, path)
     a0 = np.asarray(ds["target_area"].values, dtype=np.float64) if "target_area" in ds else None
     last = read_frame(ds, n - 1)
     return Trajectory(
         times=np.asarray(ds["time"].values, dtype=np.float64), vertices=np.asarray(ds["vertices"].values, dtype=np.float64),
-        tissue=last, t1_events=events, n_steps=int(ds.attrs.get("n_steps", -1)),
-        n_rejected=int(ds.attrs.get("n_rejected", -1)), n_force_evals=int(ds.attrs.get("n_force_evals", -1)),
+        tissue=last, t1_events=events, n_steps=_counter(ds, "n_steps", path),
+        n_rejected=_counter(ds, "n_rejected", path), n_force_evals=_counter(ds, "n_force_evals", path),
         method=str(ds.attrs.get("method", "unknown")), gauge=gauge,
         mean_pressure=np.asarray(ds["mean_pressure"].values, dtype=np.float64), A0=a0, topologies=topologies,
         t2_events=t2, tissues=tissues)
+
+
+def _events(ds, source):
+    """The T1 and T2 events a trajectory lists, each table checked (kinds among T1_KINDS,
+    integer entries, one row per event)."""
+    from ..tissue.surgery import T1Event, T2Event
+
+    events, t2 = [], []
+    try:
+        if "t1_time" in ds:
+            n = ds.sizes["t1"]
+            kinds = np.asarray(ds["t1_kind"].values) if "t1_kind" in ds else np.zeros(n, dtype=np.int64)
+            if kinds.shape != (n,) or kinds.dtype.kind not in "iu":
+                raise InputError(f"{source}: t1_kind must be {n} integers, got shape {kinds.shape} dtype {kinds.dtype}")
+            bad = np.flatnonzero((kinds < 0) | (kinds >= len(T1_KINDS)))
+            if bad.size:
+                raise InputError(f"{source}: t1_kind of T1 event {int(bad[0])} is {int(kinds[bad[0]])}, outside "
+                                 f"[0, {len(T1_KINDS)}) ({' '.join(T1_KINDS)})")
+            times = _finite_column(ds, "t1_time", n, source)
+            tables = [_int_table(ds, name, n, source) for name in ("t1_vertices", "t1_lost", "t1_gained")]
+            events = [T1Event(float(times[i]), *(tuple(int(x) for x in tab[i]) for tab in tables), T1_KINDS[int(kinds[i])])
+                      for i in range(n)]
+        if "t2_time" in ds:
+            n = ds.sizes["t2"]
+            times = _finite_column(ds, "t2_time", n, source)
+            cells = _int_table(ds, "t2_cell", n, source).reshape(n)
+            t2 = [T2Event(float(times[i]), int(cells[i]), -1, ()) for i in range(n)]
+    except (KeyError, ValueError, TypeError, IndexError) as exc:
+        if isinstance(exc, InputError):
+            raise
+        raise InputError(f"{source}: the event tables are damaged ({type(exc).__name__}: {exc})") from None
+    return events, t2
+
+
+def _finite_column(ds, name, n, source):
+    v = np.asarray(ds[name].values)
+    if v.shape != (n,) or v.dtype.kind not in "iuf" or not np.all(np.isfinite(v)):
+        raise InputError(f"{source}: {name} must be {n} finite times")
+    return v
+
+
+def _int_table(ds, name, n, source):
+    v = np.asarray(ds[name].values)
+    if v.shape[:1] != (n,) or v.dtype.kind not in "iu":
+        raise InputError(f"{source}: {name} must be integers, one row per event ({n}), got shape {v.shape} "
+                         f"dtype {v.dtype}")
+    return v
+
+
+def _stored_gauge(ds, source):
+    """The gauge attribute: "raw" ("none" in old files), "zpg" or a number P_g."""
+    from ..physics.gauge import as_gauge
+
+    gauge = ds.attrs.get("gauge", "raw")
+    if isinstance(gauge, str):
+        gauge = "raw" if gauge == "none" else gauge
+    elif isinstance(gauge, np.ndarray) and gauge.size == 1 and gauge.dtype.kind in "iuf":
+        gauge = gauge.reshape(()).item()  # h5netcdf may hand a scalar attribute back as a 1-element array
+    try:
+        return as_gauge(gauge, where="the trajectory's gauge attribute", old_spellings=False)
+    except InputError as exc:
+        raise InputError(f"{source}: {exc}") from None
+
+
+def _counter(ds, name, source):
+    """A run counter attribute (n_steps...): an integer, -1 when absent (an interrupted run)."""
+    v = ds.attrs.get(name, -1)
+    a = np.asarray(v)
+    if a.size != 1 or a.dtype.kind not in "iu":
+        raise InputError(f"{source}: attribute {name} must be an integer, got {v!r}")
+    return int(a.reshape(()))
 
 
 # -- VTK ----------------------------------------------------------------------------------------

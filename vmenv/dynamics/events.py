@@ -30,6 +30,8 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .. import validate
+from ..errors import InputError
 from ..tissue.surgery import (T1_GEOMETRIES, T1_MIN_OVER_THRESHOLD, border_pinch_points, fold_tips, pinch_points,
                               short_edges, t1_moves)
 
@@ -64,6 +66,14 @@ def _cell_edges(topo, cells):
     return np.unique(topo.he_edge[he])
 
 
+def check_tissue(t, where):
+    """``t`` is a tissue (planar or spherical), or an InputError naming what it is instead."""
+    from ..tissue.tissue import CellTissueBase
+
+    if not isinstance(t, CellTissueBase):
+        raise InputError(f"{where}: the tissue must be a vmenv Tissue, got {type(t).__name__}")
+
+
 class TopologyEvents:
     """A tissue's dynamics and the topological events applied to its states.
 
@@ -83,9 +93,10 @@ class TopologyEvents:
     """
 
     def __init__(self, tissue, *, t1=True, t1_threshold=None, t1_length=None, gauge="raw", check_simple=True,
-                 t2=True, t2_area=None):
+                 t2=True, t2_area=None, where="integrate"):
+        check_tissue(tissue, where)
         if not (gauge in ("raw", "zpg") or isinstance(gauge, float)):
-            raise ValueError(f"gauge must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
+            raise InputError(f"gauge must be 'raw', 'zpg' or a gauge pressure P_g (a number), got {gauge!r}")
         self.tissue = tissue
         self.zpg = gauge == "zpg"
         self.dyn = tissue.dynamics(zpg=self.zpg)
@@ -93,16 +104,22 @@ class TopologyEvents:
         self.t1 = bool(t1) and self.dyn.supports_t1  # a geometry without neighbour exchange runs without
         ell = math.sqrt(abs(float(np.mean(tissue.areas()))))
         self.ell = ell
-        self.t1_threshold = 0.02 * ell if t1_threshold is None else float(t1_threshold)
-        self.t1_length = 2.0 * self.t1_threshold if t1_length is None else float(t1_length)
-        if self.t1 and not (self.t1_length > self.t1_threshold > 0):
-            raise ValueError("T1 needs 0 < t1_threshold < t1_length")
+        # NaN would compare False everywhere and silently switch the events off
+        self.t1_threshold = 0.02 * ell if t1_threshold is None else validate.positive(
+            "t1_threshold", t1_threshold, where=where)
+        self.t1_length = 2.0 * self.t1_threshold if t1_length is None else validate.positive(
+            "t1_length", t1_length, where=where)
+        if self.t1 and not self.t1_length > self.t1_threshold:
+            raise InputError(f"{where}: T1 needs t1_threshold < t1_length, got t1_threshold={self.t1_threshold:g}, "
+                             f"t1_length={self.t1_length:g}")
         self.check_simple = check_simple
         # vmenv.surgery's events where the dynamics can do them (planar tissues; a sphere has
         # the bulk T1 only); T2 only with T1s on
         self.surgery = hasattr(self.dyn, "apply_events")
         self.t2 = bool(t2) and self.t1 and self.surgery
-        self.t2_area = (T2_AREA * ell * ell if t2_area is None else float(t2_area)) if self.t2 else 0.0
+        if t2_area is not None:
+            t2_area = validate.nonnegative("t2_area", t2_area, where=where)
+        self.t2_area = (T2_AREA * ell * ell if t2_area is None else t2_area) if self.t2 else 0.0
         self.events: list = []  # T1Event and T2Event, in the order they happened
         self.n_rescues = 0
         self._last_rescue = None  # (time, vertices) of the last rescue T1

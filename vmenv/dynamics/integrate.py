@@ -64,7 +64,7 @@ from ..physics import gauge as _gauge
 from ..kernels import stepper
 from ..tissue.tissue import AffineFlow, Tissue
 from ..tissue.surgery import T1Event, T2Event
-from .events import T2_AREA, EventOutcome, TopologyEvents, _cell_edges  # noqa: F401  (the hand-off; T2_AREA re-exported)
+from .events import T2_AREA, EventOutcome, TopologyEvents, _cell_edges, check_tissue  # noqa: F401  (the hand-off; T2_AREA re-exported)
 
 METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf", "rkc")  # rosenbrock, bdf: vmenv.dynamics.stiff; rkc: .rkc
 RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
@@ -228,21 +228,44 @@ class _Recorder:
         )
 
 
-def _save_times(t_start, t_end, save_every, save_at):
+def _save_times(t_start, t_end, save_every, save_at, frame_bytes):
+    """The frame times: ``save_at`` (finite, increasing, inside [t_start, t_end]), or every
+    ``save_every`` from t_start with t_end last, or the start and the end.  The frames'
+    memory (``frame_bytes`` each) is checked before anything is allocated."""
+    if save_at is not None and save_every is not None:
+        raise InputError("integrate: give save_every or save_at, not both (save_at lists every frame time; "
+                         "add the regular times to it with numpy.arange if you want both)")
     if save_at is not None:
-        s = np.asarray(save_at, dtype=np.float64).ravel()
-        if s.size == 0 or np.any(np.diff(s) <= 0) or s[0] < t_start or s[-1] > t_end + 1e-12 * max(1.0, abs(t_end)):
-            raise ValueError("save_at must be increasing times inside [t_start, t_end]")
+        s = validate.times("save_at", save_at, t_start, t_end, where="integrate")
+        validate.memory(f"{s.size} frames", s.size * frame_bytes, where="integrate")
         return s
     if save_every is None:
         return np.array([t_start, t_end]) if t_end > t_start else np.array([t_start])
-    if not save_every > 0:
-        raise ValueError(f"save_every must be > 0, got {save_every}")
+    save_every = validate.positive("save_every", save_every, where="integrate")
+    frames = math.floor((t_end - t_start) / save_every + 1e-9) + 2.0  # float: 1e300 frames must not overflow
+    validate.memory(f"save_every={save_every:g} from t={t_start:g} to {t_end:g} ({frames:.3g} frames)",
+                    frames * frame_bytes, where="integrate", hint="raise save_every")
     n = int(math.floor((t_end - t_start) / save_every + 1e-9))
     s = t_start + save_every * np.arange(n + 1)
     if t_end - s[-1] > 1e-9 * save_every:
         s = np.append(s, t_end)
     return s
+
+
+def _frame_bytes(t, zpg):
+    """Memory of one saved frame: positions, time and mean pressure (and targets with zpg)."""
+    return 8 * (t.vertices.size + 2 + (t.n_cells if zpg else 0))
+
+
+def _check_fixed_budget(method, dt, save_times, t_start, max_steps):
+    """A fixed step takes a known number of steps: refuse a run that max_steps cannot finish
+    before its first step, instead of failing at step max_steps after hours."""
+    gaps = np.diff(np.concatenate([[t_start], save_times]))
+    with np.errstate(over="ignore"):
+        steps = float(np.sum(np.maximum(1.0, np.ceil(gaps / dt - 1e-9))))
+    if steps > max_steps:
+        raise InputError(f"integrate: method {method!r} with dt={dt:g} needs {steps:.4g} steps from t={t_start:g} to "
+                         f"{float(save_times[-1]):g}, more than max_steps={max_steps}; raise dt or max_steps")
 
 
 class _Run(TopologyEvents):
@@ -357,8 +380,10 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     t2, t2_area : remove a three-sided cell whose area falls below ``t2_area`` (default
         ``T2_AREA * <A>`` of the starting tissue), merging its vertices (a T2; needs ``t1``).
         ``Trajectory.t2_events`` lists them; the other cells keep their parameters and ids.
-    save_every, save_at : save frames every ``save_every`` or at the times ``save_at``; steps
-        are shortened to land on them, so frames are at exact times.  Default: start and end.
+    save_every, save_at : save frames every ``save_every`` or at the times ``save_at`` (finite,
+        increasing, inside ``[t_start, t_end]``; not both); steps are shortened to land on them,
+        so frames are at exact times.  Default: start and end.  The frames must fit in memory
+        (checked before the first step).
     gauge : "raw" (the target areas as given, the default), "zpg" to let the target areas
         follow the zero-average-pressure gauge (paper eq. timeDependentTargetArea): ``<P_c> = 0``
         at all times, or a number ``P_g``: the fixed gauge of that gauge pressure (the run starts
@@ -382,6 +407,7 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     Trajectory
     """
     # the numeric options, each named when refused (vmenv.validate); before any work
+    check_tissue(t, "integrate")
     t_start = validate.finite("t_start", t_start, where="integrate")
     t_end = validate.finite("t_end", t_end, where="integrate")
     dt = None if dt is None else validate.positive("dt", dt, where="integrate")
@@ -401,9 +427,11 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
         _gauge.require_symmetry(t, f"integrate(gauge={gauge!r})")
     if not isinstance(gauge, str):
         t = _gauge.regauge(t, gauge)
+    save_times = _save_times(t_start, t_end, save_every, save_at, _frame_bytes(t, gauge == "zpg"))
+    if method in FIXED_STEP:
+        _check_fixed_budget(method, dt, save_times, t_start, max_steps)
     run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=gauge,
                check_simple=check_simple, t2=t2, t2_area=t2_area)
-    save_times = _save_times(t_start, t_end, save_every, save_at)
     rec = _Recorder(save_times, t, run.zpg)
     rec.on_save = on_save
     bar = _progress(progress, t_end - t_start)

@@ -45,6 +45,8 @@ import math
 import numpy as np
 from scipy.sparse.linalg import splu
 
+from .. import validate
+from ..errors import InputError
 from ..kernels import lbfgs as kl
 from ..kernels import mesh as km
 from ..physics.hessian import HessianBuilder
@@ -216,11 +218,11 @@ def minimize(t: Tissue, *, method: str = "lbfgs", ftol: float = 1e-8, t1: bool =
     :class:`SimulationError` (with the last valid state) if the result is not a valid mesh.
     """
     if method not in METHODS:
-        raise ValueError(f"relax: method must be 'fire' or one of {METHODS}, got {method!r}")
-    if not ftol > 0:
-        raise ValueError(f"ftol must be > 0, got {ftol}")
+        raise InputError(f"relax: method must be 'fire' or one of {METHODS}, got {method!r}")
+    ftol = validate.positive("ftol", ftol, where="minimize")
+    max_iter = validate.integer("max_iter", max_iter, where="minimize", minimum=1)
     run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge="raw", check_simple=True, t2=t2,
-               t2_area=t2_area)
+               t2_area=t2_area, where="minimize")
     x = np.array(t.vertices, dtype=np.float64)
     if method == "lbfgs":
         run.dyn.require("supports_compiled_loop", f"relax(method={method!r})")

@@ -95,7 +95,7 @@ border vertices are held in place.  Returns a :class:`RelaxResult` (the relaxed 
     max_iter = validate.integer("max_iter", max_iter, where="relax", minimum=1)
     dt = None if dt is None else validate.positive("dt", dt, where="relax")
     run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge="raw", check_simple=True, t2=t2,
-               t2_area=t2_area)
+               t2_area=t2_area, where="relax")
     x = np.array(t.vertices, dtype=np.float64)
     held = run.dyn.constrained if run.dyn.constrained is not None else np.zeros(0, dtype=np.int64)
 

@@ -25,6 +25,7 @@ from __future__ import annotations
 
 import numpy as np
 from gymnasium import spaces
+from ..errors import InputError
 
 MODES = ("global", "group", "cell")
 ALIASES = {"type": "group", "region": "group", "types": "group", "regions": "group"}
@@ -33,7 +34,7 @@ ALIASES = {"type": "group", "region": "group", "types": "group", "regions": "gro
 def canonical_mode(mode):
     mode = ALIASES.get(mode, mode)
     if mode not in MODES:
-        raise ValueError(f"action_mode must be one of {MODES + tuple(ALIASES)}, got {mode!r}")
+        raise InputError(f"action_mode must be one of {MODES + tuple(ALIASES)}, got {mode!r}")
     return mode
 
 
@@ -59,10 +60,10 @@ class ActionMap:
         self.k = {"global": 1, "group": self.n_groups, "cell": self.n_cells}[self.mode]
         for name, v in (("kappa_step", kappa_step), ("B_step", B_step), ("B_contrast", B_contrast)):
             if not (np.isfinite(v) and v > 0):
-                raise ValueError(f"{name} must be finite and > 0, got {v!r}")
+                raise InputError(f"{name} must be finite and > 0, got {v!r}")
         lo, hi = K_A_bounds
         if not (0 < lo < hi < np.inf):
-            raise ValueError(f"K_A_bounds must be 0 < min < max < inf, got {K_A_bounds!r}")
+            raise InputError(f"K_A_bounds must be 0 < min < max < inf, got {K_A_bounds!r}")
         self.kappa_step = float(kappa_step)
         self.B_step = float(B_step)
         self.log_bounds = (float(np.log(lo)), float(np.log(hi)))
@@ -88,7 +89,7 @@ class ActionMap:
         """
         a = np.asarray(action, dtype=np.float64).reshape(K_A.shape[0], 2 * self.k)
         if not np.all(np.isfinite(a)):
-            raise ValueError("action has a non-finite entry")
+            raise InputError("action has a non-finite entry")
         a = np.clip(a, -1.0, 1.0)
         u = self.expand(a[:, :self.k], groups)
         v = self.expand(a[:, self.k:], groups)

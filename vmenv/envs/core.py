@@ -33,12 +33,23 @@ import math
 import numpy as np
 
 from ..dynamics.events import TopologyEvents
-from ..errors import SimulationError
+from .. import validate
+from ..errors import InputError, SimulationError
 from ..tissue.tissue import AffineFlow
 from . import step_kernel as sk
 from .actions import ActionMap
 from .observations import ObservationLayout
 from .scene import Scene
+
+
+def check_options(options, allowed):
+    """Gymnasium's reset convention: ``options`` is None or a dict, with keys among ``allowed``."""
+    if options is not None and not isinstance(options, dict):
+        raise InputError(f"reset: options must be None or a dict (keys {list(allowed)}), got "
+                         f"{type(options).__name__}")
+    unknown = set(options or ()) - set(allowed)
+    if unknown:
+        raise InputError(f"reset options: unknown key(s) {sorted(map(str, unknown))}; allowed: {list(allowed)}")
 
 
 def table_sizes(tissue):
@@ -155,10 +166,10 @@ class TissueBatch:
         """Start slot b from tissue (its own box, gamma, border, line tension)."""
         dyn = tissue.dynamics()
         if not dyn.supports_compiled_loop:
-            raise ValueError(f"the environments run planar tissues only (got a {dyn.name} tissue)")
+            raise InputError(f"the environments run planar tissues only (got a {dyn.name} tissue)")
         field = tissue.border_velocity
         if tissue.border == "driven" and callable(field) and not isinstance(field, AffineFlow):
-            raise ValueError("options['tissue'] has a driven border whose velocity is a general callable; the "
+            raise InputError("options['tissue'] has a driven border whose velocity is a general callable; the "
                              "environments run a constant border velocity or a vmenv.AffineFlow (the compiled "
                              "step loop's cases); use vmenv.integrate for other border velocities")
         ell = math.sqrt(float(np.mean(tissue.areas())))
@@ -242,7 +253,7 @@ class TissueBatch:
         if not status.any():
             return  # every tissue DONE: the common case
         if phase == sk.ACT and np.any(active & (status == sk.BAD_ACTION)):
-            raise ValueError("action has a non-finite entry")
+            raise InputError("action has a non-finite entry")
         due = status == sk.T1_DUE
         while due.any():
             due &= active
@@ -296,9 +307,9 @@ class EnvCore:
         elif scene is None:
             scene = Scene()
         elif not isinstance(scene, Scene):
-            raise ValueError(f"scene must be a Scene or a dict of Scene fields, got {type(scene).__name__}")
+            raise InputError(f"scene must be a Scene or a dict of Scene fields, got {type(scene).__name__}")
         if not (np.isfinite(action_cost) and action_cost >= 0):
-            raise ValueError(f"action_cost must be finite and >= 0, got {action_cost!r}")
+            raise InputError(f"action_cost must be finite and >= 0, got {action_cost!r}")
         self.n = n
         self.scene = scene
         self.task = task
@@ -331,12 +342,12 @@ class EnvCore:
         from ..tissue.tissue import Tissue
 
         if not isinstance(tissue, Tissue):
-            raise ValueError(f"options['tissue'] must be a vmenv.Tissue, got {type(tissue).__name__}")
+            raise InputError(f"options['tissue'] must be a vmenv.Tissue, got {type(tissue).__name__}")
         if tissue.border != self.scene.geometry:
-            raise ValueError(f"options['tissue'] has border {tissue.border!r}, but the scene geometry is "
+            raise InputError(f"options['tissue'] has border {tissue.border!r}, but the scene geometry is "
                              f"{self.scene.geometry!r}")
         if self.actions.mode == "cell" and tissue.n_cells != self.scene.n_cells:
-            raise ValueError(f"options['tissue'] has {tissue.n_cells} cells; action_mode='cell' was set up for "
+            raise InputError(f"options['tissue'] has {tissue.n_cells} cells; action_mode='cell' was set up for "
                              f"{self.scene.n_cells}")
         return tissue
 
@@ -359,7 +370,7 @@ class EnvCore:
         self.task.reset_target(b, rng, self)
         tb.advance(mask, sk.EVALUATE)
         if tb.result[b, 0] == sk.FAILED:
-            raise ValueError(f"the initial tissue is invalid (cell {tb.result[b, 2]} inverted, degenerate or "
+            raise InputError(f"the initial tissue is invalid (cell {tb.result[b, 2]} inverted, degenerate or "
                              "self-intersecting)")
         return {"time": 0.0, "n_cells": int(tissue.n_cells)}
 
@@ -422,7 +433,7 @@ class EnvCore:
         """Checks, then the compiled control step of the active tissues; returns the batch."""
         tb = self.batch
         if np.size(action) != tb.actions.size:
-            raise ValueError(f"action has {np.size(action) // self.n} entries per environment; expected "
+            raise InputError(f"action has {np.size(action) // self.n} entries per environment; expected "
                              f"{tb.actions.shape[1]}")
         if self.ended.any() and np.any(self.ended & active):
             raise SimulationError("step() after the episode ended (numerical failure); call reset() first")

@@ -19,6 +19,7 @@ from gymnasium.vector import AutoresetMode
 from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from .._gym import ENVS
+from ..errors import InputError
 
 
 class SB3VecEnv(VecEnv):
@@ -26,7 +27,7 @@ class SB3VecEnv(VecEnv):
 
     def __init__(self, venv):
         if venv.autoreset_mode != AutoresetMode.SAME_STEP:
-            raise ValueError("SB3VecEnv needs a TissueVectorEnv made with autoreset_mode=AutoresetMode.SAME_STEP")
+            raise InputError("SB3VecEnv needs a TissueVectorEnv made with autoreset_mode=AutoresetMode.SAME_STEP")
         self.venv = venv
         super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
         self._actions = None

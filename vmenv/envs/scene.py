@@ -15,11 +15,19 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from .. import validate
 from ..dynamics.events import T2_AREA
+from ..errors import InputError
 from ..tissue import generate
 from . import step_kernel as kb
 
 GEOMETRIES = ("periodic", "free", "fixed", "driven")
+# bounds on what a scene may ask for: an environment of more cells than this steps too slowly
+# to learn from, and a frame larger than 4096^2 pixels is only memory (bad_alloc in the renderer)
+MAX_CELLS = 100_000
+MAX_LAYOUTS = 1000
+MAX_SUBSTEPS = 10_000  # engine steps per control step: beyond, one env.step takes minutes
+MIN_RENDER, MAX_RENDER = 16, 4096
 GROUPINGS = ("types", "stripes")
 OBSERVABLE_GROUPS = ("shape", "area", "pressure", "stress", "elongation", "neighbours", "t1", "groups")
 DEFAULT_OBSERVABLES = ("shape", "area", "pressure", "stress", "elongation", "neighbours", "t1")
@@ -118,33 +126,46 @@ class Scene:
         _check_choice("geometry", self.geometry, GEOMETRIES)
         _check_choice("groups", self.groups, GROUPINGS)
         _check_choice("method", self.method, tuple(kb.METHOD_CODES))
-        _check_int("n_cells", self.n_cells, 12)
-        _check_int("lloyd", self.lloyd, 0)
-        _check_int("n_layouts", self.n_layouts, 1)
-        _check_int("n_groups", self.n_groups, 1)
-        _check_int("substeps", self.substeps, 1)
+        _check_int("n_cells", self.n_cells, 12, MAX_CELLS)
+        _check_int("lloyd", self.lloyd, 0, generate.MAX_LLOYD)
+        _check_int("n_layouts", self.n_layouts, 1, MAX_LAYOUTS)
+        _check_int("n_groups", self.n_groups, 1, self.n_cells)
+        _check_int("layout_seed", self.layout_seed, 0)
+        _check_int("substeps", self.substeps, 1, MAX_SUBSTEPS)
         for name in ("dt", "K_L", "p0", "t1_threshold", "gamma", "t2_area"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v > 0):
-                raise ValueError(f"Scene.{name} must be a finite number > 0, got {v!r}")
+            validate.positive(f"Scene.{name}", getattr(self, name))
         for name in ("K_A_spread", "A0_spread"):
-            v = getattr(self, name)
-            if not (isinstance(v, (int, float)) and math.isfinite(v) and v >= 0):
-                raise ValueError(f"Scene.{name} must be a finite number >= 0, got {v!r}")
-        ka = self.group_K_A
-        if ka.shape != (self.n_groups,) or not np.all(np.isfinite(ka) & (ka > 0)):
-            raise ValueError(f"Scene.K_A must be a positive float or {self.n_groups} positive floats, got {self.K_A!r}")
+            validate.nonnegative(f"Scene.{name}", getattr(self, name))
+        validate.finite("Scene.line_tension", self.line_tension)
+        for name in ("t1", "t2"):
+            validate.instance(f"Scene.{name}", getattr(self, name), (bool, np.bool_), what="true or false")
+        try:
+            ka = self.group_K_A
+        except (TypeError, ValueError):
+            ka = None
+        if ka is None or ka.shape != (self.n_groups,) or not np.all(np.isfinite(ka) & (ka > 0)):
+            raise InputError(f"Scene.K_A must be a positive float or {self.n_groups} positive floats, got {self.K_A!r}")
         if self.line_tension != 0.0 and self.geometry != "free":
-            raise ValueError("Scene.line_tension acts on the border of a free patch; geometry is "
+            raise InputError("Scene.line_tension acts on the border of a free patch; geometry is "
                              f"{self.geometry!r}")
-        g = np.asarray(self.flow, dtype=np.float64)
+        try:
+            g = np.asarray(self.flow, dtype=np.float64)
+        except (TypeError, ValueError):
+            g = np.zeros(0)
         if g.shape != (2, 2) or not np.all(np.isfinite(g)):
-            raise ValueError(f"Scene.flow must be a finite 2x2 velocity gradient, got {self.flow!r}")
+            raise InputError(f"Scene.flow must be a finite 2x2 velocity gradient, got {self.flow!r}")
+        if isinstance(self.observables, str) or not isinstance(self.observables, (tuple, list)):
+            raise InputError(f"Scene.observables must be a tuple of group names from {OBSERVABLE_GROUPS}, "
+                             f"got {self.observables!r}")
         bad = [o for o in self.observables if o not in OBSERVABLE_GROUPS]
         if bad or not self.observables:
-            raise ValueError(f"Scene.observables: unknown group(s) {bad}; choose from {OBSERVABLE_GROUPS}")
-        if len(self.render_size) != 2 or min(self.render_size) < 16:
-            raise ValueError(f"Scene.render_size must be (H, W) >= 16 pixels, got {self.render_size!r}")
+            raise InputError(f"Scene.observables: unknown group(s) {bad}; choose from {OBSERVABLE_GROUPS}")
+        size = self.render_size
+        if not (isinstance(size, (tuple, list)) and len(size) == 2
+                and all(isinstance(n, (int, np.integer)) and not isinstance(n, bool) and
+                        MIN_RENDER <= n <= MAX_RENDER for n in size)):
+            raise InputError(f"Scene.render_size must be (H, W), integers in [{MIN_RENDER}, {MAX_RENDER}] pixels, "
+                             f"got {size!r}")
 
     @property
     def group_K_A(self) -> np.ndarray:
@@ -225,7 +246,7 @@ class Scene:
                                      t1_threshold=_LAYOUT_T1 * math.sqrt(a), **steps).tissue
                 except SimulationError as exc:
                     last = exc
-        raise ValueError(f"Scene: could not relax a {self.geometry} layout of {self.n_cells} cells in "
+        raise InputError(f"Scene: could not relax a {self.geometry} layout of {self.n_cells} cells in "
                          f"{_LAYOUT_ATTEMPTS} draws ({last}); try more cells or lloyd")
 
     def cell_groups(self, tissue, rng) -> np.ndarray:
@@ -233,7 +254,7 @@ class Scene:
         if tissue.cell_types is not None:
             g = np.asarray(tissue.cell_types, dtype=np.int64)
             if g.min() < 0 or g.max() >= self.n_groups:
-                raise ValueError(f"tissue cell_types must lie in [0, {self.n_groups}) for this scene, "
+                raise InputError(f"tissue cell_types must lie in [0, {self.n_groups}) for this scene, "
                                  f"got range [{g.min()}, {g.max()}]")
             return g
         if self.groups == "types":
@@ -288,10 +309,8 @@ def cell_centres(tissue) -> np.ndarray:
 
 
 def _check_choice(name, value, choices):
-    if value not in choices:
-        raise ValueError(f"Scene.{name} must be one of {choices}, got {value!r}")
+    validate.one_of(f"Scene.{name}", value, choices)
 
 
-def _check_int(name, value, minimum):
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise ValueError(f"Scene.{name} must be an integer >= {minimum}, got {value!r}")
+def _check_int(name, value, minimum, maximum=None):
+    validate.integer(f"Scene.{name}", value, minimum=minimum, maximum=maximum)

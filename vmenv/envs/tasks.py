@@ -19,13 +19,15 @@ from __future__ import annotations
 
 import numpy as np
 
+from .. import validate
+from ..errors import InputError
 from . import step_kernel as sk
+
+MAX_SETTLE_STEPS = 100_000  # a reset that long (minutes) is a mistyped number, not a task
 
 
 def _finite_positive(name, v):
-    if not (np.isfinite(v) and v > 0):
-        raise ValueError(f"{name} must be finite and > 0, got {v!r}")
-    return float(v)
+    return validate.positive(name, v)
 
 
 class Task:
@@ -34,9 +36,7 @@ class Task:
     extra: tuple = ()
 
     def __init__(self, tolerance, scale, reward_clip=10.0, hold_steps=5):
-        if int(hold_steps) != hold_steps or hold_steps < 1:
-            raise ValueError(f"hold_steps must be an integer >= 1, got {hold_steps!r}")
-        self.hold_steps = int(hold_steps)
+        self.hold_steps = validate.integer("hold_steps", hold_steps, minimum=1, maximum=validate.MAX_ITERATIONS)
         self.tolerance = _finite_positive("tolerance", tolerance)
         self.scale = _finite_positive("scale", scale)
         self.reward_clip = _finite_positive("reward_clip", reward_clip)
@@ -80,7 +80,7 @@ class ShapeTarget(Task):
         self.target_q = None if target_q is None else _finite_positive("target_q", target_q)
         lo, hi = (float(x) for x in target_range)
         if not (0 < lo <= hi < np.inf):
-            raise ValueError(f"target_range must be 0 < low <= high < inf, got {target_range!r}")
+            raise InputError(f"target_range must be 0 < low <= high < inf, got {target_range!r}")
         self.target_range = (lo, hi)
 
     def goal_names(self, stat_names, n_groups):
@@ -106,12 +106,12 @@ class Pattern(Task):
         super().__init__(tolerance, scale, reward_clip, hold_steps)
         self.target = None if target is None else np.asarray(target, dtype=np.float64).ravel()
         if self.target is not None and not np.all(np.isfinite(self.target)):
-            raise ValueError(f"target must be finite, got {target!r}")
+            raise InputError(f"target must be finite, got {target!r}")
         self.amplitude = _finite_positive("amplitude", amplitude)
 
     def goal_names(self, stat_names, n_groups):
         if self.target is not None and self.target.size != n_groups:
-            raise ValueError(f"target has {self.target.size} entries; the scene has {n_groups} groups")
+            raise InputError(f"target has {self.target.size} entries; the scene has {n_groups} groups")
         return [f"dP_group_{k}" for k in range(n_groups)]
 
     def reset_target(self, b, rng, core):
@@ -147,9 +147,8 @@ class Matching(Task):
         super().__init__(tolerance, scale, reward_clip, hold_steps)
         self.hidden_kappa = _finite_positive("hidden_kappa", hidden_kappa)
         self.hidden_B = _finite_positive("hidden_B", hidden_B)
-        if int(settle_steps) != settle_steps or settle_steps < 0:
-            raise ValueError(f"settle_steps must be an integer >= 0, got {settle_steps!r}")
-        self.settle_steps = int(settle_steps)
+        # each settle step is a control step of the hidden tissue, run at every reset
+        self.settle_steps = validate.integer("settle_steps", settle_steps, minimum=0, maximum=MAX_SETTLE_STEPS)
         self.attempts = 10
 
     def goal_names(self, stat_names, n_groups):

@@ -6,7 +6,9 @@ import numpy as np
 import gymnasium as gym
 from gymnasium import spaces
 
-from .core import EnvCore
+from .. import validate
+from ..errors import InputError
+from .core import EnvCore, check_options
 from .observations import CELL_FEATURES, cell_features
 from .tasks import Matching, Pattern, ShapeTarget
 
@@ -106,13 +108,13 @@ class TissueEnv(gym.Env):
                  render_values="pressure", kappa_step=0.05, B_step=0.02, K_A_bounds=(0.1, 10.0), B_contrast=1.0,
                  action_cost=0.01, horizon=None, **task_kwargs):
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise InputError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         if obs_mode not in ("vector", "dict"):
-            raise ValueError(f"obs_mode must be 'vector' or 'dict', got {obs_mode!r}")
+            raise InputError(f"obs_mode must be 'vector' or 'dict', got {obs_mode!r}")
         if render_values not in ("pressure", "shape"):
-            raise ValueError(f"render_values must be 'pressure' or 'shape', got {render_values!r}")
-        if horizon is not None and (int(horizon) != horizon or horizon < 1):
-            raise ValueError(f"horizon must be None or an integer >= 1, got {horizon!r}")
+            raise InputError(f"render_values must be 'pressure' or 'shape', got {render_values!r}")
+        if horizon is not None:
+            horizon = validate.integer("horizon", horizon, minimum=1)
         self.render_mode = render_mode
         self.render_values = render_values
         self.obs_mode = obs_mode
@@ -171,10 +173,8 @@ class TissueEnv(gym.Env):
     def reset(self, *, seed=None, options=None):
         super().reset(seed=seed)
         tissue = None
+        check_options(options, ("tissue",))
         if options:
-            unknown = set(options) - {"tissue"}
-            if unknown:
-                raise ValueError(f"reset options: unknown key(s) {sorted(unknown)}; allowed: ['tissue']")
             tissue = options.get("tissue")
         if self._horizon is None and self.spec is not None and self.spec.max_episode_steps:
             self.core.horizon = int(self.spec.max_episode_steps)

@@ -16,9 +16,14 @@ from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
-from .core import EnvCore
+from .. import validate
+from ..errors import InputError
+from .core import EnvCore, check_options
 from . import step_kernel as sk
 from .tasks import Matching, Pattern, ShapeTarget
+
+
+MAX_ENVS = 100_000  # tissues stepped together; each holds its own tables
 
 
 class TissueVectorEnv(VectorEnv):
@@ -45,17 +50,15 @@ class TissueVectorEnv(VectorEnv):
                  obs_mode="vector", action_mode="group", gauge_fixed=False, kappa_step=0.05, B_step=0.02,
                  K_A_bounds=(0.1, 10.0), B_contrast=1.0, action_cost=0.01, autoreset_mode=AutoresetMode.NEXT_STEP,
                  parallel=False, **task_kwargs):
-        if int(num_envs) != num_envs or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        if int(max_episode_steps) != max_episode_steps or max_episode_steps < 1:
-            raise ValueError(f"max_episode_steps must be an integer >= 1, got {max_episode_steps!r}")
+        num_envs = validate.integer("num_envs", num_envs, minimum=1, maximum=MAX_ENVS)
+        max_episode_steps = validate.integer("max_episode_steps", max_episode_steps, minimum=1)
         if obs_mode != "vector":
-            raise ValueError("the batched environment supports obs_mode='vector' only")
+            raise InputError("the batched environment supports obs_mode='vector' only")
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise InputError(f"render_mode must be None or one of {self.metadata['render_modes']}, got {render_mode!r}")
         autoreset_mode = AutoresetMode(autoreset_mode)
         if autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
-            raise ValueError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode!r}")
+            raise InputError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode!r}")
         self.metadata = dict(self.metadata, autoreset_mode=autoreset_mode)
         self.autoreset_mode = autoreset_mode
         self.num_envs = int(num_envs)
@@ -87,7 +90,7 @@ class TissueVectorEnv(VectorEnv):
         else:
             seeds = list(seed)
             if len(seeds) != self.num_envs:
-                raise ValueError(f"seed list has {len(seeds)} entries; expected num_envs={self.num_envs}")
+                raise InputError(f"seed list has {len(seeds)} entries; expected num_envs={self.num_envs}")
         self._rngs = [seeding.np_random(s)[0] for s in seeds]
 
     def _reset_infos(self, infos, mask):
@@ -101,16 +104,14 @@ class TissueVectorEnv(VectorEnv):
         if seed is not None or self._rngs is None:
             self._seed_all(seed)
         tissues = [None] * self.num_envs
+        check_options(options, ("tissue", "tissues"))
         if options:
-            unknown = set(options) - {"tissue", "tissues"}
-            if unknown:
-                raise ValueError(f"reset options: unknown key(s) {sorted(unknown)}; allowed: ['tissue', 'tissues']")
             if "tissue" in options:
                 tissues = [options["tissue"]] * self.num_envs
             if "tissues" in options:
                 tissues = list(options["tissues"])
                 if len(tissues) != self.num_envs:
-                    raise ValueError(f"options['tissues'] has {len(tissues)} tissues; expected {self.num_envs}")
+                    raise InputError(f"options['tissues'] has {len(tissues)} tissues; expected {self.num_envs}")
         infos = [self.core.reset_env(b, self._rngs[b], tissues[b]) for b in range(self.num_envs)]
         self.prev_done[:] = False
         return self.core.batch.obs.copy(), self._reset_infos(infos, self._all)

@@ -159,9 +159,9 @@ def zpg_target_history(traj) -> np.ndarray:
     return out
 
 
-class GaugeSymmetryBroken(ValueError):
+class GaugeSymmetryBroken(InputError):
     """The tissue breaks the symmetry ``A0c -> A0c + dP/K_Ac``, so gauge fixing would change
-    the dynamics (a ValueError: the request does not fit the tissue)."""
+    the dynamics (an InputError, so a ValueError: the request does not fit the tissue)."""
 
 
 def symmetry_breaking(t) -> str | None:

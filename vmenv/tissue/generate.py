@@ -43,6 +43,10 @@ __all__ = ["hexagonal", "periodic_voronoi", "voronoi_patch", "assign_types"]
 # positions are taken to be the same vertex.
 _MERGE_RTOL = 1e-9
 
+# Lloyd iterations converge geometrically: after a few hundred the cells no longer change,
+# and more would only take time (each is one tessellation).
+MAX_LLOYD = 1000
+
 # How many times a Voronoi construction is re-drawn before giving up.
 _MAX_ATTEMPTS = 10
 
@@ -62,8 +66,16 @@ class _DegenerateTessellation(Exception):
 # --------------------------------------------------------------------------
 
 
-def _check_int(name, value, minimum):
-    return validate.integer(name, value, minimum=minimum)
+def _check_int(name, value, minimum, maximum=None):
+    return validate.integer(name, value, minimum=minimum, maximum=maximum)
+
+
+def _check_cell_count(n, what):
+    """A count of cells the generators can make in bounded time and memory."""
+    if n > validate.MAX_CELLS:
+        raise InputError(f"{what} asks for {n} cells, more than the {validate.MAX_CELLS} a generator makes "
+                         "(vmenv.validate.MAX_CELLS)")
+    return n
 
 
 def _check_positive(name, value):
@@ -349,6 +361,7 @@ def _hexagonal_geometry_checked(nx, ny, area, periodic, noise, seed):
     else:
         nx = _check_int("nx", nx, 1)
         ny = _check_int("ny", ny, 1)
+    _check_cell_count(nx * ny, f"hexagonal: nx * ny = {nx} * {ny}")
     area = _check_area(area)
     noise = _check_nonnegative("noise", noise)
     rng = _rng(seed)
@@ -429,8 +442,8 @@ def _periodic_voronoi_geometry(
 
 
 def _check_voronoi_args(n_cells, lloyd, mean_area):
-    n_cells = _check_int("n_cells", n_cells, 3)
-    lloyd = _check_int("lloyd", lloyd, 0)
+    n_cells = _check_cell_count(_check_int("n_cells", n_cells, 3), f"n_cells = {n_cells}")
+    lloyd = _check_int("lloyd", lloyd, 0, MAX_LLOYD)
     mean_area = _check_area(mean_area)
     return n_cells, lloyd, mean_area
 
@@ -682,8 +695,8 @@ def assign_types(n_cells, n_types, *, seed=None, fractions=None):
     ValueError
         For bad ``n_cells``/``n_types`` or invalid ``fractions``.
     """
-    n_cells = _check_int("n_cells", n_cells, 1)
-    n_types = _check_int("n_types", n_types, 1)
+    n_cells = _check_cell_count(_check_int("n_cells", n_cells, 1), f"assign_types: n_cells = {n_cells}")
+    n_types = _check_int("n_types", n_types, 1, validate.MAX_CELLS)
     if fractions is None:
         fractions = np.full(n_types, 1.0 / n_types)
     else:

@@ -466,6 +466,7 @@ class Tissue(CellTissueBase):
             raise InputError(f"cell {int(bad[0])} is self-intersecting")
         if not self._periodic:
             self._check_border_simple()
+            self._check_no_overlap(np.sqrt(np.mean(np.abs(area))))
         if self._periodic:
             total = float(np.sum(self.areas()))
             box_area = float(self._box[0] * self._box[1])
@@ -483,6 +484,45 @@ class Tissue(CellTissueBase):
             (a, b), (c, d) = seg[k], seg[m]
             raise InputError(f"border edges {int(a)}->{int(b)} (cell {int(cells[k])}) and {int(c)}->{int(d)} "
                              f"(cell {int(cells[m])}) cross: the border folds onto itself (cells overlap)")
+
+    def _check_no_overlap(self, ell):
+        """No border vertex lies inside another cell or on another cell's edge: a cell nested
+        inside another, or a hanging node (a vertex on a neighbour's edge that the neighbour
+        does not list), passes the per-cell and the outline tests but counts the same area
+        twice, or leaves the neighbours unconnected.  Only border vertices can do either (an
+        inner cell's or a hanging node's vertices are on the border), each tested against the
+        cells whose bounding box holds it."""
+        v, topo = self._v, self._topo
+        border = np.asarray(topo.border_vertices, dtype=np.int64)
+        if border.size == 0:
+            return
+        tol = 1e-9 * ell
+        vert, cell = _candidate_cells(v, topo.ptr, topo.idx, v[border], tol)
+        vert = border[vert]
+        own = _cell_has_vertex(topo.ptr, topo.idx, cell, vert)
+        vert, cell = vert[~own], cell[~own]
+        if vert.size == 0:
+            return
+        inside, distance, (p, q) = _point_in_cells(v, topo.ptr, topo.idx, v[vert], cell)
+        first_cell = np.empty(v.shape[0], dtype=np.int64)
+        first_cell[topo.idx[::-1]] = topo.he_cell[::-1]
+        touching = distance <= tol
+        # a vertex touching a neighbour's border edge from outside is a valid state (a run stops
+        # there, before the border folds); a hanging node is one whose own cell also holds both
+        # ends of that edge: the two cells then leave the edge unconnected
+        own = first_cell[vert]
+        hanging = np.flatnonzero(touching & _cell_has_vertex(topo.ptr, topo.idx, own, p)
+                                 & _cell_has_vertex(topo.ptr, topo.idx, own, q))
+        if hanging.size:
+            k = int(hanging[0])
+            raise InputError(f"vertex {int(vert[k])} of cell {int(own[k])} lies on edge {int(p[k])}-{int(q[k])} of "
+                             f"cell {int(cell[k])}, which does not list it: a hanging node (add the vertex to cell "
+                             f"{int(cell[k])} between {int(p[k])} and {int(q[k])}, or move it)")
+        nested = np.flatnonzero(inside & ~touching)
+        if nested.size:
+            k = int(nested[0])
+            raise InputError(f"vertex {int(vert[k])} of cell {int(first_cell[vert[k]])} lies inside cell {int(cell[k])}: "
+                             "the cells overlap")
 
     def _check_minimum_image(self):
         """Every edge must be shorter than half the box, or its image shift is ambiguous, and
@@ -682,6 +722,73 @@ class Tissue(CellTissueBase):
         return f"Tissue(n_cells={self.n_cells}, n_vertices={self.n_vertices}, border={self._border!r}{box})"
 
 
+def _candidate_cells(verts, ptr, idx, points, tol):
+    """(point, cell) pairs with the point inside the cell's bounding box (widened by tol),
+    found through a grid of about one cell per bin, so the cost grows with the pairs found."""
+    start = ptr[:-1]
+    x, y = verts[idx, 0], verts[idx, 1]
+    lo = np.stack([np.minimum.reduceat(x, start), np.minimum.reduceat(y, start)], axis=1) - tol
+    hi = np.stack([np.maximum.reduceat(x, start), np.maximum.reduceat(y, start)], axis=1) + tol
+    origin = lo.min(axis=0)
+    span = float(np.max(hi.max(axis=0) - origin))
+    bin_size = max(float(np.median(np.max(hi - lo, axis=1))), span * 1e-6, 1e-300)
+    for _ in range(8):  # coarser bins until the (bin, cell) table stays small
+        first = np.floor((lo - origin) / bin_size).astype(np.int64)
+        last = np.floor((hi - origin) / bin_size).astype(np.int64)
+        per_cell = np.prod(last - first + 1, axis=1)
+        if per_cell.sum() <= 20 * per_cell.size + 100_000:
+            break
+        bin_size *= 2.0
+    n_y = int(last[:, 1].max()) + 1
+    cells = np.repeat(np.arange(per_cell.size), per_cell)
+    rank = np.arange(cells.size) - np.repeat(np.cumsum(per_cell) - per_cell, per_cell)
+    width = (last - first + 1)[cells, 1]
+    bx = first[cells, 0] + rank // width
+    by = first[cells, 1] + rank % width
+    keys = bx * n_y + by
+    order = np.argsort(keys, kind="stable")
+    keys, cells = keys[order], cells[order]
+    pb = np.floor((points - origin) / bin_size).astype(np.int64)
+    pkey = pb[:, 0] * n_y + pb[:, 1]
+    left, right = np.searchsorted(keys, pkey, "left"), np.searchsorted(keys, pkey, "right")
+    n = right - left
+    point = np.repeat(np.arange(points.shape[0]), n)
+    cell = cells[np.repeat(left, n) + np.arange(point.size) - np.repeat(np.cumsum(n) - n, n)]
+    p = points[point]
+    keep = np.all((p >= lo[cell]) & (p <= hi[cell]), axis=1)
+    return point[keep], cell[keep]
+
+
+def _cell_has_vertex(ptr, idx, cell, vert):
+    """For each pair, whether cell lists vert (cells are short: one pass over their entries)."""
+    sizes = np.diff(ptr)[cell]
+    entry = np.repeat(ptr[cell], sizes) + np.arange(sizes.sum()) - np.repeat(np.cumsum(sizes) - sizes, sizes)
+    hit = idx[entry] == np.repeat(vert, sizes)
+    return np.add.reduceat(hit, np.cumsum(sizes) - sizes) > 0 if sizes.size else np.zeros(0, dtype=bool)
+
+
+def _point_in_cells(verts, ptr, idx, points, cell):
+    """(inside by the even-odd rule, distance to the cell's outline) of each point and cell."""
+    sizes = np.diff(ptr)[cell]
+    starts = np.cumsum(sizes) - sizes
+    local = np.arange(sizes.sum()) - np.repeat(starts, sizes)
+    entry = np.repeat(ptr[cell], sizes) + local
+    following = np.repeat(ptr[cell], sizes) + (local + 1) % np.repeat(sizes, sizes)
+    a, b = verts[idx[entry]], verts[idx[following]]
+    p = np.repeat(points, sizes, axis=0)
+    crosses = ((a[:, 1] > p[:, 1]) != (b[:, 1] > p[:, 1]))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        x_at = a[:, 0] + (p[:, 1] - a[:, 1]) * (b[:, 0] - a[:, 0]) / (b[:, 1] - a[:, 1])
+    crosses &= p[:, 0] < x_at
+    d = b - a
+    t = np.clip(np.einsum("ij,ij->i", p - a, d) / np.maximum(np.einsum("ij,ij->i", d, d), 1e-300), 0.0, 1.0)
+    gap = np.hypot(*(a + t[:, None] * d - p).T)
+    inside = np.add.reduceat(crosses.astype(np.int64), starts) % 2 == 1
+    pair = np.repeat(np.arange(cell.size), sizes)
+    nearest = np.lexsort((gap, pair))[starts]  # per pair, its closest edge first
+    return inside, gap[nearest], (idx[entry[nearest]], idx[following[nearest]])
+
+
 def edge_shifts(verts, edges, box, periodic):
     """Image shift of each edge so that r_j - r_i + shift is the minimum-image vector."""
     if not periodic:
@@ -735,17 +842,30 @@ def _as_ids(ids, n, name="cell_ids"):
         return _readonly(np.arange(n, dtype=np.int64))
     a = np.asarray(ids)
     if a.shape != (n,) or not np.issubdtype(a.dtype, np.integer):
-        raise ValueError(f"{name} must be {n} integers, got shape {a.shape} dtype {a.dtype}")
-    if np.unique(a).size != n:
-        raise ValueError(f"{name} must be distinct")
-    return _readonly(a.astype(np.int64))
+        raise InputError(f"{name} must be {n} integers, got shape {a.shape} dtype {a.dtype}")
+    if a.dtype == np.uint64 and n and int(a.max()) > validate.INT64_MAX:
+        raise InputError(f"{name} must fit in int64, got {int(a.max())}")
+    a = a.astype(np.int64)
+    order = np.argsort(a, kind="stable")
+    same = np.flatnonzero(a[order][1:] == a[order][:-1])
+    if same.size:
+        i, j = sorted((int(order[same[0]]), int(order[same[0] + 1])))
+        raise InputError(f"{name} must be distinct, but entries {i} and {j} are both {int(a[i])}")
+    return _readonly(a)
 
 
 def _as_types(types, n_cells):
     a = np.asarray(types)
     if a.shape != (n_cells,) or not np.issubdtype(a.dtype, np.integer):
         raise InputError(f"cell_types must be {n_cells} integers, got shape {a.shape} dtype {a.dtype}")
-    return _readonly(a.astype(np.int64))
+    if a.dtype == np.uint64 and n_cells and int(a.max()) > validate.INT64_MAX:
+        raise InputError(f"cell_types must fit in int64, got {int(a.max())}")
+    a = a.astype(np.int64)
+    negative = np.flatnonzero(a < 0)
+    if negative.size:  # a label indexes per-type tables: -1 would silently take the last type's values
+        c = int(negative[0])
+        raise InputError(f"cell_types of cell {c} is {int(a[c])}; types are labels 0, 1, 2, ... (>= 0)")
+    return _readonly(a)
 
 
 VelocityField = Callable[[np.ndarray, float], np.ndarray]
