@@ -24,6 +24,9 @@ from scipy.special import logsumexp
 
 import vmenv
 
+from vmenv import validate
+from vmenv.errors import InputError
+
 from .forward import add_noise, invariant_summaries
 from .parallel import as_map
 
@@ -98,10 +101,31 @@ class ABCResult:
 
 
 def _check_observed(observed):
-    s = np.asarray(observed, dtype=float).ravel()
-    if s.size == 0 or not np.all(np.isfinite(s)):
-        raise ValueError("observed summaries must be a non-empty finite vector")
+    s = validate.finite_array("observed", observed).ravel()
+    if s.size == 0:
+        raise InputError("observed summaries must be a non-empty finite vector")
     return s
+
+
+def _checked(summaries, observed):
+    """The simulator's outputs as float vectors (None where it failed), each as long as the
+    observed summaries: a simulator of another length is a mistake to name, not a failed
+    simulation to count (its distance would silently be infinite, or the scale ragged)."""
+    out = []
+    for i, s in enumerate(summaries):
+        if s is None:
+            out.append(None)
+            continue
+        try:
+            v = np.asarray(s, dtype=float).ravel()
+        except (TypeError, ValueError):
+            raise InputError(f"the simulator returned {type(s).__name__} for proposal {i}; it must return a vector "
+                             f"of {observed.size} summaries (or None when a simulation fails)") from None
+        if v.size != observed.size:
+            raise InputError(f"the simulator returned {v.size} summaries for proposal {i}, but observed has "
+                             f"{observed.size}; they must be the same summaries")
+        out.append(v)
+    return out
 
 
 def _distances(summaries, observed, scale):
@@ -135,15 +159,14 @@ def abc_rejection(simulator, prior, observed, *, n_sims, quantile=0.05, scale=No
     """Rejection ABC: keep the ``quantile`` fraction of ``n_sims`` prior draws closest to
     ``observed`` (weights equal)."""
     observed = _check_observed(observed)
-    if not (0 < quantile <= 1):
-        raise ValueError(f"quantile must be in (0, 1], got {quantile}")
-    if int(n_sims) < 1:
-        raise ValueError(f"n_sims must be >= 1, got {n_sims}")
+    validate.in_range("quantile", quantile, 0, 1, where="abc_rejection", closed=(False, True))
+    n_sims = validate.integer("n_sims", n_sims, where="abc_rejection", minimum=1, maximum=MAX_PARTICLES)
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     theta = prior.sample(rng, int(n_sims))
     seeds = rng.integers(0, 2**63 - 1, int(n_sims))
-    summaries = _map_progress(as_map(pool), simulator, list(zip(theta, seeds)), progress, "ABC rejection")
+    summaries = _checked(_map_progress(as_map(pool), simulator, list(zip(theta, seeds)), progress, "ABC rejection"),
+                         observed)
     if not _good(summaries):
         raise _all_failed(int(n_sims), "the prior draws")
     scale = _robust_scale(summaries) if scale is None else np.asarray(scale, dtype=float)
@@ -191,6 +214,10 @@ def _cholesky(cov):
 
 
 KERNELS = ("olcm", "mvn")
+# bounds on a run's size: each particle is a forward simulation, so more than a million per
+# generation (or more than a thousand generations) is a mistyped number, not a plan
+MAX_PARTICLES = 1_000_000
+MAX_GENERATIONS = 1000
 
 
 def _kernel_chol(kernel, theta, w, dist, eps):
@@ -240,7 +267,7 @@ def _target(eps_target, scale):
         return None
     t = float(eps_target(scale)) if callable(eps_target) else float(eps_target)
     if not np.isfinite(t) or t < 0:
-        raise ValueError(f"eps_target must be finite and >= 0, got {t}")
+        raise InputError(f"eps_target must be finite and >= 0, got {t}")
     return t
 
 
@@ -301,29 +328,33 @@ def abc_smc(simulator, prior, observed, *, n_particles=200, n_generations=5, alp
     import warnings
 
     observed = _check_observed(observed)
-    if int(n_particles) < 2:
-        raise ValueError(f"n_particles must be >= 2, got {n_particles}")
-    if not (0 < alpha < 1):
-        raise ValueError(f"alpha must be in (0, 1), got {alpha}")
-    if int(n_generations) < 0:
-        raise ValueError(f"n_generations must be >= 0, got {n_generations}")
-    if kernel not in KERNELS:
-        raise ValueError(f"kernel must be one of {KERNELS}, got {kernel!r}")
-    N = int(n_particles)
-    ess_target = N if ess_target is None else int(ess_target)
-    max_particles = 4 * ess_target if max_particles is None else int(max_particles)
+    N = validate.integer("n_particles", n_particles, where="abc_smc", minimum=2, maximum=MAX_PARTICLES)
+    validate.in_range("alpha", alpha, 0, 1, where="abc_smc", closed=(False, False))
+    n_generations = validate.integer("n_generations", n_generations, where="abc_smc", minimum=0,
+                                     maximum=MAX_GENERATIONS)
+    validate.in_range("min_acceptance", min_acceptance, 0, 1, where="abc_smc")
+    if max_sims is not None:
+        validate.integer("max_sims", max_sims, where="abc_smc", minimum=1)
+    validate.one_of("kernel", kernel, KERNELS, where="abc_smc")
+    ess_target = N if ess_target is None else validate.integer("ess_target", ess_target, where="abc_smc", minimum=2)
+    max_particles = 4 * ess_target if max_particles is None else validate.integer(
+        "max_particles", max_particles, where="abc_smc", minimum=2, maximum=MAX_PARTICLES)
     if not (2 <= ess_target <= max_particles):
-        raise ValueError(f"need 2 <= ess_target <= max_particles, got {ess_target} and {max_particles}")
-    fixed_batch = None if batch is None else int(batch)
-    if fixed_batch is not None and fixed_batch < 1:
-        raise ValueError(f"batch must be >= 1, got {batch}")
+        raise InputError(f"abc_smc: need 2 <= ess_target <= max_particles, got {ess_target} and {max_particles}")
+    fixed_batch = None if batch is None else validate.integer("batch", batch, where="abc_smc", minimum=1,
+                                                              maximum=MAX_PARTICLES)
+    if scale is not None:
+        scale = validate.finite_array("scale", scale, where="abc_smc", shape=(observed.size,))
+        if np.any(scale <= 0):
+            raise InputError(f"abc_smc: scale must be positive, got {scale.tolist()}")
     mapper = as_map(pool)
     rng = np.random.default_rng(seed)
     t0 = time.perf_counter()
     # generation 0: the prior
     theta = prior.sample(rng, N)
     seeds = rng.integers(0, 2**63 - 1, N)
-    summaries = _map_progress(mapper, simulator, list(zip(theta, seeds)), progress, "ABC-SMC gen 0")
+    summaries = _checked(_map_progress(mapper, simulator, list(zip(theta, seeds)), progress, "ABC-SMC gen 0"),
+                         observed)
     good = [s is not None and np.all(np.isfinite(s)) for s in summaries]
     if not any(good):
         raise _all_failed(N, "the prior generation")
@@ -371,7 +402,7 @@ def abc_smc(simulator, prior, observed, *, n_particles=200, n_generations=5, alp
             sim_seeds = rng.integers(0, 2**63 - 1, batch)
             inside = np.array([np.isfinite(prior.logpdf(p)) for p in prop])
             tasks = [(p, s) for p, s, ok in zip(prop, sim_seeds, inside) if ok]
-            out = mapper(simulator, tasks) if tasks else []
+            out = _checked(mapper(simulator, tasks), observed) if tasks else []
             sims_gen.extend(_good(out))
             d = np.full(batch, np.inf)
             d[inside] = _distances(out, observed, scale)

@@ -44,6 +44,8 @@ condition; frames 1.. are the observations.
 from __future__ import annotations
 
 import json
+import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -52,6 +54,7 @@ import numpy as np
 import vmenv
 from vmenv import generate
 from vmenv.data import atomic
+from vmenv.errors import InputError
 
 from .params import check_groups
 
@@ -91,16 +94,16 @@ class Dataset:
         nv = self.tissue0.n_vertices
         n = self.times.size
         if n == 0 or not np.all(np.isfinite(self.times)) or self.times[0] <= 0 or np.any(np.diff(self.times) <= 0):
-            raise ValueError(f"times must be finite, positive and increasing, got {self.times.tolist()}")
+            raise InputError(f"times must be finite, positive and increasing, got {self.times.tolist()}")
         if self.frames.shape != (n, nv, 2):
-            raise ValueError(f"frames has shape {self.frames.shape}; expected (n_times={n}, Nv={nv}, 2)")
+            raise InputError(f"frames has shape {self.frames.shape}; expected (n_times={n}, Nv={nv}, 2)")
         bad = np.argwhere(~np.isfinite(self.frames))
         if bad.size:
             k, v, _ = bad[0]
-            raise ValueError(f"frames contain a non-finite value (frame {k}, vertex {v}); "
+            raise InputError(f"frames contain a non-finite value (frame {k}, vertex {v}); "
                              f"{len(bad)} non-finite entries in all")
         if not (np.isfinite(self.sigma) and self.sigma > 0):
-            raise ValueError(f"sigma (position noise) must be finite and > 0, got {self.sigma}")
+            raise InputError(f"sigma (position noise) must be finite and > 0, got {self.sigma}")
         return self
 
     @property
@@ -130,7 +133,7 @@ def default_tissue(n_cells=24, n_types=2, *, seed=1, fractions=None, lloyd=5, p0
             break
         relaxed = vmenv.relax(relaxed.tissue, ftol=1e-8, warn=False)
     if not relaxed.max_force < 1e-6:
-        raise ValueError(f"the initial tissue (n_cells={n_cells}, seed={seed}) did not relax "
+        raise InputError(f"the initial tissue (n_cells={n_cells}, seed={seed}) did not relax "
                          f"(max |F| = {relaxed.max_force:.3g}); try another seed")
     types = generate.assign_types(n_cells, n_types, seed=seed, fractions=fractions)
     return relaxed.tissue.replace(cell_types=types)
@@ -150,7 +153,7 @@ def free_border_tissue(n_cells=16, n_types=2, *, seed=1, line_tension=0.0, p0=3.
             break
         relaxed = vmenv.relax(relaxed.tissue, ftol=1e-8, t1=False, warn=False)
     if not relaxed.max_force < 1e-5:
-        raise ValueError(f"the free-border tissue (n_cells={n_cells}, seed={seed}) did not relax "
+        raise InputError(f"the free-border tissue (n_cells={n_cells}, seed={seed}) did not relax "
                          f"(max |F| = {relaxed.max_force:.3g}); try another seed")
     types = generate.assign_types(n_cells, n_types, seed=seed)
     return relaxed.tissue.replace(cell_types=types)
@@ -171,12 +174,12 @@ def synthetic_dataset(n_cells=24, n_types=2, *, K_A=(1.0, 3.0), A0=(0.8, 1.3), t
     K_A = np.asarray(K_A, dtype=float)
     A0 = np.asarray(A0, dtype=float)
     if K_A.shape != (n_types,) or A0.shape != (n_types,):
-        raise ValueError(f"K_A and A0 need one value per type ({n_types}), got {K_A.shape}, {A0.shape}")
+        raise InputError(f"K_A and A0 need one value per type ({n_types}), got {K_A.shape}, {A0.shape}")
     if tissue is None:
         t0 = default_tissue(n_cells, n_types, seed=seed, fractions=fractions, p0=p0)
     else:
         if tissue.cell_types is None:
-            raise ValueError("tissue= needs cell_types (one type label per cell)")
+            raise InputError("tissue= needs cell_types (one type label per cell)")
         t0 = tissue
         n_cells = t0.n_cells
     types = t0.cell_types
@@ -231,14 +234,14 @@ def _build(verts, times, cells, box, groups, K_L, L0, sigma, truth, source, tiss
     verts = np.asarray(verts, dtype=float)
     times = np.asarray(times, dtype=float).ravel()
     if verts.ndim != 3 or verts.shape[-1] != 2:
-        raise ValueError(f"vertices must have shape (frames, Nv, 2), got {verts.shape}")
+        raise InputError(f"vertices must have shape (frames, Nv, 2), got {verts.shape}")
     if verts.shape[0] < 2:
-        raise ValueError(f"need at least 2 frames (initial state + one observation), got {verts.shape[0]}")
+        raise InputError(f"need at least 2 frames (initial state + one observation), got {verts.shape[0]}")
     if times.shape != (verts.shape[0],):
-        raise ValueError(f"times has shape {times.shape}; expected ({verts.shape[0]},), one per frame")
+        raise InputError(f"times has shape {times.shape}; expected ({verts.shape[0]},), one per frame")
     bad = np.argwhere(~np.isfinite(verts))
     if bad.size:
-        raise ValueError(f"vertices contain a non-finite value (frame {bad[0][0]}, vertex {bad[0][1]})")
+        raise InputError(f"vertices contain a non-finite value (frame {bad[0][0]}, vertex {bad[0][1]})")
     box = None if box is None or np.size(box) == 0 else np.asarray(box, dtype=float)
     verts = _unwrap(verts, box)
     if groups is None:
@@ -248,17 +251,48 @@ def _build(verts, times, cells, box, groups, K_L, L0, sigma, truth, source, tiss
         t0 = vmenv.Tissue(verts[0], cells, box=box, K_L=K_L, L0=L0, cell_types=groups)
     else:
         if tissue.n_vertices != verts.shape[1] or not np.array_equal(tissue.vertices, verts[0]):
-            raise ValueError(f"{source}: the stored tissue does not match frame 0 of the vertices")
+            raise InputError(f"{source}: the stored tissue does not match frame 0 of the vertices")
+        if len(cells) != tissue.n_cells or not all(np.array_equal(a, b) for a, b in zip(cells, tissue.cells)):
+            raise InputError(f"{source}: the stored tissue's cells do not match cell_ptr / cell_idx")
         t0 = tissue
     return Dataset(t0, times[1:] - times[0], verts[1:], sigma, groups, truth=truth, meta={"source": source})
 
 
+NPZ_KEYS = ("vertices", "times", "cell_ptr", "cell_idx", "box", "K_L", "L0", "sigma")
+JSON_KEYS = ("cells", "frames", "sigma")
+
+
 def load_dataset(path):
-    """Read a data set from ``.npz`` or ``.json`` (layouts in the module docstring)."""
+    """Read a data set from ``.npz`` or ``.json`` (layouts in the module docstring).
+
+    Raises :class:`vmenv.errors.InputError` naming the file and what is wrong (a missing
+    key, a table out of range, a value of the wrong kind), FileNotFoundError if it is absent.
+    """
     path = Path(path)
+    if not path.exists():
+        raise FileNotFoundError(f"{path}: no such file")
+    if not path.is_file():
+        raise InputError(f"{path}: not a regular file (a folder, FIFO or device); give a data set file")
+    try:
+        return _load_dataset(path)
+    except InputError as exc:
+        if str(exc).startswith(str(path)):
+            raise
+        raise InputError(f"{path}: {exc}") from None  # the tissue's own checks name the cell, not the file
+    except (KeyError, IndexError, TypeError, ValueError, EOFError, OSError, zipfile.BadZipFile,
+            zlib.error) as exc:
+        if isinstance(exc, OSError) and exc.filename is not None:
+            raise
+        raise InputError(f"{path}: not a readable data set ({type(exc).__name__}: {exc})") from None
+
+
+def _load_dataset(path):
     if path.suffix == ".npz":
-        with np.load(path) as z:
-            ptr, idx = z["cell_ptr"], z["cell_idx"]
+        with np.load(path, allow_pickle=False) as z:
+            missing = [k for k in NPZ_KEYS if k not in z.files]
+            if missing:
+                raise InputError(f"{path}: not a data set: missing key(s) {missing} (needs {list(NPZ_KEYS)})")
+            ptr, idx = _cell_table(z["cell_ptr"], z["cell_idx"], path)
             cells = [idx[ptr[c]:ptr[c + 1]] for c in range(len(ptr) - 1)]
             truth = None
             if "truth_K_A" in z:
@@ -270,20 +304,43 @@ def load_dataset(path):
                 from vmenv.data.io import tissue_from_arrays
 
                 tissue = tissue_from_arrays(stored, source=str(path))
-            return _build(z["vertices"], z["times"], cells, z["box"], groups, z["K_L"], z["L0"], float(z["sigma"]),
+            return _build(z["vertices"], z["times"], cells, z["box"], groups, z["K_L"], z["L0"], _sigma(z["sigma"], path),
                           truth, str(path), tissue=tissue)
     if path.suffix == ".json":
-        d = json.loads(path.read_text())
-        for key in ("cells", "frames", "sigma"):
+        d = json.loads(path.read_text(encoding="utf-8"))
+        if not isinstance(d, dict):
+            raise InputError(f"{path}: a JSON data set is an object with keys {list(JSON_KEYS)}, got {type(d).__name__}")
+        for key in JSON_KEYS:
             if key not in d:
-                raise ValueError(f"{path}: missing key {key!r}")
+                raise InputError(f"{path}: missing key {key!r}")
+        if not isinstance(d["frames"], list) or not all(isinstance(fr, dict) and "time" in fr and "vertices" in fr
+                                                         for fr in d["frames"]):
+            raise InputError(f"{path}: frames must be a list of objects with 'time' and 'vertices'")
         cells = d["cells"]
         for k, fr in enumerate(d["frames"]):
             if "cells" in fr and [list(c) for c in fr["cells"]] != [list(c) for c in cells]:
-                raise ValueError(f"{path}: frame {k} has different cell lists; the forward model needs one "
+                raise InputError(f"{path}: frame {k} has different cell lists; the forward model needs one "
                                  "topology (no T1s between frames)")
         verts = [fr["vertices"] for fr in d["frames"]]
         times = [fr["time"] for fr in d["frames"]]
         return _build(verts, times, cells, d.get("box"), d.get("groups"), d.get("K_L", 1.0), d.get("L0", 3.6),
-                      float(d["sigma"]), d.get("truth"), str(path))
-    raise ValueError(f"unknown data file type {path.suffix!r}; use .npz or .json")
+                      _sigma(d["sigma"], path), d.get("truth"), str(path))
+    raise InputError(f"{path}: unknown data file type {path.suffix!r}; use .npz or .json")
+
+
+def _cell_table(ptr, idx, path):
+    """A stored CSR cell table (cell_ptr, cell_idx) checked for shape and range."""
+    ptr, idx = np.asarray(ptr), np.asarray(idx)
+    if ptr.ndim != 1 or idx.ndim != 1 or ptr.dtype.kind not in "iu" or idx.dtype.kind not in "iu" or ptr.size < 2:
+        raise InputError(f"{path}: cell_ptr and cell_idx must be 1-D integer arrays")
+    ptr = ptr.astype(np.int64)
+    if ptr[0] != 0 or ptr[-1] != idx.size or np.any(np.diff(ptr) < 0):
+        raise InputError(f"{path}: cell_ptr is not a valid pointer into the {idx.size} entries of cell_idx")
+    return ptr, idx.astype(np.int64)
+
+
+def _sigma(value, path):
+    s = np.asarray(value)
+    if s.size != 1 or s.dtype.kind not in "iuf":
+        raise InputError(f"{path}: sigma must be one number, got {value!r}")
+    return float(s.reshape(()))

@@ -20,6 +20,7 @@ from __future__ import annotations
 import numpy as np
 
 import vmenv
+from vmenv.errors import InputError
 
 __all__ = ["to_datatree", "abc_to_datatree", "rhat_between_ensembles", "ENSEMBLE_ESS_NOTE", "save_netcdf", "convergence", "summary_table", "orbit_spread", "spread_growth",
            "prior_width_ratio", "likelihood_slices", "ess_per_second", "ess_tau", "chain_length_check", "total_spread",
@@ -99,7 +100,7 @@ def to_datatree(run, param, *, burn=0, thin=1, derived=True, posterior=None, pri
     n_ens, n_steps, n_walk, ndim = run.chains.shape
     c = _walker_major(run.chains[:, burn::thin])  # (chains, draws, ndim)
     if c.shape[1] < 1:
-        raise ValueError(f"burn={burn} leaves no draws of the {n_steps} steps")
+        raise InputError(f"burn={burn} leaves no draws of the {n_steps} steps")
     post = {name: c[..., i] for i, name in enumerate(param.names)}
     if derived:
         post.update(_derived(param, c, post))
@@ -112,7 +113,7 @@ def to_datatree(run, param, *, burn=0, thin=1, derived=True, posterior=None, pri
     if posterior is not None:
         like = posterior.loglike
         if not hasattr(like, "pointwise"):
-            raise ValueError("the log_likelihood group needs a likelihood with pointwise(); "
+            raise InputError("the log_likelihood group needs a likelihood with pointwise(); "
                              f"{type(like).__name__} has none")
         pred = _Predictions(posterior)
         rng = np.random.default_rng(seed)

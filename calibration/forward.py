@@ -15,6 +15,7 @@ from __future__ import annotations
 import numpy as np
 
 import vmenv
+from vmenv.errors import InputError
 
 from .params import check_groups
 
@@ -63,9 +64,9 @@ class RelaxationModel:
     def __init__(self, tissue0, times, *, rtol=1e-5, t1=False, gauge="raw"):
         times = np.asarray(times, dtype=float).ravel()
         if times.size == 0 or not np.all(np.isfinite(times)) or times[0] <= 0 or np.any(np.diff(times) <= 0):
-            raise ValueError(f"times must be finite, positive and increasing, got {times.tolist()}")
+            raise InputError(f"times must be finite, positive and increasing, got {times.tolist()}")
         if not rtol > 0:
-            raise ValueError(f"rtol must be > 0, got {rtol}")
+            raise InputError(f"rtol must be > 0, got {rtol}")
         self.tissue0 = tissue0
         self.times = times
         self.rtol = float(rtol)

@@ -26,6 +26,7 @@ import warnings
 import numpy as np
 
 import vmenv
+from vmenv.errors import InputError
 
 from .forward import RelaxationModel, add_noise, invariant_summaries
 
@@ -51,11 +52,11 @@ class GaussianLikelihood:
     def __init__(self, model: RelaxationModel, frames, sigma):
         frames = np.asarray(frames, dtype=float)
         if frames.shape != model.shape:
-            raise ValueError(f"data frames have shape {frames.shape}; the forward model gives {model.shape}")
+            raise InputError(f"data frames have shape {frames.shape}; the forward model gives {model.shape}")
         if not np.all(np.isfinite(frames)):
-            raise ValueError("data frames contain NaN or inf")
+            raise InputError("data frames contain NaN or inf")
         if not (math.isfinite(sigma) and sigma > 0):
-            raise ValueError(f"sigma must be finite and > 0, got {sigma}")
+            raise InputError(f"sigma must be finite and > 0, got {sigma}")
         self.model = model
         self.frames = frames
         self.sigma = float(sigma)
@@ -98,15 +99,15 @@ class SyntheticLikelihood:
     def __init__(self, model: RelaxationModel, frames, sigma, groups, *, n_rep=50, seed=0, crn=True):
         frames = np.asarray(frames, dtype=float)
         if frames.shape != model.shape:
-            raise ValueError(f"data frames have shape {frames.shape}; the forward model gives {model.shape}")
+            raise InputError(f"data frames have shape {frames.shape}; the forward model gives {model.shape}")
         if not np.all(np.isfinite(frames)):
-            raise ValueError("data frames contain NaN or inf")
+            raise InputError("data frames contain NaN or inf")
         self.model = model
         self.sigma = float(sigma)
         self.groups = np.asarray(groups)
         self.observed = invariant_summaries(model.tissue0, frames, self.groups)
         if int(n_rep) < self.observed.size + 3:
-            raise ValueError(f"n_rep={n_rep} is too small for {self.observed.size} summaries; "
+            raise InputError(f"n_rep={n_rep} is too small for {self.observed.size} summaries; "
                              f"need at least {self.observed.size + 3} for a covariance estimate")
         self.n_rep = int(n_rep)
         self.seed = seed
@@ -173,7 +174,7 @@ class Posterior:
 
     def __init__(self, param, prior, loglike, *, warn=True):
         if prior.param is not param:
-            raise ValueError("the prior was built for a different parameterisation object")
+            raise InputError("the prior was built for a different parameterisation object")
         model = getattr(loglike, "model", None)
         if model is not None and hasattr(model, "tissue0"):
             param.check_tissue(model.tissue0, f"Posterior in {type(param).__name__} coordinates")

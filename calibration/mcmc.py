@@ -19,6 +19,9 @@ import emcee
 import h5py
 import numpy as np
 
+from vmenv import validate
+from vmenv.errors import InputError
+
 from .likelihood import ForwardModelWarning, Posterior
 from .parallel import as_pool
 
@@ -183,26 +186,35 @@ def initial_from_prior(prior, n_ensembles, n_walkers, seed, *, posterior=None, m
                 outside += 1
     stats = {"n_draws": drawn, "outside_support": outside, "forward_failed": failed}
     if len(kept) < n:
-        raise ValueError(f"placed only {len(kept)} of {n} walkers from {drawn} prior draws: {outside} were outside "
+        raise InputError(f"placed only {len(kept)} of {n} walkers from {drawn} prior draws: {outside} were outside "
                          f"the support (prior density or parameter domain) and {failed} hit a forward-model "
                          "failure (the engine could not simulate them); narrow the prior or raise max_draws")
     return np.array(kept).reshape(n_ensembles, n_walkers, -1), stats
 
 
+MAX_STEPS = 10_000_000  # steps per ensemble: each is n_walkers forward simulations
+
+
 def _check(initial, n_steps, names):
-    x = np.asarray(initial, dtype=float)
+    try:
+        x = np.asarray(initial, dtype=float)
+    except (TypeError, ValueError):
+        raise InputError("run_ensembles: initial must be an array of shape (n_ensembles, n_walkers, ndim) of "
+                         "numbers") from None
     if x.ndim != 3:
-        raise ValueError(f"initial must have shape (n_ensembles, n_walkers, ndim), got {x.shape}")
+        raise InputError(f"initial must have shape (n_ensembles, n_walkers, ndim), got {x.shape}")
     n_ens, n_walk, ndim = x.shape
+    if n_ens < 1 or ndim < 1:
+        raise InputError(f"run_ensembles: initial has shape {x.shape}: it needs at least 1 ensemble and 1 "
+                         "parameter (an empty run would look like a finished one)")
     if names is not None and len(names) != ndim:
-        raise ValueError(f"initial has ndim={ndim} but {len(names)} parameter names were given")
+        raise InputError(f"initial has ndim={ndim} but {len(names)} parameter names were given")
     if n_walk < 2 * ndim:
-        raise ValueError(f"n_walkers={n_walk} is fewer than 2 x ndim = {2 * ndim}; the ensemble would "
+        raise InputError(f"n_walkers={n_walk} is fewer than 2 x ndim = {2 * ndim}; the ensemble would "
                          "not span the parameter space")
     if not np.all(np.isfinite(x)):
-        raise ValueError("initial positions contain NaN or inf")
-    if int(n_steps) != n_steps or n_steps < 1:
-        raise ValueError(f"n_steps must be a positive integer, got {n_steps}")
+        raise InputError("initial positions contain NaN or inf")
+    validate.integer("n_steps", n_steps, where="run_ensembles", minimum=1, maximum=MAX_STEPS)
     return x
 
 
@@ -217,7 +229,7 @@ def _initial_state(log_prob_fn, x, rstate, k):
         outside = bad[blobs[bad] == 0]
         first = int(bad[0])
         why = "a forward-model failure" if blobs[first] else "outside the support"
-        raise ValueError(f"ensemble {k}: initial walker {first} at {np.round(x[first], 5).tolist()} has "
+        raise InputError(f"ensemble {k}: initial walker {first} at {np.round(x[first], 5).tolist()} has "
                          f"log-probability {lp[first]} ({why}); of {x.shape[0]} walkers, {outside.size} are outside "
                          f"the support (prior density or parameter domain) and {failed.size} hit a forward-model "
                          "failure (the engine could not simulate them)")
@@ -331,12 +343,12 @@ def _backend(path, k, n_walk, ndim, seed):
     be = _WriterBackend(str(path), name=f"ensemble_{k}")
     if _iteration(be) > 0:
         if be.shape != (n_walk, ndim):
-            raise ValueError(f"{path}: ensemble_{k} holds {be.shape} (walkers, ndim); this run has "
+            raise InputError(f"{path}: ensemble_{k} holds {be.shape} (walkers, ndim); this run has "
                              f"({n_walk}, {ndim}). Use another file to start afresh.")
         with h5py.File(path, "r") as f:
             stored = f[f"ensemble_{k}"].attrs.get("vmcal_seed")
         if stored is not None and int(stored) != seed:
-            raise ValueError(f"{path}: ensemble_{k} was started with another seed; use the same seed to "
+            raise InputError(f"{path}: ensemble_{k} was started with another seed; use the same seed to "
                              "resume or another file to start afresh")
     return be
 
@@ -378,14 +390,14 @@ def load_run(path, names=None, *, retries=20):
             with h5py.File(path, "r", locking=False) as f:
                 groups = sorted((g for g in f if g.startswith("ensemble_")), key=lambda s: int(s.split("_")[1]))
             if not groups:
-                raise ValueError(f"{path}: no ensemble_* group; not a file written by run_ensembles")
+                raise InputError(f"{path}: no ensemble_* group; not a file written by run_ensembles")
             bes = [_ReaderBackend(str(path), g) for g in groups]
             n = min(be.iteration for be in bes)
             if n == 0:
-                raise ValueError(f"{path}: the run has not stored a step yet")
+                raise InputError(f"{path}: the run has not stored a step yet")
             ndim = bes[0].shape[1]
             return _collect(bes, n, names or [f"x{i}" for i in range(ndim)], 0.0, None)
         except (OSError, KeyError, RuntimeError, AttributeError) as exc:  # the writer is mid-step
             if attempt == retries:
-                raise ValueError(f"{path}: could not read a consistent state of the run ({exc})") from exc
+                raise InputError(f"{path}: could not read a consistent state of the run ({exc})") from exc
             time.sleep(0.05)

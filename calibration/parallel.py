@@ -13,6 +13,8 @@ from a seed passed with each task.
 
 from __future__ import annotations
 
+from vmenv.errors import InputError
+
 __all__ = ["as_map", "as_pool"]
 
 
@@ -23,7 +25,7 @@ def as_pool(pool):
     if hasattr(pool, "get_executor"):  # dask.distributed.Client
         return pool.get_executor(pure=False)
     if not hasattr(pool, "map"):
-        raise ValueError(f"pool must have a map() method (multiprocessing Pool, Executor) or be a "
+        raise InputError(f"pool must have a map() method (multiprocessing Pool, Executor) or be a "
                          f"dask.distributed Client, got {type(pool).__name__}")
     return pool
 

@@ -39,6 +39,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from vmenv.errors import InputError
+
 __all__ = [
     "Uniform", "Normal", "Flat", "Prior", "RawParams", "LogKB", "GaugeFixed",
     "group_fractions", "check_groups", "COORDS",
@@ -62,7 +64,7 @@ class Uniform:
 
     def __post_init__(self):
         if not (math.isfinite(self.lo) and math.isfinite(self.hi) and self.hi > self.lo):
-            raise ValueError(f"Uniform needs finite lo < hi, got lo={self.lo}, hi={self.hi}")
+            raise InputError(f"Uniform needs finite lo < hi, got lo={self.lo}, hi={self.hi}")
 
     def logpdf(self, x):
         x = np.asarray(x, dtype=float)
@@ -94,7 +96,7 @@ class Normal:
 
     def __post_init__(self):
         if not (math.isfinite(self.mu) and math.isfinite(self.sigma) and self.sigma > 0):
-            raise ValueError(f"Normal needs finite mu and sigma > 0, got mu={self.mu}, sigma={self.sigma}")
+            raise InputError(f"Normal needs finite mu and sigma > 0, got mu={self.mu}, sigma={self.sigma}")
 
     def logpdf(self, x):
         z = (np.asarray(x, dtype=float) - self.mu) / self.sigma
@@ -136,12 +138,12 @@ def check_groups(groups, n_cells=None):
     """Validate a cell -> group map: integers 0..G-1, every group used at least once."""
     g = np.asarray(groups)
     if g.ndim != 1 or g.size == 0 or not np.issubdtype(g.dtype, np.integer):
-        raise ValueError(f"groups must be a 1-D integer array (one group per cell), got shape {g.shape} dtype {g.dtype}")
+        raise InputError(f"groups must be a 1-D integer array (one group per cell), got shape {g.shape} dtype {g.dtype}")
     if n_cells is not None and g.size != n_cells:
-        raise ValueError(f"groups has {g.size} entries but the tissue has {n_cells} cells")
+        raise InputError(f"groups has {g.size} entries but the tissue has {n_cells} cells")
     n = int(g.max()) + 1
     if g.min() < 0 or np.any(np.bincount(g, minlength=n) == 0):
-        raise ValueError(f"groups must use every label 0..{n - 1} at least once, got labels {np.unique(g).tolist()}")
+        raise InputError(f"groups must use every label 0..{n - 1} at least once, got labels {np.unique(g).tolist()}")
     return g.astype(np.int64)
 
 
@@ -189,7 +191,7 @@ class Parameterisation:
     def check_theta(self, theta):
         th = np.asarray(theta, dtype=float)
         if th.shape != (self.ndim,):
-            raise ValueError(f"theta must have shape ({self.ndim},) for parameters {self.names}, got {th.shape}")
+            raise InputError(f"theta must have shape ({self.ndim},) for parameters {self.names}, got {th.shape}")
         return th
 
     def in_domain(self, theta):
@@ -273,7 +275,7 @@ class Parameterisation:
         Tests check each by sampling a known density through the transform.
         """
         if coords not in COORDS:
-            raise ValueError(f"coords must be one of {COORDS}, got {coords!r}")
+            raise InputError(f"coords must be one of {COORDS}, got {coords!r}")
         if coords in ("native", "raw", "logkb"):
             return 0.0
         u, _ = self.to_logkb(theta)
@@ -291,7 +293,7 @@ class Parameterisation:
             return np.concatenate([K, B / K])
         if coords == "logk_a0":
             return np.concatenate([u, B * np.exp(-u)])
-        raise ValueError(f"coords must be one of {COORDS}, got {coords!r}")
+        raise InputError(f"coords must be one of {COORDS}, got {coords!r}")
 
     def check_tissue(self, tissue, what=None):
         """Raise if this parameterisation cannot describe ``tissue``: gauge fixing needs the
@@ -412,7 +414,7 @@ class GaugeFixed(Parameterisation):
         super().__init__(groups)
         gauge = _as_gauge(gauge, P_fix)
         if gauge == "raw":
-            raise ValueError("gauge must be 'zpg' or a gauge pressure P_g (a number), got 'raw'")
+            raise InputError("gauge must be 'zpg' or a gauge pressure P_g (a number), got 'raw'")
         self.gauge = gauge
         if tissue is not None:
             self.check_tissue(tissue)
@@ -420,10 +422,10 @@ class GaugeFixed(Parameterisation):
                 ref_areas = tissue.areas()
         if gauge == "zpg":
             if ref_areas is None:
-                raise ValueError("gauge='zpg' needs ref_areas (the cell areas of the reference frame)")
+                raise InputError("gauge='zpg' needs ref_areas (the cell areas of the reference frame)")
             a = np.asarray(ref_areas, dtype=float)
             if a.shape != self.groups.shape or not np.all(np.isfinite(a)):
-                raise ValueError(f"ref_areas must be {self.groups.size} finite areas, got shape {a.shape}")
+                raise InputError(f"ref_areas must be {self.groups.size} finite areas, got shape {a.shape}")
             # <K_Ac A_c> = sum_g (sum of areas in g / Nc) K_g
             self._area_weights = np.bincount(self.groups, weights=a) / a.size
         self.names = [f"logK_{g}" for g in range(self.n_groups)] + [f"dB_{g}" for g in range(1, self.n_groups)]
@@ -494,26 +496,26 @@ class Prior:
 
     def __init__(self, param: Parameterisation, components, coords="native"):
         if coords not in COORDS:
-            raise ValueError(f"coords must be one of {COORDS}, got {coords!r}")
+            raise InputError(f"coords must be one of {COORDS}, got {coords!r}")
         self.param = param
         self.coords = coords
         self.components = list(components)
         names = self.coordinate_names
         if len(self.components) != len(names):
-            raise ValueError(f"prior has {len(self.components)} components but coordinates {coords!r} "
+            raise InputError(f"prior has {len(self.components)} components but coordinates {coords!r} "
                              f"have {len(names)}: {names}")
         for name, comp in zip(names, self.components):
             if not hasattr(comp, "logpdf"):
-                raise ValueError(f"prior component for {name} has no logpdf: {comp!r}")
+                raise InputError(f"prior component for {name} has no logpdf: {comp!r}")
             if not getattr(comp, "proper", False):
                 along = name.startswith(("A0_", "B_")) and not param.gauge_fixed
                 if along:
-                    raise ValueError(
+                    raise InputError(
                         f"prior for {name} is improper; without gauge fixing the likelihood is exactly flat "
                         "along the gauge orbit A0 -> A0 + dP/K_A (B -> B + dP), so an improper prior there "
                         "gives an improper posterior. Use a bounded prior (e.g. Uniform) on the target areas "
                         "or B, or sample in GaugeFixed coordinates.")
-                raise ValueError(f"prior for {name} is improper ({comp!r}); every prior must be proper")
+                raise InputError(f"prior for {name} is improper ({comp!r}); every prior must be proper")
 
     @property
     def coordinate_names(self):
@@ -550,7 +552,7 @@ class Prior:
         if self.coords == "native":
             return cols
         if self.param.gauge_fixed:
-            raise ValueError("cannot sample a prior stated in raw/logkb coordinates on a gauge-fixed slice; "
+            raise InputError("cannot sample a prior stated in raw/logkb coordinates on a gauge-fixed slice; "
                              "state it in the native coordinates")
         G = self.param.n_groups
         if self.coords == "raw":

@@ -19,6 +19,7 @@ from scipy import stats
 from scipy.special import logsumexp
 
 import vmenv
+from vmenv.errors import InputError
 
 from .forward import NeedsT1, add_noise
 from .likelihood import GaussianLikelihood
@@ -69,7 +70,7 @@ def sbc_importance(param, prior, model, sigma, *, n_rep=100, n_bank=1000, seed=0
     An :class:`SBCWarning` says so when the median importance ESS is below ``min_ess``.
     """
     if int(n_rep) < 10 or int(n_bank) < 50:
-        raise ValueError(f"need n_rep >= 10 and n_bank >= 50, got {n_rep}, {n_bank}")
+        raise InputError(f"need n_rep >= 10 and n_bank >= 50, got {n_rep}, {n_bank}")
     sigma_fit = sigma if sigma_fit is None else sigma_fit
     rng = np.random.default_rng(seed)
     mapper = as_map(pool)
@@ -146,7 +147,7 @@ def sbc_emcee(posterior_factory, param, prior, model, sigma, *, n_rep=20, n_walk
     from .problem import find_map, laplace_cov
 
     if start not in ("map", "prior"):
-        raise ValueError(f"start must be 'map' or 'prior', got {start!r}")
+        raise InputError(f"start must be 'map' or 'prior', got {start!r}")
     sigma_fit = sigma if sigma_fit is None else sigma_fit
     min_ess = n_draws if min_ess is None else min_ess
     rng = np.random.default_rng(seed)

@@ -352,12 +352,18 @@ def _apply_border(scene, t):
     elif "velocity" in scene.data["border"] or "strain_rate" in scene.data["border"]:
         raise scene.error("border", "velocity" if "velocity" in scene.data["border"] else "strain_rate",
                           'a border velocity needs kind = "driven"')
-    if "line_tension" in scene.data["border"]:
-        changes["line_tension"] = float(scene.get("border", "line_tension"))
     try:
-        return t.replace(**changes) if changes else t
+        t = t.replace(**changes) if changes else t
     except ValueError as exc:
-        raise scene.error("border", "kind", str(exc)) from None
+        key = "kind" if "border_velocity" not in changes else next(
+            k for k in ("velocity", "strain_rate") if k in scene.data["border"])
+        raise scene.error("border", key, str(exc)) from None
+    if "line_tension" in scene.data["border"]:  # on its own, so that its error names it
+        try:
+            t = t.replace(line_tension=float(scene.get("border", "line_tension")))
+        except ValueError as exc:
+            raise scene.error("border", "line_tension", str(exc)) from None
+    return t
 
 
 def _border_velocity(scene, t):
@@ -421,7 +427,7 @@ def run(args) -> int:
     from ..data import io
     from ..dynamics.relax import relax
     from ..errors import SimulationError
-    from ..dynamics.integrate import integrate
+    from ..dynamics.integrate import check_arguments, integrate
 
     scene = Scene(args.scene)
     tissue = build_tissue(scene)
@@ -430,6 +436,7 @@ def run(args) -> int:
     if "relax" in scene.data:
         tissue = _relaxed(scene, tissue, relax)
     t_end = opts.pop("t_end")
+    check_arguments(tissue, t_end, **opts)  # a run integrate would refuse is refused before any output
     if not isinstance(opts["gauge"], str):  # a fixed gauge: the file stores the targets of gauge pressure P_g
         from ..physics.gauge import regauge
 

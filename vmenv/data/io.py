@@ -876,6 +876,8 @@ def read_frame(ds, k: int = -1) -> Tissue:
         cells = [idx[ptr[c]:ptr[c + 1]] for c in range(ptr.size - 1)]
         return Tissue(verts, cells, **kw)
     except (ValueError, TypeError) as exc:  # the Tissue's checks, or an attribute of the wrong kind
+        if isinstance(exc, InputError) and str(exc).startswith(source):
+            raise  # a table check, which names the file already
         raise InputError(f"{source}: frame {k}: {exc}") from None
 
 

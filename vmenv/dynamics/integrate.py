@@ -260,7 +260,8 @@ def _frame_bytes(t, zpg):
 def _check_fixed_budget(method, dt, save_times, t_start, max_steps):
     """A fixed step takes a known number of steps: refuse a run that max_steps cannot finish
     before its first step, instead of failing at step max_steps after hours."""
-    gaps = np.diff(np.concatenate([[t_start], save_times]))
+    targets = save_times[1:] if save_times[0] <= t_start + 1e-12 else save_times  # the start frame takes no step
+    gaps = np.diff(np.concatenate([[t_start], targets]))
     with np.errstate(over="ignore"):
         steps = float(np.sum(np.maximum(1.0, np.ceil(gaps / dt - 1e-9))))
     if steps > max_steps:
@@ -406,30 +407,8 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     -------
     Trajectory
     """
-    # the numeric options, each named when refused (vmenv.validate); before any work
-    check_tissue(t, "integrate")
-    t_start = validate.finite("t_start", t_start, where="integrate")
-    t_end = validate.finite("t_end", t_end, where="integrate")
-    dt = None if dt is None else validate.positive("dt", dt, where="integrate")
-    rtol = validate.tolerance("rtol", rtol, where="integrate", allow_zero=True)
-    atol = validate.nonnegative("atol", atol, where="integrate")
-    max_steps = validate.integer("max_steps", max_steps, where="integrate", minimum=1)
-    if method not in METHODS:
-        raise InputError(f"integrate: method must be one of {METHODS}, got {method!r}")
-    if not t_end >= t_start:
-        raise InputError(f"integrate: t_end must be >= t_start, got t_end={t_end}, t_start={t_start}")
-    if method in FIXED_STEP and dt is None:
-        raise InputError(f"integrate: method {method!r} needs a step dt > 0")
-    if not rtol + atol > 0:
-        raise InputError("integrate: rtol and atol must not both be 0")
-    gauge = _gauge.as_gauge(gauge)
-    if gauge != "raw":
-        _gauge.require_symmetry(t, f"integrate(gauge={gauge!r})")
-    if not isinstance(gauge, str):
-        t = _gauge.regauge(t, gauge)
-    save_times = _save_times(t_start, t_end, save_every, save_at, _frame_bytes(t, gauge == "zpg"))
-    if method in FIXED_STEP:
-        _check_fixed_budget(method, dt, save_times, t_start, max_steps)
+    t, t_start, t_end, dt, rtol, atol, max_steps, gauge, save_times = _checked_arguments(
+        t, t_end, method, dt, rtol, atol, max_steps, t_start, gauge, save_every, save_at)
     run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=gauge,
                check_simple=check_simple, t2=t2, t2_area=t2_area)
     rec = _Recorder(save_times, t, run.zpg)
@@ -458,6 +437,46 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
         if bar is not None:
             bar.close()
     return rec.trajectory(run.tissue_now(verts), run.events, counts, method, gauge)
+
+
+def _checked_arguments(t, t_end, method, dt, rtol, atol, max_steps, t_start, gauge, save_every, save_at):
+    """integrate's arguments, each named when refused (vmenv.validate), before any work: the
+    tissue (regauged for a fixed gauge), the numbers normalised, the frame times (their memory
+    checked) and a fixed step's budget against max_steps."""
+    check_tissue(t, "integrate")
+    t_start = validate.finite("t_start", t_start, where="integrate")
+    t_end = validate.finite("t_end", t_end, where="integrate")
+    dt = None if dt is None else validate.positive("dt", dt, where="integrate")
+    rtol = validate.tolerance("rtol", rtol, where="integrate", allow_zero=True)
+    atol = validate.nonnegative("atol", atol, where="integrate")
+    max_steps = validate.integer("max_steps", max_steps, where="integrate", minimum=1)
+    if method not in METHODS:
+        raise InputError(f"integrate: method must be one of {METHODS}, got {method!r}")
+    if not t_end >= t_start:
+        raise InputError(f"integrate: t_end must be >= t_start, got t_end={t_end}, t_start={t_start}")
+    if method in FIXED_STEP and dt is None:
+        raise InputError(f"integrate: method {method!r} needs a step dt > 0")
+    if not rtol + atol > 0:
+        raise InputError("integrate: rtol and atol must not both be 0")
+    gauge = _gauge.as_gauge(gauge)
+    if gauge != "raw":
+        _gauge.require_symmetry(t, f"integrate(gauge={gauge!r})")
+    if not isinstance(gauge, str):
+        t = _gauge.regauge(t, gauge)
+    save_times = _save_times(t_start, t_end, save_every, save_at, _frame_bytes(t, gauge == "zpg"))
+    if method in FIXED_STEP:
+        _check_fixed_budget(method, dt, save_times, t_start, max_steps)
+    return t, t_start, t_end, dt, rtol, atol, max_steps, gauge, save_times
+
+
+def check_arguments(t, t_end, *, method="dopri5", dt=None, rtol=1e-6, atol=0.0, t1=True, t1_threshold=None,
+                    t1_length=None, save_every=None, save_at=None, t_start=0.0, gauge="raw", max_steps=10_000_000,
+                    t2=True, t2_area=None):
+    """Every check :func:`integrate` makes before its first step, without running: a caller
+    about to write outputs (``vmenv run``) refuses a bad run before touching anything.
+    Raises the same InputError as ``integrate`` would."""
+    checked = _checked_arguments(t, t_end, method, dt, rtol, atol, max_steps, t_start, gauge, save_every, save_at)
+    _Run(checked[0], t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=checked[7], t2=t2, t2_area=t2_area)
 
 
 def _progress(enabled, total):

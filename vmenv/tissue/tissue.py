@@ -6,7 +6,6 @@ or vertices that shares the (read-only) topology tables.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 from typing import Callable
 
@@ -370,16 +369,17 @@ class Tissue(CellTissueBase):
                  border=None, line_tension=0.0, border_velocity=None, gamma=1.0, cell_types=None,
                  cell_ids=None, vertex_ids=None, _topology=None, _validate=True):
         v = _as_vertices(vertices)
+        # the box first: a bad one would otherwise show as clockwise cells
+        self._box, self._periodic = _as_box(box)
         if _topology is None:
             ptr, idx = _as_cell_table(cells, v.shape[0])
-            _check_orientation(v, ptr, idx, box)
+            _check_orientation(v, ptr, idx, self._box if self._periodic else None)
             topo = build_topology(ptr, idx, v.shape[0])
         else:
             topo = _topology
         nc = topo.n_cells
         self._v = _readonly(v)
         self._topo = topo
-        self._box, self._periodic = _as_box(box)
         self._border = _as_border(border, self._periodic)
         self._params = {
             "K_A": _as_parameter("K_A", K_A, nc, positive=True),
@@ -389,9 +389,7 @@ class Tissue(CellTissueBase):
         }
         _check_energy_scales(self._params["K_A"], self._params["A0"], self._params["K_L"], self._params["L0"],
                              ("A0", "L0"))
-        self._gamma = float(gamma)
-        if not (math.isfinite(self._gamma) and self._gamma > 0):
-            raise InputError(f"gamma must be finite and > 0, got {gamma}")
+        self._gamma = validate.positive("gamma", gamma)
         self._shifts = _readonly(edge_shifts(self._v, topo.edges, self._box, self._periodic))
         self._line_tension = self._as_line_tension(line_tension)
         self._border_velocity = self._as_border_velocity(border_velocity)
@@ -406,9 +404,7 @@ class Tissue(CellTissueBase):
         nb = self._topo.border_segments.shape[0]
         a = np.asarray(value, dtype=np.float64) if np.ndim(value) else None
         if a is None:
-            t = float(value)
-            if not math.isfinite(t):
-                raise InputError(f"line_tension is {t}")
+            t = validate.finite("line_tension", value)
             if t != 0.0 and self._periodic:
                 raise InputError("line_tension acts on border edges; a periodic tissue has none")
             return _readonly(np.full(nb, t))
@@ -820,7 +816,10 @@ def _check_orientation(verts, ptr, idx, box):
 def _as_box(box):
     if box is None:
         return np.zeros(2), False
-    b = np.asarray(box, dtype=np.float64)
+    try:
+        b = np.asarray(box, dtype=np.float64)
+    except (TypeError, ValueError):
+        b = np.zeros(0)
     if b.shape != (2,) or not np.all(np.isfinite(b)) or np.any(b <= 0):
         raise InputError(f"box must be (Lx, Ly) with finite positive lengths, got {box!r}")
     return _readonly(b), True
