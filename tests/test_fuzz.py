@@ -210,6 +210,59 @@ def test_cli_observables_on_any_file(files, frame, content, capsys):
         assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
 
 
+# -- scene files (TOML) ------------------------------------------------------------------------------
+def _toml_value(value):
+    """A Python value as TOML text (floats as TOML spells nan and inf)."""
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return "nan" if value != value else ("inf" if value > 0 else "-inf") if abs(value) == float("inf") else repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list):
+        return "[" + ", ".join(_toml_value(v) for v in value) + "]"
+    if isinstance(value, dict):
+        return "{ " + ", ".join(f"{k} = {_toml_value(v)}" for k, v in value.items()) + " }"
+    return str(value)
+
+
+# every key of the schema, with a hostile value of any kind (wrong types, signs, NaN, huge sizes)
+toml_wild = st.one_of(st.floats(allow_nan=True, allow_infinity=True), st.integers(-2**63, 2**63 - 1),
+                      st.sampled_from([0, -1, 1, 2, 10**7, 10**9, 0.0, -0.0, 1e-300, 1e300, 5e-324]),
+                      st.booleans(), st.text(max_size=4), st.lists(st.floats(-3, 3), max_size=3))
+toml_units = st.dictionaries(st.sampled_from(["length", "time", "energy", "mass"]),
+                             st.one_of(st.text(max_size=3), st.integers(), st.floats()), max_size=2)
+BASE_SCENE = {"tissue": {"generator": "periodic_voronoi", "n_cells": 12, "seed": 2},
+              "integrate": {"t_end": 0.05}}
+
+
+def _scene_keys():
+    from vmenv.cli.run import TABLES
+
+    return [(table, key) for table, (_, keys) in TABLES.items() for key in keys]
+
+
+@fuzz(40)
+@given(data=st.data())
+def test_cli_run_on_hostile_scenes(tmp_path_factory, data, capsys):
+    """A small scene with a few keys set to hostile values: the run succeeds, or exit 2 with
+    one line naming the problem; never exit 1, a traceback or a hang."""
+    scene = {table: dict(keys) for table, keys in BASE_SCENE.items()}
+    for table, key in data.draw(st.lists(st.sampled_from(_scene_keys()), min_size=1, max_size=3, unique=True)):
+        value = data.draw(toml_units if key == "units" else toml_wild)
+        scene.setdefault(table, {})[key] = value
+    text = "\n".join(f"[{table}]\n" + "\n".join(f"{k} = {_toml_value(v)}" for k, v in keys.items())
+                     for table, keys in scene.items()) + "\n"
+    d = tmp_path_factory.mktemp("scene")
+    (d / "s.toml").write_text(text)
+    with guard():
+        rc = cli.main(["run", str(d / "s.toml"), "--out", str(d / "out"), "--quiet", "--t-end", "0.05"])
+    err = capsys.readouterr().err
+    assert rc in (0, 2), f"{text}\n{err}"
+    if rc:
+        assert len(err.strip().splitlines()) == 1 and "Traceback" not in err and "internal error" not in err, err
+
+
 ENV_IDS = ["vmenv/ShapeTarget-v0", "vmenv/Pattern-v0", "vmenv/Matching-v0"]
 
 

@@ -264,6 +264,19 @@ def test_a_fixed_step_run_that_max_steps_cannot_finish_is_refused_before_the_fir
     assert vmenv.integrate(hexa, 0.01, method=method, dt=1e-3, max_steps=10).n_steps == 10
 
 
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_a_dopri5_run_far_beyond_what_max_steps_can_reach_is_refused_at_once(seed):
+    """Stability caps dopri5's step near 3.3 / rho: t_end = 1e12 used to end at max_steps
+    after an hour; now refused before the first step, and an ordinary run still goes."""
+    t = generate.periodic_voronoi(20, seed=seed, lloyd=2)
+    with pytest.raises(InputError, match="a dopri5 run of duration 1e\\+12 needs about .* steps .* far more than "
+                                         "max_steps=10000000"):
+        vmenv.integrate(t, 1e12)
+    with pytest.raises(InputError, match="max_steps=1000;"):
+        vmenv.integrate(t, 1e6, max_steps=1000)
+    assert vmenv.integrate(t, 2.0).times[-1] == 2.0
+
+
 @pytest.mark.parametrize("save_every", [1e-12, 1e-300])
 def test_save_every_asking_for_more_memory_than_the_machine_has_is_refused(hexa, save_every):
     with pytest.raises(InputError, match=f"save_every={save_every:g} .* would take .* more than this machine's "

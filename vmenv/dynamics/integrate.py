@@ -395,6 +395,9 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
         change the dynamics, so they raise :class:`vmenv.gauge.GaugeSymmetryBroken` (a
         ValueError) naming the reason; use "raw" there.
     check_simple : also reject steps that make a cell self-intersecting (default True).
+    max_steps : the most steps; a fixed-step run that needs more (``t_end / dt``), or a
+        dopri5 run whose stable step (about 3.3 / rho, rho the stiffest rate of the starting
+        tissue) could not reach ``t_end`` in 100 times as many, is refused before the first step.
     progress : show a tqdm progress bar.
     on_save : optional callable ``on_save(k, time, tissue)`` called as soon as frame ``k`` is
         saved (e.g. :class:`vmenv.io.TrajectoryWriter`, so an interrupted run keeps its frames).
@@ -411,6 +414,8 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
         t, t_end, method, dt, rtol, atol, max_steps, t_start, gauge, save_every, save_at)
     run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=gauge,
                check_simple=check_simple, t2=t2, t2_area=t2_area)
+    if method == "dopri5":
+        _check_explicit_budget(run, t, t_end - t_start, max_steps)
     rec = _Recorder(save_times, t, run.zpg)
     rec.on_save = on_save
     bar = _progress(progress, t_end - t_start)
@@ -467,6 +472,32 @@ def _checked_arguments(t, t_end, method, dt, rtol, atol, max_steps, t_start, gau
     if method in FIXED_STEP:
         _check_fixed_budget(method, dt, save_times, t_start, max_steps)
     return t, t_start, t_end, dt, rtol, atol, max_steps, gauge, save_times
+
+
+DOPRI5_STABILITY = 3.3  # dopri5's stability interval on the negative real axis: h rho <= 3.3
+BUDGET_MARGIN = 100.0  # refuse only runs that would need this many times max_steps at today's stiffness
+
+
+def _check_explicit_budget(run, t, duration, max_steps):
+    """dopri5 cannot step longer than its stability limit 3.3 / rho (rho: the largest
+    eigenvalue of the velocity Jacobian), so a run of ``duration`` needs at least
+    ``duration rho / 3.3`` steps.  Refused before the first step when that exceeds
+    ``BUDGET_MARGIN * max_steps``: the margin covers a tissue that softens as it moves (the
+    power iteration estimates rho from below, so the bound errs towards running).  Estimated
+    only for runs longer than ~1e3 relaxation times, where it can matter."""
+    if not run.dyn.has_hessian or duration <= 0:
+        return
+    stiffness = float(np.max(t.K_A) * np.mean(np.abs(t.areas())) + np.max(t.K_L))
+    if not duration * stiffness / t.gamma > 1e-4 * max_steps:
+        return
+    from .rkc import SpectralRadius
+
+    rho = SpectralRadius()(run.dyn, np.array(t.vertices, dtype=np.float64))
+    needed = duration * rho / DOPRI5_STABILITY
+    if needed > BUDGET_MARGIN * max_steps:
+        raise InputError(f"integrate: a dopri5 run of duration {duration:g} needs about {needed:.3g} steps (its stable "
+                         f"step is about {DOPRI5_STABILITY / rho:.3g} here), far more than max_steps={max_steps}; "
+                         "shorten t_end, or use a stiff method (method='rkc' or 'rosenbrock')")
 
 
 def check_arguments(t, t_end, *, method="dopri5", dt=None, rtol=1e-6, atol=0.0, t1=True, t1_threshold=None,
