@@ -288,24 +288,25 @@ def load_dataset(path):
 
 def _load_dataset(path):
     if path.suffix == ".npz":
-        with np.load(path, allow_pickle=False) as z:
-            missing = [k for k in NPZ_KEYS if k not in z.files]
-            if missing:
-                raise InputError(f"{path}: not a data set: missing key(s) {missing} (needs {list(NPZ_KEYS)})")
-            ptr, idx = _cell_table(z["cell_ptr"], z["cell_idx"], path)
-            cells = [idx[ptr[c]:ptr[c + 1]] for c in range(len(ptr) - 1)]
-            truth = None
-            if "truth_K_A" in z:
-                truth = {"K_A": z["truth_K_A"].tolist(), "A0": z["truth_A0"].tolist()}
-            groups = z["groups"] if "groups" in z else None
-            tissue = None
-            stored = {k[len(TISSUE_PREFIX):]: z[k] for k in z.files if k.startswith(TISSUE_PREFIX)}
-            if stored:
-                from vmenv.data.io import tissue_from_arrays
+        with np.load(path, allow_pickle=False) as archive:  # read whole: the checks below see plain arrays
+            z = {k: archive[k] for k in archive.files}
+        missing = [k for k in NPZ_KEYS if k not in z]
+        if missing:
+            raise InputError(f"{path}: not a data set: missing key(s) {missing} (needs {list(NPZ_KEYS)})")
+        ptr, idx = _cell_table(z["cell_ptr"], z["cell_idx"], path)
+        cells = [idx[ptr[c]:ptr[c + 1]] for c in range(len(ptr) - 1)]
+        truth = None
+        if "truth_K_A" in z:
+            truth = {"K_A": z["truth_K_A"].tolist(), "A0": z["truth_A0"].tolist()}
+        groups = z["groups"] if "groups" in z else None
+        tissue = None
+        stored = {k[len(TISSUE_PREFIX):]: z[k] for k in z if k.startswith(TISSUE_PREFIX)}
+        if stored:
+            from vmenv.data.io import tissue_from_arrays
 
-                tissue = tissue_from_arrays(stored, source=str(path))
-            return _build(z["vertices"], z["times"], cells, z["box"], groups, z["K_L"], z["L0"], _sigma(z["sigma"], path),
-                          truth, str(path), tissue=tissue)
+            tissue = tissue_from_arrays(stored, source=str(path))
+        return _build(z["vertices"], z["times"], cells, z["box"], groups, z["K_L"], z["L0"], _sigma(z["sigma"], path),
+                      truth, str(path), tissue=tissue)
     if path.suffix == ".json":
         d = json.loads(path.read_text(encoding="utf-8"))
         if not isinstance(d, dict):

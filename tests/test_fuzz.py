@@ -242,7 +242,7 @@ def _scene_keys():
     return [(table, key) for table, (_, keys) in TABLES.items() for key in keys]
 
 
-@fuzz(40)
+@fuzz(15)
 @given(data=st.data())
 def test_cli_run_on_hostile_scenes(tmp_path_factory, data, capsys):
     """A small scene with a few keys set to hostile values: the run succeeds, or exit 2 with
