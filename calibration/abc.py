@@ -348,7 +348,7 @@ def abc_smc(simulator, prior, observed, *, n_particles=200, n_generations=5, alp
         if np.any(scale <= 0):
             raise InputError(f"abc_smc: scale must be positive, got {scale.tolist()}")
     mapper = as_map(pool)
-    rng = np.random.default_rng(seed)
+    rng = np.random.default_rng(validate.integer("seed", seed, where="abc_smc", minimum=0))
     t0 = time.perf_counter()
     # generation 0: the prior
     theta = prior.sample(rng, N)

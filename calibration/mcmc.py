@@ -237,7 +237,7 @@ def _initial_state(log_prob_fn, x, rstate, k):
 
 
 def _ensemble_seeds(seed, n):
-    ss = np.random.SeedSequence(seed)
+    ss = np.random.SeedSequence(validate.integer("seed", seed, where="run_ensembles", minimum=0))
     return [int(s.generate_state(1)[0]) for s in ss.spawn(n)]
 
 

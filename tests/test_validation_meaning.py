@@ -182,6 +182,26 @@ def test_topology_cell_ids_must_exist_in_cell_ids(good_run, tmp_path, value):
         io.load_tissue(p)
 
 
+def _set(name, index, value):
+    def edit(f):
+        a = np.asarray(f[name][:])
+        a[index] = value
+        f[name][:] = a
+    return edit
+
+
+@pytest.mark.parametrize("edit, match", [
+    (_set("topology_counts", (1, 0), -3), "topology 1 counts -3 cells, outside \\[1, 12\\]"),
+    (_set("topology_counts", (0, 1), 10**6), "topology 0 counts 1000000 vertices, outside"),
+    (_set("topology_counts", (0, 3), -1), "topology 0 counts -1 border edges"),
+    (_set("topology_start", 1, -2), "topology_start must be non-decreasing frame indices from 0"),
+    (_set("topology_start", 0, 1), "topology_start must be non-decreasing frame indices from 0"),
+])
+def test_topology_tables_are_checked_for_range(good_run, tmp_path, edit, match):
+    with pytest.raises(InputError, match=f"edited.nc: {match}"):
+        io.load_trajectory(_edited(good_run, tmp_path, edit))
+
+
 def test_repeated_cell_ids_in_a_file_are_refused(good_run, tmp_path):
     def edit(f):
         ids = np.asarray(f["cell_ids"][:])
@@ -461,6 +481,29 @@ def test_env_reset_options_must_be_a_dict(options):
         env.reset(seed=0, options={"x": 1})
     env.reset(seed=0, options={})
     env.close()
+
+
+@pytest.mark.parametrize("kwargs, match", [
+    (dict(action_cost="x"), "action_cost must be a non-negative finite number"),
+    (dict(kappa_step=np.nan), "kappa_step must be a positive finite number, got nan"),
+    (dict(K_A_bounds=5), "K_A_bounds must be a pair"),
+    (dict(target_range=("a", 2)), "target_range must be a finite number"),
+    (dict(horizon=2.5), "horizon must be an integer"),
+])
+def test_env_arguments_are_named(kwargs, match):
+    gym = pytest.importorskip("gymnasium")
+    with pytest.raises(InputError, match=match):
+        gym.make("vmenv/ShapeTarget-v0", scene={"n_cells": 16}, **kwargs)
+
+
+def test_negative_seeds_of_the_samplers_are_named():
+    from calibration import mcmc
+    from calibration.abc import abc_smc
+
+    with pytest.raises(InputError, match="run_ensembles: seed must be >= 0, got -1"):
+        mcmc.run_ensembles(lambda th: (0.0, 0), np.zeros((1, 8, 2)), 2, seed=-1, progress=False)
+    with pytest.raises(InputError, match="abc_smc: seed must be >= 0, got -5"):
+        abc_smc(lambda task: np.asarray(task[0]), _prior(), [1.0] * 4, seed=-5, progress=False)
 
 
 def test_scene_errors_are_input_errors():

@@ -701,6 +701,7 @@ def _check_values(ds, source):
         k = int(np.flatnonzero(np.diff(times) <= 0)[0]) + 1
         raise InputError(f"{source}: times must increase, but frame {k} is at {times[k]:g} after {times[k - 1]:g}")
     n_topo = ds.sizes["topology"]
+    _check_topology_starts(ds, source)
     ft = np.asarray(ds["frame_topology"].values)
     bad = np.flatnonzero((ft < 0) | (ft >= n_topo))
     if bad.size:
@@ -786,10 +787,30 @@ def _rows(first_ids, ids, what="vertex", source="trajectory"):
 
 
 def _counts(ds, j):
-    """(cells, vertices, half-edges, border edges, border vertices) of topology j."""
-    if "topology_counts" in ds:
-        return tuple(int(x) for x in ds["topology_counts"].values[j])
-    return ds.sizes["cell"], ds.sizes["vertex"], ds.sizes["half_edge"], -1, -1  # format 1: fixed counts
+    """(cells, vertices, half-edges, border edges, border vertices) of topology j, each within
+    its table (a count past the table, or negative, would silently slice another table)."""
+    if "topology_counts" not in ds:
+        return ds.sizes["cell"], ds.sizes["vertex"], ds.sizes["half_edge"], -1, -1  # format 1: fixed counts
+    row = np.asarray(ds["topology_counts"].values[j])
+    if row.shape != (5,) or row.dtype.kind not in "iu":
+        raise InputError(f"{_source(ds)}: topology_counts of topology {j} must be 5 integers, got {row.tolist()}")
+    counts = tuple(int(x) for x in row)
+    for name, n, dim in zip(("cells", "vertices", "half-edges"), counts, ("cell", "vertex", "half_edge")):
+        if not 1 <= n <= ds.sizes[dim]:
+            raise InputError(f"{_source(ds)}: topology {j} counts {n} {name}, outside [1, {ds.sizes[dim]}] "
+                             f"(the size of dimension {dim!r})")
+    if min(counts[3:]) < 0:
+        raise InputError(f"{_source(ds)}: topology {j} counts {counts[3]} border edges and {counts[4]} border vertices")
+    return counts
+
+
+def _check_topology_starts(ds, source):
+    """Topology 0 starts at frame 0 and each later one no earlier than the one before (a
+    negative start would read a frame from the end)."""
+    starts = np.asarray(ds["topology_start"].values)
+    if starts.dtype.kind not in "iu" or starts[0] != 0 or np.any(np.diff(starts) < 0):
+        raise InputError(f"{source}: topology_start must be non-decreasing frame indices from 0, got "
+                         f"{starts.tolist()[:8]}")
 
 
 def _columns_of(ds, ids):

@@ -25,7 +25,17 @@ from __future__ import annotations
 
 import numpy as np
 from gymnasium import spaces
+from .. import validate
 from ..errors import InputError
+
+
+def _pair(name, value):
+    """Two finite numbers (lo, hi), or an InputError naming ``name``."""
+    try:
+        lo, hi = value
+    except (TypeError, ValueError):
+        raise InputError(f"{name} must be a pair (min, max), got {value!r}") from None
+    return validate.finite(name, lo), validate.finite(name, hi)
 
 MODES = ("global", "group", "cell")
 ALIASES = {"type": "group", "region": "group", "types": "group", "regions": "group"}
@@ -59,9 +69,8 @@ class ActionMap:
         self.n_groups = int(n_groups)
         self.k = {"global": 1, "group": self.n_groups, "cell": self.n_cells}[self.mode]
         for name, v in (("kappa_step", kappa_step), ("B_step", B_step), ("B_contrast", B_contrast)):
-            if not (np.isfinite(v) and v > 0):
-                raise InputError(f"{name} must be finite and > 0, got {v!r}")
-        lo, hi = K_A_bounds
+            validate.positive(name, v)
+        lo, hi = _pair("K_A_bounds", K_A_bounds)
         if not (0 < lo < hi < np.inf):
             raise InputError(f"K_A_bounds must be 0 < min < max < inf, got {K_A_bounds!r}")
         self.kappa_step = float(kappa_step)

@@ -308,8 +308,7 @@ class EnvCore:
             scene = Scene()
         elif not isinstance(scene, Scene):
             raise InputError(f"scene must be a Scene or a dict of Scene fields, got {type(scene).__name__}")
-        if not (np.isfinite(action_cost) and action_cost >= 0):
-            raise InputError(f"action_cost must be finite and >= 0, got {action_cost!r}")
+        validate.nonnegative("action_cost", action_cost)
         self.n = n
         self.scene = scene
         self.task = task

@@ -22,6 +22,7 @@ import numpy as np
 from .. import validate
 from ..errors import InputError
 from . import step_kernel as sk
+from .actions import _pair
 
 MAX_SETTLE_STEPS = 100_000  # a reset that long (minutes) is a mistyped number, not a task
 
@@ -78,7 +79,7 @@ class ShapeTarget(Task):
                  hold_steps=5):
         super().__init__(tolerance, scale, reward_clip, hold_steps)
         self.target_q = None if target_q is None else _finite_positive("target_q", target_q)
-        lo, hi = (float(x) for x in target_range)
+        lo, hi = _pair("target_range", target_range)
         if not (0 < lo <= hi < np.inf):
             raise InputError(f"target_range must be 0 < low <= high < inf, got {target_range!r}")
         self.target_range = (lo, hi)
