@@ -177,6 +177,49 @@ def test_readers_on_damaged_files(files, suffix, cut, flips, noise):
         call(READERS[suffix], p)
 
 
+@pytest.fixture(scope="module")
+def trajectory_reader(files):
+    """The files, with the trajectory reader's imports (xarray, pandas) done outside the guard."""
+    with tempfile.TemporaryDirectory() as d:
+        (Path(d) / "t.nc").write_bytes(files[".nc"])
+        io.load_trajectory(Path(d) / "t.nc")
+    return files
+
+
+TABLES_NC = ["time", "frame_topology", "cell_size", "cell_vertices", "topology_start", "topology_cell_id",
+             "topology_vertex_id", "topology_counts", "cell_ids", "vertex_ids", "t1_kind", "t1_time", "K_A"]
+ATTRS_NC = ["format_version", "gauge", "border", "gamma", "box", "n_steps", "method"]
+
+
+@fuzz(10)
+@given(edits=st.lists(st.tuples(st.sampled_from(TABLES_NC + ATTRS_NC), st.integers(0, 10**6), wild), min_size=1,
+                      max_size=3))
+def test_load_trajectory_with_hostile_tables_and_attributes(trajectory_reader, edits):
+    """Entries of the id and index tables and the attributes set to any value: the file
+    loads (the edit was harmless) or is refused with an InputError; nothing else escapes."""
+    import h5netcdf
+
+    files = trajectory_reader
+    with tempfile.TemporaryDirectory() as d:
+        p = Path(d) / "x.nc"
+        p.write_bytes(files[".nc"])
+        with h5netcdf.File(p, "a") as f:
+            for name, where, value in edits:
+                if name in ATTRS_NC:
+                    f.attrs[name] = value if not isinstance(value, float) or name != "format_version" else int(value) \
+                        if np.isfinite(value) and abs(value) < 2**62 else value
+                elif name in f.variables and np.prod(f[name].shape):
+                    a = np.asarray(f[name][...])
+                    flat = a.reshape(-1)
+                    with np.errstate(all="ignore"):
+                        flat[where % flat.size] = value if a.dtype.kind == "f" else \
+                            np.clip(np.nan_to_num(value), -2**62, 2**62)
+                    f[name][...] = a
+        t = call(io.load_trajectory, p)
+        if t is not None:
+            assert np.all(np.isfinite(t.times)) and np.all(np.isfinite(t.tissue.vertices))
+
+
 # -- CLI argument parsers ------------------------------------------------------------------------
 WORDS = ["run", "render", "observables", "degeneracy", "demo", "--out", "--t-end", "--frame", "--every", "--fps",
          "--dpi", "--color", "--cells", "--seed", "--json", "--quiet", "--overwrite", "--gif", "type", "nan", "-1",
