@@ -14,6 +14,10 @@ never for a hot loop.  The numerical limits:
 
 * :data:`MIN_RTOL`: a relative tolerance below ~50 machine epsilons cannot be met by any
   float64 computation (round-off alone exceeds it), so a solver asked for it never stops;
+* :data:`MAX_CELLS`, :data:`MAX_ITERATIONS`: upper bounds of sizes and iteration counts
+  a call may ask for (a generator's cells, Lloyd or settle steps), so a mistyped number is
+  refused at once, naming the bound, instead of running for hours; :func:`memory` refuses an
+  allocation larger than the machine's memory (frames of a run) before it is made;
 * :data:`MAX_SCALE`: the largest energy or force scale (``K_A A^2``, ``K_L L^2``, a mean
   area...) accepted; solvers square such numbers (error norms, energies of sums), and
   ``MAX_SCALE**2`` is still far below the float64 maximum (1.8e308), so nothing overflows.

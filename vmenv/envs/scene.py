@@ -62,7 +62,7 @@ class Scene:
     gamma : float
         Friction coefficient of ``dr/dt = F / gamma``.
     n_cells : int
-        Number of cells (>= 12).
+        Number of cells (12 to ``MAX_CELLS`` = 100 000).
     lloyd : int
         Lloyd iterations of the Voronoi layouts (>= 2 gives well-shaped cells).
     n_layouts, layout_seed : int
@@ -87,13 +87,17 @@ class Scene:
         T2s (needs ``t1``): a three-sided cell whose area falls below ``t2_area`` (in units of
         the starting ``<A>``, the engine's default ``vmenv.dynamics.events.T2_AREA``) is
         removed, as ``vmenv.integrate`` does; the episode goes on with one cell less.
-    method, dt, substeps : integrator ("euler" or "rk4"), step and substeps per control step.
+    method, dt, substeps : integrator ("euler" or "rk4"), step and substeps per control step
+        (at most ``MAX_SUBSTEPS`` = 10 000).
     observables : tuple of str
         Groups of the observation vector (see :mod:`vmenv.envs.observations`).
     border_terms : bool or None
         Informational (``Plan.border_terms``): None means "the geometry has a border".  The
         step loop is the engine's, which handles borders by the tissue's border kind.
-    render_size : (H, W) of rgb_array frames.
+    render_size : (H, W) of rgb_array frames, integers from 16 to 4096.
+
+    Every field is checked when the scene is made: a bad one is an
+    :class:`vmenv.errors.InputError` naming it (``Scene.dt must be ...``).
     """
 
     geometry: str = "periodic"
