@@ -327,6 +327,7 @@ SCENE = '[tissue]\ngenerator = "periodic_voronoi"\nn_cells = 12\n\n[integrate]\n
     (SCENE.replace("n_cells = 12", "n_cells = 10000000").encode(), "more than the 1000000"),
     (SCENE.replace("n_cells = 12", "n_cells = 12\nlloyd = 1000000000").encode(), "lloyd must be <= 1000"),
     (SCENE.encode() + b"save_every = 1e-12\n", "more than this machine's memory"),
+    (SCENE.replace("t_end = 0.2", "t_end = 1e12").encode(), "a dopri5 run of duration 1e\\+12 needs about"),
     (SCENE.replace('"periodic_voronoi"', '"hexagonal"\nnx = 100000\nny = 100000').encode(),
      "asks for 10000000000 cells"),
     (SCENE.replace('"periodic_voronoi"', '"voronoi_patch"').encode() + b'gauge = "zpg"\n', "free border"),

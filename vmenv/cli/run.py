@@ -248,7 +248,7 @@ def build_tissue(scene: Scene):
                                        mean_area=scene.get("tissue", "mean_area"))
         elif gen == "hexagonal":
             t = generate.hexagonal(scene.get("tissue", "nx"), scene.get("tissue", "ny"),
-                                   area=scene.get("tissue", "mean_area"),
+                                   mean_area=scene.get("tissue", "mean_area"),
                                    periodic=scene.get("border", "kind", "periodic") == "periodic")
         elif gen == "file":
             t = _from_file(scene)

@@ -506,8 +506,11 @@ def check_arguments(t, t_end, *, method="dopri5", dt=None, rtol=1e-6, atol=0.0, 
     """Every check :func:`integrate` makes before its first step, without running: a caller
     about to write outputs (``vmenv run``) refuses a bad run before touching anything.
     Raises the same InputError as ``integrate`` would."""
-    checked = _checked_arguments(t, t_end, method, dt, rtol, atol, max_steps, t_start, gauge, save_every, save_at)
-    _Run(checked[0], t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=checked[7], t2=t2, t2_area=t2_area)
+    t, t_start, t_end, _, _, _, max_steps, gauge, _ = _checked_arguments(
+        t, t_end, method, dt, rtol, atol, max_steps, t_start, gauge, save_every, save_at)
+    run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=gauge, t2=t2, t2_area=t2_area)
+    if method == "dopri5":
+        _check_explicit_budget(run, t, t_end - t_start, max_steps)
 
 
 def _progress(enabled, total):
