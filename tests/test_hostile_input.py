@@ -312,12 +312,18 @@ def test_vmcal_demo_refuses_a_non_empty_out_unless_overwrite(tmp_path, capsys):
 
 
 @pytest.mark.parametrize("compiled", [True, False])
-def test_a_run_whose_steps_no_longer_advance_time_stops_early(compiled):
+def test_a_run_whose_steps_no_longer_advance_time_stops_early(compiled, monkeypatch):
     """K_A = 1e90 on one square: dopri5's stable step is ~1e-91, so the run would crawl to
-    max_steps (1e7 steps, t ~ 1e-84). Both loops stop at the first accepted step too short to
+    max_steps (1e7 steps, t ~ 1e-84). It is refused before the first step (its stable step is
+    known); and without that check both loops stop at the first accepted step too short to
     advance the time, naming the stiff methods, with the state still valid."""
+    from vmenv.dynamics import integrate as integrate_module
+
     sq = np.array([[0.0, 0.0], [1.0, 0.0], [1.0, 1.0], [0.0, 1.0]])
     t = vmenv.Tissue(sq, [[0, 1, 2, 3]], K_A=1e90, A0=2.0)
+    with pytest.raises(InputError, match="stable step is about .*rosenbrock"):
+        vmenv.integrate(t, 1.0, compiled=compiled)
+    monkeypatch.setattr(integrate_module, "BUDGET_MARGIN", float("inf"))  # the step loops' own guard
     with pytest.raises(vmenv.SimulationError, match="rosenbrock") as err:
         vmenv.integrate(t, 1.0, compiled=compiled)
     assert err.value.step < 1000
