@@ -37,7 +37,7 @@ import numpy as np
 
 from vmenv.data.atomic import savefig, write_text
 from vmenv.data.provenance import provenance
-from vmenv.errors import InputError
+from vmenv import validate
 from vmenv.data.jsonio import write_json
 
 from . import abc as abcmod
@@ -100,6 +100,7 @@ def _identifiable_vars(par):
 
 RUN_LABELS = {"gauge_fixed": "gauge-fixed", "logkb": "log K-B", "raw": "raw"}
 N_STAGES = 8
+MAX_WORKERS = 1024  # processes of the likelihood pool
 
 
 class _Stages:
@@ -566,9 +567,10 @@ def _print_report(r, out):
 
 
 def run(args):
+    # every argument checked before any work (a bad seed used to fail after the first stage)
     workers = args.workers if args.workers is not None else (1 if args.quick else 2)
-    if workers < 1:
-        raise InputError(f"--workers must be >= 1, got {workers}")
+    validate.integer("--workers", workers, minimum=1, maximum=MAX_WORKERS)
+    validate.integer("--seed", args.seed, minimum=0, maximum=2**32 - 1)
     from vmenv.cli import OutputDir
 
     # a non-empty folder only with --overwrite, and then swapped in whole at the end

@@ -7,10 +7,12 @@ stays fast to start.  A subcommand module provides ``add_arguments(parser)`` and
 Every failure is one line on stderr, never a traceback (:func:`guarded`, shared with ``vmcal``):
 
 * exit 2, ``PROG: error: ...``: the user's input is wrong: a :class:`UserError`, a
-  :class:`vmenv.errors.InputError` (vmenv's own checks of arguments, files and tissues), a
-  missing or unwritable file (an ``OSError`` naming its file), or a scene that cannot be
-  simulated (:class:`vmenv.errors.SimulationError`: the scene's parameters or step make the
-  run fail; the message gives the cause);
+  :class:`vmenv.errors.InputError` or a subclass (vmenv's own checks of arguments, files and
+  tissues, e.g. :class:`vmenv.gauge.GaugeSymmetryBroken`), a missing or unwritable file (an
+  ``OSError`` naming its file, or one of a full disk, a quota, a read-only file system or a
+  refused permission), or a scene that cannot be simulated
+  (:class:`vmenv.errors.SimulationError`: the scene's parameters or step make the run fail;
+  the message gives the cause);
 * exit 1, ``PROG: internal error: ...``: anything else is a bug in vmenv; the line asks for a
   report, and ``VMENV_DEBUG=1`` prints the traceback too;
 * exit 130 on Ctrl-C.
@@ -57,6 +59,11 @@ REPORT_HINT = ("this is a bug in vmenv: please report it (the command line and t
                f"issue tracker; {DEBUG_VARIABLE}=1 prints the traceback")
 
 
+# the machine's state, not vmenv's: a full or failing disk, a quota, a file too large for the
+# limit, a read-only file system, no permission (even when the library reporting it names no file)
+_USER_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO, errno.EROFS, errno.EACCES, errno.EPERM}
+
+
 def _one_line(exc) -> str:
     """The exception's message on one line (some libraries write several), with its notes
     (e.g. where the output of a failed run went)."""
@@ -76,8 +83,6 @@ class Terminated(KeyboardInterrupt):
 
 
 EXIT_TERMINATED = 128 + signal.SIGTERM
-# a full or failing disk, a quota or a file-size limit: the machine's state, not a bug
-_DISK_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EIO, errno.EROFS}
 
 
 _MAIN_PID = os.getpid()
@@ -130,7 +135,7 @@ def guarded(prog: str, func, *args) -> int:
         print(f"{prog}: error: the run failed: {_one_line(exc)}", file=sys.stderr)
         return EXIT_USER
     except OSError as exc:
-        if exc.filename is None and exc.errno not in _DISK_ERRNOS and not isinstance(exc, FileNotFoundError):
+        if exc.filename is None and not isinstance(exc, FileNotFoundError) and exc.errno not in _USER_ERRNOS:
             return _bug(prog, exc)  # not about the user's files or disk: a bug
         print(f"{prog}: error: {_os_error_text(exc) if exc.filename else _one_line(exc)}", file=sys.stderr)
         return EXIT_USER

@@ -14,8 +14,10 @@ from typing import NamedTuple
 
 import numpy as np
 
+from .. import validate
 from . import OutputDir, UserError, add_out_arguments
 
+MAX_DPI = 1200  # a frame at 1200 dpi is already ~60 megapixels; more only exhausts memory
 COLOURS = ("relative_pressure", "pressure", "area", "shape_index", "type", "none")
 # colour -> (colourbar name, quantity of vmenv.data.io.DIMENSIONS or None: dimensionless)
 QUANTITIES = {"relative_pressure": ("relative pressure $\\Delta P_c$", "pressure"),
@@ -86,10 +88,9 @@ def run(args) -> int:
 
     from ..data import io
 
-    if args.every < 1:
-        raise UserError(f"--every must be >= 1, got {args.every}")
-    if args.fps <= 0:
-        raise UserError(f"--fps must be > 0, got {args.fps}")
+    validate.integer("--every", args.every, minimum=1)
+    validate.positive("--fps", args.fps)
+    validate.integer("--dpi", args.dpi, minimum=1, maximum=MAX_DPI)
     with io.open_trajectory(args.trajectory) as ds:
         ds = ds.load()
     # the output folder is checked before the frames are read: a refused --out costs no work

@@ -64,7 +64,7 @@ from ..physics import gauge as _gauge
 from ..kernels import stepper
 from ..tissue.tissue import AffineFlow, Tissue
 from ..tissue.surgery import T1Event, T2Event
-from .events import T2_AREA, EventOutcome, TopologyEvents, _cell_edges  # noqa: F401  (the hand-off; T2_AREA re-exported)
+from .events import T2_AREA, EventOutcome, TopologyEvents, _cell_edges, check_tissue  # noqa: F401  (the hand-off; T2_AREA re-exported)
 
 METHODS = ("euler", "rk4", "dopri5", "rosenbrock", "bdf", "rkc")  # rosenbrock, bdf: vmenv.dynamics.stiff; rkc: .rkc
 RESCUE_STEP_RATIO = 1e-4  # a rescue T1 is tried when the step has shrunk this much at a mesh barrier
@@ -229,21 +229,45 @@ class _Recorder:
         )
 
 
-def _save_times(t_start, t_end, save_every, save_at):
+def _save_times(t_start, t_end, save_every, save_at, frame_bytes):
+    """The frame times: ``save_at`` (finite, increasing, inside [t_start, t_end]), or every
+    ``save_every`` from t_start with t_end last, or the start and the end.  The frames'
+    memory (``frame_bytes`` each) is checked before anything is allocated."""
+    if save_at is not None and save_every is not None:
+        raise InputError("integrate: give save_every or save_at, not both (save_at lists every frame time; "
+                         "add the regular times to it with numpy.arange if you want both)")
     if save_at is not None:
-        s = np.asarray(save_at, dtype=np.float64).ravel()
-        if s.size == 0 or np.any(np.diff(s) <= 0) or s[0] < t_start or s[-1] > t_end + 1e-12 * max(1.0, abs(t_end)):
-            raise ValueError("save_at must be increasing times inside [t_start, t_end]")
+        s = validate.times("save_at", save_at, t_start, t_end, where="integrate")
+        validate.memory(f"{s.size} frames", s.size * frame_bytes, where="integrate")
         return s
     if save_every is None:
         return np.array([t_start, t_end]) if t_end > t_start else np.array([t_start])
-    if not save_every > 0:
-        raise ValueError(f"save_every must be > 0, got {save_every}")
+    save_every = validate.positive("save_every", save_every, where="integrate")
+    frames = math.floor((t_end - t_start) / save_every + 1e-9) + 2.0  # float: 1e300 frames must not overflow
+    validate.memory(f"save_every={save_every:g} from t={t_start:g} to {t_end:g} ({frames:.3g} frames)",
+                    frames * frame_bytes, where="integrate", hint="raise save_every")
     n = int(math.floor((t_end - t_start) / save_every + 1e-9))
     s = t_start + save_every * np.arange(n + 1)
     if t_end - s[-1] > 1e-9 * save_every:
         s = np.append(s, t_end)
     return s
+
+
+def _frame_bytes(t, zpg):
+    """Memory of one saved frame: positions, time and mean pressure (and targets with zpg)."""
+    return 8 * (t.vertices.size + 2 + (t.n_cells if zpg else 0))
+
+
+def _check_fixed_budget(method, dt, save_times, t_start, max_steps):
+    """A fixed step takes a known number of steps: refuse a run that max_steps cannot finish
+    before its first step, instead of failing at step max_steps after hours."""
+    targets = save_times[1:] if save_times[0] <= t_start + 1e-12 else save_times  # the start frame takes no step
+    gaps = np.diff(np.concatenate([[t_start], targets]))
+    with np.errstate(over="ignore"):
+        steps = float(np.sum(np.maximum(1.0, np.ceil(gaps / dt - 1e-9))))
+    if steps > max_steps:
+        raise InputError(f"integrate: method {method!r} with dt={dt:g} needs {steps:.4g} steps from t={t_start:g} to "
+                         f"{float(save_times[-1]):g}, more than max_steps={max_steps}; raise dt or max_steps")
 
 
 class _Run(TopologyEvents):
@@ -358,8 +382,10 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     t2, t2_area : remove a three-sided cell whose area falls below ``t2_area`` (default
         ``T2_AREA * <A>`` of the starting tissue), merging its vertices (a T2; needs ``t1``).
         ``Trajectory.t2_events`` lists them; the other cells keep their parameters and ids.
-    save_every, save_at : save frames every ``save_every`` or at the times ``save_at``; steps
-        are shortened to land on them, so frames are at exact times.  Default: start and end.
+    save_every, save_at : save frames every ``save_every`` or at the times ``save_at`` (finite,
+        increasing, inside ``[t_start, t_end]``; not both); steps are shortened to land on them,
+        so frames are at exact times.  Default: start and end.  The frames must fit in memory
+        (checked before the first step).
     gauge : "raw" (the target areas as given, the default), "zpg" to let the target areas
         follow the zero-average-pressure gauge (paper eq. timeDependentTargetArea): ``<P_c> = 0``
         at all times, or a number ``P_g``: the fixed gauge of that gauge pressure (the run starts
@@ -370,6 +396,9 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
         change the dynamics, so they raise :class:`vmenv.gauge.GaugeSymmetryBroken` (a
         ValueError) naming the reason; use "raw" there.
     check_simple : also reject steps that make a cell self-intersecting (default True).
+    max_steps : the most steps; a fixed-step run that needs more (``t_end / dt``), or a
+        dopri5 run whose stable step (about 3.3 / rho, rho the stiffest rate of the starting
+        tissue) could not reach ``t_end`` in 100 times as many, is refused before the first step.
     progress : show a tqdm progress bar.
     on_save : optional callable ``on_save(k, time, tissue)`` called as soon as frame ``k`` is
         saved (e.g. :class:`vmenv.io.TrajectoryWriter`, so an interrupted run keeps its frames).
@@ -382,29 +411,12 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
     -------
     Trajectory
     """
-    # the numeric options, each named when refused (vmenv.validate); before any work
-    t_start = validate.finite("t_start", t_start, where="integrate")
-    t_end = validate.finite("t_end", t_end, where="integrate")
-    dt = None if dt is None else validate.positive("dt", dt, where="integrate")
-    rtol = validate.tolerance("rtol", rtol, where="integrate", allow_zero=True)
-    atol = validate.nonnegative("atol", atol, where="integrate")
-    max_steps = validate.integer("max_steps", max_steps, where="integrate", minimum=1)
-    if method not in METHODS:
-        raise InputError(f"integrate: method must be one of {METHODS}, got {method!r}")
-    if not t_end >= t_start:
-        raise InputError(f"integrate: t_end must be >= t_start, got t_end={t_end}, t_start={t_start}")
-    if method in FIXED_STEP and dt is None:
-        raise InputError(f"integrate: method {method!r} needs a step dt > 0")
-    if not rtol + atol > 0:
-        raise InputError("integrate: rtol and atol must not both be 0")
-    gauge = _gauge.as_gauge(gauge)
-    if gauge != "raw":
-        _gauge.require_symmetry(t, f"integrate(gauge={gauge!r})")
-    if not isinstance(gauge, str):
-        t = _gauge.regauge(t, gauge)
+    t, t_start, t_end, dt, rtol, atol, max_steps, gauge, save_times = _checked_arguments(
+        t, t_end, method, dt, rtol, atol, max_steps, t_start, gauge, save_every, save_at)
     run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=gauge,
                check_simple=check_simple, t2=t2, t2_area=t2_area)
-    save_times = _save_times(t_start, t_end, save_every, save_at)
+    if method == "dopri5":
+        _check_explicit_budget(run, t, t_end - t_start, max_steps)
     rec = _Recorder(save_times, t, run.zpg)
     rec.on_save = on_save
     bar = _progress(progress, t_end - t_start)
@@ -431,6 +443,75 @@ def integrate(t: Tissue, t_end: float, *, method: str = "dopri5", dt: float | No
         if bar is not None:
             bar.close()
     return rec.trajectory(run.tissue_now(verts), run.events, counts, method, gauge)
+
+
+def _checked_arguments(t, t_end, method, dt, rtol, atol, max_steps, t_start, gauge, save_every, save_at):
+    """integrate's arguments, each named when refused (vmenv.validate), before any work: the
+    tissue (regauged for a fixed gauge), the numbers normalised, the frame times (their memory
+    checked) and a fixed step's budget against max_steps."""
+    check_tissue(t, "integrate")
+    t_start = validate.finite("t_start", t_start, where="integrate")
+    t_end = validate.finite("t_end", t_end, where="integrate")
+    dt = None if dt is None else validate.positive("dt", dt, where="integrate")
+    rtol = validate.tolerance("rtol", rtol, where="integrate", allow_zero=True)
+    atol = validate.nonnegative("atol", atol, where="integrate")
+    max_steps = validate.integer("max_steps", max_steps, where="integrate", minimum=1)
+    if method not in METHODS:
+        raise InputError(f"integrate: method must be one of {METHODS}, got {method!r}")
+    if not t_end >= t_start:
+        raise InputError(f"integrate: t_end must be >= t_start, got t_end={t_end}, t_start={t_start}")
+    if method in FIXED_STEP and dt is None:
+        raise InputError(f"integrate: method {method!r} needs a step dt > 0")
+    if not rtol + atol > 0:
+        raise InputError("integrate: rtol and atol must not both be 0")
+    gauge = _gauge.as_gauge(gauge)
+    if gauge != "raw":
+        _gauge.require_symmetry(t, f"integrate(gauge={gauge!r})")
+    if not isinstance(gauge, str):
+        t = _gauge.regauge(t, gauge)
+    save_times = _save_times(t_start, t_end, save_every, save_at, _frame_bytes(t, gauge == "zpg"))
+    if method in FIXED_STEP:
+        _check_fixed_budget(method, dt, save_times, t_start, max_steps)
+    return t, t_start, t_end, dt, rtol, atol, max_steps, gauge, save_times
+
+
+DOPRI5_STABILITY = 3.3  # dopri5's stability interval on the negative real axis: h rho <= 3.3
+BUDGET_MARGIN = 100.0  # refuse only runs that would need this many times max_steps at today's stiffness
+
+
+def _check_explicit_budget(run, t, duration, max_steps):
+    """dopri5 cannot step longer than its stability limit 3.3 / rho (rho: the largest
+    eigenvalue of the velocity Jacobian), so a run of ``duration`` needs at least
+    ``duration rho / 3.3`` steps.  Refused before the first step when that exceeds
+    ``BUDGET_MARGIN * max_steps``: the margin covers a tissue that softens as it moves (the
+    power iteration estimates rho from below, so the bound errs towards running).  Estimated
+    only for runs longer than ~1e3 relaxation times, where it can matter."""
+    if not run.dyn.has_hessian or duration <= 0:
+        return
+    stiffness = float(np.max(t.K_A) * np.mean(np.abs(t.areas())) + np.max(t.K_L))
+    if not duration * stiffness / t.gamma > 1e-4 * max_steps:
+        return
+    from .rkc import SpectralRadius
+
+    rho = SpectralRadius()(run.dyn, np.array(t.vertices, dtype=np.float64))
+    needed = duration * rho / DOPRI5_STABILITY
+    if needed > BUDGET_MARGIN * max_steps:
+        raise InputError(f"integrate: a dopri5 run of duration {duration:g} needs about {needed:.3g} steps (its stable "
+                         f"step is about {DOPRI5_STABILITY / rho:.3g} here), far more than max_steps={max_steps}; "
+                         "shorten t_end, or use a stiff method (method='rkc' or 'rosenbrock')")
+
+
+def check_arguments(t, t_end, *, method="dopri5", dt=None, rtol=1e-6, atol=0.0, t1=True, t1_threshold=None,
+                    t1_length=None, save_every=None, save_at=None, t_start=0.0, gauge="raw", max_steps=10_000_000,
+                    t2=True, t2_area=None):
+    """Every check :func:`integrate` makes before its first step, without running: a caller
+    about to write outputs (``vmenv run``) refuses a bad run before touching anything.
+    Raises the same InputError as ``integrate`` would."""
+    t, t_start, t_end, _, _, _, max_steps, gauge, _ = _checked_arguments(
+        t, t_end, method, dt, rtol, atol, max_steps, t_start, gauge, save_every, save_at)
+    run = _Run(t, t1=t1, t1_threshold=t1_threshold, t1_length=t1_length, gauge=gauge, t2=t2, t2_area=t2_area)
+    if method == "dopri5":
+        _check_explicit_budget(run, t, t_end - t_start, max_steps)
 
 
 def _progress(enabled, total):
