@@ -233,7 +233,7 @@ def fifo(tmp_path):
 
 
 def test_a_fifo_is_refused_by_the_readers_without_blocking(fifo, capsys):
-    with pytest.raises(InputError, match="pipe.npz: is not a regular file"):
+    with pytest.raises(InputError, match="pipe.npz: is a FIFO .*not a regular file"):
         io.load_tissue(fifo)
     rc, _, err = run_cli(["observables", fifo], capsys)
     assert rc == 2 and one_line(err) and "not a regular file" in err
@@ -382,7 +382,7 @@ def test_the_cli_maps_input_errors_and_disk_errors_to_exit_2_and_anything_else_t
     cases = [(GaugeSymmetryBroken("no symmetry"), 2), (InputError("bad"), 2),
              (OSError(errno.ENOSPC, "No space left on device"), 2), (OSError(errno.EDQUOT, "Disk quota exceeded"), 2),
              (PermissionError(errno.EACCES, "Permission denied", "/x/y"), 2),
-             (OSError(errno.EIO, "Input/output error"), 1), (ValueError("internal"), 1), (IndexError("internal"), 1)]
+             (OSError(errno.EIO, "Input/output error"), 2), (ValueError("internal"), 1), (IndexError("internal"), 1)]
     for exc, code in cases:
         assert cli.guarded("vmenv x", raising(exc)) == code, exc
         err = capsys.readouterr().err
