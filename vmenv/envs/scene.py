@@ -96,6 +96,8 @@ class Scene:
         step loop is the engine's, which handles borders by the tissue's border kind.
     render_size : (H, W) of rgb_array frames, integers from 16 to 4096.
 
+    Notes
+    -----
     Every field is checked when the scene is made: a bad one is an
     :class:`vmenv.errors.InputError` naming it (``Scene.dt must be ...``).
     """
