@@ -52,6 +52,14 @@ def check_options(options, allowed):
         raise InputError(f"reset options: unknown key(s) {sorted(map(str, unknown))}; allowed: {list(allowed)}")
 
 
+def refuse_shallow_copy(env):
+    """``copy.copy`` of an environment: a shallow copy would share the tissue tables with the
+    original, so stepping either would step both; refused with the way to an exact copy."""
+    raise InputError(f"copy.copy of a {type(env).__name__} would share its tissue state with the original "
+                     "(stepping one would step both); use copy.deepcopy(env) or a pickle round trip for an "
+                     "independent copy that continues exactly as the original")
+
+
 def table_sizes(tissue):
     """(Nv, Ne, Nc, half-edges)."""
     return (tissue.n_vertices, tissue.n_edges, tissue.n_cells, int(tissue.topology.idx.size))
@@ -136,6 +144,14 @@ class TissueBatch:
         self.runs = [None] * n  # TopologyEvents of each tissue
         self.home = [None] * n  # index of each cell among the episode's starting cells
         self._args = None
+
+    def __getstate__(self):
+        # the kernel's argument tuple holds read-only views of the tables; a deepcopy or a
+        # pickle would turn each into an array of its own, which the copy's steps then read
+        # while they write the tables (the copy ran other physics): rebuild them instead
+        state = self.__dict__.copy()
+        state["_args"] = None
+        return state
 
     # -- loading ------------------------------------------------------------------------------
     def _reserve(self, need):

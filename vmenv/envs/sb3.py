@@ -20,6 +20,7 @@ from stable_baselines3.common.vec_env.base_vec_env import VecEnv
 
 from .._gym import ENVS
 from ..errors import InputError
+from .core import refuse_shallow_copy
 
 
 class SB3VecEnv(VecEnv):
@@ -32,6 +33,9 @@ class SB3VecEnv(VecEnv):
         super().__init__(venv.num_envs, venv.single_observation_space, venv.single_action_space)
         self._actions = None
         self.render_mode = venv.render_mode
+
+    def __copy__(self):
+        refuse_shallow_copy(self)
 
     def reset(self):
         seeds = self._seeds
@@ -70,6 +74,12 @@ class SB3VecEnv(VecEnv):
 
     def close(self):
         self.venv.close()
+
+    def get_images(self):
+        """One rgb frame per tissue (``render_mode="rgb_array"``), which SB3's ``VecEnv.render``
+        tiles into one image and ``VecVideoRecorder`` records; None per tissue otherwise."""
+        frames = self.venv.render()
+        return [None] * self.num_envs if frames is None else list(frames)
 
     def get_attr(self, attr_name, indices=None):
         return [getattr(self.venv, attr_name) for _ in self._get_indices(indices)]

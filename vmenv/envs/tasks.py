@@ -62,8 +62,10 @@ class Task:
         not depend on the cells."""
 
     def compute_reward(self, achieved_goal, desired_goal, info=None, weights=None):
-        """``-min(err / scale, reward_clip)`` of raw (unscaled) goals, batched on the last axis."""
-        w = self.weights[:1] if weights is None else weights
+        """``-min(err / scale, reward_clip)`` of raw (unscaled) goals (the last axis), a scalar
+        for one goal and shape (...) for goals of shape (..., goal_dim); ``weights`` default to
+        the first tissue's."""
+        w = self.weights[0] if weights is None else weights
         d = np.asarray(achieved_goal, dtype=np.float64) - np.asarray(desired_goal, dtype=np.float64)
         err = np.sqrt(np.sum(w * d * d, axis=-1))
         return -np.minimum(err / self.scale, self.reward_clip)

@@ -8,7 +8,7 @@ from gymnasium import spaces
 
 from .. import validate
 from ..errors import InputError
-from .core import EnvCore, check_options
+from .core import EnvCore, check_options, refuse_shallow_copy
 from .observations import CELL_FEATURES, cell_features
 from .tasks import Matching, Pattern, ShapeTarget
 
@@ -136,6 +136,9 @@ class TissueEnv(gym.Env):
             self.observation_space = stats
         self._started = False
 
+    def __copy__(self):
+        refuse_shallow_copy(self)
+
     @property
     def observation_names(self):
         return list(self.core.layout.names)
@@ -152,7 +155,9 @@ class TissueEnv(gym.Env):
     def goal_reward(self, achieved_goal, desired_goal, info=None):
         """The error part of the reward for raw (unscaled) goals: Gymnasium-Robotics'
         ``compute_reward``, named otherwise because the observation is a flat Box with the goal
-        appended (SB3 takes any env with a ``compute_reward`` for a Dict-observation GoalEnv)."""
+        appended (SB3 takes any env with a ``compute_reward`` for a Dict-observation GoalEnv).
+        Vectorised over leading axes: goals of shape (goal_dim,) give a scalar, (..., goal_dim)
+        an array of shape (...)."""
         return self.core.task.compute_reward(achieved_goal, desired_goal, info)
 
     def _observation(self, obs32):

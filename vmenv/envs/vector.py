@@ -18,7 +18,7 @@ from gymnasium.vector.utils import batch_space
 
 from .. import validate
 from ..errors import InputError
-from .core import EnvCore, check_options
+from .core import EnvCore, check_options, refuse_shallow_copy
 from . import step_kernel as sk
 from .tasks import Matching, Pattern, ShapeTarget
 
@@ -77,6 +77,9 @@ class TissueVectorEnv(VectorEnv):
         self.prev_done = np.zeros(self.num_envs, dtype=np.bool_)
         self._rngs = None
         self._all = np.ones(self.num_envs, dtype=np.bool_)
+
+    def __copy__(self):
+        refuse_shallow_copy(self)
 
     @property
     def observation_names(self):
