@@ -472,6 +472,24 @@ def test_success_terminates():
     assert term and not trunc and info["is_success"] and "failure" not in info
 
 
+@pytest.mark.parametrize("env_id", sorted(ENVS))
+def test_goal_reward_is_the_step_reward_a_scalar_for_one_goal_and_batched_over_leading_axes(env_id):
+    """Gymnasium-Robotics' compute_reward convention: goals (goal_dim,) give a scalar, goals
+    (..., goal_dim) an array (...); with a zero action it is the step's reward."""
+    env = make(env_id).unwrapped
+    env.reset(seed=0)
+    _, reward, _, _, _ = env.step(np.zeros(env.action_space.shape, np.float32))
+    stats, task = env.core.batch.stats[0], env.task
+    achieved, desired = stats[task.achieved], stats[task.desired]
+    one = env.goal_reward(achieved, desired)
+    assert np.ndim(one) == 0 and one == pytest.approx(reward, rel=1e-9, abs=1e-12)
+    shifts = np.linspace(0.0, 0.02, 6).reshape(2, 3, 1)
+    batch = env.goal_reward(np.broadcast_to(achieved, (2, 3, achieved.size)), desired + shifts)
+    assert batch.shape == (2, 3)
+    for i, j in np.ndindex(2, 3):
+        assert batch[i, j] == pytest.approx(env.goal_reward(achieved, desired + shifts[i, j]), rel=1e-12)
+
+
 def test_render_rgb_array_shape():
     env = make("vmenv/Pattern-v0", scene=dict(SMALL, render_size=(48, 64)), render_mode="rgb_array")
     env.reset(seed=0)
