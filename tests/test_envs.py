@@ -497,6 +497,23 @@ def test_render_rgb_array_shape():
     assert img.shape == (48, 64, 3) and img.dtype == np.uint8 and img.std() > 0
 
 
+def test_batched_render_gives_each_single_envs_frame():
+    """One rgb frame per tissue, the single env's (seeded seed + i): what the SB3 adapter's
+    get_images hands SB3's VecEnv.render to tile and VecVideoRecorder to record."""
+    scene = dict(SMALL, render_size=(32, 40))
+    venv = gym.make_vec("vmenv/Pattern-v0", num_envs=2, vectorization_mode="vector_entry_point", scene=scene,
+                        render_mode="rgb_array")
+    venv.reset(seed=3)
+    venv.step(np.full(venv.action_space.shape, 0.5, np.float32))
+    frames = venv.render()
+    assert len(frames) == 2
+    for i, frame in enumerate(frames):
+        env = make("vmenv/Pattern-v0", scene=scene, render_mode="rgb_array")
+        env.reset(seed=3 + i)
+        env.step(np.full(env.action_space.shape, 0.5, np.float32))
+        assert frame.shape == (32, 40, 3) and frame.dtype == np.uint8 and np.array_equal(frame, env.render())
+
+
 def test_bad_input_names_the_parameter():
     with pytest.raises(ValueError, match="action_mode"):
         make("vmenv/ShapeTarget-v0", action_mode="diagonal")

@@ -41,3 +41,17 @@ def test_sb3_vec_env_follows_sb3_conventions_and_ppo_runs():
     assert all(venv.observation_space.contains(i["terminal_observation"]) for i in infos)
     model = PPO("MlpPolicy", venv, n_steps=16, batch_size=32, n_epochs=1, seed=0, device="cpu")
     model.learn(128)
+
+
+def test_sb3_vec_env_renders_the_tissues_tiled():
+    """SB3's VecEnv.render convention for 'rgb_array': the frames of get_images, tiled."""
+    from stable_baselines3.common.vec_env.base_vec_env import tile_images
+    from vmenv.envs.sb3 import make_sb3_vec_env
+
+    venv = make_sb3_vec_env("vmenv/Pattern-v0", num_envs=3, seed=0, scene=dict(SMALL, render_size=(32, 40)),
+                            render_mode="rgb_array")
+    venv.reset()
+    frames = venv.get_images()
+    assert len(frames) == 3 and all(f.shape == (32, 40, 3) and f.dtype == np.uint8 for f in frames)
+    assert not np.array_equal(frames[0], frames[1])  # each tissue its own picture
+    assert np.array_equal(venv.render(), tile_images(frames))
