@@ -175,3 +175,30 @@ def test_copy_of_the_sb3_adapter_continues_exactly():
         assert_same(roll(dup, actions[3:]), roll(venv, actions[3:]), f"sb3 copy ({copier.__name__})")
     with pytest.raises(InputError, match="deepcopy"):
         copy.copy(venv)
+
+
+def _t2_env():
+    """The T2 scene of tests/test_envs.py: cell 44 of this tissue, a stiff triangle with no
+    preferred area, shrinks below the T2 area within a few steps, with T1s around it."""
+    t = vmenv.integrate(vmenv.generate.periodic_voronoi(64, seed=2), 0.1, t2=False).tissue
+    ka, a0 = np.array(t.K_A), np.array(t.A0)
+    ka[44], a0[44] = 8.0, 0.0
+    scene = dict(n_cells=64, n_layouts=1, method="rk4", dt=0.01, substeps=10, t2_area=0.25)
+    env = gym.make("vmenv/ShapeTarget-v0", scene=scene, target_q=10.0, action_mode="cell", obs_mode="dict")
+    env.reset(seed=0, options={"tissue": t.replace(K_A=ka, A0=a0, cell_types=np.arange(64) % 2)})
+    return env
+
+
+@pytest.mark.parametrize("copier", COPIERS)
+def test_copy_across_and_after_topological_events_continues_exactly(copier):
+    """The topology, the removed cell's rows and the events' caches are copied with the tables."""
+    env = _t2_env()
+    zero = [np.zeros(env.action_space.shape, np.float32)] * 8
+    dup = copier(env)
+    ref = roll_single(env, zero, reset_at=None)
+    assert_same(roll_single(dup, zero, reset_at=None), ref)
+    events = sum(info["t1_events"] + info["t2_events"] for *_, info in ref)
+    after = copier(env)  # the copy of a tissue that has lost a cell
+    actions = [0.1 * a for a in actions_for(env, 4)]
+    assert_same(roll_single(after, actions, reset_at=None), roll_single(env, actions, reset_at=None))
+    assert events > 0, "the scene had no topological event to copy across"
