@@ -202,3 +202,41 @@ def test_copy_across_and_after_topological_events_continues_exactly(copier):
     actions = [0.1 * a for a in actions_for(env, 4)]
     assert_same(roll_single(after, actions, reset_at=None), roll_single(env, actions, reset_at=None))
     assert events > 0, "the scene had no topological event to copy across"
+
+
+def _flags(obj, path="env", seen=None):
+    """path -> writeable of every array reachable from obj through vmenv objects, lists and dicts."""
+    seen = set() if seen is None else seen
+    if id(obj) in seen:
+        return {}
+    seen.add(id(obj))
+    if isinstance(obj, np.ndarray):
+        return {path: obj.flags.writeable}
+    if isinstance(obj, dict):
+        items = obj.items()
+    elif isinstance(obj, (list, tuple)):
+        items = enumerate(obj)
+    elif type(obj).__module__.startswith("vmenv") and hasattr(obj, "__dict__"):
+        items = vars(obj).items()
+    else:
+        return {}
+    out = {}
+    for key, value in items:
+        out.update(_flags(value, f"{path}.{key}", seen))
+    return out
+
+
+@pytest.mark.parametrize("copier", COPIERS)
+@pytest.mark.parametrize("geometry", ["periodic", "driven"])
+def test_a_copy_is_as_read_only_as_its_original(geometry, copier):
+    """numpy hands a pickle's or a deepcopy's arrays back writable; the tissues (their tables,
+    parameters, border flow) in a copied env stay read-only, as immutable as the original's."""
+    env = gym.make("vmenv/Pattern-v0", scene=dict(SMALL, geometry=geometry)).unwrapped
+    env.reset(seed=0)
+    env.step(actions_for(env, 1)[0])
+    def flags(e):  # but the kernel's argument views, which a copy rebuilds when it steps
+        return {k: w for k, w in _flags(e).items() if "._args." not in k}
+
+    ref = flags(env)
+    assert sum(not w for w in ref.values()) > 20  # the tissues' tables are among them
+    assert flags(copier(env)) == ref

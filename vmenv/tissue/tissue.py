@@ -23,6 +23,32 @@ DEFAULT_K_L = 1.0
 DEFAULT_L0 = 3.6  # target shape index 3.6 for unit target area: a solid-like default
 
 
+def _arrays(state):
+    """(key, array) of a state dict, one level into dicts (the parameters)."""
+    for key, value in state.items():
+        for k, a in value.items() if isinstance(value, dict) else ((None, value),):
+            if isinstance(a, np.ndarray):
+                yield (key, k), a
+
+
+def _state_with_flags(obj):
+    """__getstate__ of the read-only objects, with which arrays are writable: numpy hands every
+    array of a pickle or a deepcopy back writable, and a copy must be as read-only as its
+    original (read-only tables are also another type for the compiled kernels)."""
+    state = obj.__dict__.copy()
+    state["_writable"] = tuple(key for key, a in _arrays(state) if a.flags.writeable)
+    return state
+
+
+def _restore_flags(obj, state):
+    state = dict(state)
+    writable = set(state.pop("_writable", ()))
+    for key, a in _arrays(state):
+        if key not in writable:
+            a.setflags(write=False)
+    obj.__dict__.update(state)
+
+
 @dataclass(frozen=True)
 class Topology:
     """Read-only tables derived from the cell lists; shared between copies of a tissue.
@@ -56,6 +82,8 @@ class Topology:
     @property
     def n_cells(self):
         return self.ptr.shape[0] - 1
+
+    __getstate__, __setstate__ = _state_with_flags, _restore_flags
 
 
 def _readonly(a):
@@ -167,6 +195,8 @@ class AffineFlow:
         self.G = _readonly(g)
         self.v0 = _readonly(v)
 
+    __getstate__, __setstate__ = _state_with_flags, _restore_flags
+
     def __call__(self, r, time=0.0):
         r = np.asarray(r, dtype=np.float64)
         return r[:, :1] * self.G[:, 0] + r[:, 1:2] * self.G[:, 1] + self.v0
@@ -255,6 +285,8 @@ class CellTissueBase:
     """Read-only accessors shared by every tissue geometry (planar, sphere): the cell table,
     its topology and the per-cell parameters, stored as ``_v``, ``_topo``, ``_params``,
     ``_gamma`` and ``_types``."""
+
+    __getstate__, __setstate__ = _state_with_flags, _restore_flags
 
     @property
     def vertices(self):
