@@ -472,11 +472,46 @@ def test_success_terminates():
     assert term and not trunc and info["is_success"] and "failure" not in info
 
 
+@pytest.mark.parametrize("env_id", sorted(ENVS))
+def test_goal_reward_is_the_step_reward_a_scalar_for_one_goal_and_batched_over_leading_axes(env_id):
+    """Gymnasium-Robotics' compute_reward convention: goals (goal_dim,) give a scalar, goals
+    (..., goal_dim) an array (...); with a zero action it is the step's reward."""
+    env = make(env_id).unwrapped
+    env.reset(seed=0)
+    _, reward, _, _, _ = env.step(np.zeros(env.action_space.shape, np.float32))
+    stats, task = env.core.batch.stats[0], env.task
+    achieved, desired = stats[task.achieved], stats[task.desired]
+    one = env.goal_reward(achieved, desired)
+    assert np.ndim(one) == 0 and one == pytest.approx(reward, rel=1e-9, abs=1e-12)
+    shifts = np.linspace(0.0, 0.02, 6).reshape(2, 3, 1)
+    batch = env.goal_reward(np.broadcast_to(achieved, (2, 3, achieved.size)), desired + shifts)
+    assert batch.shape == (2, 3)
+    for i, j in np.ndindex(2, 3):
+        assert batch[i, j] == pytest.approx(env.goal_reward(achieved, desired + shifts[i, j]), rel=1e-12)
+
+
 def test_render_rgb_array_shape():
     env = make("vmenv/Pattern-v0", scene=dict(SMALL, render_size=(48, 64)), render_mode="rgb_array")
     env.reset(seed=0)
     img = env.render()
     assert img.shape == (48, 64, 3) and img.dtype == np.uint8 and img.std() > 0
+
+
+def test_batched_render_gives_each_single_envs_frame():
+    """One rgb frame per tissue, the single env's (seeded seed + i): what the SB3 adapter's
+    get_images hands SB3's VecEnv.render to tile and VecVideoRecorder to record."""
+    scene = dict(SMALL, render_size=(32, 40))
+    venv = gym.make_vec("vmenv/Pattern-v0", num_envs=2, vectorization_mode="vector_entry_point", scene=scene,
+                        render_mode="rgb_array")
+    venv.reset(seed=3)
+    venv.step(np.full(venv.action_space.shape, 0.5, np.float32))
+    frames = venv.render()
+    assert len(frames) == 2
+    for i, frame in enumerate(frames):
+        env = make("vmenv/Pattern-v0", scene=scene, render_mode="rgb_array")
+        env.reset(seed=3 + i)
+        env.step(np.full(env.action_space.shape, 0.5, np.float32))
+        assert frame.shape == (32, 40, 3) and frame.dtype == np.uint8 and np.array_equal(frame, env.render())
 
 
 def test_bad_input_names_the_parameter():
