@@ -21,6 +21,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from vmenv.kernels.cache import MESSAGE as COMPILE_NOTICE
+
 from .common import ROOT
 
 NOTEBOOK = ROOT / "examples" / "posterior_diagnostics.ipynb"
@@ -58,7 +60,7 @@ def _vmcal_demo(tmp, quick, env, label):
     cmd = [sys.executable, "-m", "calibration.cli", "demo", "--out", str(out), "--no-progress"]
     wall, cpu, proc = _timed(cmd + (["--quick"] if quick else []), ROOT, env)
     report = json.loads((out / "report.json").read_text())
-    first = next((ln for ln in proc.stdout.splitlines() if ln.startswith("compiling")), None)
+    first = next((ln for ln in proc.stderr.splitlines() if ln.startswith(COMPILE_NOTICE)), None)
     return {"command": "vmcal demo" + (" --quick" if quick else ""), "wall_s": wall, "cpu_s": cpu,
             "stages": _stages(report), "compile_message": first,
             "workers": report["config"]["workers"], "timing": report.get("timing")}
