@@ -47,8 +47,8 @@ from .problem import B_RANGE, LOGK_RANGE, build_problem, find_map, laplace_cov
 
 # (ensembles, walkers, steps, burn-in) per coordinate system; ABC (ESS per generation,
 # generations, simulations).  Sized so the quick demo takes about a minute of CPU and the
-# full one about two and a half minutes of wall time on two cores (the README quotes them,
-# `python -m benchmarks --only demo` measures them).  The gauge-fixed chains stay longer
+# full one about four to five minutes of CPU, shared by two workers (the README quotes the
+# figures, `python -m benchmarks --only demo` measures them).  The gauge-fixed chains stay longer
 # than emcee's 50 autocorrelation times: about 5 steps in the quick demo (with 6 walkers
 # instead of 8 it grows to 7 and they fall short), 8.4 in the full one (300 steps fell short).  ABC's budget
 # is the largest cost per result: the quick demo's stops on its budget, before epsilon
