@@ -116,3 +116,17 @@ def assert_valid_mesh(t):
 
 
 __all__ = ["randomise", "nudged", "NUDGE", "step_time_resolution", "global_error_bound", "EPS", "central_difference_forces", "euler_characteristic", "assert_valid_mesh", "vmenv"]
+
+
+def edited_netcdf(source, tmp_path, edit):
+    """A copy of the netCDF file ``source`` as tmp_path/edited.nc, changed in place by
+    ``edit(h5netcdf.File)``: a crafted file for the readers' tests."""
+    import shutil
+
+    import h5netcdf
+
+    p = tmp_path / "edited.nc"
+    shutil.copyfile(source, p)
+    with h5netcdf.File(p, "a") as f:
+        edit(f)
+    return p

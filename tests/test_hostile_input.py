@@ -5,10 +5,10 @@ import os
 import warnings
 from pathlib import Path
 
-import h5netcdf
 import numpy as np
 import pytest
 
+from conftest import edited_netcdf
 import vmenv
 from vmenv import cli, gauge, generate, io, segmentation, validate
 from vmenv.errors import InputError, PrecisionWarning
@@ -138,13 +138,7 @@ def test_truncated_or_empty_npz_is_a_value_error_naming_the_file(good_run, tmp_p
 
 
 def _edited_copy(good_run, tmp_path, edit):
-    import shutil
-
-    p = tmp_path / "edited.nc"
-    shutil.copyfile(good_run / "t.nc", p)
-    with h5netcdf.File(p, "a") as f:
-        edit(f)
-    return p
+    return edited_netcdf(good_run / "t.nc", tmp_path, edit)
 
 
 def _nan_middle(f):

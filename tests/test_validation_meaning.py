@@ -6,10 +6,10 @@ a good input of the same kind still works."""
 import os
 import stat
 
-import h5netcdf
 import numpy as np
 import pytest
 
+from conftest import edited_netcdf
 import vmenv
 from vmenv import cli, generate, io, validate
 from vmenv.errors import InputError
@@ -126,13 +126,7 @@ def good_run(tmp_path_factory):
 
 
 def _edited(good_run, tmp_path, edit):
-    import shutil
-
-    p = tmp_path / "edited.nc"
-    shutil.copyfile(good_run / "t.nc", p)
-    with h5netcdf.File(p, "a") as f:
-        edit(f)
-    return p
+    return edited_netcdf(good_run / "t.nc", tmp_path, edit)
 
 
 def _t1_kind(kind):
